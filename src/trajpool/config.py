@@ -56,11 +56,18 @@ def _coerce(value: Any, annotation: Any, key: str) -> Any:
     if annotation is int:
         if isinstance(value, bool):
             raise ValueError(f"{key}: expected an integer, got {value!r}")
-        if isinstance(value, float) and not value.is_integer():
+        try:
+            as_float = float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"{key}: expected an integer, got {value!r}") from None
+        if not as_float.is_integer():
             raise ValueError(f"{key}: expected an integer, got {value!r}")
-        return int(value)
+        return int(as_float)
     if annotation is float:
-        return float(value)
+        try:
+            return float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"{key}: expected a number, got {value!r}") from None
     if annotation is str:
         return str(value)
     if annotation is Any:
