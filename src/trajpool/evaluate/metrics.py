@@ -1,0 +1,217 @@
+"""Trajectory metrics as pure functions of tensors and masks (SPEC §7).
+
+Conventions (all errors in Cartesian metres relative to O, after converting polar outputs):
+- ``deo`` horizon (default): RMSE at k s = sqrt(mean over samples that have future step 5k of the
+  squared error at exactly that step (index 5k − 1)); NLL at k s = mean over the same samples of the
+  per-step NLL at that step.
+- ``bucket`` horizon (the seed paper's code): the per-step RMSEs (each over the samples having that
+  step) of the five steps inside second k (indices 5k−5 … 5k−1) are averaged; NLL likewise (the mean
+  of the five per-step mean NLLs). A step no sample has is left out of its bucket's mean.
+- ADE of a sample = mean displacement over its valid future steps; FDE = the displacement at its last
+  valid step (not necessarily 5 s: a track ending at 3 s contributes its 3 s error). Both are averaged
+  over samples with at least one valid step. minADE / minFDE: the same per mode, minimised over the
+  modes for each sample (ADE and FDE minimised separately), then averaged.
+A horizon (or subset) without any valid sample is ``nan`` here and ``null`` in JSON.
+
+Streaming form: ``SubsetSums`` holds float64 per-step sums and counts per evaluation class, so a whole
+split is evaluated batch by batch in constant memory and shards can be added (or all-reduced).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from trajpool.constants import CLASS_NAMES, FUT_LEN
+
+HORIZONS = ("deo", "bucket")
+STEPS_PER_SECOND = 5  # model steps (0.2 s) per second
+NUM_SECONDS = FUT_LEN // STEPS_PER_SECOND  # 5
+
+
+def squared_error(point_xy: torch.Tensor, fut_xy: torch.Tensor, fut_mask: torch.Tensor) -> torch.Tensor:
+    """(B, 25, 2), (B, 25, 2), (B, 25) bool → (B, 25) ‖ŷ − y‖² in m², 0 where masked."""
+    err = ((point_xy - fut_xy) ** 2).sum(-1)
+    return torch.where(fut_mask, err, torch.zeros_like(err))
+
+
+def per_step_mean(values: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """(…, 25) sums and counts → (…, 25) means, nan where the count is 0."""
+    values = np.asarray(values, dtype=np.float64)
+    counts = np.asarray(counts, dtype=np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(counts > 0, values / np.maximum(counts, 1), np.nan)
+
+
+def _by_horizon(per_step: np.ndarray, horizon: str) -> np.ndarray:
+    """(25,) per-step values (nan = no sample) → (5,) per second, under the horizon convention."""
+    if horizon not in HORIZONS:
+        raise ValueError(f"unknown horizon {horizon!r}; valid: {', '.join(HORIZONS)}")
+    per_step = np.asarray(per_step, dtype=np.float64)
+    if horizon == "deo":
+        return per_step[STEPS_PER_SECOND - 1::STEPS_PER_SECOND][:NUM_SECONDS]
+    buckets = per_step[: NUM_SECONDS * STEPS_PER_SECOND].reshape(NUM_SECONDS, STEPS_PER_SECOND)
+    out = np.full(NUM_SECONDS, np.nan)
+    for k in range(NUM_SECONDS):  # 5 buckets, not a sample loop
+        valid = buckets[k][~np.isnan(buckets[k])]
+        if valid.size:
+            out[k] = valid.mean()
+    return out
+
+
+def rmse_from_sums(sq_sum: np.ndarray, count: np.ndarray, horizon: str = "deo") -> np.ndarray:
+    """(25,) sum of squared errors and (25,) sample counts per step → (5,) RMSE in metres."""
+    return _by_horizon(np.sqrt(per_step_mean(sq_sum, count)), horizon)
+
+
+def nll_from_sums(nll_sum: np.ndarray, count: np.ndarray, horizon: str = "deo") -> np.ndarray:
+    """(25,) sum of per-step NLLs (nats) and (25,) counts → (5,) mean NLL per horizon."""
+    return _by_horizon(per_step_mean(nll_sum, count), horizon)
+
+
+def rmse(point_xy: torch.Tensor, fut_xy: torch.Tensor, fut_mask: torch.Tensor,
+         horizon: str = "deo") -> np.ndarray:
+    """(B, 25, 2) point predictions vs (B, 25, 2) truth, (B, 25) mask → (5,) RMSE in metres at 1–5 s."""
+    sq = squared_error(point_xy, fut_xy, fut_mask)
+    return rmse_from_sums(sq.sum(0).double().cpu().numpy(), fut_mask.sum(0).cpu().numpy(), horizon)
+
+
+def mean_nll(nll: torch.Tensor, fut_mask: torch.Tensor, horizon: str = "deo") -> np.ndarray:
+    """(B, 25) per-step NLL in nats (any value, e.g. nan, where masked), (B, 25) mask → (5,)."""
+    clean = torch.where(fut_mask, nll, torch.zeros_like(nll))
+    return nll_from_sums(clean.sum(0).double().cpu().numpy(), fut_mask.sum(0).cpu().numpy(), horizon)
+
+
+def displacement(points_xy: torch.Tensor, fut_xy: torch.Tensor) -> torch.Tensor:
+    """(…, 25, 2) vs (B, 25, 2) broadcastable → (…, 25) Euclidean error in metres."""
+    return torch.linalg.vector_norm(points_xy - fut_xy, dim=-1)
+
+
+def ade_fde(disp: torch.Tensor, fut_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(B, [M,] 25) displacements, (B, 25) mask → per-sample (B, [M]) ADE, FDE, and (B,) has-any-step.
+
+    FDE is taken at each sample's last valid step. Samples without valid steps get 0 (excluded by the
+    returned flag).
+    """
+    mask = fut_mask if disp.dim() == 2 else fut_mask.unsqueeze(1)
+    maskf = mask.to(disp.dtype)
+    n = maskf.sum(-1)
+    ade = (disp * maskf).sum(-1) / n.clamp_min(1)
+    steps = torch.arange(fut_mask.shape[-1], device=fut_mask.device)
+    last = torch.where(fut_mask, steps, torch.full_like(steps, -1)).max(-1).values.clamp_min(0)  # (B,)
+    if disp.dim() == 2:
+        fde = disp.gather(-1, last.view(-1, 1)).squeeze(-1)
+    else:
+        fde = disp.gather(-1, last.view(-1, 1, 1).expand(-1, disp.shape[1], 1)).squeeze(-1)
+    return ade, fde, fut_mask.any(-1)
+
+
+def confusion_matrix(true: torch.Tensor, pred: torch.Tensor, n: int = 3) -> np.ndarray:
+    """(B,) true and predicted class ids → (n, n) int64 counts, rows = true, columns = predicted."""
+    flat = (true.long() * n + pred.long()).cpu()
+    return torch.bincount(flat, minlength=n * n).view(n, n).numpy().astype(np.int64)
+
+
+def _zeros(*shape: int) -> np.ndarray:
+    return np.zeros(shape, dtype=np.float64)
+
+
+@dataclass
+class SubsetSums:
+    """Sufficient statistics per evaluation class (rows follow ``CLASS_NAMES``); add batches with ``add``."""
+
+    sq_sum: np.ndarray = field(default_factory=lambda: _zeros(len(CLASS_NAMES), FUT_LEN))
+    nll_sum: np.ndarray = field(default_factory=lambda: _zeros(len(CLASS_NAMES), FUT_LEN))
+    step_count: np.ndarray = field(default_factory=lambda: _zeros(len(CLASS_NAMES), FUT_LEN))
+    n: np.ndarray = field(default_factory=lambda: _zeros(len(CLASS_NAMES)))  # samples per class
+    n_valid: np.ndarray = field(default_factory=lambda: _zeros(len(CLASS_NAMES)))  # with ≥ 1 valid step
+    ade_sum: np.ndarray = field(default_factory=lambda: _zeros(len(CLASS_NAMES)))
+    fde_sum: np.ndarray = field(default_factory=lambda: _zeros(len(CLASS_NAMES)))
+    min_ade_sum: np.ndarray = field(default_factory=lambda: _zeros(len(CLASS_NAMES)))
+    min_fde_sum: np.ndarray = field(default_factory=lambda: _zeros(len(CLASS_NAMES)))
+    lat_confusion: np.ndarray = field(default_factory=lambda: np.zeros((3, 3), np.int64))
+    lon_confusion: np.ndarray = field(default_factory=lambda: np.zeros((3, 3), np.int64))
+    has_maneuvers: bool = False
+
+    def add(self, *, point_xy: torch.Tensor, modes_xy: torch.Tensor, nll: torch.Tensor,
+            fut_xy: torch.Tensor, fut_mask: torch.Tensor, cls: torch.Tensor,
+            lat: torch.Tensor | None = None, lon: torch.Tensor | None = None,
+            lat_pred: torch.Tensor | None = None, lon_pred: torch.Tensor | None = None) -> None:
+        """One batch: point (B, 25, 2) and per-mode (B, M, 25, 2) predictions in Cartesian metres,
+        per-step NLL (B, 25), truth (B, 25, 2) with mask (B, 25), evaluation class (B,)."""
+        ncls = len(CLASS_NAMES)
+        onehot = torch.nn.functional.one_hot(cls.long(), ncls).double().cpu()  # (B, 4)
+        maskd = fut_mask.double().cpu()
+        sq = squared_error(point_xy, fut_xy, fut_mask).double().cpu()
+        nl = torch.where(fut_mask, nll, torch.zeros_like(nll)).double().cpu()
+        self.sq_sum += (onehot.T @ sq).numpy()
+        self.nll_sum += (onehot.T @ nl).numpy()
+        self.step_count += (onehot.T @ maskd).numpy()
+        self.n += onehot.sum(0).numpy()
+        ade, fde, valid = ade_fde(displacement(point_xy, fut_xy), fut_mask)
+        m_ade, m_fde, _ = ade_fde(displacement(modes_xy, fut_xy.unsqueeze(1)), fut_mask)
+        v = valid.double().cpu()
+        for name, values in (("ade_sum", ade), ("fde_sum", fde), ("min_ade_sum", m_ade.min(1).values),
+                             ("min_fde_sum", m_fde.min(1).values)):
+            getattr(self, name)[:] += (onehot.T @ (values.double().cpu() * v)).numpy()
+        self.n_valid += (onehot.T @ v).numpy()
+        if lat_pred is not None and lon_pred is not None and lat is not None and lon is not None:
+            self.has_maneuvers = True
+            self.lat_confusion += confusion_matrix(lat, lat_pred)
+            self.lon_confusion += confusion_matrix(lon, lon_pred)
+
+    def merge(self, other: "SubsetSums") -> "SubsetSums":
+        """The sums of two shards (e.g. two ranks); returns a new object."""
+        out = SubsetSums(has_maneuvers=self.has_maneuvers or other.has_maneuvers)
+        for name in self.array_names():
+            setattr(out, name, getattr(self, name) + getattr(other, name))
+        return out
+
+    @staticmethod
+    def array_names() -> tuple[str, ...]:
+        return ("sq_sum", "nll_sum", "step_count", "n", "n_valid", "ade_sum", "fde_sum", "min_ade_sum",
+                "min_fde_sum", "lat_confusion", "lon_confusion")
+
+    def subset(self, rows: list[int]) -> dict:
+        """Summary over the classes ``rows``: {"n", "rmse", "nll", "ade", …} as numpy / floats (nan = none)."""
+        pick = lambda a: a[rows].sum(0)  # noqa: E731
+        n_valid = float(pick(self.n_valid))
+        mean = lambda s: float(pick(s) / n_valid) if n_valid > 0 else math.nan  # noqa: E731
+        return {"n": int(pick(self.n)), "sq_sum": pick(self.sq_sum), "nll_sum": pick(self.nll_sum),
+                "count": pick(self.step_count), "ade": mean(self.ade_sum), "fde": mean(self.fde_sum),
+                "min_ade": mean(self.min_ade_sum), "min_fde": mean(self.min_fde_sum)}
+
+
+def finite_or_none(x: float) -> float | None:
+    """JSON-safe number: nan/inf → None (an empty subset is ``null``, never 0 or NaN)."""
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def summarise(sums: SubsetSums, horizon: str = "deo") -> dict:
+    """The JSON-ready metrics object of issue 5 (``subsets``, ``maneuver_accuracy``, confusions)."""
+    groups = {"overall": list(range(len(CLASS_NAMES)))}
+    groups.update({name: [i] for i, name in enumerate(CLASS_NAMES)})
+    subsets = {}
+    for name, rows in groups.items():
+        s = sums.subset(rows)
+        empty = s["n"] == 0
+        subsets[name] = {
+            "n": s["n"],
+            "rmse": [None if empty else finite_or_none(v) for v in rmse_from_sums(s["sq_sum"], s["count"], horizon)],
+            "nll": [None if empty else finite_or_none(v) for v in nll_from_sums(s["nll_sum"], s["count"], horizon)],
+            **{k: None if empty else finite_or_none(s[k]) for k in ("ade", "fde", "min_ade", "min_fde")},
+        }
+    out: dict = {"subsets": subsets, "maneuver_accuracy": None, "confusion": None}
+    if sums.has_maneuvers:
+        acc = {}
+        for key, mat in (("lat", sums.lat_confusion), ("lon", sums.lon_confusion)):
+            total = mat.sum()
+            acc[key] = finite_or_none(np.trace(mat) / total) if total else None
+        out["maneuver_accuracy"] = acc
+        out["confusion"] = {"lat": sums.lat_confusion.tolist(), "lon": sums.lon_confusion.tolist(),
+                            "rows": "true", "columns": "predicted"}
+    return out
