@@ -1,0 +1,141 @@
+"""Export a trained model for deployment: TorchScript (``torch.jit.trace``) or ONNX.
+
+The exported graph takes plain tensors and returns plain tensors, for every mode at once:
+
+    inputs   hist (B, 16, F) float32 · nbr_hist (B, K, 16, F) float32 · nbr_mask (B, K) bool ·
+             nbr_cell (B, K) int64 (grid cell col*13 + row, −1 outside the grid)
+    outputs  mean (B, M, 25, D) · scale_tril (B, M, 25, D, D) · log_weights (B, M)
+
+in the model's own representation (``features``), M = 9 with maneuver recognition, else 1. Inputs are
+the raw features the batch assembly produces (the model normalises them itself); the batch and the
+number of neighbours K may differ from the example used for tracing.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from trajpool.constants import FUT_LEN, HIST_LEN
+from trajpool.data.batch_types import Batch
+from trajpool.errors import CheckpointError, TrajpoolError
+from trajpool.features import input_dim, output_dim, to_cartesian
+
+log = logging.getLogger(__name__)
+
+FORMATS = ("torchscript", "onnx")
+INPUT_NAMES = ("hist", "nbr_hist", "nbr_mask", "nbr_cell")
+OUTPUT_NAMES = ("mean", "scale_tril", "log_weights")
+
+
+class ExportWrapper(nn.Module):
+    """``model(batch, modes="all")`` as a function of the four input tensors."""
+
+    def __init__(self, model: nn.Module, angle_encoding: str = "raw"):
+        super().__init__()
+        self.model = model.eval()
+        self.representation = str(model.representation)
+        self.angle_encoding = angle_encoding
+
+    def _xy(self, feats: torch.Tensor) -> torch.Tensor:
+        """Cartesian metres of history features (for models that look at ``hist_xy``, e.g. ``cv``)."""
+        if self.representation == "cartesian":
+            return feats[..., :2]
+        if self.angle_encoding == "sincos":  # (r, sin φ, cos φ, …)
+            r = feats[..., 0]
+            return torch.stack((r * feats[..., 2], r * feats[..., 1]), dim=-1)
+        return to_cartesian(feats, self.representation)
+
+    def forward(self, hist: torch.Tensor, nbr_hist: torch.Tensor, nbr_mask: torch.Tensor,
+                nbr_cell: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        d = output_dim(self.representation)
+        fut = hist.new_zeros((hist.shape[0], FUT_LEN, d))
+        zeros_b = hist[:, 0, 0] * 0.0
+        labels = torch.zeros_like(hist[:, 0, 0], dtype=torch.int64)
+        hist_xy = self._xy(hist)
+        batch = Batch(
+            representation=self.representation, hist=hist, nbr_hist=nbr_hist, nbr_mask=nbr_mask,
+            nbr_cell=nbr_cell, fut=fut, fut_mask=fut[..., 0] > 0.0, hist_xy=hist_xy,
+            fut_xy=fut[..., :2], nbr_xy=self._xy(nbr_hist), ego_speed=zeros_b,
+            ego_heading=zeros_b + math.pi / 2, lat=labels, lon=labels, cls=labels, index=labels,
+        )
+        pred = self.model(batch, modes="all")
+        return pred.mean, pred.scale_tril, pred.log_weights
+
+
+def example_inputs(model: nn.Module, batch: int = 4, neighbours: int = 6, angle_encoding: str = "raw",
+                   seed: int = 0) -> tuple[torch.Tensor, ...]:
+    """Plausible random inputs (metres, radians) of the shapes the exported graph takes."""
+    g = torch.Generator().manual_seed(seed)
+    rep = str(model.representation)
+    f = input_dim(rep, angle_encoding)
+    t = torch.linspace(-3.0, 0.0, HIST_LEN)
+    y = (15.0 + 5.0 * torch.rand(batch, neighbours + 1, 1, generator=g)) * t  # (B, K+1, 16)
+    y = y + torch.cat((torch.zeros(batch, 1, 1), 30.0 * torch.rand(batch, neighbours, 1, generator=g) - 15.0), 1)
+    x = torch.randn(batch, neighbours + 1, HIST_LEN, generator=g) * 0.2
+    x[:, 1:] += 3.66 * torch.randint(-1, 2, (batch, neighbours, 1), generator=g)
+    xy = torch.stack((x, y), -1)  # (B, K+1, 16, 2)
+    if rep == "cartesian":
+        feats = xy
+    else:
+        r = xy.norm(dim=-1).clamp_min(1e-3)
+        phi = torch.atan2(xy[..., 1], xy[..., 0])
+        chans = [r, phi] if angle_encoding == "raw" else [r, torch.sin(phi), torch.cos(phi)]
+        if rep == "polar_vr":
+            chans.append(torch.randn(r.shape, generator=g))
+        feats = torch.stack(chans, -1)
+    hist, nbr_hist = feats[:, 0].contiguous(), feats[:, 1:].contiguous()
+    nbr_mask = torch.rand(batch, neighbours, generator=g) < 0.8
+    col = (x[:, 1:, -1] / 3.66).round().clamp(-1, 1).to(torch.int64) + 1
+    row = ((y[:, 1:, -1] + 27.432) / 4.572 + 0.5).floor().clamp(0, 12).to(torch.int64)
+    nbr_cell = torch.where(nbr_mask, col * 13 + row, torch.full_like(col, -1))
+    nbr_hist = nbr_hist * nbr_mask[..., None, None]
+    return hist, nbr_hist, nbr_mask, nbr_cell
+
+
+def export_model(model: nn.Module, fmt: str, out: str | Path, angle_encoding: str = "raw") -> Path:
+    """Write ``model`` as TorchScript (``.pt``) or ONNX (``.onnx``) to ``out``; returns the path."""
+    from trajpool.io import atomic_path
+
+    if fmt not in FORMATS:
+        raise TrajpoolError(f"unknown export format {fmt!r}; valid: {', '.join(FORMATS)}")
+    out = Path(out)
+    wrapper = ExportWrapper(model, angle_encoding).eval()
+    example = example_inputs(model, angle_encoding=angle_encoding)
+    with torch.no_grad(), atomic_path(out) as tmp:
+        if fmt == "torchscript":
+            traced = torch.jit.trace(wrapper, example, check_trace=False)
+            traced.save(str(tmp))
+        else:
+            _export_onnx(wrapper, example, tmp)
+    log.info("exported %s as %s to %s", getattr(model, "name", "model"), fmt, out)
+    return out
+
+
+def _export_onnx(wrapper: nn.Module, example: tuple[torch.Tensor, ...], path: Path) -> None:
+    batch = torch.export.Dim("batch", min=1)
+    nbrs = torch.export.Dim("neighbours", min=1)
+    shapes = {"hist": {0: batch}, "nbr_hist": {0: batch, 1: nbrs}, "nbr_mask": {0: batch, 1: nbrs},
+              "nbr_cell": {0: batch, 1: nbrs}}
+    program = torch.onnx.export(wrapper, example, dynamo=True, dynamic_shapes=shapes,
+                                input_names=list(INPUT_NAMES), output_names=list(OUTPUT_NAMES),
+                                verbose=False)
+    program.save(str(path))
+
+
+def export_checkpoint(checkpoint: str | Path, fmt: str, out: str | Path | None = None) -> Path:
+    """A run folder or checkpoint → exported file (default: beside it, ``<model>.pt`` / ``<model>.onnx``)."""
+    from trajpool.predict import load_inference_model
+
+    model, features, file = load_inference_model(checkpoint)
+    if fmt not in FORMATS:
+        raise TrajpoolError(f"unknown export format {fmt!r}; valid: {', '.join(FORMATS)}")
+    if out is None:
+        out = file.with_name(f"{model.name}.{'pt' if fmt == 'torchscript' else 'onnx'}")
+    if Path(out).resolve() == Path(file).resolve():
+        raise CheckpointError(f"{out}: refusing to overwrite the checkpoint itself")
+    return export_model(model, fmt, out, angle_encoding=str(features.get("angle_encoding", "raw")))

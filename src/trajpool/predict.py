@@ -1,0 +1,330 @@
+"""Prediction for users: a trained model applied to a track table (or any file the data layer reads).
+
+``Predictor.from_checkpoint(path).predict(tracks, at=None, vehicles=None)`` returns, for every
+(vehicle, frame) asked for, the mixture the model predicts over the next 5 s: the modes (lateral ×
+longitudinal maneuver), their probabilities, the means and the covariances of the position, in
+Cartesian metres (absolute, in the recording's frame: the ego's position at t added back; and
+relative to that position). Every vehicle of a frame goes through the model in one batched call.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import torch
+
+from trajpool.constants import FUT_LEN, HIST_FRAMES, LAT_NAMES, LON_NAMES, MODEL_DT
+from trajpool.data.tracks import COLUMNS, RecordingInfo, TrackTable, lane_roles_for, normalise_location
+from trajpool.errors import CheckpointError, InputError, TrajpoolError
+
+log = logging.getLogger(__name__)
+
+FEATURE_KEYS = ("representation", "neighbourhood", "angle_encoding", "vr", "d_lat", "d_lon")
+TRAJPOOL_REQUIRED = ("vehicle", "frame", "x", "y", "lane")
+DEFAULTS = {"recording": 0, "accel": 0.0, "length": 4.5, "width": 1.8, "vclass": 2}
+
+
+def load_inference_model(path: str | Path) -> tuple[torch.nn.Module, dict[str, Any], Path]:
+    """(model in eval mode, feature settings, checkpoint file) from a run folder or a checkpoint.
+
+    A run folder means its ``best.pt``. Feature settings come from the checkpoint (the resolved
+    feature/train config saved with it), the representation and neighbourhood from the model; a
+    checkpoint whose recorded representation disagrees with its model is refused.
+    """
+    from trajpool.models.checkpoint import model_from_state
+    from trajpool.train.checkpoint import find_checkpoint, load_checkpoint
+
+    file = find_checkpoint(path, "best.pt")
+    state = load_checkpoint(file)
+    model_state = state.get("model")
+    if not isinstance(model_state, dict):
+        raise CheckpointError(f"{file}: checkpoint holds no model state")
+    model = model_from_state(model_state)
+    model.eval()
+    features: dict[str, Any] = {}
+    for key in ("features", "feature_config", "config", "train_config"):
+        cfg = state.get(key)
+        if isinstance(cfg, dict):
+            for k in FEATURE_KEYS:
+                if k in cfg and cfg[k] is not None and k not in features:
+                    features[k] = cfg[k]
+    recorded = features.get("representation")
+    if recorded is not None and recorded != model.representation:
+        raise CheckpointError(f"{file}: checkpoint was trained on {recorded!r} features but its model "
+                              f"{model.name!r} takes {model.representation!r}; the checkpoint is inconsistent")
+    recorded_rep = model_state.get("representation")
+    if recorded_rep is not None and recorded_rep != model.representation:
+        raise CheckpointError(f"{file}: model state says representation {recorded_rep!r}, model is "
+                              f"{model.representation!r}")
+    features["representation"] = model.representation
+    features["neighbourhood"] = features.get("neighbourhood") or model.neighbourhood
+    return model, features, file
+
+
+def feature_config(features: Mapping[str, Any]):
+    """A ``trajpool.data.batch.FeatureConfig`` from saved settings (unknown keys ignored)."""
+    from trajpool.data.batch import FeatureConfig
+
+    names = {f.name for f in dataclasses.fields(FeatureConfig)}
+    return FeatureConfig(**{k: v for k, v in features.items() if k in names})
+
+
+def as_track_table(tracks: Any, location: str | None = None) -> TrackTable:
+    """A ``TrackTable`` from a TrackTable, a pandas DataFrame or a dict of NumPy arrays (SI units).
+
+    Required columns: vehicle, frame, x, y (m), lane; optional: recording, speed (m/s; estimated from
+    the displacement when absent), accel, length, width, vclass. A table without recordings gets one
+    recording per distinct ``recording`` value, with ``location``'s lane roles.
+    """
+    if isinstance(tracks, TrackTable):
+        return tracks
+    if hasattr(tracks, "to_dict") and hasattr(tracks, "columns"):  # pandas DataFrame
+        cols = {str(c): tracks[c].to_numpy() for c in tracks.columns}
+    elif isinstance(tracks, Mapping):
+        cols = {str(k): np.asarray(v) for k, v in tracks.items()}
+    else:
+        raise TypeError(f"tracks must be a TrackTable, a pandas DataFrame or a dict of arrays, "
+                        f"not {type(tracks).__name__}")
+    missing = [c for c in TRAJPOOL_REQUIRED if c not in cols]
+    if missing:
+        raise InputError("<tracks>", f"missing column(s) {', '.join(missing)}; expected the track-table "
+                                     f"columns {', '.join(COLUMNS)}")
+    n = len(cols["frame"])
+    for name, value in DEFAULTS.items():
+        if name not in cols:
+            cols[name] = np.full(n, value)
+    for name in COLUMNS:
+        if name != "speed" and len(cols[name]) != n:
+            raise InputError("<tracks>", f"column {name} has {len(cols[name])} rows, frame has {n}")
+    order = np.lexsort((cols["frame"], cols["vehicle"], cols["recording"]))
+    cols = {k: np.asarray(v)[order] for k, v in cols.items() if k in COLUMNS}
+    if "speed" not in cols:
+        cols["speed"] = _speed_from_positions(cols)
+    recs = np.unique(cols["recording"])
+    recordings = [RecordingInfo(name=f"recording-{int(r)}", source="<memory>", location=normalise_location(location),
+                                lane_roles=lane_roles_for(location)) for r in recs]
+    cols["recording"] = np.searchsorted(recs, cols["recording"])
+    return TrackTable.from_columns(cols, recordings)
+
+
+def _speed_from_positions(cols: Mapping[str, np.ndarray], rate_hz: float = 10.0) -> np.ndarray:
+    """m/s from the displacement to the previous frame of the same track (the next one at a track start)."""
+    x, y = np.asarray(cols["x"], float), np.asarray(cols["y"], float)
+    same = (np.diff(cols["vehicle"]) == 0) & (np.diff(cols["recording"]) == 0)
+    dt = np.diff(cols["frame"]).astype(float) / rate_hz
+    step = np.hypot(np.diff(x), np.diff(y)) / np.where(dt > 0, dt, np.inf)
+    speed = np.zeros(len(x))
+    speed[1:] = np.where(same, step, 0.0)
+    starts = np.flatnonzero(np.concatenate(([True], ~same)))
+    nxt = np.minimum(starts + 1, len(x) - 1)
+    speed[starts] = np.where(np.concatenate((same, [False]))[starts], speed[nxt], 0.0)
+    return speed
+
+
+@dataclass(frozen=True)
+class PredictionResult:
+    """Predictions for N (vehicle, frame) pairs with M modes over 25 steps (0.2 s … 5 s), metres."""
+
+    model: str
+    recording: list[str]  # (N,) recording names
+    vehicle: np.ndarray  # (N,) int64
+    frame: np.ndarray  # (N,) int64, the prediction time t
+    origin: np.ndarray  # (N, 2) ego position (x, y) at t, m, recording frame
+    probs: np.ndarray  # (N, M) mode probabilities
+    mean_rel: np.ndarray  # (N, M, 25, 2) position means relative to the origin, m
+    cov: np.ndarray  # (N, M, 25, 2, 2) position covariances, m²
+
+    @property
+    def mean(self) -> np.ndarray:
+        """(N, M, 25, 2) absolute position means in the recording's frame, m."""
+        return self.mean_rel + self.origin[:, None, None, :]
+
+    @property
+    def times_s(self) -> np.ndarray:
+        return MODEL_DT * np.arange(1, FUT_LEN + 1)
+
+    def __len__(self) -> int:
+        return len(self.vehicle)
+
+    def mode_names(self) -> list[tuple[str, str]]:
+        m = self.probs.shape[1]
+        if m == 1:
+            return [("all", "all")]
+        return [(LAT_NAMES[k // 3], LON_NAMES[k % 3]) for k in range(m)]
+
+    def to_json(self) -> dict[str, Any]:
+        """One JSON object: per (vehicle, frame) the modes, most probable first."""
+        names = self.mode_names()
+        mean = self.mean
+        preds = []
+        for i in range(len(self)):
+            modes = []
+            for m in np.argsort(-self.probs[i], kind="stable"):
+                modes.append({"mode": int(m), "lat": names[m][0], "lon": names[m][1],
+                              "probability": float(self.probs[i, m]),
+                              "mean": np.round(mean[i, m], 4).tolist(),
+                              "mean_rel": np.round(self.mean_rel[i, m], 4).tolist(),
+                              "cov": np.round(self.cov[i, m], 5).tolist()})
+            preds.append({"recording": self.recording[i], "vehicle": int(self.vehicle[i]),
+                          "frame": int(self.frame[i]), "origin": np.round(self.origin[i], 4).tolist(),
+                          "modes": modes})
+        return {"model": self.model, "units": {"position": "m", "covariance": "m^2", "time": "s"},
+                "axes": "x lateral (right of travel), y longitudinal (direction of travel)",
+                "times_s": np.round(self.times_s, 3).tolist(), "predictions": preds}
+
+    def to_columns(self) -> dict[str, np.ndarray]:
+        """Long format, one row per (vehicle, frame, mode, step): the parquet / DataFrame layout."""
+        n, m, t = self.mean_rel.shape[:3]
+        names = self.mode_names()
+        rep = lambda a: np.repeat(np.asarray(a), m * t)  # noqa: E731 - per-sample value on each row
+        mode = np.tile(np.repeat(np.arange(m), t), n)
+        mean, rel = self.mean.reshape(-1, 2), self.mean_rel.reshape(-1, 2)
+        cov = self.cov.reshape(-1, 2, 2)
+        return {
+            "recording": rep(self.recording), "vehicle": rep(self.vehicle), "frame": rep(self.frame),
+            "mode": mode, "lat": np.array([names[k][0] for k in mode]), "lon": np.array([names[k][1] for k in mode]),
+            "probability": np.repeat(self.probs.reshape(-1), t), "step": np.tile(np.arange(1, t + 1), n * m),
+            "t_s": np.tile(self.times_s, n * m), "x": mean[:, 0], "y": mean[:, 1], "dx": rel[:, 0], "dy": rel[:, 1],
+            "var_x": cov[:, 0, 0], "cov_xy": cov[:, 0, 1], "var_y": cov[:, 1, 1],
+        }
+
+    def write(self, path: str | Path) -> Path:
+        """``.json`` (nested) or ``.parquet`` (long format), written atomically."""
+        from trajpool.io import atomic_path, write_json_atomic
+
+        path = Path(path)
+        if path.suffix == ".json":
+            write_json_atomic(path, self.to_json())
+        elif path.suffix == ".parquet":
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+
+            table = pa.table(self.to_columns())
+            table = table.replace_schema_metadata({"model": self.model, "units": "m, m^2, s"})
+            with atomic_path(path) as tmp:
+                pq.write_table(table, tmp)
+        else:
+            raise InputError(path, "output must end in .json or .parquet")
+        return path
+
+
+class Predictor:
+    """A trained model plus the feature settings it was trained with."""
+
+    def __init__(self, model: torch.nn.Module, features: Mapping[str, Any], batch_size: int = 1024):
+        self.model = model.eval()
+        self.features = dict(features)
+        self.batch_size = batch_size
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, batch_size: int = 1024) -> "Predictor":
+        model, features, _ = load_inference_model(path)
+        return cls(model, features, batch_size=batch_size)
+
+    def predict(self, tracks: Any, at: int | Sequence[int] | None = None,
+                vehicles: Sequence[int] | None = None, location: str | None = None) -> PredictionResult:
+        """Predict ``vehicles`` (default: all present) at frames ``at`` (default: each recording's last frame).
+
+        ``tracks``: a TrackTable, a pandas DataFrame or a dict of arrays (see ``as_track_table``). A vehicle
+        needs 3 s of history at t; pairs without it are skipped with a warning.
+        """
+        from trajpool.data.cleaning import clean
+
+        table, report = clean(as_track_table(tracks, location))
+        log.debug("cleaning: %s", report)
+        parts = []
+        for rec in range(len(table.recordings)):
+            sub = table.take(table.recording == rec)
+            if len(sub):
+                sub = dataclasses.replace(sub, recording=np.zeros(len(sub), np.int32),
+                                          recordings=[table.recordings[rec]])
+                part = self._predict_recording(sub, at, vehicles)
+                if part is not None:
+                    parts.append(part)
+        if not parts:
+            raise InputError("<tracks>", "no vehicle with 3 s of history at the requested frame(s)"
+                             + (f" {sorted(np.atleast_1d(at).tolist())}" if at is not None else ""))
+        return PredictionResult(
+            model=str(getattr(self.model, "name", type(self.model).__name__)),
+            recording=[r for p in parts for r in p.recording],
+            **{k: np.concatenate([getattr(p, k) for p in parts])
+               for k in ("vehicle", "frame", "origin", "probs", "mean_rel", "cov")})
+
+    def _pairs(self, table: TrackTable, at, vehicles) -> np.ndarray:
+        """(P, 2) (vehicle, frame) pairs asked for that have 3 s of history (rows t−30 … t exist)."""
+        frames = np.array([table.frame.max()] if at is None else np.atleast_1d(at), dtype=np.int64)
+        rows = np.isin(table.frame, frames)
+        if vehicles is not None:
+            rows &= np.isin(table.vehicle, np.asarray(vehicles, dtype=np.int64))
+        key = table.vehicle.astype(np.int64) * (1 << 32) + table.frame
+        want = key[rows] - HIST_FRAMES
+        # consecutive frames after cleaning: t−30 present in the same track ⇔ the row 30 before it is t−30
+        pos = np.flatnonzero(rows)
+        back = pos - HIST_FRAMES
+        ok = back >= 0
+        ok[ok] = key[back[ok]] == want[ok]
+        if vehicles is not None:
+            missing = sorted(set(np.asarray(vehicles).tolist()) - set(table.vehicle[pos[ok]].tolist()))
+            if missing:
+                log.warning("skipped vehicle(s) %s: absent or without 3 s of history at frame(s) %s",
+                            missing, frames.tolist())
+        return np.stack((table.vehicle[pos[ok]], table.frame[pos[ok]]), axis=1)
+
+    @torch.no_grad()
+    def _predict_recording(self, table: TrackTable, at, vehicles) -> PredictionResult | None:
+        from trajpool.data.batch import BatchAssembler
+        from trajpool.data.store import Dataset
+
+        pairs = self._pairs(table, at, vehicles)
+        if not len(pairs):
+            return None
+        dataset = Dataset.from_tracks(table, samples=[(int(v), int(f)) for v, f in pairs])
+        if dataset.num_samples == 0:
+            return None
+        assembler = BatchAssembler(dataset, feature_config(self.features))
+        veh, frm = sample_keys(dataset)
+        out = {k: [] for k in ("probs", "mean_rel", "cov")}
+        for start in range(0, dataset.num_samples, self.batch_size):
+            idx = np.arange(start, min(start + self.batch_size, dataset.num_samples), dtype=np.int64)
+            batch = assembler(idx)
+            pred = self.model(batch, modes="all")
+            out["probs"].append(pred.log_weights.double().softmax(-1).numpy())
+            out["mean_rel"].append(pred.mean_xy.double().numpy())
+            out["cov"].append(pred.cov_xy.double().numpy())
+        key = table.vehicle.astype(np.int64) * (1 << 32) + table.frame
+        row = np.searchsorted(key, veh.astype(np.int64) * (1 << 32) + frm)
+        origin = np.stack((table.x[row], table.y[row]), axis=1)
+        return PredictionResult(model="", recording=[table.recordings[0].name] * len(veh), vehicle=veh, frame=frm,
+                                origin=origin, **{k: np.concatenate(v) for k, v in out.items()})
+
+
+def sample_keys(dataset) -> tuple[np.ndarray, np.ndarray]:
+    """(vehicle (N,), frame (N,)) of each sample of a dataset built by ``Dataset.from_tracks``."""
+    for veh_name, frame_name in (("vehicle", "frame"), ("sample_vehicle", "sample_frame")):
+        arrays = getattr(dataset, "samples", None)
+        if isinstance(arrays, Mapping) and veh_name in arrays and frame_name in arrays:
+            return np.asarray(arrays[veh_name], np.int64), np.asarray(arrays[frame_name], np.int64)
+        if hasattr(dataset, veh_name) and hasattr(dataset, frame_name):
+            return np.asarray(getattr(dataset, veh_name), np.int64), np.asarray(getattr(dataset, frame_name), np.int64)
+    raise TrajpoolError("the dataset does not expose its samples' (vehicle, frame) keys")
+
+
+def predict_file(checkpoint: str | Path, tracks_path: str | Path, out: str | Path, at=None, vehicles=None,
+                 fmt: str | None = None, location: str | None = None) -> PredictionResult:
+    """Read a track file with the data layer, predict, write ``out`` (.json or .parquet)."""
+    from trajpool.data.readers import read_tracks
+
+    out = Path(out)
+    if out.suffix not in (".json", ".parquet"):
+        raise InputError(out, "output must end in .json or .parquet")
+    predictor = Predictor.from_checkpoint(checkpoint)
+    table = read_tracks([Path(tracks_path)], fmt=fmt, location=location)
+    result = predictor.predict(table, at=at, vehicles=vehicles)
+    result.write(out)
+    log.info("wrote %d prediction(s) × %d mode(s) to %s", len(result), result.probs.shape[1], out)
+    return result

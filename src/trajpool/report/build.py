@@ -1,0 +1,305 @@
+"""``write_report``: find the results under a run or benchmark folder and write the HTML report + PNGs.
+
+What is looked for (recursively, a few levels deep):
+- evaluation JSON objects (issue 5: ``{"model", "horizon", "subsets": {...}, ...}``), one per model run;
+- ``metrics.jsonl`` training records, one file per run;
+- the benchmark's Markdown tables (``*.md`` with pipe tables);
+- checkpoints (``best.pt``, else ``last.pt``) for the scene pictures, which also need the dataset
+  (``data=`` or the path recorded in the run's ``config.json``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from trajpool.errors import InputError, TrajpoolError
+from trajpool.io import atomic_path, write_text_atomic
+from trajpool.report import figures as F
+from trajpool.report.html import Page, markdown_tables
+
+log = logging.getLogger(__name__)
+
+MAX_DEPTH = 4
+
+
+@dataclass
+class RunResult:
+    """What one run folder (or one loose evaluation file) contributed."""
+
+    label: str
+    folder: Path
+    evaluation: dict[str, Any] | None = None
+    metrics: list[dict[str, Any]] = field(default_factory=list)
+    checkpoint: Path | None = None
+    config: dict[str, Any] | None = None
+
+
+def _walk(root: Path, depth: int = 0):
+    yield root
+    if depth >= MAX_DEPTH:
+        return
+    for child in sorted(root.iterdir()):
+        if child.is_dir() and not child.name.startswith("."):
+            yield from _walk(child, depth + 1)
+
+
+def read_jsonl(path: Path) -> list[dict[str, Any]]:
+    """Records of a JSON-lines file; a bad line is an InputError naming the line."""
+    records = []
+    for lineno, line in enumerate(path.read_text().splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError as exc:
+            raise InputError(path, f"not a JSON object: {exc.msg}", line=lineno, column=exc.colno) from None
+        if isinstance(rec, dict):
+            records.append(rec)
+    return records
+
+
+def is_evaluation(obj: Any) -> bool:
+    return isinstance(obj, dict) and isinstance(obj.get("subsets"), dict) and "overall" in obj["subsets"]
+
+
+def _load_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        return None
+
+
+def discover(root: str | Path) -> tuple[list[RunResult], list[Path]]:
+    """Runs (with their evaluation, metrics and checkpoint) and Markdown table files under ``root``."""
+    root = Path(root)
+    if not root.exists():
+        raise InputError(root, "no such run or benchmark folder")
+    if not root.is_dir():
+        raise InputError(root, "expected a run or benchmark folder")
+    runs: dict[Path, RunResult] = {}
+    loose: list[RunResult] = []
+    tables: list[Path] = []
+    for folder in _walk(root):
+        label = folder.relative_to(root).as_posix() if folder != root else folder.name
+        run = runs.get(folder) or RunResult(label=label, folder=folder)
+        metrics = folder / "metrics.jsonl"
+        if metrics.exists():
+            run.metrics = read_jsonl(metrics)
+        for name in ("best.pt", "last.pt"):
+            if (folder / name).exists():
+                run.checkpoint = folder / name
+                break
+        cfg = folder / "config.json"
+        if cfg.exists():
+            run.config = _load_json(cfg) if isinstance(_load_json(cfg), dict) else None
+        evals = []
+        for path in sorted(folder.glob("*.json")):
+            obj = _load_json(path)
+            if is_evaluation(obj):
+                evals.append((path, obj))
+            elif isinstance(obj, dict) and isinstance(obj.get("models"), dict):
+                # a combined file {"models": {name: evaluation}} (benchmark results)
+                for name, ev in obj["models"].items():
+                    if is_evaluation(ev):
+                        evals.append((path.with_name(f"{name}.json"), ev))
+        for path, obj in evals:
+            if run.evaluation is None and folder != root and len(evals) == 1:
+                run.evaluation = obj
+            else:
+                loose.append(RunResult(label=path.stem if folder == root else f"{label}/{path.stem}",
+                                       folder=folder, evaluation=obj))
+        tables.extend(p for p in sorted(folder.glob("*.md")) if folder == root or p.name.startswith("table"))
+        if run.evaluation is not None or run.metrics or run.checkpoint is not None:
+            runs[folder] = run
+    results = list(runs.values()) + loose
+    # single run folder: label it by its model name rather than "."
+    for r in results:
+        if r.folder == root and r.evaluation is not None and r.label == root.name:
+            r.label = str(r.evaluation.get("model") or r.label)
+    # the same evaluation found twice (a run's own file and a combined file): keep the run's
+    seen: set[str] = set()
+    unique = []
+    for r in results:
+        key = json.dumps(r.evaluation, sort_keys=True) if r.evaluation is not None else f"run:{r.folder}"
+        if key in seen and r.evaluation is not None and not r.metrics:
+            continue
+        seen.add(key)
+        unique.append(r)
+    return unique, tables
+
+
+def _fmt(v: Any, digits: int = 2) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "–"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    return f"{float(v):.{digits}f}"
+
+
+def rmse_table(evals: dict[str, dict[str, Any]], subset: str) -> tuple[list[str], list[list[str]]]:
+    """Rows per model: n, RMSE 1–5 s (m), ADE, FDE, NLL at 5 s; the best RMSE per column in bold."""
+    header = ["model", "n", "1 s", "2 s", "3 s", "4 s", "5 s", "ADE", "FDE", "NLL 5 s"]
+    rows, values = [], []
+    for label, ev in evals.items():
+        entry = ev["subsets"].get(subset) or {}
+        n, rmse = F.subset_stats(ev, subset)
+        nll = entry.get("nll") or [None] * 5
+        values.append(rmse)
+        rows.append([label, str(n)] + [_fmt(v) for v in rmse] + [
+            _fmt(entry.get("ade") if n else None), _fmt(entry.get("fde") if n else None),
+            _fmt(nll[-1] if n and nll else None)])
+    if values:
+        arr = np.array(values)
+        for k in range(arr.shape[1]):
+            col = arr[:, k]
+            if np.isfinite(col).any() and len(rows) > 1:
+                best = int(np.nanargmin(col))
+                rows[best][2 + k] = f"**{rows[best][2 + k]}**"
+    return header, rows
+
+
+def write_report(root: str | Path, out: str | Path | None = None, data: str | Path | None = None,
+                 scenes: bool = True, scene_model: str | None = None, max_scene_samples: int = 2048) -> Path:
+    """Write ``report.html`` and ``figures/*.png`` into ``out`` (default ``root/report``); returns the HTML path."""
+    root = Path(root)
+    out = Path(out) if out is not None else root / "report"
+    results, table_files = discover(root)
+    if not results and not table_files:
+        raise InputError(root, "found no evaluation JSON, metrics.jsonl, checkpoint or table under it")
+    fig_dir = out / "figures"
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    page = Page(title=f"trajpool report — {root.resolve().name}")
+    page.paragraph(f"Results found under {root}: {len(results)} run(s) or evaluation file(s). "
+                   "RMSE in metres at exactly 1–5 s (or the averaged-bucket convention where the evaluation says so); "
+                   "NLL in nats per step (Cartesian metres).", cls="note")
+    written: list[Path] = []
+
+    def emit(fig, name: str, caption: str) -> None:
+        png = F.figure_png(fig)
+        with atomic_path(fig_dir / f"{name}.png") as tmp:
+            tmp.write_bytes(png)
+        written.append(fig_dir / f"{name}.png")
+        page.image(png, caption)
+
+    evals = {r.label: r.evaluation for r in results if r.evaluation is not None}
+    if evals:
+        horizons = sorted({str(ev.get("horizon", "deo")) for ev in evals.values()})
+        page.heading("Tables")
+        page.paragraph(f"Horizon convention: {', '.join(horizons)}.", cls="note")
+        for subset in F.SUBSETS:
+            header, rows = rmse_table(evals, subset)
+            page.heading(f"{subset}", level=3)
+            page.table(header, rows)
+        page.heading("RMSE against horizon")
+        emit(F.rmse_vs_horizon(evals, ("overall",)), "rmse_horizon_overall", "RMSE (m) against horizon, overall")
+        emit(F.rmse_vs_horizon(evals, F.SUBSETS[1:]), "rmse_horizon_classes",
+             "RMSE (m) against horizon per maneuver class")
+        page.heading("RMSE per maneuver class")
+        for h in (3, 5):
+            emit(F.rmse_bars(evals, h), f"rmse_bars_{h}s", f"RMSE (m) at {h} s per maneuver class")
+        conf = [(label, F.confusion_matrices(ev)) for label, ev in evals.items()]
+        conf = [(label, m) for label, m in conf if m]
+        acc_rows = [[label, _fmt((ev.get("maneuver_accuracy") or {}).get("lat"), 3),
+                     _fmt((ev.get("maneuver_accuracy") or {}).get("lon"), 3)]
+                    for label, ev in evals.items() if isinstance(ev.get("maneuver_accuracy"), dict)]
+        if acc_rows or conf:
+            page.heading("Maneuver recognition")
+            if acc_rows:
+                page.table(["model", "lateral accuracy", "longitudinal accuracy"], acc_rows)
+            for label, matrices in conf:
+                safe = "".join(ch if ch.isalnum() else "_" for ch in label)
+                emit(F.confusion_figure(label, matrices), f"confusion_{safe}",
+                     f"{label}: maneuver confusion matrices (rows true, columns predicted)")
+
+    if table_files:
+        page.heading("Benchmark tables")
+        for path in table_files:
+            found = markdown_tables(path.read_text())
+            if not found:
+                continue
+            page.heading(path.stem, level=3)
+            for header, rows in found:
+                page.table(header, rows)
+
+    curves = {r.label: r.metrics for r in results if r.metrics}
+    if curves:
+        page.heading("Training curves")
+        emit(F.training_curves(curves), "training_curves", "loss and validation RMSE during training")
+
+    if scenes:
+        _scenes(page, emit, results, data, scene_model, max_scene_samples)
+
+    page.heading("Files")
+    page.paragraph("The same figures as PNG files: " + ", ".join(p.name for p in written) + f" (in {fig_dir}).",
+                   cls="note")
+    html_path = out / "report.html"
+    write_text_atomic(html_path, page.render())
+    log.info("report written to %s (%d figures)", html_path, len(written))
+    return html_path
+
+
+def dataset_from_config(config: dict[str, Any] | None, base: Path) -> Path | None:
+    """The dataset folder recorded in a run's config (keys ``data``/``dataset``/``data_dir``, nested ok)."""
+    if not isinstance(config, dict):
+        return None
+    stack: list[Any] = [config]
+    while stack:
+        node = stack.pop()
+        if not isinstance(node, dict):
+            continue
+        for key in ("data", "dataset", "data_dir", "data_path"):
+            value = node.get(key)
+            if isinstance(value, str):
+                for cand in (Path(value), base / value):
+                    if cand.is_dir():
+                        return cand
+        stack.extend(v for v in node.values() if isinstance(v, dict))
+    return None
+
+
+def _scenes(page: Page, emit, results: list[RunResult], data, scene_model, max_samples) -> None:
+    """Scene pictures of the chosen model: per class its median-error and its worst-error test sample."""
+    candidates = [r for r in results if r.checkpoint is not None]
+    if scene_model is not None:
+        candidates = [r for r in candidates if scene_model in (r.label, (r.evaluation or {}).get("model"))]
+    if not candidates:
+        if scene_model is not None:
+            raise InputError(scene_model, "no run with a checkpoint has this label or model name")
+        return
+
+    def score(r: RunResult) -> float:
+        _, rmse = F.subset_stats(r.evaluation or {"subsets": {}}, "overall")
+        return float(rmse[-1]) if np.isfinite(rmse[-1]) else math.inf
+
+    run = min(candidates, key=score)
+    data_path = Path(data) if data is not None else dataset_from_config(run.config, run.folder)
+    page.heading("Scenes")
+    if data_path is None:
+        page.paragraph("No scene pictures: the dataset was not found (pass --data DATASET).", cls="note")
+        log.warning("report: no dataset for scene pictures (pass --data)")
+        return
+    try:
+        from trajpool.report.samples import scene_samples
+        picked = scene_samples(run.checkpoint, data_path, max_samples=max_samples)
+    except TrajpoolError:
+        raise
+    except ImportError as exc:  # a stage not installed yet
+        page.paragraph(f"No scene pictures: {exc}", cls="note")
+        log.warning("report: no scene pictures: %s", exc)
+        return
+    page.paragraph(f"Model {run.label} ({run.checkpoint.name}) on the test split of {data_path}. For each maneuver "
+                   "class: a typical sample (median final error) and the worst sample (largest final error). "
+                   "Shaded: 1σ and 2σ ellipses at 1–5 s of the most probable modes.", cls="note")
+    from trajpool.report.scene import scene_figure
+    for cls_name, pair in picked.items():
+        samples = [pair["chosen"], pair["worst"]]
+        titles = [f"{cls_name}: typical sample {pair['chosen'].index} (final error {pair['chosen_error']:.2f} m)",
+                  f"{cls_name}: worst sample {pair['worst'].index} (final error {pair['worst_error']:.2f} m)"]
+        emit(scene_figure(samples, titles), f"scene_{cls_name}", f"{cls_name}: typical and worst-case scene")

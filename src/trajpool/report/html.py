@@ -1,0 +1,116 @@
+"""A self-contained HTML page: inline CSS, PNG images as base64 data URIs, no external resources.
+
+The page carries a tiny inline script that, once loaded, counts the images that decoded
+(``naturalWidth > 0``) and writes the result into ``<div id="render-check">``, so a headless browser
+test can read it from the dumped DOM.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import re
+from dataclasses import dataclass, field
+from typing import Sequence
+
+CSS = """
+body{font-family:-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:24px auto;max-width:1200px;
+color:#222;line-height:1.4;padding:0 16px}
+h1{font-size:1.6em}h2{font-size:1.25em;border-bottom:1px solid #ddd;padding-bottom:4px;margin-top:2em}
+h3{font-size:1.05em}
+table{border-collapse:collapse;margin:8px 0 16px;font-size:0.85em}
+th,td{border:1px solid #ccc;padding:3px 8px;text-align:right}
+th{background:#f3f3f3}td:first-child,th:first-child{text-align:left}
+figure{margin:12px 0}img{max-width:100%;height:auto;border:1px solid #eee}
+figcaption{font-size:0.85em;color:#555}
+.note{color:#555;font-size:0.9em}code{background:#f4f4f4;padding:0 3px}
+"""
+
+CHECK_JS = """
+window.addEventListener('load', function () {
+  var imgs = document.images, ok = 0;
+  for (var i = 0; i < imgs.length; i++) { if (imgs[i].complete && imgs[i].naturalWidth > 0) ok++; }
+  var d = document.getElementById('render-check');
+  d.setAttribute('data-images', String(imgs.length));
+  d.setAttribute('data-rendered', String(ok));
+  d.setAttribute('data-tables', String(document.getElementsByTagName('table').length));
+  d.textContent = 'images rendered: ' + ok + '/' + imgs.length;
+});
+"""
+
+
+def esc(text: object) -> str:
+    return html.escape(str(text), quote=True)
+
+
+def data_uri(png: bytes) -> str:
+    return "data:image/png;base64," + base64.b64encode(png).decode("ascii")
+
+
+def table_html(header: Sequence[str], rows: Sequence[Sequence[object]], caption: str | None = None) -> str:
+    """An HTML table; cell text wrapped in ``**…**`` is set in bold (the benchmark's best values)."""
+    def cell(v: object, tag: str) -> str:
+        text = str(v)
+        m = re.fullmatch(r"\*\*(.*)\*\*", text.strip())
+        inner = f"<b>{esc(m.group(1))}</b>" if m else esc(text)
+        return f"<{tag}>{inner}</{tag}>"
+
+    parts = ["<table>"]
+    if caption:
+        parts.append(f"<caption>{esc(caption)}</caption>")
+    parts.append("<tr>" + "".join(cell(h, "th") for h in header) + "</tr>")
+    for row in rows:
+        parts.append("<tr>" + "".join(cell(v, "td") for v in row) + "</tr>")
+    parts.append("</table>")
+    return "\n".join(parts)
+
+
+def markdown_tables(text: str) -> list[tuple[list[str], list[list[str]]]]:
+    """The pipe tables of a Markdown text as (header, rows)."""
+    tables: list[tuple[list[str], list[list[str]]]] = []
+    block: list[str] = []
+    for line in text.splitlines() + [""]:
+        if line.strip().startswith("|"):
+            block.append(line.strip())
+            continue
+        if len(block) >= 2 and re.fullmatch(r"\|[\s:|-]+\|?", block[1]):
+            split = [[c.strip() for c in b.strip("|").split("|")] for b in block]
+            tables.append((split[0], split[2:]))
+        block = []
+    return tables
+
+
+@dataclass
+class Page:
+    """Sections in order; ``render`` gives the whole HTML document."""
+
+    title: str
+    parts: list[str] = field(default_factory=list)
+
+    def heading(self, text: str, level: int = 2) -> None:
+        anchor = re.sub(r"[^a-z0-9]+", "-", text.lower()).strip("-")
+        self.parts.append(f'<h{level} id="{anchor}">{esc(text)}</h{level}>')
+
+    def paragraph(self, text: str, cls: str | None = None) -> None:
+        attr = f' class="{cls}"' if cls else ""
+        self.parts.append(f"<p{attr}>{esc(text)}</p>")
+
+    def code(self, text: str) -> None:
+        self.parts.append(f"<pre><code>{esc(text)}</code></pre>")
+
+    def table(self, header: Sequence[str], rows: Sequence[Sequence[object]], caption: str | None = None) -> None:
+        self.parts.append(table_html(header, rows, caption))
+
+    def image(self, png: bytes, caption: str, alt: str | None = None) -> None:
+        self.parts.append(f'<figure><img src="{data_uri(png)}" alt="{esc(alt or caption)}">'
+                          f"<figcaption>{esc(caption)}</figcaption></figure>")
+
+    def render(self) -> str:
+        body = "\n".join(self.parts)
+        return (
+            "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+            f"<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\"><title>{esc(self.title)}</title>"
+            f"<style>{CSS}</style></head>\n<body>\n<h1>{esc(self.title)}</h1>\n"
+            '<div id="render-check" class="note" data-images="-1" data-rendered="-1"></div>\n'
+            f"{body}\n<script>{CHECK_JS}</script>\n</body></html>\n"
+        )
