@@ -1,0 +1,168 @@
+"""The encoder–decoder shared by every pooling strategy (SPEC §5).
+
+forward(batch, modes):
+  ego + valid neighbours ──(normalise, Linear d_in→32, LeakyReLU, ONE shared LSTM 32→64)──► last hidden
+  neighbours' hidden ──► pooling (B, P);  ego hidden ──► Linear 64→32 + LeakyReLU (B, 32)
+  encoding = [pooling, ego dyn] ──► maneuver heads (lat 3, lon 3) when ``maneuvers``
+  decoder input = encoding (+ one-hot lat, lon) repeated over 25 steps ──► LSTM →128 ──► Linear → raw
+  raw ──► distribution (bivariate 5 / trivariate 9 params per step) in the representation's units.
+
+Output conditioning: means are ``raw · out_scale + out_offset`` and σ's are ``exp(raw) · out_scale``,
+with a fixed per-channel scale (default ``DEFAULT_OUTPUT_SCALE``), so the last layer works with O(1)
+numbers although positions reach ~150 m at 5 s; the offset π/2 on φ is "straight ahead".
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from trajpool.constants import FUT_LEN, LAT_NAMES, LON_NAMES, NUM_MODES
+from trajpool.data.batch_types import Batch
+from trajpool.features import input_dim, output_dim
+from trajpool.models import distributions as dist
+from trajpool.models.normalization import check_stats
+from trajpool.models.pooling import POOLINGS, PoolingInput
+from trajpool.models.prediction import Prediction
+
+DEFAULT_OUTPUT_SCALE = {"cartesian": (1.0, 10.0), "polar": (10.0, 0.1), "polar_vr": (10.0, 0.1, 1.0)}
+DEFAULT_OUTPUT_OFFSET = {"cartesian": (0.0, 0.0), "polar": (0.0, math.pi / 2), "polar_vr": (0.0, math.pi / 2, 0.0)}
+NEIGHBOURHOODS = ("grid", "distance")
+MODE_SELECTIONS = ("true", "all")
+
+
+def _all_mode_onehots() -> torch.Tensor:
+    """(9, 6) one-hot [lat | lon] for mode m = lat*3 + lon."""
+    lat = torch.arange(NUM_MODES) // len(LON_NAMES)
+    lon = torch.arange(NUM_MODES) % len(LON_NAMES)
+    return torch.cat((F.one_hot(lat, len(LAT_NAMES)), F.one_hot(lon, len(LON_NAMES))), dim=1).float()
+
+
+class TrajectoryModel(nn.Module):
+    """One encoder–decoder; the pooling is chosen by name (``POOLINGS``)."""
+
+    trainable = True
+
+    def __init__(self, name: str, pooling: str, representation: str = "cartesian",
+                 neighbourhood: str = "distance", maneuvers: bool = False, angle_encoding: str = "raw",
+                 embed_dim: int = 32, enc_dim: int = 64, dyn_dim: int = 32, dec_dim: int = 128,
+                 output_scale: list[float] | tuple[float, ...] | None = None,
+                 pooling_args: dict[str, Any] | None = None) -> None:
+        super().__init__()
+        if neighbourhood not in NEIGHBOURHOODS:
+            raise ValueError(f"unknown neighbourhood {neighbourhood!r}; valid: {', '.join(NEIGHBOURHOODS)}")
+        if angle_encoding not in ("raw", "sincos"):
+            raise ValueError(f"unknown angle_encoding {angle_encoding!r}; valid: raw, sincos")
+        self.name = name
+        self.representation = representation
+        self.neighbourhood = neighbourhood
+        self.maneuvers = bool(maneuvers)
+        self.angle_encoding = angle_encoding
+        self.input_dim = input_dim(representation, angle_encoding)
+        self.output_dim = output_dim(representation)
+        self.config: dict[str, Any] = {}  # set by the registry entry (the constructor arguments)
+
+        scale = tuple(output_scale) if output_scale is not None else DEFAULT_OUTPUT_SCALE[representation]
+        if len(scale) != self.output_dim or any(s <= 0 for s in scale):
+            raise ValueError(f"output_scale needs {self.output_dim} positive numbers, got {list(scale)}")
+        self.register_buffer("in_mean", torch.zeros(self.input_dim))
+        self.register_buffer("in_std", torch.ones(self.input_dim))
+        self.register_buffer("out_scale", torch.tensor(scale, dtype=torch.float32))
+        self.register_buffer("out_offset", torch.tensor(DEFAULT_OUTPUT_OFFSET[representation]))
+        self.register_buffer("mode_onehots", _all_mode_onehots(), persistent=False)
+
+        self.embed = nn.Linear(self.input_dim, embed_dim)
+        self.encoder = nn.LSTM(embed_dim, enc_dim, batch_first=True)
+        self.dyn = nn.Linear(enc_dim, dyn_dim)
+        self.pooling = POOLINGS.get(pooling)(enc_dim, self.input_dim, **(pooling_args or {}))
+        enc_out = self.pooling.out_dim + dyn_dim
+        if self.maneuvers:
+            self.lat_head = nn.Linear(enc_out, len(LAT_NAMES))
+            self.lon_head = nn.Linear(enc_out, len(LON_NAMES))
+        dec_in = enc_out + (len(LAT_NAMES) + len(LON_NAMES) if self.maneuvers else 0)
+        self.decoder = nn.LSTM(dec_in, dec_dim, batch_first=True)
+        self.out = nn.Linear(dec_dim, dist.NUM_PARAMS[self.output_dim])
+
+    # -- normalisation ---------------------------------------------------------------------------
+    def set_normalization(self, mean: torch.Tensor, std: torch.Tensor) -> None:
+        """Input feature statistics (F,), e.g. from ``normalization.feature_stats``; stored as buffers."""
+        mean, std = check_stats(mean, std, self.input_dim)
+        self.in_mean.copy_(mean)
+        self.in_std.copy_(std)
+
+    # -- forward ---------------------------------------------------------------------------------
+    def _check(self, batch: Batch) -> None:
+        if batch.representation != self.representation or batch.hist.shape[-1] != self.input_dim:
+            raise ValueError(f"model {self.name!r} expects {self.representation} inputs with {self.input_dim} "
+                             f"channels (angle_encoding={self.angle_encoding}); got a {batch.representation} "
+                             f"batch with {batch.hist.shape[-1]}")
+
+    def encode(self, batch: Batch) -> torch.Tensor:
+        """(B, P + dyn_dim) encoding; the LSTM runs once over ego + valid neighbours."""
+        self._check(batch)
+        b = batch.hist.shape[0]
+        k = batch.nbr_mask.shape[1]
+        uses_nbrs = self.pooling.uses_neighbours and k > 0
+        if uses_nbrs:
+            flat_idx = batch.nbr_mask.reshape(-1).nonzero().squeeze(1)  # (N,) valid neighbour slots
+            nbr_seq = batch.nbr_hist.reshape(b * k, *batch.nbr_hist.shape[2:]).index_select(0, flat_idx)
+            seq = torch.cat((batch.hist, nbr_seq), dim=0)  # (B + N, 16, F)
+        else:
+            seq = batch.hist
+        x = (seq - self.in_mean) / self.in_std
+        _, (h_n, _) = self.encoder(F.leaky_relu(self.embed(x), 0.1))
+        h = h_n[-1]  # (B + N, H)
+        ego_dyn = F.leaky_relu(self.dyn(h[:b]), 0.1)
+        if uses_nbrs:
+            hid = h.shape[1]
+            nbr_h = h.new_zeros(b * k, hid).index_copy(0, flat_idx, h[b:]).view(b, k, hid)
+            nbr_pos = (batch.nbr_hist[:, :, -1, :] - self.in_mean) / self.in_std
+        else:
+            nbr_h = h.new_zeros(b, k, h.shape[1])
+            nbr_pos = batch.nbr_hist[:, :, -1, :]
+        pooled = self.pooling(PoolingInput(nbr_h, batch.nbr_mask, batch.nbr_cell, nbr_pos))
+        return torch.cat((pooled, ego_dyn), dim=1)
+
+    def decode(self, dec_in: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(N, E) decoder inputs → mean (N, 25, D), scale_tril (N, 25, D, D)."""
+        seq = dec_in.unsqueeze(1).expand(-1, FUT_LEN, -1)  # same input at all 25 steps
+        h, _ = self.decoder(seq)
+        raw = self.out(h)  # (N, 25, P)
+        return dist.from_raw(raw, self.output_dim, self.out_scale, self.out_offset)
+
+    def forward(self, batch: Batch, modes: str = "true") -> Prediction:
+        """``modes="true"``: M = 1, conditioned on the batch's true lat/lon when ``maneuvers``;
+        ``modes="all"``: M = 9 (all combinations in one batched pass, mode = lat*3 + lon) with
+        log_weights = log P(lat) + log P(lon) when ``maneuvers``, else M = 1."""
+        if modes not in MODE_SELECTIONS:
+            raise ValueError(f"modes must be one of {MODE_SELECTIONS}, got {modes!r}")
+        enc = self.encode(batch)
+        b = enc.shape[0]
+        lat_logits = lon_logits = None
+        if not self.maneuvers:
+            mean, tril = self.decode(enc)
+            log_w = enc.new_zeros(b, 1)
+            m = 1
+        else:
+            lat_logits, lon_logits = self.lat_head(enc), self.lon_head(enc)
+            if modes == "true":
+                onehot = torch.cat((F.one_hot(batch.lat, len(LAT_NAMES)),
+                                    F.one_hot(batch.lon, len(LON_NAMES))), dim=1).to(enc.dtype)
+                mean, tril = self.decode(torch.cat((enc, onehot), dim=1))
+                log_w = enc.new_zeros(b, 1)
+                m = 1
+            else:
+                m = NUM_MODES
+                onehots = self.mode_onehots.to(enc.dtype).unsqueeze(0).expand(b, -1, -1)  # (B, 9, 6)
+                dec_in = torch.cat((enc.unsqueeze(1).expand(-1, m, -1), onehots), dim=2)  # (B, 9, E+6)
+                mean, tril = self.decode(dec_in.reshape(b * m, -1))
+                lp_lat = F.log_softmax(lat_logits, dim=1)
+                lp_lon = F.log_softmax(lon_logits, dim=1)
+                log_w = (lp_lat.unsqueeze(2) + lp_lon.unsqueeze(1)).reshape(b, m)  # lat*3 + lon
+        d = self.output_dim
+        return Prediction(self.representation, mean.view(b, m, FUT_LEN, d), tril.view(b, m, FUT_LEN, d, d),
+                          log_w, lat_logits, lon_logits)

@@ -1,0 +1,89 @@
+"""The registered models (SPEC §5): one entry function per name, all built by ``_build``.
+
+Defaults follow the paper: S-LSTM and CSP on the grid neighbourhood, the others on the distance
+neighbourhood; maneuver recognition on for Polar-Vr only (the paper's setup, Table II) and switchable
+for every model with ``maneuvers=True/False``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from torch import nn
+
+from trajpool.models.backbone import TrajectoryModel
+from trajpool.models.baselines import ConstantVelocity
+from trajpool.models.registry import MODELS
+
+COMMON = {"neighbourhood": "distance", "maneuvers": False, "angle_encoding": "raw", "embed_dim": 32,
+          "enc_dim": 64, "dyn_dim": 32, "dec_dim": 128, "output_scale": None}
+
+
+def _plain(value: Any) -> Any:
+    return list(value) if isinstance(value, tuple) else value
+
+
+def _build(name: str, pooling: str, representation: str, pooling_defaults: dict[str, Any],
+           kwargs: dict[str, Any], **defaults: Any) -> TrajectoryModel:
+    allowed = {**COMMON, "representation": representation, **defaults, **pooling_defaults}
+    unknown = sorted(set(kwargs) - set(allowed))
+    if unknown:
+        raise ValueError(f"unknown argument(s) {', '.join(unknown)} for model {name!r}; "
+                         f"valid: {', '.join(sorted(allowed))}")
+    args = {**allowed, **kwargs}
+    pooling_args = {k: args.pop(k) for k in pooling_defaults}
+    model = TrajectoryModel(name=name, pooling=pooling, pooling_args=pooling_args, **args)
+    model.config = {k: _plain(v) for k, v in {**args, **pooling_args}.items()}
+    return model
+
+
+@MODELS.register("slstm")
+def slstm(**kwargs: Any) -> nn.Module:
+    """S-LSTM social pooling: FC per cell (``cell_fc``) + SUM pooling (4, 3) on the 13 × 3 grid."""
+    return _build("slstm", "slstm", "cartesian", {"cell_fc": True}, kwargs, neighbourhood="grid")
+
+
+@MODELS.register("csp")
+def csp(**kwargs: Any) -> nn.Module:
+    """Convolutional social pooling (CS-LSTM)."""
+    return _build("csp", "csp", "cartesian", {"conv_dim": 64, "out_channels": 16}, kwargs, neighbourhood="grid")
+
+
+_MLP = {"pos_embed_dim": 64, "mlp_dim": 256}
+
+
+@MODELS.register("sgan")
+def sgan(**kwargs: Any) -> nn.Module:
+    """S-GAN pooling on Cartesian (Δx, Δy)."""
+    return _build("sgan", "sgan", "cartesian", dict(_MLP), kwargs)
+
+
+@MODELS.register("polar")
+def polar(**kwargs: Any) -> nn.Module:
+    """The same max pooling on (r, φ) histories and relative positions; output (r, φ)."""
+    return _build("polar", "sgan", "polar", dict(_MLP), kwargs)
+
+
+@MODELS.register("polar_vr")
+def polar_vr(**kwargs: Any) -> nn.Module:
+    """(r, φ, Vr) everywhere, trivariate output, maneuver recognition on by default."""
+    return _build("polar_vr", "sgan", "polar_vr", dict(_MLP), kwargs, maneuvers=True)
+
+
+@MODELS.register("vlstm")
+def vlstm(**kwargs: Any) -> nn.Module:
+    """No pooling (V-LSTM): the ego's own history only."""
+    return _build("vlstm", "none", "cartesian", {}, kwargs)
+
+
+@MODELS.register("cv")
+def cv(**kwargs: Any) -> nn.Module:
+    """Constant velocity, no parameters (``trainable = False``)."""
+    allowed = {"neighbourhood": "distance", "sigma0": (0.1, 0.2), "sigma_rate": (0.25, 1.0)}
+    unknown = sorted(set(kwargs) - set(allowed))
+    if unknown:
+        raise ValueError(f"unknown argument(s) {', '.join(unknown)} for model 'cv'; valid: {', '.join(sorted(allowed))}")
+    args = {**allowed, **kwargs}
+    model = ConstantVelocity(name="cv", **args)
+    model.config = {k: _plain(v) for k, v in args.items()}
+    return model
