@@ -1,0 +1,117 @@
+"""Finding and running SUMO: network → routes → ``sumo`` with FCD and lane-change output.
+
+SUMO is an optional dependency (``trajpool[sim]``): it is looked up lazily and, when missing, the
+user gets one line saying how to install it.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+from trajpool.errors import TrajpoolError
+from trajpool.sim.demand import write_routes
+from trajpool.sim.network import Network, build_network
+from trajpool.sim.scenes import Scene
+
+log = logging.getLogger(__name__)
+
+INSTALL_HINT = "Eclipse SUMO is not installed; install it with: pip install 'trajpool[sim]'"
+STEP = 0.1  # s, NGSIM's 10 Hz
+LC_MODELS = ("sl2015", "lc2013")
+LATERAL_RESOLUTION = 0.4  # m, switches SUMO to the sub-lane model SL2015
+
+
+class SumoMissingError(TrajpoolError):
+    """SUMO binaries cannot be found."""
+
+
+@dataclass(frozen=True)
+class Sumo:
+    sumo: str
+    netconvert: str
+    version: str
+
+
+def find_sumo() -> Sumo:
+    """The ``sumo`` and ``netconvert`` binaries: from the ``eclipse-sumo`` package, $SUMO_HOME or PATH."""
+    homes: list[str] = []
+    try:
+        import sumo as sumo_pkg  # the eclipse-sumo wheel
+
+        homes.append(sumo_pkg.SUMO_HOME)
+    except ImportError:
+        pass
+    if os.environ.get("SUMO_HOME"):
+        homes.append(os.environ["SUMO_HOME"])
+    for home in homes:
+        s, n = Path(home) / "bin" / "sumo", Path(home) / "bin" / "netconvert"
+        if s.is_file() and n.is_file():
+            return Sumo(str(s), str(n), sumo_version(str(s)))
+    s_path, n_path = shutil.which("sumo"), shutil.which("netconvert")
+    if s_path and n_path:
+        return Sumo(s_path, n_path, sumo_version(s_path))
+    raise SumoMissingError(INSTALL_HINT)
+
+
+def sumo_version(binary: str) -> str:
+    out = subprocess.run([binary, "--version"], capture_output=True, text=True).stdout
+    first = out.splitlines()[0] if out else ""
+    return first.replace("Eclipse SUMO sumo", "").strip() or "unknown"
+
+
+@dataclass(frozen=True)
+class SumoRun:
+    """The files of one SUMO run (in a work folder) and what is needed to convert them."""
+
+    network: Network
+    fcd_file: Path
+    lanechange_file: Path
+    warmup: float
+    duration: float
+    vehicles_scheduled: int
+    version: str
+
+
+def run_sumo(scene: Scene, work: Path, *, minutes: float, seed: int, demand_scale: float = 1.0,
+             lc_model: str = "sl2015", warmup: float | None = None) -> SumoRun:
+    """Build the network and routes in ``work`` and simulate warm-up + ``minutes`` recorded minutes."""
+    if lc_model not in LC_MODELS:
+        raise TrajpoolError(f"unknown lane-change model {lc_model!r}; valid: {', '.join(LC_MODELS)}")
+    if minutes <= 0:
+        raise TrajpoolError(f"--minutes must be positive, got {minutes}")
+    if demand_scale <= 0:
+        raise TrajpoolError(f"--demand-scale must be positive, got {demand_scale}")
+    binaries = find_sumo()
+    warmup = scene.warmup if warmup is None else float(warmup)
+    duration = round(minutes * 60.0, 1)
+    end = warmup + duration
+    work.mkdir(parents=True, exist_ok=True)
+    network = build_network(scene, work, binaries.netconvert)
+    routes_file = work / f"{scene.name}.rou.xml"
+    sublane = lc_model == "sl2015"
+    n = write_routes(scene, network.routes, routes_file, duration=end, seed=seed, demand_scale=demand_scale,
+                     sublane=sublane)
+    edges_file = work / "study_edges.txt"
+    edges_file.write_text("".join(f"edge:{e}\n" for e in network.study_edges))
+    fcd, lc = work / "fcd.parquet", work / "lanechange.xml"
+    cmd = [binaries.sumo, "--net-file", str(network.net_file), "--route-files", str(routes_file),
+           "--begin", "0", "--end", f"{end:.1f}", "--step-length", f"{STEP}", "--seed", str(int(seed)),
+           "--threads", "1", "--fcd-output", str(fcd),
+           "--fcd-output.attributes", "x,y,speed,acceleration,lane,type",
+           "--fcd-output.filter-edges.input-file", str(edges_file), "--device.fcd.begin", f"{warmup:.1f}",
+           "--lanechange-output", str(lc), "--max-depart-delay", "120", "--time-to-teleport", "300",
+           "--collision.action", "warn", "--no-step-log", "true", "--duration-log.disable", "true",
+           "--no-warnings", "true"]
+    if sublane:
+        cmd += ["--lateral-resolution", f"{LATERAL_RESOLUTION}"]
+    log.info("sumo: %s, %.0f s warm-up + %.0f s recorded, %d vehicles scheduled, %s",
+             scene.name, warmup, duration, n, lc_model)
+    result = subprocess.run(cmd, capture_output=True, text=True, cwd=work)
+    if result.returncode != 0:
+        raise TrajpoolError(f"sumo failed ({result.returncode}): {result.stderr.strip()[-2000:]}")
+    return SumoRun(network, fcd, lc, warmup, duration, n, binaries.version)
