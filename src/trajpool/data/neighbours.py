@@ -1,0 +1,134 @@
+"""Grid and distance neighbourhoods of every sample (SPEC §3), found without per-sample Python.
+
+Candidates (rows with a full 16-point history) are sorted by one float key,
+``group · span + (y − y_min)`` with group = (recording, frame); each ego's candidates are then one
+``searchsorted`` window of ±max(d_lon, 90 ft) in that order. The windows are expanded into pairs in
+chunks (bounded memory at NGSIM scale), filtered exactly, reduced to one vehicle per grid cell, and
+written as CSR arrays. Within a sample the entries are ordered *grid only*, *both*, *distance only*
+(each by cell, then Δy), so each neighbourhood is one contiguous range:
+grid = [offsets[s], grid_end[s]), distance = [dist_start[s], offsets[s+1]).
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from trajpool.constants import FT, GRID_ROWS
+
+log = logging.getLogger(__name__)
+
+GRID_HALF_FT = 90.0  # grid kept for |Δy| < 90 ft
+CELL_FT = 15.0
+EGO_CELL = 1 * GRID_ROWS + GRID_ROWS // 2  # same lane, row 6 (Δy ≈ 0): never a neighbour
+_EPS_FT = 1e-6  # tolerance at cell edges (inputs are given to 1e-3 ft)
+_EPS_M = 1e-6
+CHUNK_PAIRS = 4_000_000  # candidate pairs expanded at a time
+
+
+def grid_cell(dx_lane: np.ndarray, dy: np.ndarray) -> np.ndarray:
+    """Grid cell col·13 + row for a lane offset (-1 left, 0 same, +1 right) and Δy (m); -1 outside.
+
+    row = floor((Δy + 90 ft) / 15 ft + ½) (round half up), kept when |Δy| < 90 ft and |lane offset| ≤ 1.
+    The ego's own cell (same lane, row 6) is reported like any other; callers exclude it.
+    """
+    dy_ft = np.asarray(dy, dtype=np.float64) / FT
+    row = np.floor((dy_ft + GRID_HALF_FT) / CELL_FT + 0.5 + _EPS_FT).astype(np.int64)
+    ok = (np.abs(dy_ft) < GRID_HALF_FT - _EPS_FT) & (np.abs(dx_lane) <= 1)
+    return np.where(ok, (np.asarray(dx_lane, dtype=np.int64) + 1) * GRID_ROWS + row, -1)
+
+
+def find_neighbours(recording: np.ndarray, frame: np.ndarray, x: np.ndarray, y: np.ndarray,
+                    lane: np.ndarray, candidate: np.ndarray, sample_rows: np.ndarray,
+                    d_lat: float, d_lon: float) -> dict[str, np.ndarray]:
+    """CSR neighbour arrays of ``sample_rows`` (S,) among the rows where ``candidate`` (N,) is True.
+
+    Positions in metres. Returns ``offsets`` (S+1,) int64, ``grid_end`` (S,) int64, ``dist_start``
+    (S,) int64, and per entry ``row`` (neighbour's row at t, int64), ``cell`` (int8 grid cell or -1
+    when the entry is not the grid neighbour of a cell) and ``dist`` (bool: in the distance
+    neighbourhood |Δx| ≤ d_lat, |Δy| ≤ d_lon).
+    """
+    sample_rows = np.asarray(sample_rows, dtype=np.int64)
+    n_samples = len(sample_rows)
+    cand = np.flatnonzero(candidate).astype(np.int64)
+    empty = {"offsets": np.zeros(n_samples + 1, np.int64), "grid_end": np.zeros(n_samples, np.int64),
+             "dist_start": np.zeros(n_samples, np.int64), "row": np.zeros(0, np.int64),
+             "cell": np.zeros(0, np.int8), "dist": np.zeros(0, bool)}
+    if n_samples == 0 or len(cand) == 0:
+        return empty
+    half = max(d_lon, GRID_HALF_FT * FT) + 1e-3  # window half-length, m (margin; exact filter below)
+    f0 = int(frame.min())
+    n_frames = int(frame.max()) - f0 + 1
+    y0 = float(np.min(y))
+    span = float(np.max(y)) - y0 + 2 * half + 1.0
+
+    def key(r: np.ndarray) -> np.ndarray:
+        group = recording[r].astype(np.float64) * n_frames + (frame[r] - f0)
+        return group * span + (y[r] - y0)
+
+    ckey = key(cand)
+    order = np.argsort(ckey, kind="stable")
+    cand, ckey = cand[order], ckey[order]
+    ekey = key(sample_rows)
+    lo = np.searchsorted(ckey, ekey - half, side="left")
+    hi = np.searchsorted(ckey, ekey + half, side="right")
+    counts = hi - lo
+
+    parts: list[dict[str, np.ndarray]] = []
+    cum = np.cumsum(counts)
+    s0 = 0
+    while s0 < n_samples:
+        base = cum[s0 - 1] if s0 else 0
+        s1 = int(np.searchsorted(cum, base + CHUNK_PAIRS, side="right"))
+        s1 = min(max(s1, s0 + 1), n_samples)
+        parts.append(_chunk(s0, s1, lo, counts, cand, sample_rows, x, y, lane, d_lat, d_lon))
+        s0 = s1
+    sample = np.concatenate([p["sample"] for p in parts])
+    cat = np.concatenate([p["cat"] for p in parts])
+    out_rows = np.concatenate([p["row"] for p in parts])
+    cell = np.concatenate([p["cell"] for p in parts])
+    n0 = np.bincount(sample[cat == 0], minlength=n_samples)
+    n1 = np.bincount(sample[cat == 1], minlength=n_samples)
+    total = np.bincount(sample, minlength=n_samples)
+    offsets = np.zeros(n_samples + 1, np.int64)
+    np.cumsum(total, out=offsets[1:])
+    log.debug("neighbours: %d samples, %d window pairs, %d entries", n_samples, int(cum[-1]), len(sample))
+    return {"offsets": offsets, "grid_end": offsets[:-1] + n0 + n1, "dist_start": offsets[:-1] + n0,
+            "row": out_rows, "cell": cell.astype(np.int8), "dist": cat >= 1}
+
+
+def _chunk(s0: int, s1: int, lo: np.ndarray, counts: np.ndarray, cand: np.ndarray, sample_rows: np.ndarray,
+           x: np.ndarray, y: np.ndarray, lane: np.ndarray, d_lat: float, d_lon: float) -> dict[str, np.ndarray]:
+    """Entries of samples s0…s1-1, sorted by (sample, category, cell, Δy)."""
+    c = counts[s0:s1]
+    total = int(c.sum())
+    sample = np.repeat(np.arange(s0, s1, dtype=np.int64), c)
+    first = np.cumsum(c) - c
+    pos = np.repeat(lo[s0:s1] - first, c) + np.arange(total, dtype=np.int64)
+    nrow = cand[pos]
+    erow = sample_rows[sample]
+    keep = nrow != erow
+    sample, nrow, erow = sample[keep], nrow[keep], erow[keep]
+    dx = x[nrow] - x[erow]
+    dy = y[nrow] - y[erow]
+    dl = lane[nrow].astype(np.int64) - lane[erow]
+    in_dist = (np.abs(dx) <= d_lat + _EPS_M) & (np.abs(dy) <= d_lon + _EPS_M)
+    cell = grid_cell(dl, dy)
+    in_grid = (cell >= 0) & (cell != EGO_CELL)
+    # One vehicle per cell: the one closest to the cell centre (ties: lower row index).
+    gi = np.flatnonzero(in_grid)
+    centre_ft = (cell[gi] % GRID_ROWS - GRID_ROWS // 2) * CELL_FT
+    off_centre = np.abs(dy[gi] / FT - centre_ft)
+    o = np.lexsort((nrow[gi], off_centre, cell[gi], sample[gi]))
+    gs, gc = sample[gi][o], cell[gi][o]
+    first_in_cell = np.ones(len(o), dtype=bool)
+    first_in_cell[1:] = (gs[1:] != gs[:-1]) | (gc[1:] != gc[:-1])
+    winner = np.zeros(len(sample), dtype=bool)
+    winner[gi[o[first_in_cell]]] = True
+    sel = winner | in_dist
+    cat = np.where(winner, np.where(in_dist, 1, 0), 2)[sel]
+    sample, nrow, dy = sample[sel], nrow[sel], dy[sel]
+    cell = np.where(winner, cell, -1)[sel]
+    o = np.lexsort((dy, cell, cat, sample))
+    return {"sample": sample[o], "cat": cat[o].astype(np.int8), "row": nrow[o], "cell": cell[o]}

@@ -1,0 +1,408 @@
+"""The on-disk dataset: cleaned tracks stored once, small per-sample records, CSR neighbours.
+
+``prepare`` = read_tracks → clean → tracks / labels / neighbours / splits → ``.npy`` arrays and
+``meta.json`` in a temporary folder, renamed at the end (a failed run leaves nothing half-written and
+never replaces a good dataset). ``open_dataset`` memory-maps the arrays. ``Dataset.from_tracks``
+builds the same in memory (for prediction on a track file).
+
+Layout of a dataset folder (every array one ``.npy``, no pickles)::
+
+    meta.json                 format, version, config, inputs, recordings, cleaning report, counts
+    tracks/<column>.npy       per cleaned row (N,): recording vehicle frame x y speed accel lane
+                              length width vclass (SI, float32 for speed…width) + heading (rad) + track
+    track_index/{start,length}.npy   per track (T,): first row, row count (frames consecutive)
+    samples/<name>.npy        per sample (S,): row (of t), lat lon cls split (int8), fut_frames,
+                              lon_accel (m/s²), nbr_grid_end, nbr_dist_start; nbr_offsets (S+1,)
+    neighbours/{row,cell,dist}.npy   CSR entries (see ``neighbours.py``)
+    lane_changes/<key>.npy    the lane-change events of ``labels.lane_changes``
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal, Sequence
+
+import numpy as np
+
+from trajpool import __version__
+from trajpool.constants import CLASS_NAMES, FUT_FRAMES, HIST_FRAMES, LAT_NAMES, RAW_RATE_HZ
+from trajpool.data import labels as lab
+from trajpool.data.neighbours import find_neighbours
+from trajpool.data.splits import SPLIT_NAMES, assign_splits, split_code
+from trajpool.data.tracks import RecordingInfo, TrackTable
+from trajpool.errors import InputError, TrajpoolError
+from trajpool.io import atomic_dir
+
+log = logging.getLogger(__name__)
+
+FORMAT = "trajpool-dataset"
+FORMAT_VERSION = 1
+GROUPS = ("tracks", "track_index", "samples", "neighbours", "lane_changes")
+_TRACK_DTYPES = {"recording": np.int32, "vehicle": np.int64, "frame": np.int64, "x": np.float64,
+                 "y": np.float64, "speed": np.float32, "accel": np.float32, "lane": np.int16,
+                 "length": np.float32, "width": np.float32, "vclass": np.int8}
+
+
+@dataclass(frozen=True)
+class PrepareConfig:
+    """How samples are made from a track table (SPEC §3). Distances in metres."""
+
+    lat_label: Literal["paper", "deo"] = "paper"  # first change in (t, t+5 s] | Deo's ±4 s rule
+    lon_threshold: float = 0.2  # m/s², |mean future acceleration| above it → speeding / slowing
+    d_lat: float = 5.49  # m, distance neighbourhood |Δx| (1.5 lane widths of 12 ft)
+    d_lon: float = 27.432  # m, distance neighbourhood |Δy| (90 ft, the grid's half-length)
+    split: Literal["vehicle", "random_vehicle", "random_sample"] = "vehicle"
+    split_seed: int = 0
+    heading_half_window: int = 5  # frames each side of the displacement that gives the heading
+    heading_min_speed: float = 0.5  # m/s; slower than this the heading is held from the last moving frame
+
+
+def smoothed_heading(x: np.ndarray, y: np.ndarray, idx: lab.TrackIndex, half_window: int = 5,
+                     min_speed: float = 0.5, rate_hz: float = RAW_RATE_HZ) -> np.ndarray:
+    """Heading (N,) float32 rad in the axes of φ (atan2(Δy, Δx); π/2 = straight along +y).
+
+    From the displacement between frames t−k and t+k (clipped to the track): a centred difference
+    that averages out NGSIM's position noise. Where the mean speed over that window is below
+    ``min_speed`` the vehicle stands still and the heading is held from its last moving frame (or
+    taken from its first one; π/2 for a track that never moves).
+    """
+    n = len(x)
+    rows = np.arange(n, dtype=np.int64)
+    start, end = idx.row_start, idx.row_end
+    a = np.maximum(rows - half_window, start)
+    b = np.minimum(rows + half_window, end)
+    dx, dy = x[b] - x[a], y[b] - y[a]
+    span = (b - a) / rate_hz
+    moving = np.hypot(dx, dy) > min_speed * np.maximum(span, 1e-9)
+    moving &= b > a
+    raw = np.arctan2(dy, dx)
+    last = np.maximum.accumulate(np.where(moving, rows, -1)) if n else rows
+    nxt = np.minimum.accumulate(np.where(moving, rows, n)[::-1])[::-1] if n else rows
+    src = np.where(last >= start, last, np.where(nxt <= end, nxt, -1))
+    heading = np.where(src >= 0, raw[np.maximum(src, 0)], math.pi / 2)
+    return heading.astype(np.float32)
+
+
+def _resolve_samples(table: TrackTable, idx: lab.TrackIndex, samples: Any) -> tuple[np.ndarray, bool]:
+    """Rows of t for ``samples`` ("all", "history" or (vehicle, frame) / (recording, vehicle, frame) pairs)."""
+    rows = np.arange(len(table), dtype=np.int64)
+    has_hist = rows - idx.row_start >= HIST_FRAMES
+    if isinstance(samples, str):
+        if samples == "all":
+            return rows[has_hist & (rows < idx.row_end)], True
+        if samples == "history":
+            return rows[has_hist], False
+        raise ValueError(f"samples must be 'all', 'history' or an array of (vehicle, frame) pairs, got {samples!r}")
+    pairs = np.asarray(samples, dtype=np.int64)
+    if pairs.ndim != 2 or pairs.shape[1] not in (2, 3):
+        raise ValueError(f"samples must have shape (n, 2) (vehicle, frame) or (n, 3) (recording, vehicle, frame), "
+                         f"got {pairs.shape}")
+    if pairs.shape[1] == 2:
+        if len(table.recordings) > 1 or (len(table) and table.recording.max() > 0):
+            raise ValueError("the track table has several recordings: give samples as (recording, vehicle, frame)")
+        pairs = np.concatenate([np.zeros((len(pairs), 1), np.int64), pairs], axis=1)
+    if len(table) == 0:
+        raise TrajpoolError("the track table is empty: no samples can be selected")
+    vmin, fmin = int(table.vehicle.min()), int(table.frame.min())
+    b = int(table.frame.max()) - fmin + 1
+    a = (int(table.vehicle.max()) - vmin + 1) * b
+
+    def key(r: np.ndarray, v: np.ndarray, f: np.ndarray) -> np.ndarray:  # one int64 per (rec, veh, frame)
+        return r.astype(np.int64) * a + (v.astype(np.int64) - vmin) * b + (f.astype(np.int64) - fmin)
+
+    tkey = key(table.recording, table.vehicle, table.frame)
+    order = np.argsort(tkey, kind="stable")
+    sk = tkey[order]
+    inside = (pairs[:, 1] >= vmin) & (pairs[:, 2] >= fmin) & (pairs[:, 2] < fmin + b) & (pairs[:, 0] >= 0)
+    qkey = key(pairs[:, 0], pairs[:, 1], pairs[:, 2])
+    pos = np.searchsorted(sk, qkey)
+    pos_c = np.minimum(pos, len(sk) - 1)
+    found = inside & (sk[pos_c] == qkey)
+    if not found.all():
+        r, v, f = pairs[np.flatnonzero(~found)[0]]
+        raise TrajpoolError(f"sample (recording {r}, vehicle {v}, frame {f}) is not in the track table")
+    out = order[pos_c]
+    short = ~has_hist[out]
+    if short.any():
+        r, v, f = pairs[np.flatnonzero(short)[0]]
+        raise TrajpoolError(f"sample (recording {r}, vehicle {v}, frame {f}) has less than "
+                            f"{HIST_FRAMES / RAW_RATE_HZ:g} s of consecutive history")
+    return out.astype(np.int64), False
+
+
+def build_arrays(table: TrackTable, config: PrepareConfig | None = None,
+                 samples: Any = "all") -> dict[str, dict[str, np.ndarray]]:
+    """All dataset arrays of a cleaned, sorted track table, grouped as on disk (see module doc)."""
+    config = config or PrepareConfig()
+    t0 = time.perf_counter()
+    for info in table.recordings:
+        if abs(info.frame_rate - RAW_RATE_HZ) > 1e-6:
+            raise TrajpoolError(f"recording {info.name} is at {info.frame_rate:g} Hz; samples need {RAW_RATE_HZ:g} Hz "
+                                "frames (resample it when reading)")
+    if len(table) > 1:
+        rec, veh, fr = table.recording, table.vehicle, table.frame
+        bad = (rec[1:] < rec[:-1]) | ((rec[1:] == rec[:-1]) & ((veh[1:] < veh[:-1]) | ((veh[1:] == veh[:-1]) & (fr[1:] <= fr[:-1]))))
+        if bad.any():
+            table = table.sort()
+            fr = table.frame
+            dup = (table.recording[1:] == table.recording[:-1]) & (table.vehicle[1:] == table.vehicle[:-1]) & (fr[1:] == fr[:-1])
+            if dup.any():
+                i = int(np.flatnonzero(dup)[0])
+                raise TrajpoolError(f"duplicate row: vehicle {table.vehicle[i]} frame {fr[i]} appears twice "
+                                    "(clean the table first)")
+    idx = lab.track_index(table.recording, table.vehicle, table.frame)
+    rows, with_future = _resolve_samples(table, idx, samples)
+    heading = smoothed_heading(table.x, table.y, idx, config.heading_half_window, config.heading_min_speed)
+    lat_all, from_lane = lab.lateral_labels(table.lane, idx, config.lat_label)
+    lon_all, acc_all = lab.longitudinal_labels(table.speed, idx, config.lon_threshold)
+    cls_all = lab.evaluation_class(lat_all, from_lane, table.recording, table.recordings)
+    n_rec = max(len(table.recordings), int(table.recording.max()) + 1 if len(table) else 0)
+    max_id = np.full(n_rec, np.iinfo(np.int64).min, dtype=np.int64)
+    np.maximum.at(max_id, table.recording.astype(np.int64), table.vehicle)
+    split, leaky = assign_splits(table.recording[rows], table.vehicle[rows], config.split, config.split_seed,
+                                 max_vehicle_id=max_id)
+    all_rows = np.arange(len(table), dtype=np.int64)
+    candidate = all_rows - idx.row_start >= HIST_FRAMES
+    nb = find_neighbours(table.recording, table.frame, table.x, table.y, table.lane, candidate, rows,
+                         config.d_lat, config.d_lon)
+    row_dtype = np.int32 if len(table) < 2**31 else np.int64
+    changes = lab.lane_changes(table)
+    arrays = {
+        "tracks": {**{c: getattr(table, c).astype(d, copy=False) for c, d in _TRACK_DTYPES.items()},
+                   "heading": heading, "track": idx.track.astype(np.int32 if len(idx.start) < 2**31 else np.int64)},
+        "track_index": {"start": idx.start, "length": idx.length},
+        "samples": {"row": rows, "lat": lat_all[rows], "lon": lon_all[rows], "cls": cls_all[rows],
+                    "split": split, "fut_frames": np.minimum(idx.row_end[rows] - rows, FUT_FRAMES).astype(np.int16),
+                    "lon_accel": acc_all[rows].astype(np.float32), "nbr_offsets": nb["offsets"],
+                    "nbr_grid_end": nb["grid_end"], "nbr_dist_start": nb["dist_start"]},
+        "neighbours": {"row": nb["row"].astype(row_dtype), "cell": nb["cell"], "dist": nb["dist"]},
+        "lane_changes": changes,
+    }
+    arrays["_info"] = {"leaky": np.array(leaky), "with_future": np.array(with_future)}
+    log.debug("build_arrays: %d rows, %d samples in %.2f s", len(table), len(rows), time.perf_counter() - t0)
+    return arrays
+
+
+class Dataset:
+    """A prepared dataset (memory-mapped from disk, or in memory from ``from_tracks``)."""
+
+    def __init__(self, meta: dict[str, Any], arrays: dict[str, dict[str, np.ndarray]], path: Path | None = None):
+        self.meta = meta
+        self.path = path
+        self.tracks: dict[str, np.ndarray] = arrays["tracks"]
+        self.track_index: dict[str, np.ndarray] = arrays["track_index"]
+        self.samples: dict[str, np.ndarray] = arrays["samples"]
+        self.neighbours: dict[str, np.ndarray] = arrays["neighbours"]
+        self.lane_change_events: dict[str, np.ndarray] = arrays["lane_changes"]
+        self.recordings = [RecordingInfo.from_json(r) for r in meta.get("recordings", [])]
+        self.config = PrepareConfig(**meta.get("config", {}))
+
+    # --- the agreed API -------------------------------------------------------------------------
+    @property
+    def num_samples(self) -> int:
+        return int(len(self.samples["row"]))
+
+    @property
+    def labels(self) -> dict[str, np.ndarray]:
+        """Per-sample labels: lat (0 keep,1 left,2 right), lon (0 constant,1 slowing,2 speeding),
+        cls (0 keep,1 merge,2 left,3 right), split (0 train,1 val,2 test)."""
+        return {k: self.samples[k] for k in ("lat", "lon", "cls", "split")}
+
+    def split_indices(self, split: str, stride: int = 1) -> np.ndarray:
+        """Sample indices (int64, ascending) of ``split``; with ``stride`` > 1 only frames t ≡ 0 mod stride."""
+        if stride < 1:
+            raise ValueError(f"stride must be ≥ 1, got {stride}")
+        sel = np.asarray(self.samples["split"]) == split_code(split)
+        if stride > 1:
+            sel &= np.asarray(self.tracks["frame"])[self.samples["row"]] % stride == 0
+        return np.flatnonzero(sel).astype(np.int64)
+
+    @classmethod
+    def from_tracks(cls, table: TrackTable, config: PrepareConfig | None = None,
+                    samples: Any = "all") -> "Dataset":
+        """The dataset of a cleaned track table, in memory.
+
+        ``samples``: "all" (every row with 3 s of history and a future, as ``prepare``), "history"
+        (every row with 3 s of history), or an (n, 2) array of (vehicle, frame) — (n, 3) with the
+        recording first when there are several — whose rows need the history but no future.
+        """
+        config = config or PrepareConfig()
+        arrays = build_arrays(table, config, samples)
+        info = arrays.pop("_info")
+        meta = _meta(config, table.recordings, inputs=[], cleaning=None, leaky=bool(info["leaky"]))
+        ds = cls(meta, arrays)
+        ds.meta["counts"] = ds.summary()
+        return ds
+
+    # --- helpers for other stages ---------------------------------------------------------------
+    def sample_keys(self, indices: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """(recording, vehicle, frame) of samples ``indices`` (all by default)."""
+        rows = self.samples["row"] if indices is None else np.asarray(self.samples["row"])[np.asarray(indices)]
+        return {k: np.asarray(self.tracks[k])[rows] for k in ("recording", "vehicle", "frame")}
+
+    def neighbour_range(self, neighbourhood: str) -> tuple[np.ndarray, np.ndarray]:
+        """Per sample [lo, hi) into ``self.neighbours`` for "grid" or "distance"."""
+        if neighbourhood == "grid":
+            return self.samples["nbr_offsets"][:-1], self.samples["nbr_grid_end"]
+        if neighbourhood == "distance":
+            return self.samples["nbr_dist_start"], self.samples["nbr_offsets"][1:]
+        raise ValueError(f"unknown neighbourhood {neighbourhood!r}; valid: grid, distance")
+
+    def to_track_table(self) -> TrackTable:
+        """The cleaned rows as a ``TrackTable`` (float64 columns again)."""
+        cols = {c: np.asarray(self.tracks[c]) for c in _TRACK_DTYPES}
+        return TrackTable.from_columns(cols, self.recordings)
+
+    def summary(self) -> dict[str, Any]:
+        """The ``trajpool inspect`` object (counts over all splits; lane changes over cleaned tracks)."""
+        s = self.samples
+        split = np.bincount(np.asarray(s["split"], dtype=np.int64), minlength=3)
+        cls_ = np.bincount(np.asarray(s["cls"], dtype=np.int64), minlength=4)
+        lon = np.bincount(np.asarray(s["lon"], dtype=np.int64), minlength=3)
+        lat = np.bincount(np.asarray(s["lat"], dtype=np.int64), minlength=3)
+        direction = np.asarray(self.lane_change_events["direction"])
+        grid_lo, grid_hi = self.neighbour_range("grid")
+        dist_lo, dist_hi = self.neighbour_range("distance")
+        n = max(self.num_samples, 1)
+        return {
+            "recordings": len(self.recordings),
+            "vehicles": int(len(self.track_index["start"])),
+            "rows": int(len(self.tracks["frame"])),
+            "samples": {name: int(split[i]) for i, name in enumerate(SPLIT_NAMES)},
+            "classes": {name: int(cls_[i]) for i, name in enumerate(CLASS_NAMES)},
+            "lon": {"constant": int(lon[0]), "speeding": int(lon[2]), "slowing": int(lon[1])},
+            "lane_changes": {"left": int((direction < 0).sum()), "right": int((direction > 0).sum())},
+            "lat": {name: int(lat[i]) for i, name in enumerate(LAT_NAMES)},
+            "neighbours_per_sample": {"grid": float(np.sum(np.asarray(grid_hi) - grid_lo) / n),
+                                      "distance": float(np.sum(np.asarray(dist_hi) - dist_lo) / n)},
+            "split_method": self.config.split,
+            "leaky": bool(self.meta.get("leaky", False)),
+            "unique_vehicles": self._unique_vehicles(),
+        }
+
+    def _unique_vehicles(self) -> int:
+        start = np.asarray(self.track_index["start"])
+        if len(start) == 0:
+            return 0
+        rec = np.asarray(self.tracks["recording"])[start].astype(np.int64)
+        veh = np.asarray(self.tracks["vehicle"])[start].astype(np.int64)
+        return int(len(np.unique(rec * (int(veh.max()) - int(veh.min()) + 1) + (veh - veh.min()))))
+
+
+def _jsonable(obj: Any) -> Any:
+    if obj is None or isinstance(obj, (str, int, float, bool)):
+        return obj
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return _jsonable(dataclasses.asdict(obj))
+    if hasattr(obj, "to_json"):
+        return _jsonable(obj.to_json())
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    return str(obj)
+
+
+def _meta(config: PrepareConfig, recordings: list[RecordingInfo], inputs: list[dict[str, Any]],
+          cleaning: Any, leaky: bool) -> dict[str, Any]:
+    return {"format": FORMAT, "format_version": FORMAT_VERSION, "trajpool_version": __version__,
+            "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "config": dataclasses.asdict(config), "inputs": inputs,
+            "recordings": [r.to_json() for r in recordings], "cleaning": _jsonable(cleaning), "leaky": leaky}
+
+
+def _input_record(path: Path) -> dict[str, Any]:
+    st = path.stat()
+    return {"path": str(path.resolve()), "size": st.st_size,
+            "mtime": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(st.st_mtime))}
+
+
+def write_dataset(table: TrackTable, out_dir: str | Path, config: PrepareConfig | None = None, *,
+                  cleaning: Any = None, inputs: Sequence[str | Path] = ()) -> Path:
+    """Build the arrays of a cleaned table and write them to ``out_dir`` atomically."""
+    config = config or PrepareConfig()
+    out_dir = Path(out_dir)
+    arrays = build_arrays(table, config, "all")
+    info = arrays.pop("_info")
+    meta = _meta(config, table.recordings, [_input_record(Path(p)) for p in inputs], cleaning,
+                 leaky=bool(info["leaky"]))
+    meta["arrays"] = {g: {k: {"dtype": str(v.dtype), "shape": list(v.shape)} for k, v in arrays[g].items()}
+                      for g in GROUPS}
+    meta["counts"] = Dataset(meta, arrays).summary()
+    if out_dir.exists() and not (out_dir / "meta.json").exists() and any(out_dir.iterdir()):
+        raise InputError(out_dir, "exists and is not a trajpool dataset; refusing to replace it")
+    with atomic_dir(out_dir) as tmp:
+        for group in GROUPS:
+            (tmp / group).mkdir()
+            for name, arr in arrays[group].items():
+                np.save(tmp / group / f"{name}.npy", np.ascontiguousarray(arr), allow_pickle=False)
+        (tmp / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
+    log.info("wrote %s: %d rows, %d samples", out_dir, len(table), len(arrays["samples"]["row"]))
+    return out_dir
+
+
+def prepare(paths: Sequence[str | Path] | str | Path, out_dir: str | Path, *, fmt: str | None = None,
+            location: str | None = None, config: PrepareConfig | None = None) -> Path:
+    """Raw files → cleaned track table → on-disk dataset at ``out_dir`` (returned)."""
+    from trajpool.data.cleaning import clean
+    from trajpool.data.readers import read_tracks
+
+    if isinstance(paths, (str, os.PathLike)):
+        paths = [paths]
+    paths = [Path(p) for p in paths]
+    for p in paths:
+        if not p.exists():
+            raise InputError(p, "file does not exist")
+    table = read_tracks(paths, fmt=fmt, location=location)
+    for info in table.recordings:
+        if info.lane_roles is None:
+            log.info("recording %s: location unknown, so no lane roles and no merge class "
+                     "(give --location us101 or i80)", info.name)
+    table, report = clean(table)
+    return write_dataset(table, out_dir, config, cleaning=report, inputs=paths)
+
+
+def open_dataset(path: str | Path) -> Dataset:
+    """Open a prepared dataset folder; arrays are memory-mapped (read-only)."""
+    path = Path(path)
+    meta_path = path / "meta.json"
+    if not path.is_dir():
+        raise InputError(path, "is not a folder (expected a dataset made by `trajpool prepare`)")
+    if not meta_path.exists():
+        raise InputError(path, "is not a trajpool dataset (no meta.json)")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except json.JSONDecodeError as exc:
+        raise InputError(meta_path, f"invalid JSON: {exc.msg}", exc.lineno, exc.colno) from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise InputError(meta_path, f"is not a trajpool dataset (format {meta.get('format') if isinstance(meta, dict) else None!r})")
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise InputError(meta_path, f"dataset format version {meta.get('format_version')} is not supported by "
+                         f"trajpool {__version__} (expects {FORMAT_VERSION}); prepare it again")
+    arrays: dict[str, dict[str, np.ndarray]] = {}
+    for group, specs in meta.get("arrays", {}).items():
+        arrays[group] = {}
+        for name, spec in specs.items():
+            f = path / group / f"{name}.npy"
+            if not f.exists():
+                raise InputError(f, "missing array file: the dataset is incomplete; prepare it again")
+            arr = np.load(f, mmap_mode="r", allow_pickle=False)
+            if list(arr.shape) != spec["shape"] or str(arr.dtype) != spec["dtype"]:
+                raise InputError(f, f"array is {arr.dtype}{list(arr.shape)}, meta.json says "
+                                 f"{spec['dtype']}{spec['shape']}; prepare it again")
+            arrays[group][name] = arr
+    missing = [g for g in GROUPS if g not in arrays]
+    if missing:
+        raise InputError(meta_path, f"lists no arrays for {', '.join(missing)}; prepare it again")
+    return Dataset(meta, arrays, path)
