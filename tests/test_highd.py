@@ -416,3 +416,41 @@ def test_read_speed_on_a_larger_recording(tmp_path: Path):
     elapsed = time.perf_counter() - t0
     assert len(table) == 400 * 100
     assert elapsed < 5.0
+
+
+def test_highd_split_pool_uses_every_vehicle_of_the_direction():
+    # samples only of vehicles 1..5, but the direction has vehicles 1..10: the cut is over all ten
+    pool = (np.zeros(10, np.int64), np.arange(1, 11))
+    split = highd.highd_split(np.zeros(5, np.int64), np.arange(1, 6), pool=pool)
+    assert split.tolist() == [0] * 5
+    split = highd.highd_split(np.zeros(3, np.int64), np.array([7, 8, 9]), pool=pool)
+    assert split.tolist() == [0, 1, 2]
+
+
+def test_through_the_reader_registry_and_the_store(tmp_path: Path):
+    readers = pytest.importorskip("trajpool.data.readers")
+    if "highd" not in readers.READERS:
+        pytest.skip("highd not registered yet")
+    folder = tmp_path / "highD" / "data"
+    write_recording(folder, 1, main_vehicles())
+    write_recording(folder, 7, onramp_vehicles(), location=5)
+    table = readers.read_tracks([tmp_path / "highD"])  # a folder of recordings (in a sub-folder)
+    assert [r.name for r in table.recordings] == ["highd-01-dir1", "highd-01-dir2", "highd-07-dir2"]
+    assert readers.detect_format(folder / "01_tracksMeta.csv") == "highd"
+    # the three files of one recording, given explicitly, are read once
+    three = readers.read_tracks([folder / "01_tracks.csv", folder / "01_tracksMeta.csv",
+                                 folder / "01_recordingMeta.csv"])
+    assert len(three) == len(highd.read(folder / "01_tracks.csv"))
+    store = pytest.importorskip("trajpool.data.store")
+    ds = store.Dataset.from_tracks(table)
+    summary = ds.summary()
+    assert summary["recordings"] == 3 and summary["classes"]["merge"] > 0
+    assert summary["lane_changes"] == {"left": 2 + 6, "right": 2}
+    # the two directions are never neighbours of each other (vehicles 1 and 3 drive side by side
+    # in lane 2 at the same y, one in each direction)
+    keys = ds.sample_keys()
+    lo, hi = ds.neighbour_range("distance")
+    nbr_rec = np.asarray(ds.tracks["recording"])[np.asarray(ds.neighbours["row"])]
+    owner = np.repeat(np.arange(ds.num_samples), np.asarray(ds.samples["nbr_offsets"][1:]) - ds.samples["nbr_offsets"][:-1])
+    assert (nbr_rec == keys["recording"][owner]).all()
+    assert (np.asarray(hi) - lo).sum() > 0

@@ -44,12 +44,12 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 
-from trajpool.data.tracks import RecordingInfo, TrackTable, normalise_location
+from trajpool.data.tracks import RecordingInfo, TrackTable, lane_roles_for, normalise_location
 from trajpool.errors import InputError
 
 log = logging.getLogger(__name__)
 
-name = "highd"
+READER_NAME = "highd"
 
 TARGET_HZ = 10.0  # SPEC §1: raw frames at 10 Hz
 MAX_INTERP_GAP = 3  # source frames (0.12 s at 25 Hz) bridged by interpolation
@@ -87,8 +87,23 @@ class RecordingFiles:
 # ---------------------------------------------------------------- files, sniffing, folders
 
 
+def _is_gzip(path: Path) -> bool:
+    try:
+        with open(path, "rb") as f:
+            return f.read(2) == b"\x1f\x8b"
+    except OSError:
+        return False
+
+
 def _open_text(path: Path):
-    return gzip.open(path, "rt", newline="") if path.name.lower().endswith(".gz") else open(path, newline="")
+    """Text stream of the file, gunzipped when it starts with the gzip magic (whatever its name)."""
+    if _is_gzip(path):
+        return gzip.open(path, "rt", newline="", encoding="utf-8", errors="replace")
+    return open(path, newline="", encoding="utf-8", errors="replace")
+
+
+def _arrow_source(path: Path):
+    return pa.input_stream(str(path), compression="gzip" if _is_gzip(path) else None)
 
 
 def _header(path: Path) -> list[str]:
@@ -96,7 +111,7 @@ def _header(path: Path) -> list[str]:
     try:
         with _open_text(path) as f:
             line = f.readline()
-    except (OSError, UnicodeDecodeError, EOFError):
+    except (OSError, EOFError):
         return []
     return [n.strip().lstrip("\ufeff") for n in next(csv.reader([line]), [])] if line.strip() else []
 
@@ -179,6 +194,13 @@ def _resolve_columns(path: Path, header: list[str], wanted: tuple[str, ...]) -> 
 def _locate_bad_cell(path: Path, header: list[str], numeric: set[str]) -> InputError:
     """Scan the file (error path only) for the first row with a wrong field count or a non-number."""
     num_idx = [i for i, h in enumerate(header) if h in numeric]
+    try:
+        return _scan_for_bad_cell(path, header, num_idx)
+    except (OSError, EOFError) as exc:  # e.g. a truncated gzip stream
+        return InputError(path, f"cannot read: {exc}")
+
+
+def _scan_for_bad_cell(path: Path, header: list[str], num_idx: list[int]) -> InputError:
     with _open_text(path) as f:
         reader = csv.reader(f)
         next(reader, None)
@@ -206,11 +228,11 @@ def _read_csv(path: Path, wanted: tuple[str, ...], numeric: tuple[str, ...]) -> 
     names = _resolve_columns(path, header, wanted)
     types = {names[w]: (pa.float64() if w in numeric else pa.string()) for w in wanted}
     try:
-        table = pacsv.read_csv(path, read_options=pacsv.ReadOptions(column_names=header, skip_rows=1),
+        table = pacsv.read_csv(_arrow_source(path), read_options=pacsv.ReadOptions(column_names=header, skip_rows=1),
                                convert_options=pacsv.ConvertOptions(
                                    include_columns=[names[w] for w in wanted], column_types=types,
                                    strings_can_be_null=False))
-    except (pa.ArrowInvalid, pa.ArrowTypeError) as exc:
+    except (pa.ArrowInvalid, pa.ArrowTypeError, OSError, EOFError) as exc:
         raise _locate_bad_cell(path, header, {names[w] for w in numeric}) from exc
     if table.num_rows == 0:
         raise InputError(path, "no data rows after the header", line=2)
@@ -413,7 +435,8 @@ def read(path: str | Path, location: str | None = None) -> TrackTable:
     """Read the highD recording ``path`` belongs to (any of its three files) into a TrackTable.
 
     Two recordings (one per driving direction present), 10 Hz, SI. ``location`` overrides the
-    location name (default ``highdN`` from locationId); lane roles always come from the data.
+    location name (default ``highdN`` from locationId); lane roles come from the data unless
+    ``location`` names a known lane-role table (``tracks.LOCATION_LANE_ROLES``), which then wins.
     """
     files = recording_files(path)
     meta = read_recording_meta(files.recording_meta)
@@ -457,6 +480,7 @@ def read(path: str | Path, location: str | None = None) -> TrackTable:
                            meta["frame_rate"])
     vclass = vclass_of[np.searchsorted(ids, cols["vehicle"])]
     loc = normalise_location(location) if location else normalise_location(f"highd-{meta['location_id']}")
+    forced_roles = lane_roles_for(location) if location else None
     recordings: list[RecordingInfo] = []
     rec_col = np.zeros(len(k), dtype=np.int32)
     for d in (1, 2):
@@ -466,6 +490,8 @@ def read(path: str | Path, location: str | None = None) -> TrackTable:
             continue
         n_lanes = len(offsets[d]) - 1
         roles, ev = lane_roles_from_data(cols["vehicle"][sel], cols["y"][sel], cols["lane"][sel], n_lanes)
+        if forced_roles is not None:  # an explicit --location with a known lane-role table wins
+            roles = dict(forced_roles)
         rec_col[sel] = len(recordings)
         recordings.append(RecordingInfo(
             name=f"highd-{files.number:02d}-dir{d}", source=str(files.tracks), location=loc,
@@ -489,6 +515,35 @@ def read(path: str | Path, location: str | None = None) -> TrackTable:
     return table.sort()
 
 
+def read_many(paths: list[Path], location: str | None = None) -> TrackTable:
+    """Read several highD files; the files of one recording (any of its three) are read once."""
+    unique: list[Path] = []
+    for p in paths:
+        c = canonical(p)
+        if c not in unique:
+            unique.append(c)
+    return TrackTable.concat([read(p, location) for p in unique]).sort()
+
+
+@dataclass(frozen=True)
+class HighDReader:
+    """The registry entry (see ``trajpool.data.readers``)."""
+
+    name: str = READER_NAME
+
+    def sniff(self, path: Path) -> bool:
+        return sniff(path)
+
+    def read(self, path: Path, location: str | None) -> TrackTable:
+        return read(path, location)
+
+    def read_many(self, paths: list[Path], location: str | None) -> TrackTable:
+        return read_many(paths, location)
+
+    def expand_dir(self, folder: Path) -> list[Path]:
+        return expand_dir(folder)
+
+
 # ---------------------------------------------------------------- splits
 
 
@@ -496,41 +551,53 @@ def _matlab_round(v: np.ndarray | float) -> np.ndarray:
     return np.floor(np.asarray(v, dtype=np.float64) + 0.5).astype(np.int64)
 
 
+def _cut(ids: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """0/1/2 for ``values`` by the 0.7/0.8 cut over the sorted unique ``ids`` (MATLAB index rule)."""
+    uniq = np.unique(ids)
+    if len(uniq) == 0:
+        return np.full(len(values), 2, dtype=np.int8)
+    u1 = uniq[max(int(_matlab_round(0.7 * len(uniq))), 1) - 1]
+    u2 = uniq[max(int(_matlab_round(0.8 * len(uniq))), 1) - 1]
+    return np.where(values <= u1, 0, np.where(values <= u2, 1, 2)).astype(np.int8)
+
+
 def highd_split(recording: np.ndarray, vehicle: np.ndarray, recordings: list[RecordingInfo] | None = None,
-                scheme: str = "vehicle") -> np.ndarray:
-    """Split code per row/sample (0 train, 1 val, 2 test) by the split used for published highD results.
+                scheme: str = "vehicle", pool: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """Split code per sample (0 train, 1 val, 2 test) by the split used for published highD results.
 
     ``scheme="vehicle"`` (default): the highD port of Deo & Trivedi's preprocessing used by PiP
-    (Song et al., ECCV 2020, ``preprocess_highD.m``) and reused by later highD benchmarks (STDAN and
-    others): each driving direction of each recording (120 "datasets" for 60 recordings) is split by
-    vehicle id: with the ids sorted, u1 = the id at (1-based) position round(0.7·n) and u2 the id at
+    (Song et al., ECCV 2020, ``preprocess_highD.m``) and reused by later highD benchmarks: each
+    driving direction of each recording (120 "datasets" for the 60 recordings) is split by vehicle
+    id: with its ids sorted, u1 = the id at (1-based) position round(0.7·n) and u2 the id at
     round(0.8·n); ids ≤ u1 train, ≤ u2 val, the rest test (MATLAB rounding, half away from zero).
-    ``scheme="recording"``: whole highD recordings (both directions together, so no scene is shared)
-    by recording number, the same 0.7/0.8 cut over the sorted recording numbers: an option for
-    generalisation to unseen recordings, not the literature's protocol.
-    ``recording`` (N,) int indices into ``recordings`` (needed for ``"recording"``), ``vehicle`` (N,).
+    The cut is over every vehicle of the direction (as PiP's, before samples are filtered): pass
+    ``pool`` = (recording, vehicle) of all table rows; by default the samples' own ids.
+    ``scheme="recording"``: whole highD recordings (both directions together, so no scene is shared
+    between splits) by recording number, the same cut over the sorted recording numbers: an option
+    for generalisation to unseen recordings, not the literature's protocol (needs ``recordings``).
+    ``recording`` (N,) indices into ``recordings``; ``vehicle`` (N,) vehicle ids.
     """
-    recording = np.asarray(recording)
-    vehicle = np.asarray(vehicle)
+    recording = np.asarray(recording, dtype=np.int64)
+    vehicle = np.asarray(vehicle, dtype=np.int64)
     out = np.zeros(len(vehicle), dtype=np.int8)
     if scheme == "vehicle":
-        for r in np.unique(recording):
+        pool_rec, pool_veh = (recording, vehicle) if pool is None else (np.asarray(pool[0]), np.asarray(pool[1]))
+        for r in np.unique(recording):  # one iteration per recording-direction (≤ 120), not per sample
             sel = recording == r
-            uniq = np.unique(vehicle[sel])
-            u1 = uniq[max(int(_matlab_round(0.7 * len(uniq))), 1) - 1]
-            u2 = uniq[max(int(_matlab_round(0.8 * len(uniq))), 1) - 1]
-            v = vehicle[sel]
-            out[sel] = np.where(v <= u1, 0, np.where(v <= u2, 1, 2))
+            ids = pool_veh[pool_rec == r]
+            out[sel] = _cut(ids if len(ids) else vehicle[sel], vehicle[sel])
         return out
     if scheme == "recording":
         if recordings is None:
             raise ValueError("highd_split(scheme='recording') needs the recordings' metadata")
-        number = np.array([int(info.extra.get("recording_id", i)) for i, info in enumerate(recordings)])
-        uniq = np.unique(number[np.unique(recording)]) if len(recording) else np.zeros(0, np.int64)
-        if len(uniq) == 0:
+        number = np.array([int(info.extra.get("recording_id", i)) for i, info in enumerate(recordings)],
+                          dtype=np.int64)
+        if len(recording) == 0:
             return out
-        u1 = uniq[max(int(_matlab_round(0.7 * len(uniq))), 1) - 1]
-        u2 = uniq[max(int(_matlab_round(0.8 * len(uniq))), 1) - 1]
-        n = number[recording]
-        return np.where(n <= u1, 0, np.where(n <= u2, 1, 2)).astype(np.int8)
+        return _cut(number[np.unique(recording)], number[recording])
     raise ValueError(f"unknown highD split scheme {scheme!r}; valid: vehicle, recording")
+
+
+from trajpool.data.readers import READERS  # noqa: E402  (the package imports this module at its end)
+
+READERS.register(READER_NAME, HighDReader())
