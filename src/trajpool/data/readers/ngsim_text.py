@@ -46,3 +46,344 @@ def write_ngsim_text(path: str | Path, columns: dict[str, np.ndarray]) -> None:
     options = pacsv.WriteOptions(include_header=False, delimiter=" ", quoting_style="none")
     with atomic_path(path) as tmp:
         pacsv.write_csv(table, tmp, options)
+
+
+# ----------------------------------------------------------------------------------------------
+# Reader
+# ----------------------------------------------------------------------------------------------
+# The fast path is pyarrow's multi-threaded CSV parser with a single-space delimiter (what
+# write_ngsim_text and the simulator produce: ~0.8 s for 1.5 M rows on 2 cores). Files padded with
+# runs of blanks or tabs (the original NGSIM releases) fail it and take the whitespace-splitting
+# path (one string per line, split, cast: ~2 s for 1.5 M rows), which also yields the exact line
+# and field of any error. Nothing loops over lines in Python.
+
+import json  # noqa: E402
+import logging  # noqa: E402
+import re  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
+
+import pyarrow.compute as pc  # noqa: E402
+
+from trajpool.constants import FT, LANE_ROLES  # noqa: E402
+from trajpool.data.readers import READERS, head_bytes, read_bytes  # noqa: E402
+from trajpool.data.tracks import RecordingInfo, TrackTable, lane_roles_for, normalise_location  # noqa: E402
+from trajpool.errors import InputError  # noqa: E402
+
+log = logging.getLogger(__name__)
+
+NUM_COLUMNS = len(NGSIM_COLUMNS)
+_COL = {name: i for i, name in enumerate(NGSIM_COLUMNS)}
+
+# The six NGSIM periods (SPEC §2) in 24 h time → location. Deo's dataset ids 1–6 follow this order.
+NGSIM_PERIODS: tuple[tuple[str, str], ...] = (
+    ("us101", "0750-0805"), ("us101", "0805-0820"), ("us101", "0820-0835"),
+    ("i80", "1600-1615"), ("i80", "1700-1715"), ("i80", "1715-1730"),
+)
+_PERIOD_LOCATION = {period: loc for loc, period in NGSIM_PERIODS}
+_LOC_RE = re.compile(r"(?<![a-z0-9])(us[-_ ]?101|i[-_ ]?80)(?!\d)")
+_TIME_RE = re.compile(r"(?<!\d)(\d{4})\s*(am|pm)?\s*[-_]\s*(\d{4})\s*(am|pm)?(?!\d)")
+_NUMBER_RE = r"(?i)^[+-]?((\d+\.?\d*)|(\.\d+))(e[+-]?\d+)?$|^[+-]?(nan|inf|infinity)$"
+
+
+def _to24(hhmm: str, suffix: str | None) -> str:
+    h, m = int(hhmm[:2]), hhmm[2:]
+    if suffix == "pm" and h < 12:
+        h += 12
+    if suffix == "am" and h == 12:
+        h = 0
+    return f"{h:02d}{m}"
+
+
+def file_stem(path: Path) -> str:
+    """File name without .gz and the format suffix: 'us101-0750-0805.txt.gz' → 'us101-0750-0805'."""
+    name = path.name
+    for suffix in (".gz", ".txt", ".csv", ".mat", ".dat"):
+        if name.lower().endswith(suffix):
+            name = name[: -len(suffix)]
+    return name
+
+
+def recording_from_name(path: Path) -> tuple[str, str | None]:
+    """(recording name, location or None) from a file name.
+
+    Knows the original names (``trajectories-0750am-0805am.txt``, ``trajectories-0400-0415.txt``)
+    and renamed mirrors (``us101-0750-0805.txt``, ``i80-1600-1615.txt``) of the six periods; a
+    name with ``us101``/``i80`` in it gives that location whatever its times.
+    """
+    stem = file_stem(path)
+    low = stem.lower()
+    m_loc = _LOC_RE.search(low)
+    location = normalise_location(m_loc.group(1)) if m_loc else None
+    m_t = _TIME_RE.search(low)
+    if m_t is None:
+        return stem, location
+    start, end = _to24(m_t.group(1), m_t.group(2)), _to24(m_t.group(3), m_t.group(4))
+    period = f"{start}-{end}"
+    if period not in _PERIOD_LOCATION and m_t.group(2) is None and m_t.group(4) is None:
+        # I-80's original files are named in 12 h time without am/pm: 0400-0415 is 16:00-16:15.
+        pm = f"{_to24(m_t.group(1), 'pm')}-{_to24(m_t.group(3), 'pm')}"
+        if pm in _PERIOD_LOCATION and location in (None, _PERIOD_LOCATION[pm]):
+            period = pm
+    if location is None:
+        location = _PERIOD_LOCATION.get(period)
+    if location is None:
+        return stem, None
+    return f"{location}-{period}", location
+
+
+def _sidecar(path: Path) -> tuple[Path, dict] | None:
+    """The simulator's JSON sidecar next to ``path`` (``<file>.json`` or ``<stem>.json``), if any."""
+    candidates = [path.with_name(path.name + ".json")]
+    if path.name.endswith(".gz"):
+        candidates.append(path.with_name(path.name[:-3] + ".json"))
+    candidates.append(path.with_name(file_stem(path) + ".json"))
+    for c in candidates:
+        if c.is_file():
+            try:
+                data = json.loads(c.read_text())
+            except (OSError, ValueError) as exc:
+                raise InputError(c, f"unreadable JSON sidecar ({exc})") from None
+            if not isinstance(data, dict):
+                raise InputError(c, "JSON sidecar must be an object with 'location' and 'lane_roles'")
+            return c, data
+    return None
+
+
+def _sidecar_roles(path: Path, roles: object) -> dict[int, str]:
+    if not isinstance(roles, dict):
+        raise InputError(path, "'lane_roles' must be an object {lane id: role}")
+    out: dict[int, str] = {}
+    for k, v in roles.items():
+        try:
+            lane = int(k)
+        except (TypeError, ValueError):
+            raise InputError(path, f"'lane_roles' key {k!r} is not a lane id (an integer)") from None
+        if v not in LANE_ROLES:
+            raise InputError(path, f"lane {lane} has role {v!r}; expected one of {', '.join(LANE_ROLES)}")
+        out[lane] = v
+    return out
+
+
+def recording_info(path: Path, location: str | None, fmt: str) -> RecordingInfo:
+    """Name, location and lane roles of a one-recording file: explicit ``location`` > sidecar > name."""
+    name, loc = recording_from_name(path)
+    extra: dict = {"format": fmt}
+    roles = None
+    side = _sidecar(path)
+    if side is not None:
+        side_path, data = side
+        extra["sidecar"] = side_path.name
+        if data.get("location") is not None:
+            loc = normalise_location(str(data["location"]))
+        if data.get("lane_roles") is not None:
+            roles = _sidecar_roles(side_path, data["lane_roles"])
+        for key in ("recording", "name"):
+            if isinstance(data.get(key), str) and data[key]:
+                name = data[key]
+                break
+    if location is not None:
+        loc = normalise_location(location)
+        roles = None
+    if roles is None:
+        roles = lane_roles_for(loc)
+    if roles is None:
+        log.info("%s: location %s has no known lane roles: its samples get no 'merge' class "
+                 "(give --location us101/i80 or a JSON sidecar)", path.name, loc or "unknown")
+    return RecordingInfo(name=name, source=str(path), location=loc, lane_roles=roles,
+                         frame_rate=10.0, extra=extra)
+
+
+# ---- parsing -----------------------------------------------------------------------------------
+
+def _read_single_space(data: bytes) -> dict[str, np.ndarray] | None:
+    """The 18 float64 columns via pyarrow with a ' ' delimiter; None when the file does not fit that."""
+    names = [f"c{i}" for i in range(NUM_COLUMNS)]
+    try:
+        table = pacsv.read_csv(
+            pa.BufferReader(data),
+            read_options=pacsv.ReadOptions(column_names=names, block_size=1 << 22),
+            parse_options=pacsv.ParseOptions(delimiter=" ", quote_char=False),
+            convert_options=pacsv.ConvertOptions(column_types={n: pa.float64() for n in names}),
+        )
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
+        return None
+    if table.num_rows == 0:
+        return None
+    return {name: table.column(i).to_numpy() for i, name in enumerate(NGSIM_COLUMNS)}
+
+
+def _lines(path: Path, data: bytes) -> tuple[pa.Array, np.ndarray]:
+    """Trimmed non-empty lines and their 1-based line numbers."""
+    try:
+        table = pacsv.read_csv(
+            pa.BufferReader(data),
+            read_options=pacsv.ReadOptions(column_names=["line"], block_size=1 << 24),
+            parse_options=pacsv.ParseOptions(delimiter="\x01", quote_char=False, ignore_empty_lines=False),
+            convert_options=pacsv.ConvertOptions(column_types={"line": pa.string()}),
+        )
+    except pa.ArrowInvalid as exc:
+        raise _locate_text_problem(path, data, exc) from None
+    lines = pc.ascii_trim_whitespace(table.column("line").combine_chunks())
+    keep = pc.greater(pc.binary_length(lines), 0)
+    numbers = np.flatnonzero(keep.to_numpy(zero_copy_only=False)) + 1
+    return lines.filter(keep), numbers
+
+
+def _locate_text_problem(path: Path, data: bytes, exc: Exception) -> InputError:
+    """Only when pyarrow cannot even split lines (binary junk, bad UTF-8): find the line in Python."""
+    for i, raw in enumerate(data.split(b"\n"), start=1):
+        try:
+            raw.decode("utf-8")
+        except UnicodeDecodeError as e:
+            return InputError(path, "not UTF-8 text (is this a binary file?)", line=i, column=e.start + 1)
+        if b"\x01" in raw:
+            return InputError(path, "unexpected control character", line=i, column=raw.index(b"\x01") + 1)
+    return InputError(path, f"cannot read as text ({exc})")
+
+
+def _read_whitespace(path: Path, data: bytes) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 18) float64 and line numbers, any whitespace; InputError at the exact line/field."""
+    lines, numbers = _lines(path, data)
+    if len(lines) == 0:
+        raise InputError(path, "empty file: expected NGSIM rows of 18 numeric columns")
+    tokens = pc.ascii_split_whitespace(lines)
+    counts = pc.list_value_length(tokens).to_numpy(zero_copy_only=False)
+    bad = np.flatnonzero(counts != NUM_COLUMNS)
+    if len(bad):
+        i = int(bad[0])
+        found = int(counts[i])
+        if i == len(lines) - 1 and not data.rstrip(b" \t").endswith(b"\n") and found < NUM_COLUMNS:
+            raise InputError(path, f"truncated last line: {found} of {NUM_COLUMNS} fields and no newline "
+                                   "at the end (was the file cut off?)", line=int(numbers[i]))
+        raise InputError(path, f"expected {NUM_COLUMNS} whitespace-separated fields, found {found}",
+                         line=int(numbers[i]), column=min(found, NUM_COLUMNS) + 1)
+    flat = pc.list_flatten(tokens)
+    try:
+        values = pc.cast(flat, pa.float64()).to_numpy(zero_copy_only=False)
+    except pa.ArrowInvalid:
+        ok = pc.match_substring_regex(flat, _NUMBER_RE).to_numpy(zero_copy_only=False)
+        where = np.flatnonzero(~ok)
+        if len(where) == 0:  # pragma: no cover - arrow and the regex disagree
+            raise InputError(path, "a field is not a number") from None
+        k = int(where[0])
+        row, col = divmod(k, NUM_COLUMNS)
+        raise InputError(path, f"field {col + 1} ({NGSIM_COLUMNS[col]}) is {flat[k].as_py()!r}, "
+                               "expected a number", line=int(numbers[row]), column=col + 1) from None
+    return values.reshape(-1, NUM_COLUMNS), numbers
+
+
+def parse_ngsim_text(path: str | Path, data: bytes | None = None) -> dict[str, np.ndarray]:
+    """The 18 raw float64 columns of an NGSIM text file (``NGSIM_COLUMNS``), NGSIM units (ft, ft/s, ms)."""
+    path = Path(path)
+    if data is None:
+        data = read_bytes(path)
+    if not data or data.isspace():
+        raise InputError(path, "empty file: expected NGSIM rows of 18 numeric columns")
+    columns = _read_single_space(data)
+    if columns is None:
+        values, _ = _read_whitespace(path, data)
+        columns = {name: values[:, i] for i, name in enumerate(NGSIM_COLUMNS)}
+    _check_integral(path, data, columns)
+    return columns
+
+
+def _check_integral(path: Path, data: bytes, columns: dict[str, np.ndarray]) -> None:
+    """Vehicle_ID and Frame_ID key every row: they must be finite integers."""
+    for name in ("Vehicle_ID", "Frame_ID"):
+        col = columns[name]
+        bad = np.flatnonzero(~np.isfinite(col) | (col != np.rint(col)))
+        if len(bad):
+            _, numbers = _lines(path, data)
+            raise InputError(path, f"{name} is {col[bad[0]]!r}, expected an integer",
+                             line=int(numbers[bad[0]]), column=_COL[name] + 1)
+
+
+def warn_if_metres(path: Path, columns: dict[str, np.ndarray]) -> None:
+    """Warn when positions look like metres passed as feet (vehicles ~4.5 'ft' long, lanes ~3.7 'ft').
+
+    ``columns``: NGSIM-named columns in NGSIM units. Looks at every 7th row (cheap).
+    """
+    c = {k: columns[k][::7] for k in ("v_Length", "Local_X", "Local_Y", "Lane_ID", "Frame_ID")}
+    length = c["v_Length"]
+    length = length[np.isfinite(length) & (length > 0)]
+    reasons = []
+    if len(length) and np.median(length) < 8.0:
+        reasons.append(f"median v_Length {np.median(length):.1f} ft")
+    x, lane = c["Local_X"], c["Lane_ID"]
+    lanes = np.unique(lane[np.isfinite(lane) & (lane >= 1) & (lane <= 12)])
+    if len(lanes) >= 3:
+        centres = np.array([np.median(x[lane == k]) for k in lanes])  # ≤ 12 lanes: not a hot loop
+        spacing = np.median(np.diff(centres) / np.diff(lanes))
+        if 0 < spacing < 7.0:
+            reasons.append(f"lane spacing {spacing:.1f} ft")
+    y, frames = c["Local_Y"], c["Frame_ID"]
+    if len(y) > 2000 and np.ptp(frames) > 3000 and np.ptp(y[np.isfinite(y)]) < 800:
+        reasons.append(f"Local_Y range {np.ptp(y[np.isfinite(y)]):.0f} ft")
+    if reasons:
+        log.warning("%s: positions look like metres passed as feet (%s; NGSIM text is in feet: "
+                    "vehicles ~15 ft, lanes ~12 ft)", path, ", ".join(reasons))
+
+
+def table_from_ngsim(v: dict[str, np.ndarray], recording: int | np.ndarray = 0) -> dict[str, np.ndarray]:
+    """TrackTable columns (SI) from NGSIM-named columns (feet, ft/s, ft/s²)."""
+    lane = v["Lane_ID"]
+    vclass = v["v_Class"]
+    n = len(lane)
+    return {
+        "recording": np.broadcast_to(np.asarray(recording, np.int32), (n,)).copy(),
+        "vehicle": v["Vehicle_ID"].astype(np.int64),
+        "frame": v["Frame_ID"].astype(np.int64),
+        "x": v["Local_X"] * FT,
+        "y": v["Local_Y"] * FT,
+        "speed": v["v_Vel"] * FT,
+        "accel": v["v_Acc"] * FT,
+        # a non-finite lane becomes 0, which cleaning drops and counts as "bad lane"
+        "lane": np.where(np.isfinite(lane) & (np.abs(lane) < 30000), lane, 0).astype(np.int16),
+        "length": v["v_Length"] * FT,
+        "width": v["v_Width"] * FT,
+        "vclass": np.where(np.isfinite(vclass) & (np.abs(vclass) < 100), vclass, 0).astype(np.int8),
+    }
+
+
+def read_ngsim_text(path: str | Path, location: str | None = None) -> TrackTable:
+    """One NGSIM trajectory text file (plain or gzip, LF or CRLF) → a one-recording TrackTable (SI)."""
+    path = Path(path)
+    columns = parse_ngsim_text(path)
+    warn_if_metres(path, columns)
+    info = recording_info(path, location, "ngsim_text")
+    log.debug("%s: %d rows → recording %s (%s)", path.name, len(columns["Frame_ID"]), info.name, info.location)
+    return TrackTable.from_columns(table_from_ngsim(columns), [info])
+
+
+def _looks_like_ngsim_text(head: bytes) -> bool:
+    first = next((ln for ln in head.splitlines() if ln.strip()), b"")
+    tokens = first.split()
+    if not 10 <= len(tokens) <= 30 or b"," in first:
+        return False
+    numeric = 0
+    for t in tokens:
+        try:
+            float(t)
+            numeric += 1
+        except ValueError:
+            pass
+    return numeric >= 0.8 * len(tokens)
+
+
+@dataclass(frozen=True)
+class NgsimTextReader:
+    name: str = "ngsim_text"
+
+    def sniff(self, path: Path) -> bool:
+        return _looks_like_ngsim_text(head_bytes(path))
+
+    def read(self, path: Path, location: str | None) -> TrackTable:
+        return read_ngsim_text(path, location)
+
+    def expand_dir(self, folder: Path) -> list[Path]:
+        files = sorted(p for p in folder.iterdir() if p.is_file()
+                       and (p.name.lower().endswith((".txt", ".txt.gz"))))
+        return [p for p in files if self.sniff(p)]
+
+
+READERS.register("ngsim_text", NgsimTextReader())

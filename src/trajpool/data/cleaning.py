@@ -1,0 +1,191 @@
+"""Cleaning a raw track table: impossible rows dropped, duplicates resolved, short gaps filled.
+
+``clean(table) -> (TrackTable, CleaningReport)``, all vectorised. In order:
+
+1. Rows with impossible values are dropped, each counted under the first reason that applies:
+   ``non_finite`` (NaN/inf in x, y, speed, accel, length or width), ``bad_size`` (length or width
+   ≤ 0), ``bad_lane`` (lane < 1), ``absurd_speed`` (|speed| > ``MAX_SPEED`` = 90 m/s, ~200 mph),
+   ``absurd_accel`` (|accel| > ``MAX_ACCEL`` = 50 m/s²).
+2. Duplicate (recording, vehicle, frame) rows: exact copies (every column equal) are dropped and
+   counted (``exact_duplicates``). Conflicting ones (same key, different values: e.g. two vehicles
+   that share an id) keep the first row in source order, are counted (``conflicting_duplicates``) and
+   logged as a warning with the first example; ``strict=True`` makes them an InputError instead.
+   A key is never silently doubled (SPEC §3).
+3. Rows sorted by (recording, vehicle, frame).
+4. Gaps of at most ``max_gap`` missing frames (default 3) inside a track are filled by linear
+   interpolation of x, y, speed and accel; lane, size and class are the previous row's. Longer gaps
+   stay frame jumps (counted as ``long_gaps``): the store starts a new track at each jump.
+   One-row tracks are kept (they simply yield no samples).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from trajpool.data.tracks import COLUMNS, TrackTable
+from trajpool.errors import InputError
+
+log = logging.getLogger(__name__)
+
+MAX_SPEED = 90.0  # m/s
+MAX_ACCEL = 50.0  # m/s²
+MAX_GAP = 3  # missing frames bridged by interpolation
+_FLOAT = ("x", "y", "speed", "accel", "length", "width")
+_INTERP = ("x", "y", "speed", "accel")
+
+
+@dataclass
+class CleaningReport:
+    """What ``clean`` changed. Counts are rows unless named otherwise."""
+
+    rows_in: int = 0
+    rows_out: int = 0
+    dropped: dict[str, int] = field(default_factory=dict)  # reason → rows
+    exact_duplicates: int = 0
+    conflicting_duplicates: int = 0
+    gaps_interpolated: int = 0  # gaps (of ≤ max_gap missing frames) filled
+    rows_interpolated: int = 0  # rows added by filling them
+    long_gaps: int = 0  # frame jumps left in place (the store splits the track there)
+    tracks: int = 0  # (recording, vehicle) pairs after cleaning
+    one_row_tracks: int = 0
+
+    @property
+    def rows_dropped(self) -> int:
+        return sum(self.dropped.values())
+
+    def to_json(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["rows_dropped"] = self.rows_dropped
+        return d
+
+    def summary(self) -> str:
+        """One line for the log."""
+        drops = ", ".join(f"{k} {v}" for k, v in self.dropped.items() if v) or "none"
+        return (f"cleaning: {self.rows_in} rows in, {self.rows_out} out; dropped {self.rows_dropped} "
+                f"({drops}); duplicates {self.exact_duplicates} exact, {self.conflicting_duplicates} "
+                f"conflicting; {self.gaps_interpolated} gaps interpolated (+{self.rows_interpolated} rows), "
+                f"{self.long_gaps} long gaps kept; {self.tracks} vehicles")
+
+
+def _impossible(t: TrackTable) -> dict[str, np.ndarray]:
+    """Boolean masks per reason, each excluding the rows an earlier reason already claimed."""
+    finite = np.ones(len(t), bool)
+    for c in _FLOAT:
+        finite &= np.isfinite(getattr(t, c))
+    with np.errstate(invalid="ignore"):
+        tests = {
+            "non_finite": ~finite,
+            "bad_size": (t.length <= 0) | (t.width <= 0),
+            "bad_lane": t.lane < 1,
+            "absurd_speed": np.abs(t.speed) > MAX_SPEED,
+            "absurd_accel": np.abs(t.accel) > MAX_ACCEL,
+        }
+    claimed = np.zeros(len(t), bool)
+    out = {}
+    for reason, mask in tests.items():
+        out[reason] = mask & ~claimed
+        claimed |= mask
+    return out
+
+
+def _same_key(t: TrackTable) -> np.ndarray:
+    """(N-1,) True where row i+1 has the same (recording, vehicle, frame) as row i (sorted table)."""
+    return ((t.recording[1:] == t.recording[:-1]) & (t.vehicle[1:] == t.vehicle[:-1])
+            & (t.frame[1:] == t.frame[:-1]))
+
+
+def _dedupe(t: TrackTable, strict: bool, report: CleaningReport) -> TrackTable:
+    """Keep the first row of each key (sort is stable, so 'first' is source order)."""
+    if len(t) < 2:
+        return t
+    dup = _same_key(t)
+    if not dup.any():
+        return t
+    # A run of equal keys: compare each duplicate with the run's first row.
+    is_dup = np.concatenate([[False], dup])
+    first = np.maximum.accumulate(np.where(~is_dup, np.arange(len(t)), 0))
+    equal = np.ones(len(t), bool)
+    for c in COLUMNS:
+        col = getattr(t, c)
+        ref = col[first]
+        eq = col == ref
+        if col.dtype.kind == "f":
+            eq |= np.isnan(col) & np.isnan(ref)
+        equal &= eq
+    exact = is_dup & equal
+    conflict = is_dup & ~equal
+    report.exact_duplicates = int(exact.sum())
+    report.conflicting_duplicates = int(conflict.sum())
+    if conflict.any():
+        i = int(np.flatnonzero(conflict)[0])
+        name = t.recordings[t.recording[i]].name if t.recordings else str(t.recording[i])
+        msg = (f"{report.conflicting_duplicates} rows repeat a (recording, vehicle, frame) with "
+               f"different values, e.g. recording {name}, vehicle {t.vehicle[i]}, frame {t.frame[i]}")
+        source = t.recordings[t.recording[i]].source if t.recordings else "(track table)"
+        if strict:
+            raise InputError(source, msg)
+        log.warning("%s: %s; keeping the first of each", source, msg)
+    return t.take(~is_dup)
+
+
+def _fill_gaps(t: TrackTable, max_gap: int, report: CleaningReport) -> TrackTable:
+    """Insert linearly interpolated rows into gaps of ≤ max_gap missing frames (sorted table)."""
+    if len(t) < 2:
+        return t
+    same_track = (t.recording[1:] == t.recording[:-1]) & (t.vehicle[1:] == t.vehicle[:-1])
+    step = np.diff(t.frame)
+    gap = same_track & (step > 1)
+    short = gap & (step <= max_gap + 1)
+    report.long_gaps = int((gap & ~short).sum())
+    report.gaps_interpolated = int(short.sum())
+    if not short.any():
+        return t
+    a = np.flatnonzero(short)  # row before each short gap
+    missing = step[a] - 1
+    src = np.repeat(a, missing)  # (M,) the row before, per new row
+    # k = 1 … missing within each gap
+    k = np.arange(len(src)) - np.repeat(np.cumsum(missing) - missing, missing) + 1
+    frac = k / np.repeat(step[a], missing)
+    new = {}
+    for c in COLUMNS:
+        col = getattr(t, c)
+        if c == "frame":
+            new[c] = col[src] + k
+        elif c in _INTERP:
+            new[c] = col[src] + frac * (col[src + 1] - col[src])
+        else:
+            new[c] = col[src]
+    report.rows_interpolated = len(src)
+    cols = {c: np.concatenate([getattr(t, c), new[c].astype(COLUMNS[c])]) for c in COLUMNS}
+    return TrackTable.from_columns(cols, t.recordings).sort()
+
+
+def clean(table: TrackTable, *, max_gap: int = MAX_GAP, strict: bool = False) -> tuple[TrackTable, CleaningReport]:
+    """Drop impossible rows, resolve duplicates, sort, fill short gaps (see the module docstring)."""
+    report = CleaningReport(rows_in=len(table))
+    masks = _impossible(table)
+    report.dropped = {k: int(v.sum()) for k, v in masks.items()}
+    bad = np.zeros(len(table), bool)
+    for m in masks.values():
+        bad |= m
+    t = table.take(~bad) if bad.any() else table
+    order = np.lexsort((t.frame, t.vehicle, t.recording))  # stable: duplicates keep source order
+    if not np.array_equal(order, np.arange(len(t))):
+        t = t.take(order)
+    t = _dedupe(t, strict, report)
+    t = _fill_gaps(t, max_gap, report)
+    report.rows_out = len(t)
+    if len(t):
+        starts = np.ones(len(t), bool)
+        starts[1:] = (t.recording[1:] != t.recording[:-1]) | (t.vehicle[1:] != t.vehicle[:-1])
+        lengths = np.diff(np.append(np.flatnonzero(starts), len(t)))
+        report.tracks = int(starts.sum())
+        report.one_row_tracks = int((lengths == 1).sum())
+    if report.rows_dropped:
+        log.info("dropped %d rows with impossible values (%s)", report.rows_dropped,
+                 ", ".join(f"{k} {v}" for k, v in report.dropped.items() if v))
+    return t, report
