@@ -454,3 +454,20 @@ def test_through_the_reader_registry_and_the_store(tmp_path: Path):
     owner = np.repeat(np.arange(ds.num_samples), np.asarray(ds.samples["nbr_offsets"][1:]) - ds.samples["nbr_offsets"][:-1])
     assert (nbr_rec == keys["recording"][owner]).all()
     assert (np.asarray(hi) - lo).sum() > 0
+
+
+def test_resampling_bridges_short_gaps_only_and_stays_bounded(tmp_path: Path):
+    t = F / RATE
+    v = vehicle(1, 2, F, 10 + 30 * t, CENTRE[1])
+    keep = ~((F > 100) & (F < 111)) & (F != 51)  # a 10-frame gap (0.4 s) and a 1-frame hole at 51
+    for c in ("frame", "x", "y", "xVelocity", "yVelocity", "xAcceleration", "yAcceleration"):
+        v[c] = v[c][keep]
+    table = highd.read(write_recording(tmp_path, 1, [v]))
+    # source 1..100 → 10 Hz 1..40 (the hole at 51 is bridged: 10 Hz 20 = source 50, 21 = 52.5);
+    # source 111..250 → 10 Hz 45..100 (111 / 2.5 = 44.4); nothing inside the long gap
+    assert table.frame.tolist() == list(range(1, 41)) + list(range(45, 101))
+    assert table.y[table.frame == 21][0] == pytest.approx(10 + 30 * 52.5 / RATE, abs=1e-5)
+    # a corrupt frame number far away adds at most one row, never billions
+    v2 = vehicle(2, 2, np.r_[np.arange(1, 51), 10**9], np.r_[10 + 30 * F[:50] / RATE, 400.0], CENTRE[0])
+    table = highd.read(write_recording(tmp_path / "b", 1, [v2]))
+    assert len(table) == 20 + 1 and table.frame.max() == 4 * 10**8

@@ -196,7 +196,7 @@ def _locate_bad_cell(path: Path, header: list[str], numeric: set[str]) -> InputE
     num_idx = [i for i, h in enumerate(header) if h in numeric]
     try:
         return _scan_for_bad_cell(path, header, num_idx)
-    except (OSError, EOFError) as exc:  # e.g. a truncated gzip stream
+    except (OSError, EOFError, csv.Error) as exc:  # a truncated gzip stream, a NUL byte, …
         return InputError(path, f"cannot read: {exc}")
 
 
@@ -269,6 +269,8 @@ def _parse_markings(path: Path, text: str, column: int) -> np.ndarray:
     except ValueError:
         raise InputError(path, f"expected ';'-separated numbers for the lane markings, got {text[:40]!r}",
                          line=2, column=column) from None
+    if not np.isfinite(vals).all():
+        raise InputError(path, f"lane markings must be finite numbers, got {text[:40]!r}", line=2, column=column)
     if len(vals) < 2:
         raise InputError(path, f"expected at least 2 lane markings (one lane), got {text[:40]!r}",
                          line=2, column=column)
@@ -339,46 +341,36 @@ def lane_from_lateral(lateral: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     return np.clip(np.searchsorted(offsets, lateral, side="right"), 1, n_lanes).astype(np.int16)
 
 
-def _resample(group: np.ndarray, frame: np.ndarray, values: dict[str, np.ndarray], held: dict[str, np.ndarray],
-              rate: float) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+def _resample(new_group: np.ndarray, frame: np.ndarray, values: dict[str, np.ndarray],
+              held: dict[str, np.ndarray], rate: float) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Resample rows sorted by (group, frame) from ``rate`` Hz onto the 10 Hz grid k/10 s.
 
-    Returns (group, k, columns) of the new rows: ``values`` interpolated linearly, ``held`` taken from
-    the previous source frame. A new frame whose neighbouring source frames are more than
-    ``MAX_INTERP_GAP`` apart is dropped. All vectorised.
+    ``new_group`` (n,) bool marks each group's first row. Every source interval [f_i, f_{i+1}) of a
+    group with f_{i+1} − f_i ≤ ``MAX_INTERP_GAP`` holds the new frames k with k·rate/10 in it (the last
+    row of a run of such intervals holds k·rate/10 = f_i exactly), so the output is O(n) rows whatever
+    the frame numbers, and no value is bridged across a longer gap. ``values`` are interpolated
+    linearly, ``held`` taken from the previous source frame. Returns (k, columns), rows in input
+    order. All vectorised.
     """
     n = len(frame)
-    if n == 0:
-        return group[:0], frame[:0].astype(np.int64), {**{k: v[:0] for k, v in values.items()},
-                                                        **{k: v[:0] for k, v in held.items()}}
-    step = rate / TARGET_HZ  # source frames per 10 Hz frame (2.5)
-    starts = np.flatnonzero(np.r_[True, group[1:] != group[:-1]])
-    ends = np.r_[starts[1:], n] - 1
-    kmin = np.ceil(frame[starts] / step - 1e-9).astype(np.int64)
-    kmax = np.floor(frame[ends] / step + 1e-9).astype(np.int64)
-    count = np.maximum(kmax - kmin + 1, 0)
-    total = int(count.sum())
-    gi = np.repeat(np.arange(len(starts)), count)
-    offset = np.arange(total) - np.repeat(np.cumsum(count) - count, count)
-    k = kmin[gi] + offset
-    pos = k * step  # (total,) source frame position of each new frame
-    # rows are sorted by (group, frame): search with a key that keeps groups apart
-    span = float(frame.max() - frame.min() + 10)
-    gkey = np.repeat(np.arange(len(starts)), ends - starts + 1).astype(np.float64) * span
-    base = frame.min()
-    key_old = gkey + (frame - base)
-    i = np.searchsorted(key_old, gi * span + (pos - base) + 1e-6, side="right") - 1
-    i = np.clip(i, starts[gi], ends[gi])
-    frac = pos - frame[i]
-    exact = np.abs(frac) < 1e-6
-    j = np.where(exact, i, np.minimum(i + 1, ends[gi]))
-    gap = (frame[j] - frame[i]).astype(np.float64)
-    ok = exact | ((gap > 0) & (gap <= MAX_INTERP_GAP) & (frac > 0))
-    w = np.where(exact, 0.0, frac / np.where(gap > 0, gap, 1.0))
-    i, j, w, k, gi = i[ok], j[ok], w[ok], k[ok], gi[ok]
+    step = rate / TARGET_HZ  # source frames per 10 Hz frame (2.5 at 25 Hz)
+    nxt = np.r_[frame[1:], np.nan] if n else frame
+    linked = np.r_[~new_group[1:], False] if n else new_group  # the next row is the same group
+    gap = np.where(linked, nxt - frame, np.inf)
+    interval = linked & (gap > 0) & (gap <= MAX_INTERP_GAP)
+    eps = 1e-9
+    first_k = np.ceil(frame / step - eps)
+    end_k = np.where(interval, np.ceil(np.where(interval, nxt, frame) / step - eps),  # k·step < f_{i+1}
+                     np.where(np.abs(first_k * step - frame) < 1e-6, first_k + 1, first_k))  # a lone point
+    count = np.maximum(end_k - first_k, 0).astype(np.int64)
+    i = np.repeat(np.arange(n, dtype=np.int64), count)
+    k = (first_k[i] + np.arange(len(i)) - np.repeat(np.cumsum(count) - count, count)).astype(np.int64)
+    j = np.where(interval[i], i + 1, i)
+    span = np.where(interval[i], gap[i], 1.0)
+    w = np.clip((k * step - frame[i]) / span, 0.0, 1.0)
     cols = {name: v[i] + w * (v[j] - v[i]) for name, v in values.items()}
     cols.update({name: v[i] for name, v in held.items()})
-    return group[starts][gi], k, cols
+    return k, cols
 
 
 @dataclass(frozen=True)
@@ -438,7 +430,11 @@ def read(path: str | Path, location: str | None = None) -> TrackTable:
     location name (default ``highdN`` from locationId); lane roles come from the data unless
     ``location`` names a known lane-role table (``tracks.LOCATION_LANE_ROLES``), which then wins.
     """
-    files = recording_files(path)
+    with np.errstate(invalid="ignore", over="ignore"):  # NaN/inf rows pass through to cleaning
+        return _read(recording_files(path), location)
+
+
+def _read(files: RecordingFiles, location: str | None) -> TrackTable:
     meta = read_recording_meta(files.recording_meta)
     ids, direction_of, vclass_of = read_tracks_meta(files.tracks_meta)
     t = _read_csv(files.tracks, TRACKS_COLUMNS, TRACKS_COLUMNS)
@@ -472,8 +468,9 @@ def read(path: str | Path, location: str | None = None) -> TrackTable:
     for d in (1, 2):
         sel = direction == d
         lane[sel] = lane_from_lateral(lat[sel], offsets[d])
-    key = direction.astype(np.int64)[order] * (int(vid.max()) + 1 if len(vid) else 1) + vid[order]
-    g, k, cols = _resample(key, frame[order].astype(np.float64),
+    sv, sd = vid[order], direction[order]
+    new_group = np.r_[True, (sv[1:] != sv[:-1]) | (sd[1:] != sd[:-1])] if len(sv) else np.zeros(0, bool)
+    k, cols = _resample(new_group, frame[order].astype(np.float64),
                            {"x": lat[order], "y": lon[order], "speed": speed[order], "accel": accel[order]},
                            {"lane": lane[order], "length": w[order], "width": h[order],
                             "direction": direction[order].astype(np.int64), "vehicle": vid[order]},
@@ -512,7 +509,7 @@ def read(path: str | Path, location: str | None = None) -> TrackTable:
                        width=cols["width"], vclass=vclass, recordings=recordings)
     log.info("%s: highD recording %02d, %d vehicles, %d rows at %g Hz → %d rows at 10 Hz",
              files.tracks.name, files.number, len(np.unique(vid)), len(vid), meta["frame_rate"], len(table))
-    return table.sort()
+    return table  # already sorted: rows come out by (direction, vehicle, frame)
 
 
 def read_many(paths: list[Path], location: str | None = None) -> TrackTable:
