@@ -1,0 +1,447 @@
+"""Deo-format ``.mat`` files (``TrainSet.mat``, ``ValSet.mat``, ``TestSet.mat``), read and written.
+
+The exchange format of Deo & Trivedi's CS-LSTM code (SPEC §2), all in FEET at 10 Hz:
+
+- ``traj``: one row per sample, ``[datasetId, vehicleId, frameId, localX, localY, laneId,
+  latManeuver, lonManeuver, 39 grid neighbour ids]`` (47 columns, ``layout="deo"``), or the Pooling
+  Toolbox variant with ``v_Acc, v_Vel`` inserted after laneId (49 columns, ``layout="toolbox"``).
+  Grid id k (0-based) is cell col·13 + row (col 0 left lane, 1 same, 2 right; 0 = empty cell).
+- ``tracks``: cell array [datasetId][vehicleId] of 3×N ``[frame; x; y]`` (4×N with ``v_Vel``).
+
+Reading builds the track table from ``tracks`` (the full tracks) and takes, per row:
+- lane: the ``traj`` row of the same (dataset, vehicle, frame); rows without one (the first 3 s of
+  each track are never samples) take the nearest known lane of the same track (previous, else next),
+  and tracks with no ``traj`` row at all the lane whose median x in that dataset is closest;
+- speed: ``v_Vel`` when present, else central differences of y (ft/s → m/s); accel: ``v_Acc`` of
+  the ``traj`` row when present, else differences of speed;
+- length/width/class: not in the format: ``DEFAULT_LENGTH_FT`` × ``DEFAULT_WIDTH_FT`` (15 ft × 6 ft),
+  class 2 (auto), recorded in ``RecordingInfo.extra["defaults"]``.
+Dataset ids 1–6 are Deo's order (us101 0750, 0805, 0820, i80 1600, 1700, 1715) → names, locations and
+lane roles. Each vehicle's split (the file whose ``traj`` holds its samples) is kept in
+``extra["deo_split"]`` = {"train"|"val"|"test": [[lo, hi], …]}: vehicle v of the recording is in split s
+iff lo ≤ v ≤ hi for one of s's inclusive ranges (Deo's split is 3 ranges per dataset).
+The three files of one set are read together (``read_many``) so a dataset id stays one recording.
+
+Files written by ``write_deo_mat`` also carry ``trajpool_meta`` (JSON: recording names, locations,
+lane roles) and ``trajpool_lane`` (per-track lanes), which the reference code ignores and which make
+the round trip exact. MATLAB v7.3 (HDF5) files need h5py (not a trajpool dependency).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from trajpool.constants import FT, GRID_COLS, GRID_ROWS, RAW_RATE_HZ
+from trajpool.data.readers import READERS, head_bytes
+from trajpool.data.readers.ngsim_text import NGSIM_PERIODS
+from trajpool.data.tracks import RecordingInfo, TrackTable, lane_roles_for, normalise_location
+from trajpool.errors import InputError
+from trajpool.io import atomic_path
+
+log = logging.getLogger(__name__)
+
+DEFAULT_LENGTH_FT = 15.0
+DEFAULT_WIDTH_FT = 6.0
+DEFAULT_VCLASS = 2
+NUM_GRID = GRID_ROWS * GRID_COLS  # 39
+LAYOUT_COLUMNS = {"deo": 8 + NUM_GRID, "toolbox": 10 + NUM_GRID}  # 47, 49
+SPLIT_FILES = {"train": "TrainSet.mat", "val": "ValSet.mat", "test": "TestSet.mat"}
+_MAT_MAGIC = (b"MATLAB 5.0 MAT-file", b"MATLAB 7.3 MAT-file")
+
+
+def _split_of(path: Path) -> str | None:
+    low = path.name.lower()
+    for split, key in (("train", "train"), ("val", "val"), ("test", "test")):
+        if key in low:
+            return split
+    return None
+
+
+# ---- loading one file ---------------------------------------------------------------------------
+
+def _loadmat(path: Path) -> dict[str, Any]:
+    import scipy.io
+
+    if not path.exists():
+        raise InputError(path, "file not found")
+    try:
+        return scipy.io.loadmat(path)
+    except NotImplementedError:  # scipy: "Please use HDF reader for matlab v7.3 files"
+        return _load_v73(path)
+    except (ValueError, TypeError, OSError) as exc:
+        raise InputError(path, f"not a readable MATLAB .mat file ({exc})") from None
+
+
+def _load_v73(path: Path) -> dict[str, Any]:
+    """MATLAB v7.3 files are HDF5: readable with h5py when it is installed."""
+    try:
+        import h5py  # type: ignore[import-not-found]
+    except ImportError:
+        raise InputError(path, "MATLAB v7.3 (HDF5) .mat file: reading it needs h5py, which is not "
+                               "installed (pip install h5py), or re-save it in MATLAB with save(..., '-v7')") from None
+    out: dict[str, Any] = {}
+    with h5py.File(path, "r") as f:  # pragma: no cover - h5py is not installed in the test env
+        if "traj" in f:
+            out["traj"] = np.asarray(f["traj"]).T
+        if "tracks" in f:
+            refs = np.asarray(f["tracks"]).T  # MATLAB stores column-major: transpose back
+            cells = np.empty(refs.shape, dtype=object)
+            for idx, ref in np.ndenumerate(refs):
+                arr = np.asarray(f[ref])
+                cells[idx] = arr.T if arr.ndim == 2 and arr.size > 2 else np.zeros((0, 0))
+            out["tracks"] = cells
+    return out
+
+
+def _meta(path: Path, m: dict[str, Any]) -> dict[str, Any]:
+    raw = m.get("trajpool_meta")
+    if raw is None:
+        return {}
+    try:
+        text = raw if isinstance(raw, str) else str(np.asarray(raw).ravel()[0])
+        return json.loads(text)
+    except (ValueError, IndexError) as exc:
+        raise InputError(path, f"unreadable trajpool_meta ({exc})") from None
+
+
+def _cells(path: Path, m: dict[str, Any], name: str) -> np.ndarray | None:
+    c = m.get(name)
+    if c is None:
+        return None
+    c = np.asarray(c)
+    if c.dtype != object or c.ndim != 2:
+        raise InputError(path, f"'{name}' must be a 2-D cell array [datasetId, vehicleId], got {c.dtype}{list(c.shape)}")
+    return c
+
+
+def _load(path: Path) -> dict[str, Any]:
+    """Raw rows (feet) of one file: tracks rows, traj rows, layout, split, trajpool meta."""
+    m = _loadmat(path)
+    if "traj" not in m:
+        raise InputError(path, "no 'traj' variable: not a Deo-format .mat file "
+                               f"(variables: {', '.join(k for k in m if not k.startswith('__'))})")
+    traj = np.asarray(m["traj"], dtype=np.float64)
+    if traj.ndim != 2 or (traj.size and traj.shape[1] not in LAYOUT_COLUMNS.values()):
+        raise InputError(path, f"'traj' has {traj.shape[-1] if traj.ndim == 2 else traj.shape} columns; "
+                               f"expected 47 (Deo) or 49 (Pooling Toolbox, with v_Acc, v_Vel after laneId)")
+    layout = "toolbox" if traj.size and traj.shape[1] == LAYOUT_COLUMNS["toolbox"] else "deo"
+    if traj.size == 0:
+        traj = np.zeros((0, LAYOUT_COLUMNS["deo"]))
+    if traj.size and not np.all(np.isfinite(traj[:, :3])):
+        raise InputError(path, "'traj' has non-finite dataset/vehicle/frame ids",
+                         line=int(np.flatnonzero(~np.all(np.isfinite(traj[:, :3]), axis=1))[0]) + 1)
+    tracks = _cells(path, m, "tracks")
+    lanes = _cells(path, m, "trajpool_lane")
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in ("ds", "veh", "frame", "x", "y", "vel", "lane")}
+    has_vel = None
+    if tracks is None:
+        log.info("%s: no 'tracks' cell array; using the traj rows as the tracks", path.name)
+        parts["ds"].append(traj[:, 0]), parts["veh"].append(traj[:, 1]), parts["frame"].append(traj[:, 2])
+        parts["x"].append(traj[:, 3]), parts["y"].append(traj[:, 4])
+        has_vel = layout == "toolbox"
+        parts["vel"].append(traj[:, 7] if has_vel else np.full(len(traj), np.nan))
+        parts["lane"].append(np.full(len(traj), np.nan))
+    else:
+        for (d, v), cell in np.ndenumerate(tracks):  # one iteration per vehicle, not per row
+            a = np.asarray(cell, dtype=np.float64)
+            if a.size == 0:
+                continue
+            if a.ndim != 2 or a.shape[0] not in (3, 4):
+                raise InputError(path, f"tracks{{{d + 1},{v + 1}}} is {list(a.shape)}; expected 3×N "
+                                       "[frame; x; y] or 4×N [frame; x; y; v_Vel]")
+            if has_vel is None:
+                has_vel = a.shape[0] == 4
+            n = a.shape[1]
+            parts["ds"].append(np.full(n, d + 1.0)), parts["veh"].append(np.full(n, v + 1.0))
+            parts["frame"].append(a[0]), parts["x"].append(a[1]), parts["y"].append(a[2])
+            parts["vel"].append(a[3] if a.shape[0] == 4 else np.full(n, np.nan))
+            lane = np.full(n, np.nan)
+            if lanes is not None and d < lanes.shape[0] and v < lanes.shape[1]:
+                la = np.asarray(lanes[d, v], dtype=np.float64).ravel()
+                if la.size == n:
+                    lane = la
+            parts["lane"].append(lane)
+    rows = {k: np.concatenate(v) if v else np.zeros(0) for k, v in parts.items()}
+    if not np.all(np.isfinite(rows["frame"])):
+        raise InputError(path, "'tracks' has non-finite frame numbers")
+    return {"path": path, "rows": rows, "traj": traj, "layout": layout, "split": _split_of(path),
+            "meta": _meta(path, m), "has_vel": bool(has_vel)}
+
+
+# ---- building the table -------------------------------------------------------------------------
+
+def _key(ds: np.ndarray, veh: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    return (ds.astype(np.int64) << 44) | (veh.astype(np.int64) << 24) | frame.astype(np.int64)
+
+
+def _fill_along_tracks(values: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """NaNs take the previous known value of the same track, else the next one (vectorised)."""
+    n = len(values)
+    idx = np.arange(n)
+    track_start = np.maximum.accumulate(np.where(start, idx, 0))
+    track_end = np.empty(n, np.int64)
+    end = np.append(start[1:], True)
+    track_end[::-1] = np.minimum.accumulate(np.where(end, idx, n)[::-1])
+    known = ~np.isnan(values)
+    prev = np.maximum.accumulate(np.where(known, idx, -1))
+    nxt = np.minimum.accumulate(np.where(known, idx, n)[::-1])[::-1]
+    out = values.copy()
+    use_prev = ~known & (prev >= track_start)
+    out[use_prev] = values[prev[use_prev]]
+    use_next = ~known & ~use_prev & (nxt <= track_end)
+    out[use_next] = values[nxt[use_next]]
+    return out
+
+
+def _derivative(v: np.ndarray, frame: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """d v / dt per row (central where both neighbours are in the track), 10 Hz frames; 0 alone."""
+    n = len(v)
+    fwd = np.full(n, np.nan)
+    if n > 1:
+        same = ~start[1:]
+        d = (v[1:] - v[:-1]) / np.maximum(frame[1:] - frame[:-1], 1) * RAW_RATE_HZ
+        fwd[:-1] = np.where(same, d, np.nan)
+    bwd = np.full(n, np.nan)
+    bwd[1:] = fwd[:-1]
+    out = np.where(np.isnan(fwd), bwd, np.where(np.isnan(bwd), fwd, 0.5 * (fwd + bwd)))
+    return np.nan_to_num(out, nan=0.0)
+
+
+def _nearest_lane(x: np.ndarray, lane: np.ndarray, ds: np.ndarray) -> np.ndarray:
+    """Lanes still unknown: the lane whose median x (in the same dataset) is closest."""
+    out = lane.copy()
+    for d in np.unique(ds[np.isnan(lane)]):  # a handful of datasets × lanes
+        in_ds = ds == d
+        known = in_ds & ~np.isnan(lane)
+        if not known.any():
+            continue
+        ids = np.unique(lane[known])
+        centres = np.array([np.median(x[known & (lane == k)]) for k in ids])
+        todo = in_ds & np.isnan(lane)
+        out[todo] = ids[np.argmin(np.abs(x[todo, None] - centres[None, :]), axis=1)]
+    return out
+
+
+def _ranges(veh: np.ndarray, split: np.ndarray) -> dict[str, list[list[int]]]:
+    """Run-length ranges of vehicle ids per split (veh sorted, unique)."""
+    out: dict[str, list[list[int]]] = {}
+    if len(veh) == 0:
+        return out
+    new = np.ones(len(veh), bool)
+    new[1:] = split[1:] != split[:-1]
+    starts = np.flatnonzero(new)
+    ends = np.append(starts[1:], len(veh)) - 1
+    names = ("train", "val", "test")
+    for s, e in zip(starts, ends):
+        out.setdefault(names[split[s]], []).append([int(veh[s]), int(veh[e])])
+    return out
+
+
+def _build(loaded: list[dict[str, Any]], location: str | None) -> TrackTable:
+    rows = {k: np.concatenate([f["rows"][k] for f in loaded]) for k in loaded[0]["rows"]}
+    order = np.lexsort((rows["frame"], rows["veh"], rows["ds"]))
+    rows = {k: v[order] for k, v in rows.items()}
+    # the same track in several files (a neighbour's track is in every file that needs it): once
+    k = _key(rows["ds"], rows["veh"], rows["frame"])
+    copy = np.zeros(len(k), bool)
+    copy[1:] = (k[1:] == k[:-1]) & (rows["x"][1:] == rows["x"][:-1]) & (rows["y"][1:] == rows["y"][:-1])
+    if copy.any():
+        rows = {name: v[~copy] for name, v in rows.items()}
+    ds, veh, frame = rows["ds"].astype(np.int64), rows["veh"].astype(np.int64), rows["frame"].astype(np.int64)
+    n = len(frame)
+    start = np.ones(n, bool)
+    start[1:] = (ds[1:] != ds[:-1]) | (veh[1:] != veh[:-1])
+    layouts = {f["layout"] for f in loaded}
+    # traj rows of every file, with their split code (0 train, 1 val, 2 test, -1 unknown)
+    codes = {"train": 0, "val": 1, "test": 2}
+    traj = np.concatenate([f["traj"][:, :8] for f in loaded])
+    tsplit = np.concatenate([np.full(len(f["traj"]), codes.get(f["split"] or "", -1)) for f in loaded])
+    toolbox = np.concatenate([np.full(len(f["traj"]), f["layout"] == "toolbox") for f in loaded])
+    tkey = _key(traj[:, 0], traj[:, 1], traj[:, 2])
+    torder = np.argsort(tkey, kind="stable")
+    tkey_sorted = tkey[torder]
+    rkey = _key(ds, veh, frame)
+    pos = np.clip(np.searchsorted(tkey_sorted, rkey), 0, max(len(tkey_sorted) - 1, 0))
+    matched = (tkey_sorted[pos] == rkey) if len(tkey_sorted) else np.zeros(n, bool)
+    tr = torder[pos]
+    lane = rows["lane"].copy()
+    need = np.isnan(lane) & matched
+    lane[need] = traj[tr[need], 5]
+    lane = _nearest_lane(rows["x"], _fill_along_tracks(lane, start), ds)
+    if np.isnan(lane).any():
+        log.warning("%d rows of Deo tracks have no lane (no traj rows in their dataset): they will be dropped",
+                    int(np.isnan(lane).sum()))
+    speed = rows["vel"]
+    if np.isnan(speed).any():
+        speed = np.where(np.isnan(speed), _derivative(rows["y"], frame, start), speed)
+    accel = _derivative(speed, frame, start)
+    tb = matched & toolbox[tr]
+    accel[tb] = traj[tr[tb], 6]  # v_Acc of the toolbox layout
+    # recordings: one per dataset id
+    ds_ids = np.unique(ds)
+    rec = np.searchsorted(ds_ids, ds).astype(np.int32)
+    meta_recs = {}
+    for f in loaded:
+        for r in f["meta"].get("recordings", []):
+            meta_recs.setdefault(int(r.get("dataset_id", 0)), r)
+    recordings = []
+    for d in ds_ids:  # a handful of datasets
+        d = int(d)
+        m = meta_recs.get(d)
+        if m is not None:
+            name, loc = m["name"], normalise_location(m.get("location"))
+            roles = None if m.get("lane_roles") is None else {int(k): v for k, v in m["lane_roles"].items()}
+        elif 1 <= d <= len(NGSIM_PERIODS):
+            loc, period = NGSIM_PERIODS[d - 1]
+            name, roles = f"{loc}-{period}", None
+        else:
+            name, loc, roles = f"deo-{d}", None, None
+        if location is not None:
+            loc, roles = normalise_location(location), None
+        if roles is None:
+            roles = lane_roles_for(loc)
+        # per-vehicle split from the traj rows (the file that holds the vehicle's samples)
+        sel = (traj[:, 0] == d) & (tsplit >= 0)
+        v_ids, first = np.unique(traj[sel, 1].astype(np.int64), return_index=True)
+        extra = {"format": "deo_mat", "layout": "/".join(sorted(layouts)), "dataset_id": d,
+                 "files": [f["path"].name for f in loaded],
+                 "defaults": {"length_ft": DEFAULT_LENGTH_FT, "width_ft": DEFAULT_WIDTH_FT,
+                              "vclass": DEFAULT_VCLASS,
+                              "why": "vehicle size and class are not in the Deo format"}}
+        if len(v_ids):
+            extra["deo_split"] = _ranges(v_ids, tsplit[sel][first])
+        recordings.append(RecordingInfo(name=name, source=str(loaded[0]["path"].parent / f"dataset {d}"),
+                                        location=loc, lane_roles=roles, frame_rate=RAW_RATE_HZ, extra=extra))
+    cols = {
+        "recording": rec, "vehicle": veh, "frame": frame,
+        "x": rows["x"] * FT, "y": rows["y"] * FT, "speed": speed * FT, "accel": accel * FT,
+        "lane": np.nan_to_num(lane, nan=0.0).astype(np.int16),
+        "length": np.full(n, DEFAULT_LENGTH_FT * FT), "width": np.full(n, DEFAULT_WIDTH_FT * FT),
+        "vclass": np.full(n, DEFAULT_VCLASS, np.int8),
+    }
+    log.debug("Deo .mat: %d rows, %d datasets from %d file(s)", n, len(ds_ids), len(loaded))
+    return TrackTable.from_columns(cols, recordings)
+
+
+def read_deo_mat(paths: Path | list[Path], location: str | None = None) -> TrackTable:
+    """One or several Deo-format files (e.g. Train/Val/TestSet.mat) → one TrackTable (SI)."""
+    paths = [paths] if isinstance(paths, (str, Path)) else list(paths)
+    return _build([_load(Path(p)) for p in paths], location)
+
+
+# ---- writing ------------------------------------------------------------------------------------
+
+def _deo_ids(names: list[str]) -> list[int]:
+    """Dataset id per recording: Deo's 1–6 when the names are the six NGSIM periods, else 1…n."""
+    known = {f"{loc}-{period}": i + 1 for i, (loc, period) in enumerate(NGSIM_PERIODS)}
+    ids = [known.get(n) for n in names]
+    if all(i is not None for i in ids) and len(set(ids)) == len(ids):
+        return [int(i) for i in ids]  # type: ignore[arg-type]
+    return list(range(1, len(names) + 1))
+
+
+def write_deo_mat(dataset: Any, out_dir: str | Path, layout: str = "deo") -> list[Path]:
+    """Write a prepared dataset as ``TrainSet.mat``, ``ValSet.mat``, ``TestSet.mat`` (feet, 10 Hz).
+
+    ``traj`` holds the split's samples with Deo's labels (lat 1 keep, 2 left, 3 right; lon in "deo"
+    1 normal, 2 braking; in "toolbox" 1 constant, 2 slowing, 3 speeding) and the dataset's grid
+    neighbours; ``tracks`` holds the tracks of the split's vehicles *and* of their grid neighbours
+    (so the reference loader finds every neighbour). Returns the paths written.
+    """
+    import scipy.io
+
+    if layout not in LAYOUT_COLUMNS:
+        raise InputError(layout, f"unknown layout {layout!r}; expected one of {', '.join(LAYOUT_COLUMNS)}")
+    out_dir = Path(out_dir)
+    tracks = {k: np.asarray(v) for k, v in dataset.tracks.items()}
+    recs = dataset.recordings
+    ids = np.asarray(_deo_ids([r.name for r in recs]), dtype=np.int64)
+    rec_json = [dict(r.to_json(), dataset_id=int(i)) for r, i in zip(recs, ids)]
+    for r in rec_json:
+        r.pop("extra", None)
+    meta = json.dumps({"trajpool": "deo_mat export", "layout": layout, "recordings": rec_json})
+    samples = dataset.samples
+    lo, hi = dataset.neighbour_range("grid")
+    lo, hi = np.asarray(lo, np.int64), np.asarray(hi, np.int64)
+    nb_row = np.asarray(dataset.neighbours["row"], np.int64)
+    nb_cell = np.asarray(dataset.neighbours["cell"], np.int64)
+    row = np.asarray(samples["row"], np.int64)
+    split = np.asarray(samples["split"], np.int64)
+    ds_of_row = ids[np.asarray(tracks["recording"], np.int64)]
+    veh_of_row = np.asarray(tracks["vehicle"], np.int64)
+    # rows grouped per (dataset, vehicle): the tracks cells
+    gorder = np.lexsort((tracks["frame"], veh_of_row, ds_of_row))
+    gkey = (ds_of_row[gorder] << 32) | veh_of_row[gorder]
+    gstart = np.flatnonzero(np.append(True, gkey[1:] != gkey[:-1]))
+    gend = np.append(gstart[1:], len(gorder))
+    n_ds, n_veh = int(ids.max(initial=0)), int(veh_of_row.max(initial=0))
+    written = []
+    for code, (split_name, file_name) in enumerate(SPLIT_FILES.items()):
+        sidx = np.flatnonzero(split == code)
+        counts = hi[sidx] - lo[sidx]
+        ent = np.repeat(lo[sidx], counts) + (np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts))
+        ent_sample = np.repeat(np.arange(len(sidx)), counts)
+        grid = np.zeros((len(sidx), NUM_GRID))
+        valid = nb_cell[ent] >= 0
+        grid[ent_sample[valid], nb_cell[ent][valid]] = veh_of_row[nb_row[ent][valid]]
+        r = row[sidx]
+        lat = np.asarray(samples["lat"], np.int64)[sidx] + 1
+        lon_tp = np.asarray(samples["lon"], np.int64)[sidx]
+        lon = lon_tp + 1 if layout == "toolbox" else np.where(lon_tp == 1, 2, 1)
+        head = [ds_of_row[r], veh_of_row[r], tracks["frame"][r], tracks["x"][r] / FT, tracks["y"][r] / FT,
+                tracks["lane"][r]]
+        if layout == "toolbox":
+            head += [tracks["accel"][r] / FT, tracks["speed"][r] / FT]
+        traj = np.column_stack([np.asarray(c, np.float64) for c in head + [lat, lon]] + [grid])
+        # vehicles whose tracks this file needs: its egos and their grid neighbours
+        need_rows = np.concatenate([r, nb_row[ent][valid]])
+        need = np.unique((ds_of_row[need_rows] << 32) | veh_of_row[need_rows])
+        pick = np.flatnonzero(np.isin(gkey[gstart], need))
+        cells = np.empty((n_ds, n_veh), dtype=object)
+        lanes = np.empty((n_ds, n_veh), dtype=object)
+        cells.fill(np.zeros((0, 0)))
+        lanes.fill(np.zeros((0, 0)))
+        for g in pick:  # one iteration per track
+            rr = gorder[gstart[g]:gend[g]]
+            d, v = int(ds_of_row[rr[0]]), int(veh_of_row[rr[0]])
+            parts = [tracks["frame"][rr], tracks["x"][rr] / FT, tracks["y"][rr] / FT]
+            if layout == "toolbox":
+                parts.append(tracks["speed"][rr] / FT)
+            cells[d - 1, v - 1] = np.vstack([np.asarray(p, np.float64) for p in parts])
+            lanes[d - 1, v - 1] = np.asarray(tracks["lane"][rr], np.float64)[None, :]
+        path = out_dir / file_name
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as fh:
+                scipy.io.savemat(fh, {"traj": traj, "tracks": cells, "trajpool_lane": lanes,
+                                      "trajpool_meta": meta}, do_compression=True)
+        log.info("wrote %s: %d samples, %d tracks (%s layout)", path, len(sidx), len(pick), layout)
+        written.append(path)
+    return written
+
+
+# ---- registry entry -----------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class DeoMatReader:
+    name: str = "deo_mat"
+
+    def sniff(self, path: Path) -> bool:
+        return head_bytes(path, 128).startswith(_MAT_MAGIC)
+
+    def read(self, path: Path, location: str | None) -> TrackTable:
+        return read_deo_mat([path], location)
+
+    def read_many(self, paths: list[Path], location: str | None) -> TrackTable:
+        return read_deo_mat(paths, location)
+
+    def expand_dir(self, folder: Path) -> list[Path]:
+        return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() == ".mat" and self.sniff(p))
+
+
+READERS.register("deo_mat", DeoMatReader())

@@ -1,0 +1,30 @@
+"""``trajpool export-mat DATASET --out DIR [--layout deo|toolbox]``: Deo-format .mat files.
+
+Writes TrainSet.mat, ValSet.mat and TestSet.mat of a prepared dataset, so the reference code
+(Deo & Trivedi's CS-LSTM, the Pooling Toolbox) runs on exactly trajpool's samples.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+
+log = logging.getLogger(__name__)
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("dataset", metavar="DATASET", help="a folder made by `trajpool prepare`")
+    parser.add_argument("--out", required=True, metavar="DIR", help="folder for the three .mat files")
+    parser.add_argument("--layout", choices=("deo", "toolbox"), default="deo",
+                        help="deo: 47-column traj, lon 1 normal/2 braking; toolbox: v_Acc, v_Vel after "
+                             "laneId (49 columns), lon 1 constant/2 slowing/3 speeding (default: deo)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from trajpool.data.readers.deo_mat import write_deo_mat
+    from trajpool.data.store import open_dataset
+
+    dataset = open_dataset(args.dataset)
+    for path in write_deo_mat(dataset, args.out, layout=args.layout):
+        print(path)
+    return 0
