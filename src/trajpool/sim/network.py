@@ -80,7 +80,7 @@ def scene_edges(scene: Scene) -> tuple[list[Edge], list[tuple[str, str, dict[int
         edges.append(Edge("s2", R, L, main, scene.speed, True, allow_first=hov))
         conns.append(("s1", "s2", ident(main)))
     G, B = scene.gap_length, scene.bottleneck_length
-    neck = tuple(range(1, scene.bottleneck_lanes + 1))
+    neck = tuple(range(1, (scene.bottleneck_lanes or m) + 1))
     edges += [Edge("gap", L, L + G, main, scene.speed, False, allow_first=hov),
               Edge("neck", L + G, L + G + B, neck, scene.bottleneck_speed, False),
               Edge("exit", L + G + B, L + G + B + EXIT_LENGTH, neck, scene.speed, False)]

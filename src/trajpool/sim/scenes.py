@@ -42,25 +42,25 @@ class VehicleType:
 
 
 def _car(name: str, share: float, length: float, width: float, accel: float, tau: float,
-         lc_speed_gain: str = "1.0", sumo_class: str = "passenger") -> VehicleType:
-    return VehicleType(name, share, 2, sumo_class, length, width, accel, 4.5, tau, 40.0,
+         lc_speed_gain: str = "1.5", sumo_class: str = "passenger") -> VehicleType:
+    return VehicleType(name, share, 2, sumo_class, length, width, accel, 3.5, tau, 40.0,
                        "normc(1.0,0.1,0.75,1.3)", 0.5, 2.0, 1.0,
-                       (("lcStrategic", "1.0"), ("lcSpeedGain", lc_speed_gain), ("lcKeepRight", "0.5"),
+                       (("lcStrategic", "1.0"), ("lcSpeedGain", lc_speed_gain), ("lcKeepRight", "0.3"),
                         ("lcCooperative", "0.8"), ("lcSigma", "0.15"), ("lcAssertive", "1.3")))
 
 
 FLEET: tuple[VehicleType, ...] = (
-    _car("car_small", 0.30, 4.2, 1.75, 2.8, 1.3, "1.2"),
-    _car("car", 0.30, 4.7, 1.85, 2.6, 1.3),
-    _car("suv", 0.22, 5.1, 2.0, 2.3, 1.4, "0.9"),
-    _car("pickup", 0.10, 5.7, 2.05, 2.2, 1.45, "0.8"),
-    VehicleType("truck", 0.025, 3, "truck", 9.5, 2.45, 1.3, 4.0, 1.6, 29.0, "normc(0.95,0.05,0.8,1.1)",
+    _car("car_small", 0.30, 4.2, 1.75, 2.8, 1.3, "2.0"),
+    _car("car", 0.31, 4.7, 1.85, 2.6, 1.3),
+    _car("suv", 0.22, 5.1, 2.0, 2.3, 1.4, "1.2"),
+    _car("pickup", 0.10, 5.7, 2.05, 2.2, 1.45, "1.0"),
+    VehicleType("truck", 0.025, 3, "truck", 9.5, 2.45, 1.3, 3.0, 1.6, 29.0, "normc(0.95,0.05,0.8,1.1)",
                 0.4, 2.5, 0.8, (("lcStrategic", "1.0"), ("lcSpeedGain", "0.3"), ("lcKeepRight", "1.0"),
                                 ("lcCooperative", "1.0"), ("lcSigma", "0.05"), ("lcAssertive", "1.0"))),
-    VehicleType("semi", 0.025, 3, "truck", 16.5, 2.55, 1.0, 4.0, 1.7, 27.0, "normc(0.92,0.05,0.8,1.05)",
+    VehicleType("semi", 0.025, 3, "truck", 16.5, 2.55, 1.0, 3.0, 1.7, 27.0, "normc(0.92,0.05,0.8,1.05)",
                 0.4, 3.0, 0.7, (("lcStrategic", "1.0"), ("lcSpeedGain", "0.2"), ("lcKeepRight", "1.0"),
                                 ("lcCooperative", "1.0"), ("lcSigma", "0.05"), ("lcAssertive", "1.0"))),
-    VehicleType("motorcycle", 0.02, 1, "motorcycle", 2.2, 0.8, 4.5, 7.0, 1.0, 45.0,
+    VehicleType("motorcycle", 0.02, 1, "motorcycle", 2.2, 0.8, 4.5, 5.0, 1.0, 45.0,
                 "normc(1.1,0.12,0.8,1.4)", 0.4, 1.5, 1.5,
                 (("lcStrategic", "1.0"), ("lcSpeedGain", "2.0"), ("lcKeepRight", "0.2"),
                  ("lcCooperative", "0.5"), ("lcSigma", "0.3"), ("lcAssertive", "2.0"))),
@@ -98,7 +98,7 @@ class Scene:
     upstream_length: float = 300.0
     gap_length: float = 150.0  # between the study area and the bottleneck, recorded: no
     bottleneck_length: float = 300.0
-    bottleneck_lanes: int = 4
+    bottleneck_lanes: int | None = None  # None: as many as the mainline (a speed-only bottleneck)
     bottleneck_speed: float = 30 * MPH
     mainline_flow: float = 8000.0
     ramp_flow: float = 1000.0
@@ -122,7 +122,7 @@ SCENES.register("us101", Scene(
                 6: "auxiliary", 7: "onramp", 8: "offramp"},
     mainline_lanes=5, study_length=640.0, ramp_lane=7, ramp_lane_length=130.0,
     aux_lane=6, aux_end=440.0, offramp_lane=8,
-    mainline_flow=7600.0, ramp_flow=1300.0, bottleneck_lanes=4, bottleneck_speed=30 * MPH,
+    mainline_flow=7800.0, ramp_flow=1300.0, bottleneck_speed=17 * MPH,
     # US-101 (Hollywood Freeway) study area, State Plane-like offsets; 2005-06-15 07:50 PDT
     global_offset_ft=(6451000.0, 1872000.0), start_epoch_ms=1118847000000,
 ))
@@ -133,7 +133,7 @@ SCENES.register("i80", Scene(
                 7: "onramp"},
     mainline_lanes=6, study_length=500.0, ramp_lane=7, ramp_lane_length=200.0,
     hov_lane=1, hov_share=0.12,
-    mainline_flow=7800.0, ramp_flow=900.0, bottleneck_lanes=4, bottleneck_speed=20 * MPH,
+    mainline_flow=8400.0, ramp_flow=900.0, bottleneck_speed=12 * MPH,
     exit_share_mainline=0.0, exit_share_ramp=0.0,
     # I-80 (Emeryville) study area; 2005-04-13 16:00 PDT
     global_offset_ft=(6042000.0, 2133000.0), start_epoch_ms=1113433200000,
