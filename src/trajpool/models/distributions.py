@@ -17,6 +17,8 @@ import math
 import torch
 
 LOG_SIGMA_RANGE = (-9.0, 9.0)  # clamp of raw log σ (scaled units): σ ∈ scale · [1.2e-4, 8.1e3]
+OFFDIAG_MAX = 10.0  # clamp of the unit-triangular off-diagonals of the 3-D factor (|corr| ≤ 0.995)
+MEAN_MAX = 1e4  # clamp of raw means (scaled units): far beyond any highway, keeps (x - μ)² finite
 RHO_MAX = 0.999  # |ρ| bound of the bivariate correlation: keeps 1 - ρ² ≥ 2e-3
 LOG_2PI = math.log(2.0 * math.pi)
 
@@ -31,7 +33,7 @@ def bivariate_from_raw(raw: torch.Tensor, scale: torch.Tensor | None = None,
     per-channel constants (default 1 / 0) so the output layer works on O(1) numbers. ρ = tanh,
     bounded by ``RHO_MAX``. L = [[σ1, 0], [ρ σ2, σ2 √(1 - ρ²)]].
     """
-    mean = raw[..., 0:2]
+    mean = raw[..., 0:2].clamp(-MEAN_MAX, MEAN_MAX)
     log_sigma = raw[..., 2:4].clamp(*LOG_SIGMA_RANGE)
     if scale is not None:
         mean = mean * scale
@@ -49,16 +51,18 @@ def bivariate_from_raw(raw: torch.Tensor, scale: torch.Tensor | None = None,
 
 def trivariate_from_raw(raw: torch.Tensor, scale: torch.Tensor | None = None,
                         offset: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """(…, 9) raw (μ1..3, log L11, log L22, log L33, L21, L31, L32) → mean (…, 3), scale_tril (…, 3, 3).
+    """(…, 9) raw (μ1..3, log σ1..3, u21, u31, u32) → mean (…, 3), scale_tril (…, 3, 3).
 
-    The diagonal is exp(clamped raw) (positive); off-diagonals are unconstrained. With a per-channel
-    ``scale`` s the factor is diag(s) · L_raw, i.e. row i is multiplied by s_i (still lower triangular
-    with a positive diagonal), so every channel keeps its physical units.
+    L = diag(σ) · U with U unit lower-triangular (off-diagonals clamped to ±``OFFDIAG_MAX``) and
+    σ = exp(clamped raw) > 0, so diag(L) = σ and Σ = L Lᵀ is positive-definite; bounded U keeps the
+    triangular solve in ``log_prob`` finite. A per-channel ``scale`` s multiplies row i by s_i
+    (still lower triangular with a positive diagonal), so every channel keeps its physical units.
     """
-    mean = raw[..., 0:3]
+    mean = raw[..., 0:3].clamp(-MEAN_MAX, MEAN_MAX)
     diag = torch.exp(raw[..., 3:6].clamp(*LOG_SIGMA_RANGE))
     zero = torch.zeros_like(raw[..., 0])
-    l21, l31, l32 = raw[..., 6], raw[..., 7], raw[..., 8]
+    off = raw[..., 6:9].clamp(-OFFDIAG_MAX, OFFDIAG_MAX)
+    l21, l31, l32 = diag[..., 1] * off[..., 0], diag[..., 2] * off[..., 1], diag[..., 2] * off[..., 2]
     rows = (torch.stack((diag[..., 0], zero, zero), -1),
             torch.stack((l21, diag[..., 1], zero), -1),
             torch.stack((l31, l32, diag[..., 2]), -1))
