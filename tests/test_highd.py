@@ -451,7 +451,7 @@ def test_through_the_reader_registry_and_the_store(tmp_path: Path):
     keys = ds.sample_keys()
     lo, hi = ds.neighbour_range("distance")
     nbr_rec = np.asarray(ds.tracks["recording"])[np.asarray(ds.neighbours["row"])]
-    owner = np.repeat(np.arange(ds.num_samples), np.asarray(ds.samples["nbr_offsets"][1:]) - ds.samples["nbr_offsets"][:-1])
+    owner = np.repeat(np.arange(ds.num_samples), np.diff(np.asarray(ds.samples["nbr_offsets"])))
     assert (nbr_rec == keys["recording"][owner]).all()
     assert (np.asarray(hi) - lo).sum() > 0
 

@@ -341,6 +341,30 @@ def lane_from_lateral(lateral: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     return np.clip(np.searchsorted(offsets, lateral, side="right"), 1, n_lanes).astype(np.int16)
 
 
+def marking_offsets(upper: np.ndarray, lower: np.ndarray) -> dict[int, np.ndarray]:
+    """Per driving direction, the markings' distances from its median marking, ascending (m)."""
+    return {1: upper[-1] - upper[::-1], 2: lower - lower[0]}
+
+
+def to_road_frame(t: dict[str, np.ndarray], direction: np.ndarray, upper: np.ndarray,
+                  lower: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Source rows (image coordinates, box corner) → (x lateral, y longitudinal of the front-bumper
+    centre, speed, accel along travel, lane, X_ref), per the module docstring; all (n,) except X_ref."""
+    x, y, w, h = t["x"], t["y"], t["width"], t["height"]
+    x_ref = float(np.ceil(np.nanmax(x + w))) if len(x) else 0.0
+    sign = np.where(direction == 2, 1.0, -1.0)  # +1 travel along +X (dir 2), −1 along −X (dir 1)
+    lon = np.where(direction == 2, x + w, x_ref - x)
+    median = np.where(direction == 2, lower[0], upper[-1])
+    lat = sign * (y + h / 2 - median)
+    speed = np.hypot(t["xVelocity"], t["yVelocity"])
+    accel = sign * t["xAcceleration"]
+    lane = np.zeros(len(x), dtype=np.int16)
+    for d, offsets in marking_offsets(upper, lower).items():
+        sel = direction == d
+        lane[sel] = lane_from_lateral(lat[sel], offsets)
+    return lat, lon, speed, accel, lane, x_ref
+
+
 def _resample(new_group: np.ndarray, frame: np.ndarray, values: dict[str, np.ndarray],
               held: dict[str, np.ndarray], rate: float) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Resample rows sorted by (group, frame) from ``rate`` Hz onto the 10 Hz grid k/10 s.
@@ -454,27 +478,15 @@ def _read(files: RecordingFiles, location: str | None) -> TrackTable:
         row = int(max(order[1:][dup][0], order[:-1][dup][0]))
         raise InputError(tp, f"duplicate row for vehicle {vid[row]} at frame {frame[row]}", line=row + 2,
                          column=_col_number(tp, "frame"))
-    x, y, w, h = t["x"], t["y"], t["width"], t["height"]
-    x_ref = float(np.ceil(np.nanmax(x + w))) if len(x) else 0.0
-    centre_y = y + h / 2
-    sign = np.where(direction == 2, 1.0, -1.0)  # +1 travel along +X (dir 2), −1 along −X (dir 1)
-    lon = np.where(direction == 2, x + w, x_ref - x)
-    median = np.where(direction == 2, meta["lower"][0], meta["upper"][-1])
-    lat = sign * (centre_y - median)
-    speed = np.hypot(t["xVelocity"], t["yVelocity"])
-    accel = sign * t["xAcceleration"]
-    offsets = {1: meta["upper"][-1] - meta["upper"][::-1], 2: meta["lower"] - meta["lower"][0]}
-    lane = np.zeros(len(vid), dtype=np.int16)
-    for d in (1, 2):
-        sel = direction == d
-        lane[sel] = lane_from_lateral(lat[sel], offsets[d])
+    lat, lon, speed, accel, lane, x_ref = to_road_frame(t, direction, meta["upper"], meta["lower"])
+    w, h = t["width"], t["height"]
     sv, sd = vid[order], direction[order]
     new_group = np.r_[True, (sv[1:] != sv[:-1]) | (sd[1:] != sd[:-1])] if len(sv) else np.zeros(0, bool)
     k, cols = _resample(new_group, frame[order].astype(np.float64),
-                           {"x": lat[order], "y": lon[order], "speed": speed[order], "accel": accel[order]},
-                           {"lane": lane[order], "length": w[order], "width": h[order],
-                            "direction": direction[order].astype(np.int64), "vehicle": vid[order]},
-                           meta["frame_rate"])
+                        {"x": lat[order], "y": lon[order], "speed": speed[order], "accel": accel[order]},
+                        {"lane": lane[order], "length": w[order], "width": h[order],
+                         "direction": direction[order].astype(np.int64), "vehicle": vid[order]},
+                        meta["frame_rate"])
     vclass = vclass_of[np.searchsorted(ids, cols["vehicle"])]
     loc = normalise_location(location) if location else normalise_location(f"highd-{meta['location_id']}")
     forced_roles = lane_roles_for(location) if location else None
@@ -485,7 +497,7 @@ def _read(files: RecordingFiles, location: str | None) -> TrackTable:
         if not sel.any():
             log.debug("%s: no vehicles in driving direction %d", files.tracks, d)
             continue
-        n_lanes = len(offsets[d]) - 1
+        n_lanes = len(meta["upper" if d == 1 else "lower"]) - 1
         roles, ev = lane_roles_from_data(cols["vehicle"][sel], cols["y"][sel], cols["lane"][sel], n_lanes)
         if forced_roles is not None:  # an explicit --location with a known lane-role table wins
             roles = dict(forced_roles)
