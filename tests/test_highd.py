@@ -471,3 +471,24 @@ def test_resampling_bridges_short_gaps_only_and_stays_bounded(tmp_path: Path):
     v2 = vehicle(2, 2, np.r_[np.arange(1, 51), 10**9], np.r_[10 + 30 * F[:50] / RATE, 400.0], CENTRE[0])
     table = highd.read(write_recording(tmp_path / "b", 1, [v2]))
     assert len(table) == 20 + 1 and table.frame.max() == 4 * 10**8
+
+
+def test_cli_prepare_and_inspect_a_highd_folder(tmp_path: Path, capsys):
+    import importlib.util
+    import json
+    if not all(importlib.util.find_spec(f"trajpool.commands.{m}") for m in ("prepare", "inspect")):
+        pytest.skip("prepare/inspect commands not there yet")
+    from trajpool.cli import main
+    write_recording(tmp_path / "highD" / "data", 1, main_vehicles())
+    assert main(["prepare", str(tmp_path / "highD" / "data"), "--out", str(tmp_path / "ds")]) == 0
+    capsys.readouterr()
+    assert main(["inspect", str(tmp_path / "ds"), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["recordings"] == 2 and summary["vehicles"] == 5
+    assert summary["lane_changes"] == {"left": 2, "right": 2}
+    assert summary["classes"]["merge"] == 0 and summary["classes"]["left"] > 0 and summary["classes"]["right"] > 0
+    # a bad file: one line, exit code 2, naming file, line and column
+    _rewrite(tmp_path / "highD" / "data" / "01_tracks.csv", 6, 3, "abc")
+    assert main(["prepare", str(tmp_path / "highD" / "data"), "--out", str(tmp_path / "ds2")]) == 2
+    err = capsys.readouterr().err
+    assert "01_tracks.csv, line 6, column 3" in err and not (tmp_path / "ds2").exists()
