@@ -120,6 +120,7 @@ def test_recordings_one_per_direction_with_metadata(main_recording):
         assert info.frame_rate == 10.0 and info.location == "highd2"
         assert info.extra["resampled_from_hz"] == 25.0 and "0.1 s grid" in info.extra["method"]
         assert info.lane_roles == {1: "mainline", 2: "mainline", 3: "mainline"}
+        assert info.extra["n_lanes"] == 3 and info.extra["share_outside_markings"] == 0.0
     # directions never mix: dir1 holds vehicles 3, 4, 5; dir2 holds 1, 2
     assert set(table.vehicle[table.recording == 0]) == {3, 4, 5}
     assert set(table.vehicle[table.recording == 1]) == {1, 2}

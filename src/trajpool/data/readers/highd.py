@@ -501,6 +501,12 @@ def _read(files: RecordingFiles, location: str | None) -> TrackTable:
         roles, ev = lane_roles_from_data(cols["vehicle"][sel], cols["y"][sel], cols["lane"][sel], n_lanes)
         if forced_roles is not None:  # an explicit --location with a known lane-role table wins
             roles = dict(forced_roles)
+        offsets = marking_offsets(meta["upper"], meta["lower"])[d]
+        lat_d = cols["x"][sel]
+        outside = float(np.mean((lat_d < 0) | (lat_d > offsets[-1])))  # centre beyond the markings
+        if outside > 0.01:
+            log.info("%s direction %d: %.1f %% of rows have their centre outside the lane markings "
+                     "(given the nearest lane)", files.tracks.name, d, 100 * outside)
         rec_col[sel] = len(recordings)
         recordings.append(RecordingInfo(
             name=f"highd-{files.number:02d}-dir{d}", source=str(files.tracks), location=loc,
@@ -514,7 +520,7 @@ def _read(files: RecordingFiles, location: str | None) -> TrackTable:
                    "lane_markings": [float(v) for v in (meta["upper"] if d == 1 else meta["lower"])],
                    "axes": ("y = x_ref - x_image (front bumper), x = median - y_centre" if d == 1 else
                             "y = x_image + width (front bumper), x = y_centre - median"),
-                   "x_ref": x_ref, "n_lanes": n_lanes,
+                   "x_ref": x_ref, "n_lanes": n_lanes, "share_outside_markings": outside,
                    "lane_role_evidence": None if ev is None else ev.__dict__}))
     table = TrackTable(recording=rec_col, vehicle=cols["vehicle"], frame=k, x=cols["x"], y=cols["y"],
                        speed=cols["speed"], accel=cols["accel"], lane=cols["lane"], length=cols["length"],
