@@ -70,6 +70,8 @@ def _loadmat(path: Path) -> dict[str, Any]:
 
     if not path.exists():
         raise InputError(path, "file not found")
+    if head_bytes(path, 128).startswith(b"MATLAB 7.3"):
+        return _load_v73(path)
     try:
         return scipy.io.loadmat(path)
     except NotImplementedError:  # scipy: "Please use HDF reader for matlab v7.3 files"

@@ -1,0 +1,152 @@
+"""Deo-format .mat files: both layouts, lanes and speeds filled, Train/Val/Test merged, round trip."""
+
+import numpy as np
+import pytest
+import scipy.io
+
+from trajpool.constants import FT
+from trajpool.data.readers import read_tracks
+from trajpool.data.readers.deo_mat import write_deo_mat
+from trajpool.data.tracks import RecordingInfo, TrackTable, lane_roles_for
+from trajpool.errors import InputError
+
+
+def _deo_file(path, layout, ds_id, vehicles, grid_nbr=None):
+    """Vehicles moving at 40 ft/s (y = 4 ft/frame) for frames 1..40, samples from frame 31 on.
+
+    traj rows exist only for frames ≥ 31 (as in Deo's files) and put vehicle v in lane v.
+    """
+    n_veh = max(vehicles)
+    tracks = np.empty((ds_id, n_veh), dtype=object)
+    tracks.fill(np.zeros((0, 0)))
+    rows = []
+    for v in vehicles:
+        f = np.arange(1, 41, dtype=float)
+        x = np.full(40, 12.0 * v - 6)
+        y = 100.0 * v + 4.0 * f
+        cell = [f, x, y] + ([np.full(40, 40.0)] if layout == "toolbox" else [])
+        tracks[ds_id - 1, v - 1] = np.vstack(cell)
+        for k in range(30, 40):
+            head = [ds_id, v, f[k], x[k], y[k], v] + ([1.25, 40.0] if layout == "toolbox" else [])
+            grid = np.zeros(39)
+            if grid_nbr is not None:
+                grid[20] = grid_nbr
+            rows.append(head + [1, 1] + list(grid))
+    scipy.io.savemat(path, {"traj": np.array(rows, dtype=float), "tracks": tracks})
+    return path
+
+
+@pytest.mark.parametrize("layout, ncols", [("deo", 47), ("toolbox", 49)])
+def test_layouts_read_to_si_with_lanes_and_speeds(tmp_path, layout, ncols):
+    p = _deo_file(tmp_path / "TestSet.mat", layout, ds_id=4, vehicles=[2, 3])
+    assert scipy.io.loadmat(p)["traj"].shape[1] == ncols
+    t = read_tracks(p)
+    assert len(t) == 80 and len(t.recordings) == 1
+    info = t.recordings[0]
+    assert info.name == "i80-1600-1615" and info.location == "i80" and info.lane_roles[1] == "hov"
+    assert info.extra["layout"] == layout and info.extra["deo_split"] == {"test": [[2, 3]]}
+    assert info.extra["defaults"]["length_ft"] == 15.0
+    v2 = t.vehicle == 2
+    np.testing.assert_allclose(t.x[v2], 18 * FT)
+    np.testing.assert_allclose(t.y[v2][:3], (200 + 4 * np.arange(1, 4)) * FT)
+    np.testing.assert_allclose(t.speed, 40 * FT, rtol=1e-9)  # column or finite differences
+    # the first 30 frames have no traj row: their lane is filled along the track
+    assert (t.lane[v2] == 2).all() and (t.lane[t.vehicle == 3] == 3).all()
+    np.testing.assert_allclose(t.length, 15 * FT)
+    if layout == "toolbox":
+        np.testing.assert_allclose(t.accel[v2][30:], 1.25 * FT)
+
+
+def test_train_val_test_are_one_recording_with_split_ranges(tmp_path):
+    _deo_file(tmp_path / "TrainSet.mat", "deo", 1, [1, 2, 3])
+    _deo_file(tmp_path / "ValSet.mat", "deo", 1, [4])
+    _deo_file(tmp_path / "TestSet.mat", "deo", 1, [5, 6])
+    t = read_tracks(tmp_path)  # the folder
+    assert len(t.recordings) == 1 and len(t) == 6 * 40
+    info = t.recordings[0]
+    assert info.name == "us101-0750-0805"
+    assert info.extra["deo_split"] == {"train": [[1, 3]], "val": [[4, 4]], "test": [[5, 6]]}
+
+
+def test_track_without_traj_rows_gets_nearest_lane(tmp_path):
+    p = _deo_file(tmp_path / "TrainSet.mat", "deo", 2, [1, 3])
+    m = scipy.io.loadmat(p)
+    tracks = np.empty((2, 4), dtype=object)
+    tracks.fill(np.zeros((0, 0)))
+    tracks[1, :3] = m["tracks"][1, :3]
+    f = np.arange(1, 11, dtype=float)
+    tracks[1, 3] = np.vstack([f, np.full(10, 12.0 * 3 - 5), 50 + 4 * f])  # vehicle 4 near lane 3's centre
+    scipy.io.savemat(p, {"traj": m["traj"], "tracks": tracks})
+    t = read_tracks(p)
+    assert (t.lane[t.vehicle == 4] == 3).all()
+
+
+def test_bad_files(tmp_path):
+    p = tmp_path / "bad.mat"
+    scipy.io.savemat(p, {"traj": np.zeros((2, 30))})
+    with pytest.raises(InputError, match="47 .*49"):
+        read_tracks(p)
+    q = tmp_path / "other.mat"
+    scipy.io.savemat(q, {"x": np.zeros(3)})
+    with pytest.raises(InputError, match="no 'traj'"):
+        read_tracks(q)
+    h = tmp_path / "v73.mat"
+    h.write_bytes(b"MATLAB 7.3 MAT-file, Platform: GLNXA64".ljust(124, b" ") + b"\x00\x02IM" + bytes(384)
+                      + b"\x89HDF\r\n\x1a\n")
+    try:
+        import h5py  # noqa: F401
+    except ImportError:
+        with pytest.raises(InputError, match="h5py"):
+            read_tracks(h)
+
+
+def _scene(n_veh=20, n_frames=120):
+    """Three lanes, vehicle 5 changes lane right at frame 60, vehicle 8 brakes."""
+    veh = np.repeat(np.arange(1, n_veh + 1), n_frames)
+    fr = np.tile(np.arange(1, n_frames + 1), n_veh)
+    lane = ((veh - 1) % 3 + 1).astype(float)
+    x = (lane - 0.5) * 12 * FT
+    ch = (veh == 5) & (fr >= 60)
+    lane[ch] += 1
+    x[ch] += 12 * FT
+    speed = np.where(veh == 8, np.maximum(12.0 - 0.2 * (fr - 1) / 10 * 10, 2.0), 12.0)
+    y = veh * 9.0 + np.cumsum(speed.reshape(n_veh, n_frames), axis=1).ravel() / 10
+    accel = np.gradient(speed.reshape(n_veh, n_frames), axis=1).ravel() * 10
+    n = len(veh)
+    return TrackTable(recording=np.zeros(n), vehicle=veh, frame=fr, x=x, y=y, speed=speed, accel=accel,
+                      lane=lane, length=np.full(n, 15 * FT), width=np.full(n, 6 * FT), vclass=np.full(n, 2),
+                      recordings=[RecordingInfo("us101-0805-0820", "scene", "us101", lane_roles_for("us101"))])
+
+
+@pytest.mark.parametrize("layout", ["deo", "toolbox"])
+def test_round_trip_write_then_read(tmp_path, layout):
+    from trajpool.data.store import Dataset
+
+    table = _scene()
+    ds = Dataset.from_tracks(table)
+    paths = write_deo_mat(ds, tmp_path / "mat", layout=layout)
+    assert [p.name for p in paths] == ["TrainSet.mat", "ValSet.mat", "TestSet.mat"]
+    train = scipy.io.loadmat(paths[0])
+    split = np.asarray(ds.samples["split"])
+    assert train["traj"].shape == (int((split == 0).sum()), 47 if layout == "deo" else 49)
+    assert set(train["traj"][:, 0]) == {2}  # us101-0805-0820 is Deo's dataset 2
+    # labels in Deo's codes
+    lat_col = 6 if layout == "deo" else 8
+    lat = np.asarray(ds.samples["lat"])[split == 0] + 1
+    np.testing.assert_array_equal(train["traj"][:, lat_col], lat)
+    # grid ids: every listed neighbour is a real vehicle; the ego is never its own neighbour
+    grid = train["traj"][:, -39:]
+    assert grid.max() <= 20 and not (grid == train["traj"][:, [1]]).any() and (grid > 0).any()
+    back = read_tracks(tmp_path / "mat")
+    assert len(back) == len(table) and back.recordings[0].name == "us101-0805-0820"
+    np.testing.assert_array_equal(back.frame, table.frame)
+    np.testing.assert_allclose(back.x, table.x, atol=1e-4)
+    np.testing.assert_allclose(back.y, table.y, atol=1e-4)
+    np.testing.assert_array_equal(back.lane, table.lane)
+    np.testing.assert_allclose(back.speed, table.speed, atol=1e-4 if layout == "toolbox" else 0.21)  # deo: central differences of y
+    # the per-vehicle split survives: vehicle → split of the dataset == vehicle → ranges read back
+    keys = ds.sample_keys()
+    ranges = back.recordings[0].extra["deo_split"]
+    for v, s in zip(keys["vehicle"], split):
+        name = ("train", "val", "test")[s]
+        assert any(lo <= v <= hi for lo, hi in ranges[name])
