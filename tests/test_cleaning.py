@@ -55,7 +55,8 @@ def test_impossible_rows_dropped_with_counts_per_reason():
                speed=[12, 12, 12, 12, 150, 12, 12, 12],
                accel=[0, 0, 0, 0, 0, np.inf, 80, 0])
     c, r = clean(t)
-    assert r.dropped == {"non_finite": 2, "bad_size": 1, "bad_lane": 1, "absurd_speed": 1, "absurd_accel": 1}
+    assert r.dropped == {"non_finite": 2, "bad_size": 1, "bad_lane": 1, "absurd_speed": 1, "absurd_accel": 1,
+                         "absurd_position": 0}
     assert r.rows_dropped == 6 and r.rows_out == 2 + 0  # frames 1 and 8 left; gap 6 > 3 stays
     assert c.frame.tolist() == [1, 8] and r.long_gaps == 1
 

@@ -4,10 +4,10 @@
 
 1. Rows with impossible values are dropped, each counted under the first reason that applies:
    ``non_finite`` (NaN/inf in x, y, speed, accel, length or width), ``bad_size`` (length or width
-   ≤ 0), ``bad_lane`` (lane < 1), ``absurd_speed`` (|speed| > ``MAX_SPEED`` = 90 m/s, ~200 mph),
+   ≤ 0, length > ``MAX_LENGTH`` = 60 m or width > ``MAX_WIDTH`` = 10 m), ``bad_lane`` (lane < 1),
+   ``absurd_speed`` (|speed| > ``MAX_SPEED`` = 90 m/s, ~200 mph),
    ``absurd_accel`` (|accel| > ``MAX_ACCEL`` = 50 m/s²), ``absurd_position`` (|x| or |y| >
-   ``MAX_POSITION`` = 1000 km: a corrupt or overflowed field), ``absurd_size`` (length >
-   ``MAX_LENGTH`` = 60 m or width > ``MAX_WIDTH`` = 10 m).
+   ``MAX_POSITION`` = 1000 km: a corrupt or overflowed field).
 2. Duplicate (recording, vehicle, frame) rows: exact copies (every column equal) are dropped and
    counted (``exact_duplicates``). Conflicting ones (same key, different values: e.g. two vehicles
    that share an id) keep the first row in source order, are counted (``conflicting_duplicates``) and
@@ -84,12 +84,11 @@ def _impossible(t: TrackTable) -> dict[str, np.ndarray]:
     with np.errstate(invalid="ignore"):
         tests = {
             "non_finite": ~finite,
-            "bad_size": (t.length <= 0) | (t.width <= 0),
+            "bad_size": (t.length <= 0) | (t.width <= 0) | (t.length > MAX_LENGTH) | (t.width > MAX_WIDTH),
             "bad_lane": t.lane < 1,
             "absurd_speed": np.abs(t.speed) > MAX_SPEED,
             "absurd_accel": np.abs(t.accel) > MAX_ACCEL,
             "absurd_position": (np.abs(t.x) > MAX_POSITION) | (np.abs(t.y) > MAX_POSITION),
-            "absurd_size": (t.length > MAX_LENGTH) | (t.width > MAX_WIDTH),
         }
     claimed = np.zeros(len(t), bool)
     out = {}
