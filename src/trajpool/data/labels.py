@@ -33,14 +33,8 @@ class TrackIndex:
     track: np.ndarray
     start: np.ndarray
     length: np.ndarray
-
-    @property
-    def row_start(self) -> np.ndarray:
-        return self.start[self.track]
-
-    @property
-    def row_end(self) -> np.ndarray:
-        return (self.start + self.length - 1)[self.track]
+    row_start: np.ndarray
+    row_end: np.ndarray
 
 
 def track_index(recording: np.ndarray, vehicle: np.ndarray, frame: np.ndarray) -> TrackIndex:
@@ -52,7 +46,8 @@ def track_index(recording: np.ndarray, vehicle: np.ndarray, frame: np.ndarray) -
     start = np.flatnonzero(new).astype(np.int64)
     length = np.diff(np.append(start, n)).astype(np.int64)
     track = (np.cumsum(new) - 1).astype(np.int64)
-    return TrackIndex(track=track, start=start, length=length)
+    return TrackIndex(track=track, start=start, length=length, row_start=start[track],
+                      row_end=(start + length - 1)[track])
 
 
 def _change_rows(lane: np.ndarray, idx: TrackIndex) -> np.ndarray:

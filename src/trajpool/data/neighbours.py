@@ -24,7 +24,7 @@ CELL_FT = 15.0
 EGO_CELL = 1 * GRID_ROWS + GRID_ROWS // 2  # same lane, row 6 (Δy ≈ 0): never a neighbour
 _EPS_FT = 1e-6  # tolerance at cell edges (inputs are given to 1e-3 ft)
 _EPS_M = 1e-6
-CHUNK_PAIRS = 4_000_000  # candidate pairs expanded at a time
+CHUNK_PAIRS = 131072  # candidate pairs expanded at a time (cache-sized chunks are ~2x faster)
 
 
 def grid_cell(dx_lane: np.ndarray, dy: np.ndarray) -> np.ndarray:
@@ -70,11 +70,20 @@ def find_neighbours(recording: np.ndarray, frame: np.ndarray, x: np.ndarray, y: 
     ckey = key(cand)
     order = np.argsort(ckey, kind="stable")
     cand, ckey = cand[order], ckey[order]
-    ekey = key(sample_rows)
-    lo = np.searchsorted(ckey, ekey - half, side="left")
-    hi = np.searchsorted(ckey, ekey + half, side="right")
+    # Windows of every candidate, with sorted queries (fast), then looked up for the samples (every
+    # sample row has a full history, so it is a candidate).
+    lo_c = np.searchsorted(ckey, ckey - half, side="left")
+    hi_c = np.searchsorted(ckey, ckey + half, side="right")
+    where = np.full(len(frame), -1, dtype=np.int64)
+    where[cand] = np.arange(len(cand))
+    at = where[sample_rows]
+    if (at < 0).any():
+        raise ValueError("every sample row needs a full history (be a candidate)")
+    lo, hi = lo_c[at], hi_c[at]
     counts = hi - lo
 
+    cx, cy, clane = x[cand], y[cand], lane[cand].astype(np.int64)  # contiguous in window order
+    ego = (x[sample_rows], y[sample_rows], lane[sample_rows].astype(np.int64), sample_rows)
     parts: list[dict[str, np.ndarray]] = []
     cum = np.cumsum(counts)
     s0 = 0
@@ -82,7 +91,7 @@ def find_neighbours(recording: np.ndarray, frame: np.ndarray, x: np.ndarray, y: 
         base = cum[s0 - 1] if s0 else 0
         s1 = int(np.searchsorted(cum, base + CHUNK_PAIRS, side="right"))
         s1 = min(max(s1, s0 + 1), n_samples)
-        parts.append(_chunk(s0, s1, lo, counts, cand, sample_rows, x, y, lane, d_lat, d_lon))
+        parts.append(_chunk(s0, s1, lo, counts, cand, cx, cy, clane, ego, d_lat, d_lon))
         s0 = s1
     sample = np.concatenate([p["sample"] for p in parts])
     cat = np.concatenate([p["cat"] for p in parts])
@@ -98,37 +107,43 @@ def find_neighbours(recording: np.ndarray, frame: np.ndarray, x: np.ndarray, y: 
             "row": out_rows, "cell": cell.astype(np.int8), "dist": cat >= 1}
 
 
-def _chunk(s0: int, s1: int, lo: np.ndarray, counts: np.ndarray, cand: np.ndarray, sample_rows: np.ndarray,
-           x: np.ndarray, y: np.ndarray, lane: np.ndarray, d_lat: float, d_lon: float) -> dict[str, np.ndarray]:
+def _chunk(s0: int, s1: int, lo: np.ndarray, counts: np.ndarray, cand: np.ndarray, cx: np.ndarray,
+           cy: np.ndarray, clane: np.ndarray, ego: tuple[np.ndarray, ...], d_lat: float,
+           d_lon: float) -> dict[str, np.ndarray]:
     """Entries of samples s0…s1-1, sorted by (sample, category, cell, Δy)."""
     c = counts[s0:s1]
     total = int(c.sum())
-    sample = np.repeat(np.arange(s0, s1, dtype=np.int64), c)
     first = np.cumsum(c) - c
     pos = np.repeat(lo[s0:s1] - first, c) + np.arange(total, dtype=np.int64)
+    rep = lambda a: np.repeat(a[s0:s1], c)
+    dx = cx[pos] - rep(ego[0])
+    dl = clane[pos] - rep(ego[2])
+    # cheap pre-filter: only adjacent lanes (grid) or laterally close vehicles (distance) survive
+    near = ((dl >= -1) & (dl <= 1)) | (np.abs(dx) <= d_lat + _EPS_M)
+    near &= cand[pos] != rep(ego[3])
+    sel = np.flatnonzero(near)
+    pos, dx, dl = pos[sel], dx[sel], dl[sel]
+    sample = np.repeat(np.arange(s0, s1, dtype=np.int64), c)[sel]
+    dy = cy[pos] - ego[1][sample]
     nrow = cand[pos]
-    erow = sample_rows[sample]
-    keep = nrow != erow
-    sample, nrow, erow = sample[keep], nrow[keep], erow[keep]
-    dx = x[nrow] - x[erow]
-    dy = y[nrow] - y[erow]
-    dl = lane[nrow].astype(np.int64) - lane[erow]
     in_dist = (np.abs(dx) <= d_lat + _EPS_M) & (np.abs(dy) <= d_lon + _EPS_M)
     cell = grid_cell(dl, dy)
     in_grid = (cell >= 0) & (cell != EGO_CELL)
-    # One vehicle per cell: the one closest to the cell centre (ties: lower row index).
+    # One vehicle per cell: the one closest to the cell centre (ties: the first in Δy order).
     gi = np.flatnonzero(in_grid)
-    centre_ft = (cell[gi] % GRID_ROWS - GRID_ROWS // 2) * CELL_FT
-    off_centre = np.abs(dy[gi] / FT - centre_ft)
-    o = np.lexsort((nrow[gi], off_centre, cell[gi], sample[gi]))
-    gs, gc = sample[gi][o], cell[gi][o]
+    gcell = cell[gi]
+    off_centre = np.abs(dy[gi] / FT - (gcell % GRID_ROWS - GRID_ROWS // 2) * CELL_FT)  # ≤ 7.5 ft
+    group = sample[gi] * 40 + gcell
+    o = np.argsort(group + off_centre / 16.0, kind="stable")
+    g_sorted = group[o]
     first_in_cell = np.ones(len(o), dtype=bool)
-    first_in_cell[1:] = (gs[1:] != gs[:-1]) | (gc[1:] != gc[:-1])
+    first_in_cell[1:] = g_sorted[1:] != g_sorted[:-1]
     winner = np.zeros(len(sample), dtype=bool)
     winner[gi[o[first_in_cell]]] = True
-    sel = winner | in_dist
-    cat = np.where(winner, np.where(in_dist, 1, 0), 2)[sel]
-    sample, nrow, dy = sample[sel], nrow[sel], dy[sel]
-    cell = np.where(winner, cell, -1)[sel]
-    o = np.lexsort((dy, cell, cat, sample))
+    keep = winner | in_dist
+    cat = np.where(winner, np.where(in_dist, 1, 0), 2)[keep]
+    sample, nrow = sample[keep], nrow[keep]
+    cell = np.where(winner, cell, -1)[keep]
+    # entries are in Δy order within each sample already; a stable sort keeps it within (cat, cell)
+    o = np.argsort((sample * 3 + cat) * 40 + (cell + 1), kind="stable")
     return {"sample": sample[o], "cat": cat[o].astype(np.int8), "row": nrow[o], "cell": cell[o]}

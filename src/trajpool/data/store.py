@@ -32,7 +32,7 @@ from typing import Any, Literal, Sequence
 import numpy as np
 
 from trajpool import __version__
-from trajpool.constants import CLASS_NAMES, FUT_FRAMES, HIST_FRAMES, LAT_NAMES, RAW_RATE_HZ
+from trajpool.constants import CLASS_NAMES, DOWNSAMPLE, FUT_FRAMES, HIST_FRAMES, LAT_NAMES, RAW_RATE_HZ
 from trajpool.data import labels as lab
 from trajpool.data.neighbours import find_neighbours
 from trajpool.data.splits import SPLIT_NAMES, assign_splits, split_code
@@ -96,7 +96,7 @@ def _resolve_samples(table: TrackTable, idx: lab.TrackIndex, samples: Any) -> tu
     has_hist = rows - idx.row_start >= HIST_FRAMES
     if isinstance(samples, str):
         if samples == "all":
-            return rows[has_hist & (rows < idx.row_end)], True
+            return rows[has_hist & (idx.row_end - rows >= DOWNSAMPLE)], True
         if samples == "history":
             return rows[has_hist], False
         raise ValueError(f"samples must be 'all', 'history' or an array of (vehicle, frame) pairs, got {samples!r}")
@@ -229,7 +229,8 @@ class Dataset:
                     samples: Any = "all") -> "Dataset":
         """The dataset of a cleaned track table, in memory.
 
-        ``samples``: "all" (every row with 3 s of history and a future, as ``prepare``), "history"
+        ``samples``: "all" (every row with 3 s of history and a future point, i.e. ≥ 2 frames of
+        future, as ``prepare``), "history"
         (every row with 3 s of history), or an (n, 2) array of (vehicle, frame) — (n, 3) with the
         recording first when there are several — whose rows need the history but no future.
         """

@@ -1,0 +1,146 @@
+"""Data-layer benchmark: prepare (raw rows/s) and batch assembly (samples/s on one core).
+
+    .venv/bin/python benchmarks/bench_data.py [--rows 1500000] [--batch 128] [--out bench_data.json]
+
+A synthetic 15-minute, 5-lane recording (US-101-like density, lane changes, speed changes) is made
+in code. "prepare" is timed twice: the store stage alone (track table → dataset folder) and, when
+the NGSIM text reader and cleaning exist, the whole ``prepare`` from an NGSIM text file. Assembly
+is timed with ``torch.set_num_threads(1)`` for grid/cartesian, distance/polar and distance/polar_vr.
+Targets (issue 2, this 2-core machine): prepare ≥ 200,000 rows/s (brief: 500,000), assembly
+≥ 50,000 samples/s (brief: 100,000).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from trajpool.constants import FT
+from trajpool.data.batch import BatchAssembler, FeatureConfig
+from trajpool.data.store import PrepareConfig, open_dataset, write_dataset
+from trajpool.data.tracks import US101_LANE_ROLES, RecordingInfo, TrackTable
+
+LANE_W = 3.66
+
+
+def synthetic_table(n_rows: int = 1_500_000, seed: int = 0, n_frames: int = 9000) -> TrackTable:
+    """~n_rows rows: vehicles entering over ``n_frames`` at 10 Hz, 5 lanes, one lane change each for
+    a third of them, speeds 8–16 m/s with a gentle acceleration; vectorised."""
+    rng = np.random.default_rng(seed)
+    track_len = 700
+    n_veh = max(1, n_rows // track_len)
+    entry = np.sort(rng.integers(0, n_frames - track_len, n_veh))
+    lane0 = rng.integers(1, 6, n_veh)
+    v0 = rng.uniform(8, 16, n_veh)
+    acc = rng.uniform(-0.3, 0.3, n_veh)
+    change_at = np.where(rng.random(n_veh) < 0.33, rng.integers(50, track_len - 50, n_veh), track_len + 1)
+    dl = np.where(lane0 == 1, 1, np.where(lane0 == 5, -1, rng.choice([-1, 1], n_veh)))
+    veh = np.repeat(np.arange(1, n_veh + 1), track_len)
+    k = np.tile(np.arange(track_len), n_veh)
+    i = veh - 1
+    t = k / 10.0
+    speed = np.maximum(v0[i] + acc[i] * t, 1.0)
+    y = v0[i] * t + 0.5 * acc[i] * t**2 + rng.normal(0, 0.02, len(k))
+    lane = lane0[i] + np.where(k >= change_at[i], dl[i], 0)
+    frac = np.clip((k - change_at[i] + 20) / 40.0, 0, 1)
+    x = (lane0[i] - 0.5) * LANE_W + dl[i] * frac * LANE_W + rng.normal(0, 0.05, len(k))
+    n = len(k)
+    info = RecordingInfo(name="synthetic", source="synthetic", location="us101", lane_roles=dict(US101_LANE_ROLES))
+    return TrackTable(recording=np.zeros(n, np.int32), vehicle=veh, frame=entry[i] + k, x=x, y=y, speed=speed,
+                      accel=np.full(n, 0.0) + acc[i], lane=lane, length=np.full(n, 4.5), width=np.full(n, 1.8),
+                      vclass=np.full(n, 2), recordings=[info])
+
+
+def _ngsim_columns(table: TrackTable) -> dict[str, np.ndarray]:
+    n = len(table)
+    z = np.zeros(n)
+    return {"Vehicle_ID": table.vehicle, "Frame_ID": table.frame, "Total_Frames": z + 700,
+            "Global_Time": table.frame * 100.0, "Local_X": table.x / FT, "Local_Y": table.y / FT,
+            "Global_X": z, "Global_Y": z, "v_Length": table.length / FT, "v_Width": table.width / FT,
+            "v_Class": table.vclass, "v_Vel": table.speed / FT, "v_Acc": table.accel / FT, "Lane_ID": table.lane,
+            "Preceding": z, "Following": z, "Space_Headway": z, "Time_Headway": z}
+
+
+def bench_assembly(ds, fc: FeatureConfig, batch: int, seconds: float = 2.0) -> float:
+    asm = BatchAssembler(ds, fc)
+    rng = np.random.default_rng(0)
+    idx = rng.permutation(ds.num_samples)
+    asm(idx[:batch])  # warm up (page in the memory map)
+    n, t0, i = 0, time.perf_counter(), 0
+    while time.perf_counter() - t0 < seconds:
+        if i + batch > len(idx):
+            i = 0
+        asm(idx[i:i + batch])
+        i += batch
+        n += batch
+    return n / (time.perf_counter() - t0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--rows", type=int, default=1_500_000)
+    p.add_argument("--batch", type=int, default=128)
+    p.add_argument("--seconds", type=float, default=2.0, help="time per assembly measurement")
+    p.add_argument("--out", default="bench_data.json")
+    p.add_argument("--skip-text", action="store_true", help="skip the NGSIM-text → prepare measurement")
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+    torch.set_num_threads(1)
+    table = synthetic_table(args.rows)
+    results: dict[str, object] = {"rows": len(table), "batch": args.batch, "machine": "see README (2-core CPU)"}
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        write_dataset(table, Path(tmp) / "ds", PrepareConfig())
+        dt = time.perf_counter() - t0
+        results["store_seconds"] = dt
+        results["store_rows_per_s"] = len(table) / dt
+        ds = open_dataset(Path(tmp) / "ds")
+        results["samples"] = ds.num_samples
+        results["neighbours_per_sample"] = ds.summary()["neighbours_per_sample"]
+        if not args.skip_text:
+            try:
+                from trajpool.data.cleaning import clean  # noqa: F401
+                from trajpool.data.readers import read_tracks  # noqa: F401
+                from trajpool.data.readers.ngsim_text import write_ngsim_text
+                from trajpool.data.store import prepare
+            except ImportError as exc:
+                results["prepare_text"] = f"skipped: {exc}"
+            else:
+                path = Path(tmp) / "trajectories-0750am-0805am.txt"
+                write_ngsim_text(path, _ngsim_columns(table))
+                t0 = time.perf_counter()
+                prepare([path], Path(tmp) / "ds2")
+                dt = time.perf_counter() - t0
+                results["prepare_text_seconds"] = dt
+                results["prepare_text_rows_per_s"] = len(table) / dt
+        assembly = {}
+        for fc in (FeatureConfig("cartesian", "grid"), FeatureConfig("polar", "distance"),
+                   FeatureConfig("polar_vr", "distance")):
+            assembly[f"{fc.neighbourhood}/{fc.representation}"] = bench_assembly(ds, fc, args.batch, args.seconds)
+        results["assembly_samples_per_s"] = assembly
+        del ds
+    Path(args.out).write_text(json.dumps(results, indent=2) + "\n")
+    print(f"rows {results['rows']:,}  samples {results['samples']:,}  "
+          f"neighbours/sample {results['neighbours_per_sample']}")
+    print(f"store stage (table → dataset): {results['store_seconds']:.2f} s = {results['store_rows_per_s']:,.0f} rows/s")
+    if "prepare_text_seconds" in results:
+        print(f"prepare (NGSIM text → dataset): {results['prepare_text_seconds']:.2f} s = "
+              f"{results['prepare_text_rows_per_s']:,.0f} rows/s")
+    elif "prepare_text" in results:
+        print(f"prepare (NGSIM text → dataset): {results['prepare_text']}")
+    print(f"{'assembly (batch ' + str(args.batch) + ', 1 thread)':<36} samples/s")
+    for name, v in assembly.items():
+        print(f"  {name:<34} {v:>10,.0f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
