@@ -203,7 +203,9 @@ def _read_single_space(data: bytes) -> dict[str, np.ndarray] | None:
             pa.BufferReader(data),
             read_options=pacsv.ReadOptions(column_names=names, block_size=1 << 22),
             parse_options=pacsv.ParseOptions(delimiter=" ", quote_char=False),
-            convert_options=pacsv.ConvertOptions(column_types={n: pa.float64() for n in names}),
+            # no null spellings: "N/A", "NA", "null" are not numbers (the whitespace path names them)
+            convert_options=pacsv.ConvertOptions(column_types={n: pa.float64() for n in names},
+                                                 null_values=[], strings_can_be_null=False),
         )
     except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
         return None
@@ -288,10 +290,12 @@ def parse_ngsim_text(path: str | Path, data: bytes | None = None) -> dict[str, n
 
 
 def _check_integral(path: Path, data: bytes, columns: dict[str, np.ndarray]) -> None:
-    """Vehicle_ID and Frame_ID key every row: they must be finite integers."""
+    """Vehicle_ID and Frame_ID key every row: they must be finite integers (|v| < 2**53, exact in
+    float64, so the int64 cast cannot overflow)."""
     for name in ("Vehicle_ID", "Frame_ID"):
         col = columns[name]
-        bad = np.flatnonzero(~np.isfinite(col) | (col != np.rint(col)))
+        with np.errstate(invalid="ignore"):
+            bad = np.flatnonzero(~np.isfinite(col) | (col != np.rint(col)) | (np.abs(col) >= 2.0**53))
         if len(bad):
             _, numbers = _lines(path, data)
             raise InputError(path, f"{name} is {col[bad[0]]!r}, expected an integer",
