@@ -108,6 +108,11 @@ def _read_columns(path: Path, data: bytes) -> tuple[dict[str, np.ndarray], np.nd
         if len(bad):
             raise InputError(path, f"{n} is empty or not finite (every row needs it)",
                              line=int(bad[0]) + 2, column=header.index(names[n]) + 1)
+        # keys must be exact integers that fit int64 (|v| < 2**53, exact in float64)
+        bad = np.flatnonzero((cols[n] != np.rint(cols[n])) | (np.abs(cols[n]) >= 2.0**53))
+        if len(bad):
+            raise InputError(path, f"{n} is {cols[n][bad[0]]!r}, expected an integer",
+                             line=int(bad[0]) + 2, column=header.index(names[n]) + 1)
     loc = None
     if "Location" in names:
         loc = pc.fill_null(table.column(names["Location"]), "").combine_chunks()
@@ -151,8 +156,10 @@ def read_ngsim_csv(path: str | Path, location: str | None = None) -> TrackTable:
     if not data or data.isspace():
         raise InputError(path, "empty file: expected a header row and NGSIM rows")
     cols, loc_strings = _read_columns(path, data)
-    warn_if_metres(path, cols)
     n = len(cols["Frame_ID"])
+    if n == 0:
+        raise InputError(path, "no data rows after the header", line=2)
+    warn_if_metres(path, cols)
     if loc_strings is None:
         loc_names, loc_code = [location or ""], np.zeros(n, np.int64)
     else:
