@@ -76,7 +76,7 @@ def _locate(path: Path, data: bytes, header: list[str], names: dict[str, str]) -
                                 f"found {counts[i]}", line=i + 1, column=min(int(counts[i]), len(header)) + 1)
     table = pacsv.read_csv(pa.BufferReader(data), convert_options=pacsv.ConvertOptions(
         include_columns=[names[n] for n in NUMERIC],
-        column_types={names[n]: pa.string() for n in NUMERIC}, strings_can_be_null=True))
+        column_types={names[n]: pa.string() for n in NUMERIC}, strings_can_be_null=True, null_values=[""]))
     # data rows are lines 2… in file order once empty lines (which pyarrow skips) are accounted for
     line_of_row = np.flatnonzero(nonempty)[1:] + 1
     for name in NUMERIC:
@@ -98,8 +98,9 @@ def _read_columns(path: Path, data: bytes) -> tuple[dict[str, np.ndarray], np.nd
     if "Location" in names:
         types[names["Location"]] = pa.string()
     try:
+        # only an empty field is missing: "N/A", "NA", "null" in a numeric column are errors
         table = pacsv.read_csv(pa.BufferReader(data), convert_options=pacsv.ConvertOptions(
-            include_columns=list(types), column_types=types))
+            include_columns=list(types), column_types=types, null_values=[""]))
     except pa.ArrowInvalid:
         raise _locate(path, data, header, names) from None
     cols = {n: table.column(names[n]).to_numpy() for n in NUMERIC}
