@@ -1,0 +1,186 @@
+"""Batch assembly: shapes, masks and features against hand-computed numbers (SPEC §4)."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import scenes
+from trajpool.constants import FT
+from trajpool.data.batch import BatchAssembler, FeatureConfig
+from trajpool.data.store import Dataset, PrepareConfig
+
+DX16, DY16 = -12 * FT, 30 * FT  # vehicle 16 at T_EGO relative to the ego (left lane, 30 ft ahead)
+
+
+@pytest.fixture(scope="module")
+def ds():
+    return Dataset.from_tracks(scenes.to_table(scenes.neighbour_scene().columns()))
+
+
+def sample_of(ds, vid, frame):
+    k = ds.sample_keys()
+    return int(np.flatnonzero((k["vehicle"] == vid) & (k["frame"] == frame))[0])
+
+
+def slot(batch, vid):
+    """Index along K of vehicle ``vid`` in a one-sample batch of the ego at T_EGO (found by position at t)."""
+    want = np.array([_dx(vid), scenes.NEIGHBOURS[vid][1] * FT])
+    for k in range(batch.nbr_xy.shape[1]):
+        if batch.nbr_mask[0, k] and np.allclose(batch.nbr_xy[0, k, -1].numpy(), want, atol=1e-4):
+            return k
+    raise AssertionError(f"vehicle {vid} is not in the batch")
+
+
+def _dx(vid):
+    lane = scenes.NEIGHBOURS[vid][0]
+    if vid == 21:
+        return 5.5
+    return (lane - 3) * 12 * FT
+
+
+@pytest.mark.parametrize("rep, nbh, enc, f_in, f_out", [
+    ("cartesian", "grid", "raw", 2, 2), ("polar", "distance", "raw", 2, 2), ("polar", "distance", "sincos", 3, 2),
+    ("polar_vr", "distance", "raw", 3, 3), ("polar_vr", "grid", "sincos", 4, 3)])
+def test_shapes_dtypes_and_masks(ds, rep, nbh, enc, f_in, f_out):
+    fc = FeatureConfig(representation=rep, neighbourhood=nbh, angle_encoding=enc)
+    assert fc.input_dim == f_in
+    idx = np.arange(0, ds.num_samples, 7)
+    b = BatchAssembler(ds, fc)(idx)
+    B = len(idx)
+    k = b.nbr_mask.shape[1]
+    lo, hi = ds.neighbour_range(nbh)
+    assert k == max(int((hi[idx] - lo[idx]).max()), 1)
+    assert b.hist.shape == (B, 16, f_in) and b.nbr_hist.shape == (B, k, 16, f_in)
+    assert b.fut.shape == (B, 25, f_out) and b.fut_mask.shape == (B, 25)
+    assert b.hist_xy.shape == (B, 16, 2) and b.fut_xy.shape == (B, 25, 2) and b.nbr_xy.shape == (B, k, 16, 2)
+    for t in (b.hist, b.nbr_hist, b.fut, b.hist_xy, b.fut_xy, b.nbr_xy, b.ego_speed, b.ego_heading):
+        assert t.dtype == torch.float32 and torch.isfinite(t).all()
+    for t in (b.nbr_cell, b.lat, b.lon, b.cls, b.index):
+        assert t.dtype == torch.int64
+    assert b.nbr_mask.dtype == torch.bool and b.fut_mask.dtype == torch.bool
+    np.testing.assert_array_equal(b.nbr_mask.sum(1).numpy(), hi[idx] - lo[idx])
+    assert torch.all(b.nbr_hist[~b.nbr_mask] == 0) and torch.all(b.nbr_cell[~b.nbr_mask] == -1)
+    assert torch.all(b.fut[~b.fut_mask] == 0)
+    if nbh == "grid":
+        assert torch.all(b.nbr_cell[b.nbr_mask] >= 0)
+    np.testing.assert_array_equal(b.index.numpy(), idx)
+    np.testing.assert_array_equal(b.lat.numpy(), ds.labels["lat"][idx])
+
+
+def test_cartesian_values_and_future_mask(ds):
+    s = sample_of(ds, 10, scenes.T_EGO)
+    b = BatchAssembler(ds, FeatureConfig("cartesian", "grid"))([s])
+    # the ego drives straight at 30 ft/s: history points 3.0, 2.8 … 0 s before t, future 0.2 … 5 s after
+    tau = np.arange(-15, 1) * 0.2
+    np.testing.assert_allclose(b.hist_xy[0].numpy(), np.stack([0 * tau, 30 * FT * tau], 1), atol=1e-4)
+    assert torch.equal(b.hist, b.hist_xy)
+    assert b.fut_mask[0].all()
+    np.testing.assert_allclose(b.fut_xy[0, :, 1].numpy(), 30 * FT * np.arange(1, 26) * 0.2, atol=1e-4)
+    k = slot(b, 16)  # 35 ft/s, relative to the fixed origin O (the ego at t): Δy(τ) = 30 + 35·τ ft
+    np.testing.assert_allclose(b.nbr_xy[0, k, :, 1].numpy(), (30 + 35 * tau) * FT, atol=1e-4)
+    np.testing.assert_allclose(b.nbr_xy[0, k, :, 0].numpy(), DX16, atol=1e-4)
+    assert b.nbr_cell[0, k] == 8
+    np.testing.assert_allclose(b.ego_speed.numpy(), 30 * FT, atol=1e-5)
+    np.testing.assert_allclose(b.ego_heading.numpy(), math.pi / 2, atol=1e-6)
+    # a track's last sample: frames t+2 … end exist, the rest is masked
+    last = sample_of(ds, 10, 146)
+    b2 = BatchAssembler(ds)([last])
+    assert b2.fut_mask[0].tolist() == [True, True] + [False] * 23
+    assert torch.all(b2.fut_xy[0, 2:] == 0)
+
+
+def test_polar_values(ds):
+    s = sample_of(ds, 10, scenes.T_EGO)
+    b = BatchAssembler(ds, FeatureConfig("polar", "grid"))([s])
+    # ego at t: r = 0, φ = its heading (π/2); earlier points straight behind: φ = −π/2
+    np.testing.assert_allclose(b.hist[0, -1].numpy(), [0.0, math.pi / 2], atol=1e-6)
+    np.testing.assert_allclose(b.hist[0, 0].numpy(), [90 * FT, -math.pi / 2], atol=1e-4)
+    k = slot(b, 16)
+    np.testing.assert_allclose(b.nbr_hist[0, k, -1].numpy(), [math.hypot(DX16, DY16), math.atan2(DY16, DX16)],
+                               atol=1e-5)
+    np.testing.assert_allclose(b.fut[0, :, 0].numpy(), 30 * FT * np.arange(1, 26) * 0.2, atol=1e-4)
+    np.testing.assert_allclose(b.fut[0, :, 1].numpy(), math.pi / 2, atol=1e-6)
+    sc = BatchAssembler(ds, FeatureConfig("polar", "grid", angle_encoding="sincos"))([s])
+    phi = b.nbr_hist[0, k, :, 1]
+    np.testing.assert_allclose(sc.nbr_hist[0, k].numpy(),
+                               torch.stack([b.nbr_hist[0, k, :, 0], phi.sin(), phi.cos()], -1).numpy(), atol=1e-6)
+    assert sc.fut.shape[-1] == 2  # outputs are never sin/cos-encoded
+
+
+def test_radial_velocity_paper_and_range_rate(ds):
+    s = sample_of(ds, 10, scenes.T_EGO)
+    paper = BatchAssembler(ds, FeatureConfig("polar_vr", "grid"))([s])
+    rr = BatchAssembler(ds, FeatureConfig("polar_vr", "grid", vr="range_rate"))([s])
+    tau = np.arange(-15, 1) * 0.2
+    k = slot(paper, 16)  # straight at 35 ft/s: Vr = 5 ft/s · cos(π/2 − φ) = 5 ft/s · sin φ
+    phi = np.arctan2((30 + 35 * tau) * FT, DX16)
+    np.testing.assert_allclose(paper.nbr_hist[0, k, :, 2].numpy(), 5 * FT * np.sin(phi), atol=1e-5)
+    np.testing.assert_allclose(rr.nbr_hist[0, k, :, 2].numpy(), 5 * FT * np.sin(phi), atol=1e-5)
+    np.testing.assert_allclose(paper.hist[0, :, 2].numpy(), 0.0, atol=1e-5)  # ego at constant speed
+    # vehicle 21 drifts right at 1 ft/s: heading θ = atan2(30, 1), speed √901 ft/s
+    k = slot(paper, 21)
+    x21 = 5.5 + 1 * FT * tau
+    y21 = (60 + 30 * tau) * FT
+    phi = np.arctan2(y21, x21)
+    theta = math.atan2(30, 1)
+    np.testing.assert_allclose(paper.nbr_hist[0, k, :, 2].numpy(),
+                               (math.sqrt(901) - 30) * FT * np.cos(theta - phi), atol=1e-4)
+    # range rate: (v⃗_i − v⃗_0(t)) · r̂ = ((1, 30) − (0, 30)) ft/s · (cos φ, sin φ)
+    np.testing.assert_allclose(rr.nbr_hist[0, k, :, 2].numpy(), 1 * FT * np.cos(phi), atol=1e-4)
+    # the future in model space is (r, φ, Vr) of the ego itself: Vr = 0 at constant speed
+    np.testing.assert_allclose(paper.fut[0, :, 2].numpy(), 0.0, atol=1e-5)
+
+
+def test_translation_invariance():
+    cols = scenes.neighbour_scene().columns()
+    a = Dataset.from_tracks(scenes.to_table(cols))
+    shifted = dict(cols, Local_X=cols["Local_X"] + 300.0, Local_Y=cols["Local_Y"] + 1500.0)
+    b = Dataset.from_tracks(scenes.to_table(shifted))
+    idx = np.arange(a.num_samples)
+    for fc in (FeatureConfig("cartesian", "grid"), FeatureConfig("polar_vr", "distance")):
+        ba, bb = BatchAssembler(a, fc)(idx), BatchAssembler(b, fc)(idx)
+        for name in ("hist", "nbr_hist", "fut", "nbr_mask", "nbr_cell", "fut_mask", "ego_heading"):
+            x, y = getattr(ba, name), getattr(bb, name)
+            assert x.shape == y.shape
+            if x.dtype == torch.float32:
+                np.testing.assert_allclose(x.numpy(), y.numpy(), atol=2e-4)
+            else:
+                assert torch.equal(x, y)
+
+
+def test_no_neighbours_still_gives_k_of_one():
+    ds = Dataset.from_tracks(scenes.to_table(scenes.maneuver_scene().columns()))
+    b = BatchAssembler(ds, FeatureConfig("polar", "distance"))(np.arange(5))
+    assert b.nbr_mask.shape == (5, 1) and not b.nbr_mask.any()
+    assert torch.all(b.nbr_hist == 0) and torch.all(b.nbr_cell == -1)
+
+
+def test_narrower_distance_neighbourhood_masks_and_wider_is_refused(ds):
+    s = sample_of(ds, 10, scenes.T_EGO)
+    wide = BatchAssembler(ds, FeatureConfig("cartesian", "distance"))([s])
+    narrow = BatchAssembler(ds, FeatureConfig("cartesian", "distance", d_lon=10 * FT))([s])
+    assert wide.nbr_mask.sum() == 7
+    at_t = narrow.nbr_xy[0, :, -1][narrow.nbr_mask[0]]
+    assert len(at_t) == 2 and torch.all(at_t[:, 1].abs() <= 10 * FT + 1e-5)  # vehicles 11 and 12 (±7.5 ft)
+    with pytest.raises(ValueError, match="wider"):
+        BatchAssembler(ds, FeatureConfig("cartesian", "distance", d_lat=8.0))
+
+
+def test_bad_feature_config_raises():
+    with pytest.raises(ValueError, match="representation"):
+        FeatureConfig(representation="spherical")
+
+
+def test_accepts_tensor_and_list_indices(ds):
+    asm = BatchAssembler(ds)
+    a = asm(torch.tensor([3, 1, 4]))
+    b = asm([3, 1, 4])
+    assert torch.equal(a.hist, b.hist) and a.index.tolist() == [3, 1, 4]
+
+
+def test_prepare_config_d_lat_changes_distance_set():
+    ds = Dataset.from_tracks(scenes.to_table(scenes.neighbour_scene().columns()), PrepareConfig(d_lat=6.0))
+    b = BatchAssembler(ds, FeatureConfig("cartesian", "distance", d_lat=6.0))([sample_of(ds, 10, scenes.T_EGO)])
+    assert b.nbr_mask.sum() == 8  # vehicle 21 (Δx = 5.5 m) joins
