@@ -29,6 +29,7 @@ the round trip exact. MATLAB v7.3 (HDF5) files need h5py (not a trajpool depende
 
 from __future__ import annotations
 
+import io
 import json
 import logging
 from dataclasses import dataclass
@@ -38,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from trajpool.constants import FT, GRID_COLS, GRID_ROWS, RAW_RATE_HZ
-from trajpool.data.readers import READERS, head_bytes
+from trajpool.data.readers import READERS, head_bytes, read_bytes
 from trajpool.data.readers.ngsim_text import NGSIM_PERIODS
 from trajpool.data.tracks import RecordingInfo, TrackTable, lane_roles_for, normalise_location
 from trajpool.errors import InputError
@@ -72,12 +73,15 @@ def _loadmat(path: Path) -> dict[str, Any]:
         raise InputError(path, "file not found")
     if head_bytes(path, 128).startswith(b"MATLAB 7.3"):
         return _load_v73(path)
+    data = read_bytes(path)  # gunzipped when it starts with the gzip magic
+    if not data:
+        raise InputError(path, "empty file: expected a MATLAB .mat file with 'traj' and 'tracks'")
     try:
-        return scipy.io.loadmat(path)
+        return scipy.io.loadmat(io.BytesIO(data))
     except NotImplementedError:  # scipy: "Please use HDF reader for matlab v7.3 files"
         return _load_v73(path)
-    except (ValueError, TypeError, OSError) as exc:
-        raise InputError(path, f"not a readable MATLAB .mat file ({exc})") from None
+    except Exception as exc:  # noqa: BLE001 - scipy raises many types (zlib, struct, EOF…) for a corrupt file
+        raise InputError(path, f"not a readable MATLAB .mat file ({type(exc).__name__}: {exc})") from None
 
 
 def _load_v73(path: Path) -> dict[str, Any]:
