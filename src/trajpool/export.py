@@ -8,13 +8,14 @@ The exported graph takes plain tensors and returns plain tensors, for every mode
 
 in the model's own representation (``features``), M = 9 with maneuver recognition, else 1. Inputs are
 the raw features the batch assembly produces (the model normalises them itself); the batch and the
-number of neighbours K may differ from the example used for tracing.
+number of neighbours K (0 included) may differ from the example used for tracing.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import warnings
 from pathlib import Path
 
 import torch
@@ -53,6 +54,11 @@ class ExportWrapper(nn.Module):
     def forward(self, hist: torch.Tensor, nbr_hist: torch.Tensor, nbr_mask: torch.Tensor,
                 nbr_cell: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         d = output_dim(self.representation)
+        # one extra, masked neighbour so that K = 0 (nobody around) takes the same graph as K > 0
+        pad = hist[:, :1, 0]  # (B, 1): shapes taken from hist, so they hold for K = 0 too
+        nbr_hist = torch.cat((nbr_hist, torch.zeros_like(hist).unsqueeze(1)), dim=1)
+        nbr_mask = torch.cat((nbr_mask, torch.zeros_like(pad, dtype=torch.bool)), dim=1)
+        nbr_cell = torch.cat((nbr_cell, torch.full_like(pad, -1, dtype=torch.int64)), dim=1)
         fut = hist.new_zeros((hist.shape[0], FUT_LEN, d))
         zeros_b = hist[:, 0, 0] * 0.0
         labels = torch.zeros_like(hist[:, 0, 0], dtype=torch.int64)
@@ -108,7 +114,9 @@ def export_model(model: nn.Module, fmt: str, out: str | Path, angle_encoding: st
     example = example_inputs(model, angle_encoding=angle_encoding)
     with torch.no_grad(), atomic_path(out) as tmp:
         if fmt == "torchscript":
-            traced = torch.jit.trace(wrapper, example, check_trace=False)
+            with warnings.catch_warnings():  # shape branches (K == 0) are safe: the wrapper pads K ≥ 1
+                warnings.simplefilter("ignore", torch.jit.TracerWarning)
+                traced = torch.jit.trace(wrapper, example, check_trace=False)
             traced.save(str(tmp))
         else:
             _export_onnx(wrapper, example, tmp)
@@ -117,14 +125,17 @@ def export_model(model: nn.Module, fmt: str, out: str | Path, angle_encoding: st
 
 
 def _export_onnx(wrapper: nn.Module, example: tuple[torch.Tensor, ...], path: Path) -> None:
+    """torch.export (batch and neighbour count dynamic) → the ONNX exporter → ``path``."""
     batch = torch.export.Dim("batch", min=1)
     nbrs = torch.export.Dim("neighbours", min=1)
     shapes = {"hist": {0: batch}, "nbr_hist": {0: batch, 1: nbrs}, "nbr_mask": {0: batch, 1: nbrs},
               "nbr_cell": {0: batch, 1: nbrs}}
-    program = torch.onnx.export(wrapper, example, dynamo=True, dynamic_shapes=shapes,
-                                input_names=list(INPUT_NAMES), output_names=list(OUTPUT_NAMES),
-                                verbose=False)
-    program.save(str(path))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # LSTM flat-weight and deprecation notices of the exporter
+        program = torch.export.export(wrapper, example, dynamic_shapes=shapes)
+        onnx_program = torch.onnx.export(program, dynamo=True, input_names=list(INPUT_NAMES),
+                                         output_names=list(OUTPUT_NAMES), verbose=False)
+    onnx_program.save(str(path))
 
 
 def export_checkpoint(checkpoint: str | Path, fmt: str, out: str | Path | None = None) -> Path:

@@ -20,7 +20,7 @@ import torch
 
 from trajpool.constants import FUT_LEN, HIST_FRAMES, LAT_NAMES, LON_NAMES, MODEL_DT
 from trajpool.data.tracks import COLUMNS, RecordingInfo, TrackTable, lane_roles_for, normalise_location
-from trajpool.errors import CheckpointError, InputError, TrajpoolError
+from trajpool.errors import CheckpointError, InputError
 
 log = logging.getLogger(__name__)
 
@@ -233,85 +233,63 @@ class Predictor:
         ``tracks``: a TrackTable, a pandas DataFrame or a dict of arrays (see ``as_track_table``). A vehicle
         needs 3 s of history at t; pairs without it are skipped with a warning.
         """
+        from trajpool.data.batch import BatchAssembler
         from trajpool.data.cleaning import clean
+        from trajpool.data.store import Dataset
 
         table, report = clean(as_track_table(tracks, location))
         log.debug("cleaning: %s", report)
-        parts = []
-        for rec in range(len(table.recordings)):
-            sub = table.take(table.recording == rec)
-            if len(sub):
-                sub = dataclasses.replace(sub, recording=np.zeros(len(sub), np.int32),
-                                          recordings=[table.recordings[rec]])
-                part = self._predict_recording(sub, at, vehicles)
-                if part is not None:
-                    parts.append(part)
-        if not parts:
+        triples = self._samples(table, at, vehicles)
+        if not len(triples):
             raise InputError("<tracks>", "no vehicle with 3 s of history at the requested frame(s)"
                              + (f" {sorted(np.atleast_1d(at).tolist())}" if at is not None else ""))
+        dataset = Dataset.from_tracks(table, samples=triples)
+        assembler = BatchAssembler(dataset, feature_config(self.features))
+        out: dict[str, list[np.ndarray]] = {k: [] for k in ("probs", "mean_rel", "cov")}
+        with torch.no_grad():
+            for start in range(0, dataset.num_samples, self.batch_size):
+                idx = np.arange(start, min(start + self.batch_size, dataset.num_samples), dtype=np.int64)
+                pred = self.model(assembler(idx), modes="all")  # every vehicle of the chunk in one call
+                out["probs"].append(pred.log_weights.double().softmax(-1).numpy())
+                out["mean_rel"].append(pred.mean_xy.double().numpy())
+                out["cov"].append(pred.cov_xy.double().numpy())
+        keys = dataset.sample_keys()
+        rows = np.asarray(dataset.samples["row"])
+        origin = np.stack((np.asarray(dataset.tracks["x"])[rows], np.asarray(dataset.tracks["y"])[rows]), axis=1)
+        names = [r.name for r in table.recordings]
         return PredictionResult(
             model=str(getattr(self.model, "name", type(self.model).__name__)),
-            recording=[r for p in parts for r in p.recording],
-            **{k: np.concatenate([getattr(p, k) for p in parts])
-               for k in ("vehicle", "frame", "origin", "probs", "mean_rel", "cov")})
+            recording=[names[int(r)] for r in keys["recording"]],
+            vehicle=np.asarray(keys["vehicle"], np.int64), frame=np.asarray(keys["frame"], np.int64),
+            origin=origin.astype(np.float64), **{k: np.concatenate(v) for k, v in out.items()})
 
-    def _pairs(self, table: TrackTable, at, vehicles) -> np.ndarray:
-        """(P, 2) (vehicle, frame) pairs asked for that have 3 s of history (rows t−30 … t exist)."""
-        frames = np.array([table.frame.max()] if at is None else np.atleast_1d(at), dtype=np.int64)
-        rows = np.isin(table.frame, frames)
+    @staticmethod
+    def _samples(table: TrackTable, at, vehicles) -> np.ndarray:
+        """(P, 3) (recording, vehicle, frame) asked for that have 3 s of history (rows t−30 … t exist).
+
+        ``at`` None means the last frame of each recording.
+        """
+        if at is None:
+            last = np.zeros(len(table.recordings), np.int64)
+            np.maximum.at(last, table.recording.astype(np.int64), table.frame)
+            rows = table.frame == last[table.recording]
+        else:
+            rows = np.isin(table.frame, np.atleast_1d(np.asarray(at, dtype=np.int64)))
         if vehicles is not None:
             rows &= np.isin(table.vehicle, np.asarray(vehicles, dtype=np.int64))
-        key = table.vehicle.astype(np.int64) * (1 << 32) + table.frame
-        want = key[rows] - HIST_FRAMES
-        # consecutive frames after cleaning: t−30 present in the same track ⇔ the row 30 before it is t−30
         pos = np.flatnonzero(rows)
         back = pos - HIST_FRAMES
         ok = back >= 0
-        ok[ok] = key[back[ok]] == want[ok]
+        b = back[ok]
+        ok[ok] = ((table.recording[b] == table.recording[pos[ok]]) & (table.vehicle[b] == table.vehicle[pos[ok]])
+                  & (table.frame[b] == table.frame[pos[ok]] - HIST_FRAMES))  # sorted, unique ⇒ consecutive
         if vehicles is not None:
             missing = sorted(set(np.asarray(vehicles).tolist()) - set(table.vehicle[pos[ok]].tolist()))
             if missing:
-                log.warning("skipped vehicle(s) %s: absent or without 3 s of history at frame(s) %s",
-                            missing, frames.tolist())
-        return np.stack((table.vehicle[pos[ok]], table.frame[pos[ok]]), axis=1)
-
-    @torch.no_grad()
-    def _predict_recording(self, table: TrackTable, at, vehicles) -> PredictionResult | None:
-        from trajpool.data.batch import BatchAssembler
-        from trajpool.data.store import Dataset
-
-        pairs = self._pairs(table, at, vehicles)
-        if not len(pairs):
-            return None
-        dataset = Dataset.from_tracks(table, samples=[(int(v), int(f)) for v, f in pairs])
-        if dataset.num_samples == 0:
-            return None
-        assembler = BatchAssembler(dataset, feature_config(self.features))
-        veh, frm = sample_keys(dataset)
-        out = {k: [] for k in ("probs", "mean_rel", "cov")}
-        for start in range(0, dataset.num_samples, self.batch_size):
-            idx = np.arange(start, min(start + self.batch_size, dataset.num_samples), dtype=np.int64)
-            batch = assembler(idx)
-            pred = self.model(batch, modes="all")
-            out["probs"].append(pred.log_weights.double().softmax(-1).numpy())
-            out["mean_rel"].append(pred.mean_xy.double().numpy())
-            out["cov"].append(pred.cov_xy.double().numpy())
-        key = table.vehicle.astype(np.int64) * (1 << 32) + table.frame
-        row = np.searchsorted(key, veh.astype(np.int64) * (1 << 32) + frm)
-        origin = np.stack((table.x[row], table.y[row]), axis=1)
-        return PredictionResult(model="", recording=[table.recordings[0].name] * len(veh), vehicle=veh, frame=frm,
-                                origin=origin, **{k: np.concatenate(v) for k, v in out.items()})
-
-
-def sample_keys(dataset) -> tuple[np.ndarray, np.ndarray]:
-    """(vehicle (N,), frame (N,)) of each sample of a dataset built by ``Dataset.from_tracks``."""
-    for veh_name, frame_name in (("vehicle", "frame"), ("sample_vehicle", "sample_frame")):
-        arrays = getattr(dataset, "samples", None)
-        if isinstance(arrays, Mapping) and veh_name in arrays and frame_name in arrays:
-            return np.asarray(arrays[veh_name], np.int64), np.asarray(arrays[frame_name], np.int64)
-        if hasattr(dataset, veh_name) and hasattr(dataset, frame_name):
-            return np.asarray(getattr(dataset, veh_name), np.int64), np.asarray(getattr(dataset, frame_name), np.int64)
-    raise TrajpoolError("the dataset does not expose its samples' (vehicle, frame) keys")
+                log.warning("skipped vehicle(s) %s: absent or without 3 s of history at the frame(s) asked for",
+                            missing)
+        sel = pos[ok]
+        return np.stack((table.recording[sel].astype(np.int64), table.vehicle[sel], table.frame[sel]), axis=1)
 
 
 def predict_file(checkpoint: str | Path, tracks_path: str | Path, out: str | Path, at=None, vehicles=None,

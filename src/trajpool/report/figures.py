@@ -64,11 +64,11 @@ def rmse_vs_horizon(evaluations: Mapping[str, Mapping[str, Any]],
     axes = fig.subplots(1, cols, squeeze=False)[0]
     for ax, subset in zip(axes, subsets):
         drawn = False
-        for label, ev in evaluations.items():
+        for j, (label, ev) in enumerate(evaluations.items()):
             n, rmse = subset_stats(ev, subset)
             if n == 0 or not np.isfinite(rmse).any():
                 continue
-            ax.plot(HORIZONS_S[: len(rmse)], rmse, marker="o", label=label)
+            ax.plot(HORIZONS_S[: len(rmse)], rmse, marker="o", label=label, color=f"C{j % 10}")
             drawn = True
         ns = {subset_stats(ev, subset)[0] for ev in evaluations.values()}
         ax.set_title(f"{subset} (n={'/'.join(str(n) for n in sorted(ns))})", fontsize=10)
@@ -78,12 +78,14 @@ def rmse_vs_horizon(evaluations: Mapping[str, Mapping[str, Any]],
         if not drawn:
             ax.text(0.5, 0.5, "no samples", ha="center", va="center", transform=ax.transAxes)
     axes[0].set_ylabel("RMSE (m)")
-    handles, labels = axes[0].get_legend_handles_labels()
-    if not handles:
-        for ax in axes:
-            handles, labels = ax.get_legend_handles_labels()
-            if handles:
-                break
+    handles, labels = [], []
+    for ax in axes:  # every model once, in the order given (a model may be absent from some panels)
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    order = [labels.index(lab) for lab in evaluations if lab in labels]
+    handles, labels = [handles[i] for i in order], [labels[i] for i in order]
     if handles:
         fig.legend(handles, labels, loc="outside right center", fontsize=8)
     return fig
@@ -99,9 +101,11 @@ def rmse_bars(evaluations: Mapping[str, Mapping[str, Any]], horizon_s: int,
     width = 0.8 / max(1, len(labels))
     x = np.arange(len(subsets), dtype=float)
     for j, label in enumerate(labels):
-        heights = [subset_stats(evaluations[label], s)[1][k] for s in subsets]
-        heights = [h if np.isfinite(h) else 0.0 for h in heights]
-        ax.bar(x + (j - (len(labels) - 1) / 2) * width, heights, width, label=label)
+        heights = np.array([subset_stats(evaluations[label], s)[1][k] for s in subsets])
+        pos = x + (j - (len(labels) - 1) / 2) * width
+        ax.bar(pos, np.where(np.isfinite(heights), heights, 0.0), width, label=label, color=f"C{j % 10}")
+        for p in pos[~np.isfinite(heights)]:
+            ax.text(p, 0, "n/a", ha="center", va="bottom", fontsize=7, rotation=90)
     for i, subset in enumerate(subsets):
         if all(subset_stats(ev, subset)[0] == 0 for ev in evaluations.values()):
             ax.text(x[i], 0, "no samples", ha="center", va="bottom", rotation=90, fontsize=8)
@@ -120,6 +124,8 @@ def _series(records: Iterable[Mapping[str, Any]], key: str) -> tuple[np.ndarray,
     xkey = "index"
     for i, rec in enumerate(records):
         value = rec.get(key)
+        if isinstance(value, (list, tuple)) and value:  # per-horizon values (RMSE at 1…5 s): the last one
+            value = value[-1]
         if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
             continue
         if "step" in rec:
@@ -134,7 +140,7 @@ def _series(records: Iterable[Mapping[str, Any]], key: str) -> tuple[np.ndarray,
     return np.array(xs), np.array(ys), xkey
 
 
-LOSS_KEYS = ("train_loss", "loss", "val_loss")
+LOSS_KEYS = ("loss", "train_loss", "val_loss")
 RMSE_KEYS = ("val_rmse", "val_rmse_5s", "val_rmse_3s", "rmse")
 
 
@@ -143,6 +149,8 @@ def metric_keys(records: Sequence[Mapping[str, Any]]) -> tuple[list[str], list[s
     present: list[str] = []
     for rec in records:
         for k, v in rec.items():
+            if isinstance(v, (list, tuple)) and v:
+                v = v[-1]
             if isinstance(v, (int, float)) and not isinstance(v, bool) and k not in present:
                 present.append(k)
     losses = [k for k in LOSS_KEYS if k in present] + sorted(
@@ -173,8 +181,12 @@ def training_curves(runs: Mapping[str, Sequence[Mapping[str, Any]]]) -> Figure:
             x, y, xlabel = _series(records, key)
             if len(x):
                 ax_rmse.plot(x, y, color=colour, marker="o" if len(x) < 30 else None, label=f"{label} {key}")
-    ax_loss.set_title("training and validation loss")
-    ax_rmse.set_title("validation RMSE (m)")
+        switch = next((r.get("step") for r in records if r.get("phase") == "nll" and "step" in r), None)
+        if switch is not None and any(r.get("phase") == "mse" for r in records):
+            ax_loss.axvline(float(switch), color=colour, lw=0.8, ls=":")  # MSE → NLL phase change
+    ax_loss.set_title("loss (dotted: MSE → NLL phase)" if any(r.get("phase") == "nll" for rs in runs.values()
+                                                            for r in rs) else "training and validation loss")
+    ax_rmse.set_title("validation RMSE at the longest horizon (m)")
     for ax in (ax_loss, ax_rmse):
         ax.set_xlabel(xlabel)
         ax.grid(alpha=0.3)

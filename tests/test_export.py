@@ -1,0 +1,99 @@
+"""Export: the plain-tensor wrapper equals the model; TorchScript and ONNX give the same outputs."""
+
+from __future__ import annotations
+
+import warnings
+
+import pytest
+import torch
+
+from trajpool.data.synthetic import random_batch
+from trajpool.errors import CheckpointError
+from trajpool.export import ExportWrapper, example_inputs, export_checkpoint, export_model
+from trajpool.models import MODELS, create_model
+from trajpool.models.checkpoint import model_state
+from trajpool.train.checkpoint import save_checkpoint
+
+ATOL = 1e-5
+
+
+def _model(name: str, maneuvers: bool | None = None) -> torch.nn.Module:
+    torch.manual_seed(0)
+    model = create_model(name, maneuvers=maneuvers) if name != "cv" else create_model(name)
+    if getattr(model, "trainable", True):
+        f = model.input_dim
+        model.set_normalization(torch.linspace(-1.0, 1.0, f), torch.linspace(2.0, 5.0, f))
+    return model.eval()
+
+
+def _inputs(batch) -> tuple[torch.Tensor, ...]:
+    return batch.hist, batch.nbr_hist, batch.nbr_mask, batch.nbr_cell
+
+
+def _close(a, b) -> float:
+    return max(float((x - y).abs().max()) for x, y in zip(a, b))
+
+
+@pytest.mark.parametrize("name", MODELS.names())
+def test_wrapper_equals_model_on_a_real_batch(name):
+    model = _model(name, maneuvers=True if name != "cv" else None)
+    batch = random_batch(6, representation=model.representation, neighbourhood=model.neighbourhood, seed=3)
+    with torch.no_grad():
+        pred = model(batch, modes="all")
+        got = ExportWrapper(model)(*_inputs(batch))
+    assert got[0].shape == pred.mean.shape and got[2].shape == pred.log_weights.shape
+    assert _close(got, (pred.mean, pred.scale_tril, pred.log_weights)) < ATOL
+    if name != "cv":
+        assert got[2].shape[1] == 9  # every maneuver combination
+
+
+@pytest.mark.parametrize("name", MODELS.names())
+def test_torchscript_matches_pytorch(name, tmp_path):
+    model = _model(name, maneuvers=True if name != "cv" else None)
+    path = export_model(model, "torchscript", tmp_path / f"{name}.pt")
+    loaded = torch.jit.load(str(path))
+    wrapper = ExportWrapper(model)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for b, k, seed in ((3, 9, 1), (1, 1, 2), (2, 0, 3)):  # other shapes than the trace example
+            inputs = example_inputs(model, batch=b, neighbours=k, seed=seed)
+            with torch.no_grad():
+                assert _close(loaded(*inputs), wrapper(*inputs)) < ATOL
+        batch = random_batch(5, representation=model.representation, neighbourhood=model.neighbourhood, seed=7)
+        with torch.no_grad():
+            assert _close(loaded(*_inputs(batch)), wrapper(*_inputs(batch))) < ATOL
+
+
+@pytest.mark.parametrize("name", ["csp", "polar_vr"])
+def test_onnx_matches_pytorch(name, tmp_path):
+    ort = pytest.importorskip("onnxruntime")
+    model = _model(name, maneuvers=True)
+    path = export_model(model, "onnx", tmp_path / f"{name}.onnx")
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    assert [i.name for i in session.get_inputs()] == ["hist", "nbr_hist", "nbr_mask", "nbr_cell"]
+    wrapper = ExportWrapper(model)
+    for batch in (random_batch(7, representation=model.representation, neighbourhood=model.neighbourhood, seed=11),
+                  random_batch(2, representation=model.representation, neighbourhood=model.neighbourhood,
+                               max_neighbours=3, seed=12)):
+        inputs = _inputs(batch)
+        got = session.run(None, {n: t.numpy() for n, t in zip(("hist", "nbr_hist", "nbr_mask", "nbr_cell"), inputs)})
+        with torch.no_grad():
+            ref = wrapper(*inputs)
+        assert _close([torch.from_numpy(g) for g in got], ref) < ATOL
+
+
+def test_export_checkpoint_and_refusals(tmp_path):
+    model = _model("polar_vr")
+    ckpt = tmp_path / "run" / "best.pt"
+    ckpt.parent.mkdir()
+    save_checkpoint(ckpt, {"model": model_state(model), "feature_config": {"representation": "polar_vr"}})
+    out = export_checkpoint(tmp_path / "run", "torchscript")
+    assert out == tmp_path / "run" / "polar_vr.pt" and out.exists()
+    with pytest.raises(Exception, match="unknown export format"):
+        export_checkpoint(ckpt, "tflite")
+    save_checkpoint(ckpt, {"model": model_state(model), "feature_config": {"representation": "cartesian"}})
+    with pytest.raises(CheckpointError, match="trained on 'cartesian' features"):
+        export_checkpoint(ckpt, "torchscript")
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError):
+        export_checkpoint(tmp_path / "junk.pt", "torchscript")
