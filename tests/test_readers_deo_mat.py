@@ -150,3 +150,17 @@ def test_round_trip_write_then_read(tmp_path, layout):
     for v, s in zip(keys["vehicle"], split):
         name = ("train", "val", "test")[s]
         assert any(lo <= v <= hi for lo, hi in ranges[name])
+
+
+def test_export_mat_command(tmp_path, capsys):
+    from trajpool.cli import main
+    from trajpool.data.store import write_dataset
+
+    table = _scene()
+    write_dataset(table, tmp_path / "ds")
+    rc = main(["export-mat", str(tmp_path / "ds"), "--out", str(tmp_path / "mat"), "--layout", "toolbox"])
+    assert rc == 0
+    assert sorted(p.name for p in (tmp_path / "mat").iterdir()) == ["TestSet.mat", "TrainSet.mat", "ValSet.mat"]
+    assert scipy.io.loadmat(tmp_path / "mat" / "ValSet.mat")["traj"].shape[1] == 49
+    assert main(["export-mat", str(tmp_path / "missing"), "--out", str(tmp_path / "x")]) == 2
+    assert "missing" in capsys.readouterr().err

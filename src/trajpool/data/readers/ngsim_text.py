@@ -214,7 +214,7 @@ def _read_single_space(data: bytes) -> dict[str, np.ndarray] | None:
     return {name: table.column(i).to_numpy() for i, name in enumerate(NGSIM_COLUMNS)}
 
 
-def _lines(path: Path, data: bytes) -> tuple[pa.Array, np.ndarray]:
+def _lines(path: Path, data: bytes) -> tuple[pa.ChunkedArray, np.ndarray]:
     """Trimmed non-empty lines and their 1-based line numbers."""
     try:
         table = pacsv.read_csv(
@@ -225,7 +225,7 @@ def _lines(path: Path, data: bytes) -> tuple[pa.Array, np.ndarray]:
         )
     except pa.ArrowInvalid as exc:
         raise _locate_text_problem(path, data, exc) from None
-    lines = pc.ascii_trim_whitespace(table.column("line").combine_chunks())
+    lines = pc.ascii_trim_whitespace(table.column("line"))  # chunked: no copy into one buffer
     keep = pc.greater(pc.binary_length(lines), 0)
     numbers = np.flatnonzero(keep.to_numpy(zero_copy_only=False)) + 1
     return lines.filter(keep), numbers
