@@ -1,0 +1,37 @@
+"""``trajpool predict CHECKPOINT_OR_RUN_DIR --tracks FILE [--at FRAME] [--vehicles IDS] --out FILE``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from trajpool.errors import InputError
+
+
+def _ints(text: str, what: str) -> list[int]:
+    try:
+        return [int(v) for v in text.replace(" ", "").split(",") if v]
+    except ValueError:
+        raise InputError(f"--{what}", f"expected comma-separated integers, got {text!r}") from None
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("checkpoint", help="a run folder (its best.pt) or a checkpoint file")
+    parser.add_argument("--tracks", required=True, help="a track file any reader understands (NGSIM text/CSV, …)")
+    parser.add_argument("--at", default=None,
+                        help="frame(s) t to predict from, comma-separated (default: the last frame of each recording)")
+    parser.add_argument("--vehicles", default=None, help="vehicle ids, comma-separated (default: every vehicle)")
+    parser.add_argument("--format", dest="fmt", default=None, help="force the reader (default: detected)")
+    parser.add_argument("--location", default=None, help="us101 | i80 (lane roles), when the file name does not say")
+    parser.add_argument("--out", required=True, help="output file, .json (nested) or .parquet (one row per step)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from trajpool.predict import predict_file
+
+    at = _ints(args.at, "at") if args.at is not None else None
+    vehicles = _ints(args.vehicles, "vehicles") if args.vehicles is not None else None
+    result = predict_file(args.checkpoint, args.tracks, args.out, at=at, vehicles=vehicles, fmt=args.fmt,
+                          location=args.location)
+    print(f"wrote {len(result)} prediction(s) × {result.probs.shape[1]} mode(s) to {args.out}", file=sys.stdout)
+    return 0
