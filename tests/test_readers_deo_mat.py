@@ -158,7 +158,7 @@ def test_export_mat_command(tmp_path, capsys):
 
     table = _scene()
     write_dataset(table, tmp_path / "ds")
-    rc = main(["export-mat", str(tmp_path / "ds"), "--out", str(tmp_path / "mat"), "--layout", "toolbox"])
+    rc = main(["export-mat", str(tmp_path / "ds"), "--out", str(tmp_path / "mat"), "--layout", "toolbox", "--no-compress"])
     assert rc == 0
     assert sorted(p.name for p in (tmp_path / "mat").iterdir()) == ["TestSet.mat", "TrainSet.mat", "ValSet.mat"]
     assert scipy.io.loadmat(tmp_path / "mat" / "ValSet.mat")["traj"].shape[1] == 49

@@ -18,6 +18,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--layout", choices=("deo", "toolbox"), default="deo",
                         help="deo: 47-column traj, lon 1 normal/2 braking; toolbox: v_Acc, v_Vel after "
                              "laneId (49 columns), lon 1 constant/2 slowing/3 speeding (default: deo)")
+    parser.add_argument("--no-compress", action="store_true",
+                        help="write uncompressed .mat files (faster, larger)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -25,6 +27,6 @@ def run(args: argparse.Namespace) -> int:
     from trajpool.data.store import open_dataset
 
     dataset = open_dataset(args.dataset)
-    for path in write_deo_mat(dataset, args.out, layout=args.layout):
+    for path in write_deo_mat(dataset, args.out, layout=args.layout, compress=not args.no_compress):
         print(path)
     return 0

@@ -352,13 +352,14 @@ def _deo_ids(names: list[str]) -> list[int]:
     return list(range(1, len(names) + 1))
 
 
-def write_deo_mat(dataset: Any, out_dir: str | Path, layout: str = "deo") -> list[Path]:
+def write_deo_mat(dataset: Any, out_dir: str | Path, layout: str = "deo", compress: bool = True) -> list[Path]:
     """Write a prepared dataset as ``TrainSet.mat``, ``ValSet.mat``, ``TestSet.mat`` (feet, 10 Hz).
 
     ``traj`` holds the split's samples with Deo's labels (lat 1 keep, 2 left, 3 right; lon in "deo"
     1 normal, 2 braking; in "toolbox" 1 constant, 2 slowing, 3 speeding) and the dataset's grid
     neighbours; ``tracks`` holds the tracks of the split's vehicles *and* of their grid neighbours
-    (so the reference loader finds every neighbour). Returns the paths written.
+    (so the reference loader finds every neighbour). ``compress``: zlib, as MATLAB's default -v7
+    files (about half the write time at NGSIM scale). Returns the paths written.
     """
     import scipy.io
 
@@ -425,7 +426,7 @@ def write_deo_mat(dataset: Any, out_dir: str | Path, layout: str = "deo") -> lis
         with atomic_path(path) as tmp:
             with open(tmp, "wb") as fh:
                 scipy.io.savemat(fh, {"traj": traj, "tracks": cells, "trajpool_lane": lanes,
-                                      "trajpool_meta": meta}, do_compression=True)
+                                      "trajpool_meta": meta}, do_compression=compress)
         log.info("wrote %s: %d samples, %d tracks (%s layout)", path, len(sidx), len(pick), layout)
         written.append(path)
     return written
