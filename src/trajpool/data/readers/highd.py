@@ -231,7 +231,7 @@ def _read_csv(path: Path, wanted: tuple[str, ...], numeric: tuple[str, ...]) -> 
         table = pacsv.read_csv(_arrow_source(path), read_options=pacsv.ReadOptions(column_names=header, skip_rows=1),
                                convert_options=pacsv.ConvertOptions(
                                    include_columns=[names[w] for w in wanted], column_types=types,
-                                   strings_can_be_null=False))
+                                   strings_can_be_null=False, null_values=[""]))  # "nan" is NaN, not empty
     except (pa.ArrowInvalid, pa.ArrowTypeError, OSError, EOFError) as exc:
         raise _locate_bad_cell(path, header, {names[w] for w in numeric}) from exc
     if table.num_rows == 0:
