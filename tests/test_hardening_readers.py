@@ -116,7 +116,10 @@ def check_table(table: TrackTable, cols: dict[str, np.ndarray], *, rtol: float =
             np.testing.assert_array_equal(got, want, err_msg=name)
         else:
             np.testing.assert_allclose(got, want * factor, rtol=rtol, atol=0, err_msg=name)
-    np.testing.assert_array_equal(table.lane, cols["Lane_ID"][order].astype(np.int16))
+    lane = cols["Lane_ID"][order]
+    with np.errstate(invalid="ignore"):  # an unusable lane id becomes 0 (cleaning drops it as bad_lane)
+        lane = np.where(np.isfinite(lane) & (np.abs(lane) < 30000), lane, 0).astype(np.int16)
+    np.testing.assert_array_equal(table.lane, lane)
 
 
 def check_clean_is_sane(table: TrackTable) -> None:
