@@ -253,3 +253,25 @@ def test_bad_options_are_errors(tmp_path):
         simulate("us101", tmp_path, minutes=0)
     with pytest.raises(TrajpoolError, match="lane-change model"):
         simulate("us101", tmp_path, minutes=1, lc_model="idm")
+
+
+def test_xml_fcd_fallback_matches_parquet(tmp_path, monkeypatch):
+    """A SUMO build without Parquet writes XML FCD; the NGSIM file is the same up to output rounding."""
+    from dataclasses import replace
+
+    from trajpool.sim.simulate import simulate
+
+    real = sim_run.find_sumo()
+    if not real.parquet:
+        pytest.skip("this SUMO build has no Parquet: the XML path is what every other test runs")
+    a = simulate("i80", tmp_path / "pq", minutes=0.2, seed=11, warmup=30.0, lc_model="lc2013",
+                 keep_work=tmp_path / "w_pq")
+    monkeypatch.setattr(sim_run, "find_sumo", lambda: replace(real, parquet=False))
+    b = simulate("i80", tmp_path / "xml", minutes=0.2, seed=11, warmup=30.0, lc_model="lc2013",
+                 keep_work=tmp_path / "w_xml")
+    assert (tmp_path / "w_xml" / "fcd.xml").is_file() and not (tmp_path / "w_xml" / "fcd.parquet").exists()
+    ca, cb = load(a.path), load(b.path)
+    assert len(ca["Vehicle_ID"]) == len(cb["Vehicle_ID"]) > 100
+    for name in NGSIM_COLUMNS:
+        np.testing.assert_allclose(cb[name], ca[name], atol=0.01 if name != "Time_Headway" else 0.02,
+                                   err_msg=name)

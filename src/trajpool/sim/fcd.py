@@ -1,4 +1,4 @@
-"""SUMO FCD (parquet) → the 18 NGSIM columns, vectorised (no loop over rows or vehicles).
+"""SUMO FCD (parquet or XML) → the 18 NGSIM columns, vectorised (no loop over rows or vehicles).
 
 Conventions (documented in the sidecar too):
 - Frame_ID = round((t − warm-up) / 0.1 s) + 1, so the first recorded step is frame 1.
@@ -23,10 +23,10 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 
 from trajpool.constants import FT
 from trajpool.sim.demand import fleet_types
+from trajpool.sim.fcd_io import read_fcd
 from trajpool.sim.network import Network
 from trajpool.sim.scenes import Scene
 
@@ -49,8 +49,8 @@ def _dictionary_map(values, mapping: dict[str, float], default: float) -> np.nda
 
 
 def fcd_to_ngsim(fcd_file: Path, network: Network, scene: Scene, warmup: float) -> Converted:
-    """Read an FCD parquet file and return the NGSIM columns sorted by (Vehicle_ID, Frame_ID)."""
-    t = pq.read_table(fcd_file)
+    """Read an FCD file (parquet or XML) and return the NGSIM columns sorted by (Vehicle_ID, Frame_ID)."""
+    t = read_fcd(fcd_file)
     time = t["timestep_time"].to_numpy()
     vehicle = pc.cast(t["vehicle_id"], "int64").to_numpy()
     sumo_x = t["vehicle_x"].to_numpy().astype(np.float64)

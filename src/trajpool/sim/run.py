@@ -35,6 +35,7 @@ class Sumo:
     sumo: str
     netconvert: str
     version: str
+    parquet: bool  # the build can write FCD as parquet (else XML, parsed in one streaming pass)
 
 
 def find_sumo() -> Sumo:
@@ -51,17 +52,20 @@ def find_sumo() -> Sumo:
     for home in homes:
         s, n = Path(home) / "bin" / "sumo", Path(home) / "bin" / "netconvert"
         if s.is_file() and n.is_file():
-            return Sumo(str(s), str(n), sumo_version(str(s)))
+            return Sumo(str(s), str(n), *sumo_version(str(s)))
     s_path, n_path = shutil.which("sumo"), shutil.which("netconvert")
     if s_path and n_path:
-        return Sumo(s_path, n_path, sumo_version(s_path))
+        return Sumo(s_path, n_path, *sumo_version(s_path))
     raise SumoMissingError(INSTALL_HINT)
 
 
-def sumo_version(binary: str) -> str:
+def sumo_version(binary: str) -> tuple[str, bool]:
+    """(version, whether the build has Parquet) from ``sumo --version``."""
     out = subprocess.run([binary, "--version"], capture_output=True, text=True).stdout
-    first = out.splitlines()[0] if out else ""
-    return first.replace("Eclipse SUMO sumo", "").strip() or "unknown"
+    lines = out.splitlines()
+    version = (lines[0] if lines else "").replace("Eclipse SUMO sumo", "").strip() or "unknown"
+    features = next((ln for ln in lines if "Build features" in ln), "")
+    return version, "Parquet" in features.split()
 
 
 @dataclass(frozen=True)
@@ -98,7 +102,7 @@ def run_sumo(scene: Scene, work: Path, *, minutes: float, seed: int, demand_scal
                      sublane=sublane)
     edges_file = work / "study_edges.txt"
     edges_file.write_text("".join(f"edge:{e}\n" for e in network.study_edges))
-    fcd, lc = work / "fcd.parquet", work / "lanechange.xml"
+    fcd, lc = work / ("fcd.parquet" if binaries.parquet else "fcd.xml"), work / "lanechange.xml"
     cmd = [binaries.sumo, "--net-file", str(network.net_file), "--route-files", str(routes_file),
            "--begin", "0", "--end", f"{end:.1f}", "--step-length", f"{STEP}", "--seed", str(int(seed)),
            "--threads", "1", "--fcd-output", str(fcd),
@@ -109,6 +113,8 @@ def run_sumo(scene: Scene, work: Path, *, minutes: float, seed: int, demand_scal
            "--no-warnings", "true"]
     if sublane:
         cmd += ["--lateral-resolution", f"{LATERAL_RESOLUTION}"]
+    if not binaries.parquet:  # XML writes 2 decimals by default; keep millimetres like parquet's doubles
+        cmd += ["--precision", "4"]
     log.info("sumo: %s, %.0f s warm-up + %.0f s recorded, %d vehicles scheduled, %s",
              scene.name, warmup, duration, n, lc_model)
     result = subprocess.run(cmd, capture_output=True, text=True, cwd=work)

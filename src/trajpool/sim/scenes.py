@@ -122,7 +122,7 @@ SCENES.register("us101", Scene(
                 6: "auxiliary", 7: "onramp", 8: "offramp"},
     mainline_lanes=5, study_length=640.0, ramp_lane=7, ramp_lane_length=130.0,
     aux_lane=6, aux_end=440.0, offramp_lane=8,
-    mainline_flow=7800.0, ramp_flow=1300.0, bottleneck_speed=17 * MPH,
+    mainline_flow=7800.0, ramp_flow=1300.0, bottleneck_speed=20 * MPH,
     # US-101 (Hollywood Freeway) study area, State Plane-like offsets; 2005-06-15 07:50 PDT
     global_offset_ft=(6451000.0, 1872000.0), start_epoch_ms=1118847000000,
 ))
@@ -132,8 +132,8 @@ SCENES.register("i80", Scene(
     lane_roles={1: "hov", 2: "mainline", 3: "mainline", 4: "mainline", 5: "mainline", 6: "mainline",
                 7: "onramp"},
     mainline_lanes=6, study_length=500.0, ramp_lane=7, ramp_lane_length=200.0,
-    hov_lane=1, hov_share=0.12,
-    mainline_flow=8400.0, ramp_flow=900.0, bottleneck_speed=12 * MPH,
+    hov_lane=1, hov_share=0.2,
+    mainline_flow=8400.0, ramp_flow=900.0, bottleneck_speed=15 * MPH,
     exit_share_mainline=0.0, exit_share_ramp=0.0,
     # I-80 (Emeryville) study area; 2005-04-13 16:00 PDT
     global_offset_ft=(6042000.0, 2133000.0), start_epoch_ms=1113433200000,
