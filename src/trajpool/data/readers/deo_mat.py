@@ -211,12 +211,14 @@ def _derivative(v: np.ndarray, frame: np.ndarray, start: np.ndarray) -> np.ndarr
     fwd = np.full(n, np.nan)
     if n > 1:
         same = ~start[1:]
-        d = (v[1:] - v[:-1]) / np.maximum(frame[1:] - frame[:-1], 1) * RAW_RATE_HZ
+        with np.errstate(over="ignore", invalid="ignore"):  # corrupt inputs: inf, which cleaning drops
+            d = (v[1:] - v[:-1]) / np.maximum(frame[1:] - frame[:-1], 1) * RAW_RATE_HZ
         fwd[:-1] = np.where(same, d, np.nan)
     bwd = np.full(n, np.nan)
     bwd[1:] = fwd[:-1]
-    out = np.where(np.isnan(fwd), bwd, np.where(np.isnan(bwd), fwd, 0.5 * (fwd + bwd)))
-    return np.nan_to_num(out, nan=0.0)
+    with np.errstate(over="ignore", invalid="ignore"):
+        out = np.where(np.isnan(fwd), bwd, np.where(np.isnan(bwd), fwd, 0.5 * (fwd + bwd)))
+    return np.nan_to_num(out, nan=0.0, posinf=np.inf, neginf=-np.inf)
 
 
 def _nearest_lane(x: np.ndarray, lane: np.ndarray, ds: np.ndarray) -> np.ndarray:
