@@ -265,7 +265,8 @@ def dataset_from_config(config: dict[str, Any] | None, base: Path) -> Path | Non
 
 
 def _scenes(page: Page, emit, results: list[RunResult], data, scene_model, max_samples) -> None:
-    """Scene pictures of the chosen model: per class its median-error and its worst-error test sample."""
+    """Scene pictures of one model (``scene_model``, else the best with maneuver recognition, else the best):
+    per class its median-error and its worst-error test sample."""
     candidates = [r for r in results if r.checkpoint is not None]
     if scene_model is not None:
         candidates = [r for r in candidates if scene_model in (r.label, (r.evaluation or {}).get("model"))]
@@ -274,9 +275,12 @@ def _scenes(page: Page, emit, results: list[RunResult], data, scene_model, max_s
             raise InputError(scene_model, "no run with a checkpoint has this label or model name")
         return
 
-    def score(r: RunResult) -> float:
-        _, rmse = F.subset_stats(r.evaluation or {"subsets": {}}, "overall")
-        return float(rmse[-1]) if np.isfinite(rmse[-1]) else math.inf
+    def score(r: RunResult) -> tuple[bool, float]:
+        """Models with maneuver modes first (their scenes show the mixture), then the best RMSE at 5 s."""
+        ev = r.evaluation or {"subsets": {}}
+        _, rmse = F.subset_stats(ev, "overall")
+        multimodal = bool(ev.get("maneuvers")) or isinstance(ev.get("maneuver_accuracy"), dict)
+        return (not multimodal, float(rmse[-1]) if np.isfinite(rmse[-1]) else math.inf)
 
     run = min(candidates, key=score)
     data_path = Path(data) if data is not None else dataset_from_config(run.config, run.folder)

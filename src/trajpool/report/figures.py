@@ -60,7 +60,7 @@ def rmse_vs_horizon(evaluations: Mapping[str, Mapping[str, Any]],
     "no samples" instead of a line at zero.
     """
     cols = len(subsets)
-    fig = new_figure(3.2 * cols, 3.2)
+    fig = new_figure(6.5, 4.0) if cols == 1 else new_figure(3.2 * cols, 3.2)
     axes = fig.subplots(1, cols, squeeze=False)[0]
     for ax, subset in zip(axes, subsets):
         drawn = False
