@@ -151,7 +151,8 @@ def read_tracks(paths: str | Path | Iterable[str | Path], fmt: str | None = None
     return table
 
 
-# Reader modules, imported for their registration side effect. Order = sniffing order.
+# Reader modules, imported for their registration side effect (each ends with READERS.register).
+# Formats are sniffed in name order; the sniffs are disjoint (MAT header, CSV header names, numbers).
 READER_MODULES: tuple[str, ...] = ("deo_mat", "highd", "ngsim_csv", "ngsim_text")
 
 for _module in READER_MODULES:

@@ -1,18 +1,34 @@
 """NGSIM trajectory text files: 18 whitespace-separated numeric columns, feet, 10 Hz (SPEC §2).
 
-This module holds the format's column list and the writer (used by the simulator and by test
-fixtures); the reader lives beside it.
+This module holds the format's column list, the writer (used by the simulator and by test
+fixtures) and the reader (``read_ngsim_text``, registered as ``ngsim_text``).
+
+Reader: plain or gzip (by content), LF or CRLF, single blanks or runs of blanks/tabs. Recording
+name and location come from the file name (``recording_from_name``), a JSON sidecar
+(``<file>.json`` / ``<stem>.json`` with "location" and "lane_roles") or ``location=``; errors name
+the file, the line and the field (``InputError.column`` is the 1-based field number).
 """
 
 from __future__ import annotations
 
+import json
+import logging
+import re
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 
+from trajpool.constants import FT, LANE_ROLES
+from trajpool.data.readers import READERS, head_bytes, read_bytes
+from trajpool.data.tracks import RecordingInfo, TrackTable, lane_roles_for, normalise_location
+from trajpool.errors import InputError
 from trajpool.io import atomic_path
+
+log = logging.getLogger(__name__)
 
 NGSIM_COLUMNS: tuple[str, ...] = (
     "Vehicle_ID", "Frame_ID", "Total_Frames", "Global_Time", "Local_X", "Local_Y", "Global_X",
@@ -56,20 +72,6 @@ def write_ngsim_text(path: str | Path, columns: dict[str, np.ndarray]) -> None:
 # runs of blanks or tabs (the original NGSIM releases) fail it and take the whitespace-splitting
 # path (one string per line, split, cast: ~2 s for 1.5 M rows), which also yields the exact line
 # and field of any error. Nothing loops over lines in Python.
-
-import json  # noqa: E402
-import logging  # noqa: E402
-import re  # noqa: E402
-from dataclasses import dataclass  # noqa: E402
-
-import pyarrow.compute as pc  # noqa: E402
-
-from trajpool.constants import FT, LANE_ROLES  # noqa: E402
-from trajpool.data.readers import READERS, head_bytes, read_bytes  # noqa: E402
-from trajpool.data.tracks import RecordingInfo, TrackTable, lane_roles_for, normalise_location  # noqa: E402
-from trajpool.errors import InputError  # noqa: E402
-
-log = logging.getLogger(__name__)
 
 NUM_COLUMNS = len(NGSIM_COLUMNS)
 _COL = {name: i for i, name in enumerate(NGSIM_COLUMNS)}
