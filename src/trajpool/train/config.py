@@ -1,0 +1,123 @@
+"""``TrainConfig``: every knob of a training run, with the reference recipe (SPEC §6) as defaults.
+
+Loaded as defaults ← TOML file (``configs/<variant>.toml``) ← ``key=value`` overrides
+(``trajpool.config.load_config``); the resolved config is written beside the run (config.toml,
+config.json) and inside every checkpoint.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from trajpool.config import load_config
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    # --- what to train on, what to train -------------------------------------------------------
+    data: str = ""  # path of a prepared dataset (``trajpool prepare``)
+    model: str = "polar_vr"  # a name in trajpool.models.MODELS (slstm, csp, sgan, polar, polar_vr, vlstm)
+    maneuvers: bool | None = None  # maneuver recognition module on/off; None = the model's default
+    neighbourhood: str | None = None  # "grid" | "distance"; None = the model's default (SPEC §3)
+    model_args: dict[str, Any] = field(default_factory=dict)  # extra create_model kwargs (sizes, …)
+    out: str = "runs/run"  # run folder (config, metrics.jsonl, best.pt, last.pt)
+
+    # --- features (must match at evaluation; stored in the checkpoint) ---------------------------
+    angle_encoding: Literal["raw", "sincos"] = "raw"  # φ as is, or (sin φ, cos φ) (beyond the paper)
+    vr: Literal["paper", "range_rate"] = "paper"  # radial velocity definition for polar_vr (SPEC §4)
+    d_lat: float = 5.49  # m, half width of the distance neighbourhood (1.5 lane widths)
+    d_lon: float = 27.432  # m, half length of the distance neighbourhood (90 ft)
+
+    # --- optimisation (reference recipe) -------------------------------------------------------
+    lr: float = 1e-3  # Adam learning rate
+    weight_decay: float = 0.0  # Adam L2 weight decay
+    batch_size: int = 128  # samples per optimizer step per process (DDP: global = batch_size × ranks)
+    grad_clip: float = 10.0  # max gradient 2-norm; 0 disables clipping
+    mse_epochs: int = 5  # phase 1: masked MSE of the position outputs (true maneuvers fed)
+    nll_epochs: int = 3  # phase 2: masked NLL + maneuver cross-entropy
+    maneuver_weight: float = 1.0  # weight of the maneuver cross-entropy in phase 2
+    max_steps: int | None = None  # stop after this many optimizer steps in total (smoke runs); None = no limit
+
+    # --- data sampling -------------------------------------------------------------------------
+    stride: int = 1  # use every k-th frame of the training split as a sample (histories stay at full rate)
+    val_stride: int | None = None  # the same for validation; None = ``stride``
+    min_future_s: float = 0.0  # train only on samples with at least this much future (s); 0 = any (references)
+    seed: int = 0  # seeds torch, numpy, python and the per-epoch shuffles
+    norm_samples: int = 4096  # training samples used for the input normalisation statistics
+    prefetch: bool = True  # assemble the next batch in a background thread while the model trains
+
+    # --- validation, checkpoints, early stopping -----------------------------------------------
+    patience: int = 3  # epochs without val-loss improvement before leaving the phase (0 = never)
+    eval_batch_size: int = 512  # samples per validation batch
+    log_every: int = 50  # steps between "step" lines in metrics.jsonl (and log lines off a terminal)
+
+    # --- hardware ------------------------------------------------------------------------------
+    device: str = "cpu"  # "cpu" | "cuda" | "cuda:N"
+    amp: bool = False  # bfloat16 autocast on CUDA (ignored on CPU)
+    threads: int | None = None  # torch intra-op threads; None = torch's default
+
+    @property
+    def epochs(self) -> int:
+        return self.mse_epochs + self.nll_epochs
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` for values that cannot work (caught by the CLI as a one-line error)."""
+        checks = [
+            (self.batch_size >= 1, "batch_size must be ≥ 1"),
+            (self.lr > 0, "lr must be > 0"),
+            (self.mse_epochs >= 0 and self.nll_epochs >= 0, "mse_epochs and nll_epochs must be ≥ 0"),
+            (self.epochs >= 1, "at least one epoch (mse_epochs + nll_epochs ≥ 1)"),
+            (self.stride >= 1, "stride must be ≥ 1"),
+            (self.val_stride is None or self.val_stride >= 1, "val_stride must be ≥ 1"),
+            (self.max_steps is None or self.max_steps >= 1, "max_steps must be ≥ 1"),
+            (self.patience >= 0, "patience must be ≥ 0"),
+            (self.grad_clip >= 0, "grad_clip must be ≥ 0"),
+            (self.norm_samples >= 1, "norm_samples must be ≥ 1"),
+            (0 <= self.min_future_s <= 5, "min_future_s must be within [0, 5] s"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ValueError(f"train config: {message}")
+
+
+def split_epochs(total: int, mse_epochs: int = 5, nll_epochs: int = 3) -> tuple[int, int]:
+    """``--epochs N``: keep the MSE:NLL ratio, at least one NLL epoch (so the variances and maneuver
+    heads are trained): nll = max(1, round(N · nll/(mse+nll))), mse = N − nll.
+    With the 5:3 recipe: 1 → (0, 1), 2 → (1, 1), 3 → (2, 1), 4 → (2, 2), 8 → (5, 3)."""
+    if total < 1:
+        raise ValueError("--epochs must be ≥ 1")
+    ratio = nll_epochs / max(mse_epochs + nll_epochs, 1)
+    nll = min(total, max(1, int(total * ratio + 0.5)))
+    return total - nll, nll
+
+
+def load_train_config(path: str | None = None, overrides: list[str] | None = None) -> TrainConfig:
+    cfg = load_config(TrainConfig, path, overrides or [])
+    cfg.validate()
+    return cfg
+
+
+def to_toml(d: dict[str, Any]) -> str:
+    """A flat-or-one-level-nested dict as TOML (written beside the run; None values are omitted)."""
+    def value(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, (int, float)):
+            return repr(v)
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        return '"' + str(v).replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+    lines, tables = [], []
+    for k, v in d.items():
+        if v is None:
+            continue
+        if isinstance(v, dict):
+            tables.append((k, v))
+        else:
+            lines.append(f"{k} = {value(v)}")
+    for k, v in tables:
+        lines.append(f"\n[{k}]")
+        lines.extend(f"{kk} = {value(vv)}" for kk, vv in v.items() if vv is not None)
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,366 @@
+"""The training loop, top to bottom: config, setup, data, model, optimizer, loop (nanoGPT style).
+
+Recipe (SPEC §6): Adam, phase "mse" (masked MSE of the position outputs, the true maneuvers fed to the
+decoder) for ``mse_epochs``, then phase "nll" (masked NLL of the full target + maneuver cross-entropy)
+for ``nll_epochs``. Every epoch ends with a validation pass (phase loss, RMSE and NLL at 1–5 s).
+Early stopping works per phase: after ``patience`` epochs without a better validation loss the MSE
+phase hands over to the NLL phase, the NLL phase ends the run. ``best.pt`` is the best validation loss
+of the latest phase reached (the comparison restarts when the loss changes from MSE to NLL), ``last.pt``
+is the state after the latest step taken, for ``--resume``.
+
+Determinism: the epoch's sample order is a permutation drawn from ``numpy.random.default_rng([seed,
+epoch])`` (no state to carry), the model is initialised after ``torch.manual_seed(seed)``, and
+``last.pt`` stores the torch/numpy/python RNG states, so a resumed run takes exactly the steps an
+uninterrupted one would have taken.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import random
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, replace
+from pathlib import Path
+from typing import Any, Iterable, Iterator
+
+import numpy as np
+import torch
+
+from trajpool.constants import RAW_RATE_HZ
+from trajpool.errors import TrajpoolError
+from trajpool.evaluate.evaluate import accumulate, autocast, feature_config_for
+from trajpool.evaluate.metrics import finite_or_none, summarise
+from trajpool.io import write_json_atomic, write_text_atomic
+from trajpool.train import distributed as D
+from trajpool.train.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from trajpool.train.config import TrainConfig, to_toml
+
+log = logging.getLogger(__name__)
+
+
+# --- small pieces ------------------------------------------------------------------------------------
+
+def epoch_order(indices: np.ndarray, seed: int, epoch: int) -> np.ndarray:
+    """The epoch's shuffled training indices: a pure function of (seed, epoch), identical on every rank."""
+    return np.random.default_rng([seed, epoch]).permutation(indices)
+
+
+def phase_loss(model: torch.nn.Module, batch, phase: str, maneuver_weight: float) -> torch.Tensor:
+    """MSE phase: masked MSE of mode 0's positions; NLL phase: masked NLL + weighted maneuver CE."""
+    from trajpool.models import losses
+
+    pred = model(batch, modes="true")
+    if phase == "mse":
+        return losses.mse_loss(pred, batch)
+    return losses.nll_loss(pred, batch) + maneuver_weight * losses.maneuver_loss(pred, batch)
+
+
+def prefetched(fn, items: Iterable, enabled: bool) -> Iterator:
+    """``fn(item)`` for each item, computing the next one in a background thread while this one is used."""
+    if not enabled:
+        for item in items:
+            yield fn(item)
+        return
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="trajpool-batch") as pool:
+        pending = None
+        for item in items:
+            nxt = pool.submit(fn, item)
+            if pending is not None:
+                yield pending.result()
+            pending = nxt
+        if pending is not None:
+            yield pending.result()
+
+
+def _parse_scalar(v: Any) -> Any:
+    """model_args given as strings on the command line (``model_args.enc_dim=32``) → JSON values."""
+    if not isinstance(v, str):
+        return v
+    try:
+        return json.loads(v)
+    except ValueError:
+        return v
+
+
+def build_model(cfg: TrainConfig) -> torch.nn.Module:
+    from trajpool.models import create_model
+
+    kwargs = {k: _parse_scalar(v) for k, v in cfg.model_args.items()}
+    kwargs.update(maneuvers=cfg.maneuvers, neighbourhood=cfg.neighbourhood)
+    if cfg.angle_encoding != "raw":
+        kwargs["angle_encoding"] = cfg.angle_encoding
+    try:
+        return create_model(cfg.model, **kwargs)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise TrajpoolError(f"cannot build model {cfg.model!r}: {exc}") from None
+
+
+def _feature_dict(cfg: TrainConfig) -> dict[str, Any]:
+    return {"angle_encoding": cfg.angle_encoding, "vr": cfg.vr, "d_lat": cfg.d_lat, "d_lon": cfg.d_lon}
+
+
+def _append_jsonl(path: Path, record: dict[str, Any]) -> None:
+    with path.open("a") as f:
+        f.write(json.dumps(record, allow_nan=False, default=finite_or_none) + "\n")
+
+
+def _read_jsonl(path: Path) -> list[dict[str, Any]]:
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def _clean(x: Any) -> Any:
+    if isinstance(x, float):
+        return finite_or_none(x)
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    return x
+
+
+class _Progress:
+    """tqdm on an interactive stderr (samples/s, loss, ETA); a log line every ``every`` steps otherwise."""
+
+    def __init__(self, total: int, initial: int, desc: str, every: int, enabled: bool) -> None:
+        self.every, self.enabled, self.bar = max(every, 1), enabled, None
+        if enabled and sys.stderr.isatty():
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, initial=initial, desc=desc, unit="step", dynamic_ncols=True, leave=False)
+        self.desc, self.total = desc, total
+
+    def update(self, pos: int, loss: float, sps: float) -> None:
+        if self.bar is not None:
+            self.bar.update(1)
+            self.bar.set_postfix(loss=f"{loss:.4g}", samples_s=f"{sps:.0f}", refresh=False)
+        elif self.enabled and pos % self.every == 0:
+            log.info("%s step %d/%d loss %.4g %.0f samples/s", self.desc, pos, self.total, loss, sps)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+# --- the loop ----------------------------------------------------------------------------------------
+
+def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
+    """Train one model; returns the run folder (config.toml/json, metrics.jsonl, best.pt, last.pt,
+    summary.json). ``resume``: a run folder whose ``last.pt`` is continued (its saved config is used,
+    except ``max_steps``, which is taken from ``config``)."""
+    from trajpool.data.batch import BatchAssembler
+    from trajpool.data.store import open_dataset
+    from trajpool.models.checkpoint import model_from_state, model_state
+    from trajpool.models.normalization import feature_stats
+
+    # -- config and run state -------------------------------------------------------------------
+    ckpt = None
+    if resume is not None:
+        ckpt = load_checkpoint(Path(resume) / "last.pt")
+        saved = TrainConfig(**ckpt["config"])
+        config = replace(saved, out=str(resume), max_steps=config.max_steps)
+    config.validate()
+    cfg = config
+    out = Path(cfg.out)
+    info = D.setup(cfg.device)
+    if ckpt is None and (out / "last.pt").exists():
+        raise TrajpoolError(f"{out} already holds a run (last.pt); continue it with --resume {out} "
+                            "or choose another --out")
+    if ckpt is not None and ckpt.get("done"):
+        log.info("%s: the run has already finished; nothing to resume", out)
+        D.teardown(info)
+        return out
+
+    # -- setup: seeds, device, threads --------------------------------------------------------------
+    torch.manual_seed(cfg.seed)
+    np.random.seed(cfg.seed % 2**32)
+    random.seed(cfg.seed)
+    torch.set_flush_denormal(True)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    device = torch.device(cfg.device)
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            raise TrajpoolError("--device cuda: no CUDA device is available (use --device cpu)")
+        if info.enabled:
+            device = torch.device("cuda", info.local_rank)
+
+    # -- data ----------------------------------------------------------------------------------------
+    dataset = open_dataset(cfg.data)
+    train_idx = dataset.split_indices("train", cfg.stride)
+    if cfg.min_future_s > 0:
+        fut_frames = np.asarray(dataset.samples["fut_frames"])[train_idx]
+        train_idx = train_idx[fut_frames >= round(cfg.min_future_s * RAW_RATE_HZ)]
+    val_idx = dataset.split_indices("val", cfg.val_stride or cfg.stride)
+    global_batch = cfg.batch_size * info.world
+    steps_per_epoch = len(train_idx) // global_batch  # the incomplete last global batch is dropped
+    if steps_per_epoch == 0:
+        raise TrajpoolError(f"the training split has {len(train_idx)} samples (stride {cfg.stride}), fewer than "
+                            f"one global batch of {global_batch}; lower batch_size or stride")
+
+    # -- model ---------------------------------------------------------------------------------------
+    if ckpt is not None:
+        model = model_from_state(ckpt["model"])
+    else:
+        model = build_model(cfg)
+    if not getattr(model, "trainable", True):
+        raise TrajpoolError(f"model {cfg.model!r} has nothing to train; evaluate it with "
+                            f"`trajpool evaluate {cfg.model} --data …`")
+    fc = feature_config_for(model, _feature_dict(cfg))
+    assembler = BatchAssembler(dataset, fc)
+    if ckpt is None:  # normalisation statistics from training samples only
+        pick = np.random.default_rng([cfg.seed, 2**31]).permutation(len(train_idx))[:cfg.norm_samples]
+        model.set_normalization(*feature_stats(assembler(np.sort(train_idx[pick]))))
+    model.to(device)
+    raw_model = model  # checkpoints are written from the unwrapped module
+    if info.enabled:
+        model = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None, find_unused_parameters=True)
+
+    # -- optimizer -----------------------------------------------------------------------------------
+    optimizer = torch.optim.Adam(raw_model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    s: dict[str, Any] = {"epoch": 0, "step": 0, "epoch_pos": 0, "phase": "mse" if cfg.mse_epochs else "nll",
+                         "phase_epoch": 0, "best_metric": math.inf, "best_epoch": None, "bad_epochs": 0,
+                         "done": False, "stop_reason": None,
+                         "epoch_loss_sum": 0.0, "epoch_loss_n": 0}  # running train loss of the epoch
+    if ckpt is not None:
+        optimizer.load_state_dict(ckpt["optimizer"])
+        s.update({k: ckpt[k] for k in s if k in ckpt})
+        set_rng_state(ckpt["rng"], device)
+        log.info("resuming %s at epoch %d, step %d (%d of %d steps into the epoch)", out, s["epoch"], s["step"],
+                 s["epoch_pos"], steps_per_epoch)
+
+    metrics_path = out / "metrics.jsonl"
+    if info.is_main:
+        out.mkdir(parents=True, exist_ok=True)
+        if ckpt is None:  # a fresh run never appends to a stale log of a run that never checkpointed
+            metrics_path.unlink(missing_ok=True)
+        resolved = asdict(cfg)
+        write_text_atomic(out / "config.toml", to_toml(resolved))
+        write_json_atomic(out / "config.json", {"train": resolved, "feature": asdict(fc), "world_size": info.world,
+                                                "model": raw_model.config})
+        log.info("training %s (%s, %s, maneuvers=%s) on %d samples, %d steps/epoch of %d, %s",
+                 raw_model.name, raw_model.representation, raw_model.neighbourhood, raw_model.maneuvers,
+                 len(train_idx), steps_per_epoch, global_batch, device)
+
+    def state(**extra: Any) -> dict[str, Any]:
+        return {"model": model_state(raw_model), "optimizer": optimizer.state_dict(), "scheduler": None,
+                **s, "config": asdict(cfg), "feature_config": asdict(fc), "world_size": info.world,
+                "rng": rng_state(device), **extra}
+
+    def validate() -> dict[str, Any]:
+        sums, loss_sum, n = accumulate(
+            raw_model, assembler, D.shard(val_idx, info), batch_size=cfg.eval_batch_size, device=device,
+            amp=cfg.amp, loss_fn=lambda m, b: phase_loss(m, b, s["phase"], cfg.maneuver_weight))
+        for name in sums.array_names():
+            setattr(sums, name, D.all_reduce_sum(getattr(sums, name), info))
+        tot = D.all_reduce_sum(np.array([loss_sum, n], np.float64), info)
+        summary = summarise(sums)["subsets"]["overall"]
+        return {"val_loss": float(tot[0] / tot[1]) if tot[1] else math.nan, "val_rmse": summary["rmse"],
+                "val_nll": summary["nll"], "val_n": int(tot[1])}
+
+    # -- loop ----------------------------------------------------------------------------------------
+    stop = False
+    while not s["done"] and not stop:
+        phase, epoch, start = s["phase"], s["epoch"], s["epoch_pos"]
+        order = epoch_order(train_idx, cfg.seed, epoch)
+        steps = range(start, steps_per_epoch)
+        chunks = (D.rank_slice(order[p * global_batch:(p + 1) * global_batch], info) for p in steps)
+        progress = _Progress(steps_per_epoch, start, f"{raw_model.name} e{epoch + 1} {phase}", cfg.log_every,
+                             info.is_main)
+        model.train()
+        t0 = time.perf_counter()
+        loss_sum, loss_n = (s["epoch_loss_sum"], s["epoch_loss_n"]) if start else (0.0, 0)
+        for pos, batch in zip(steps, prefetched(assembler, chunks, cfg.prefetch)):
+            batch = batch.to(device, non_blocking=True)
+            with autocast(device, cfg.amp):
+                loss = phase_loss(model, batch, phase, cfg.maneuver_weight)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            if cfg.grad_clip > 0:
+                torch.nn.utils.clip_grad_norm_(raw_model.parameters(), cfg.grad_clip)
+            optimizer.step()
+            s["step"] += 1
+            s["epoch_pos"] = pos + 1
+            value = float(loss.detach())
+            if not math.isfinite(value):
+                raise TrajpoolError(f"training loss became {value} at step {s['step']} (epoch {epoch + 1}, {phase}); "
+                                    "lower lr or check the data")
+            loss_sum, loss_n = loss_sum + value, loss_n + 1
+            s["epoch_loss_sum"], s["epoch_loss_n"] = loss_sum, loss_n
+            sps = (pos + 1 - start) * global_batch / max(time.perf_counter() - t0, 1e-9)
+            progress.update(pos + 1, value, sps)
+            if info.is_main and cfg.log_every and s["step"] % cfg.log_every == 0:
+                _append_jsonl(metrics_path, {"event": "step", "epoch": epoch + 1, "phase": phase, "step": s["step"],
+                                             "loss": _clean(value), "samples_per_s": sps})
+            if cfg.max_steps and s["step"] >= cfg.max_steps and pos + 1 < steps_per_epoch:
+                stop = True
+                break
+        progress.close()
+        train_time = time.perf_counter() - t0
+        train_loss = D.all_reduce_mean(loss_sum / max(loss_n, 1), info)
+        if stop:  # interrupted mid-epoch by max_steps: keep the position for --resume
+            s["stop_reason"] = "max_steps"
+            if info.is_main:
+                save_checkpoint(out / "last.pt", state())
+                if not (out / "best.pt").exists():  # lets a smoke run be evaluated
+                    save_checkpoint(out / "best.pt", state())
+                _append_jsonl(metrics_path, {"event": "stop", "reason": "max_steps", "epoch": epoch + 1,
+                                             "phase": phase, "step": s["step"], "train_loss": _clean(train_loss)})
+            break
+
+        # -- end of epoch: validation, best checkpoint, early stopping, phase change --------------------
+        t1 = time.perf_counter()
+        val = validate()
+        val_time = time.perf_counter() - t1
+        rate = (steps_per_epoch - start) * global_batch / max(train_time, 1e-9)
+        improved = val["val_loss"] < s["best_metric"]
+        if improved:
+            s["best_metric"], s["best_epoch"], s["bad_epochs"] = val["val_loss"], epoch + 1, 0
+        else:
+            s["bad_epochs"] += 1
+        s["epoch"], s["epoch_pos"], s["phase_epoch"] = epoch + 1, 0, s["phase_epoch"] + 1
+        phase_len = cfg.mse_epochs if phase == "mse" else cfg.nll_epochs
+        phase_over = s["phase_epoch"] >= phase_len or (cfg.patience and s["bad_epochs"] >= cfg.patience)
+        record = {"event": "epoch", "epoch": epoch + 1, "phase": phase, "step": s["step"],
+                  "train_loss": _clean(train_loss), **{k: _clean(v) for k, v in val.items()},
+                  "best": bool(improved), "epoch_train_s": train_time, "val_s": val_time,
+                  "train_samples_per_s": rate}
+        if info.is_main:
+            if improved:
+                save_checkpoint(out / "best.pt", state())
+            _append_jsonl(metrics_path, record)
+            log.info("epoch %d (%s): train loss %.4g, val loss %.4g, val RMSE %s m, %.1f s, %.0f samples/s%s",
+                     epoch + 1, phase, train_loss, val["val_loss"],
+                     " ".join("—" if v is None else f"{v:.2f}" for v in val["val_rmse"]), train_time, rate,
+                     " (best)" if improved else "")
+        if phase_over:
+            if phase == "mse" and cfg.nll_epochs > 0:
+                s.update(phase="nll", phase_epoch=0, best_metric=math.inf, bad_epochs=0)
+            else:
+                s["done"] = True
+                s["stop_reason"] = "patience" if s["phase_epoch"] < phase_len else "epochs"
+        if cfg.max_steps and s["step"] >= cfg.max_steps and not s["done"]:
+            stop = True
+            s["stop_reason"] = "max_steps"
+        if info.is_main:
+            save_checkpoint(out / "last.pt", state())
+
+    if info.is_main:
+        epochs_done = [r for r in _read_jsonl(metrics_path) if r.get("event") == "epoch"]
+        rates = [r["train_samples_per_s"] for r in epochs_done]
+        epoch_times = [r["epoch_train_s"] for r in epochs_done]
+        write_json_atomic(out / "summary.json", {
+            "model": raw_model.name, "finished": bool(s["done"]), "stop_reason": s["stop_reason"],
+            "epochs": s["epoch"], "steps": s["step"], "best_epoch": s["best_epoch"],
+            "best_val_loss": _clean(float(s["best_metric"])), "world_size": info.world, "device": str(device),
+            "train_samples": int(len(train_idx)), "stride": cfg.stride,
+            "train_samples_per_s": _clean(float(np.mean(rates))) if rates else None,
+            "epoch_train_s": _clean(float(np.mean(epoch_times))) if epoch_times else None,
+            "threads": torch.get_num_threads()})
+    D.barrier(info)
+    D.teardown(info)
+    return out

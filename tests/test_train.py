@@ -1,0 +1,156 @@
+"""Training loop: resume == uninterrupted, same seed → same metrics, checkpoints, configs, CLI."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from train_data import make_dataset
+from trajpool.cli import main as cli_main
+from trajpool.errors import TrajpoolError
+from trajpool.train import TrainConfig, load_train_config, train
+from trajpool.train.config import split_epochs
+
+REPO = Path(__file__).resolve().parents[1]
+TINY = {"embed_dim": 8, "enc_dim": 16, "dyn_dim": 8, "dec_dim": 16}
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    return make_dataset(tmp_path_factory.mktemp("data") / "ds")
+
+
+def tiny(dataset: Path, out: Path, **kw) -> TrainConfig:
+    base = TrainConfig(data=str(dataset), model="vlstm", maneuvers=True, model_args=dict(TINY), out=str(out),
+                       batch_size=64, stride=3, val_stride=6, mse_epochs=1, nll_epochs=1, norm_samples=256,
+                       threads=1, log_every=10, eval_batch_size=2048, prefetch=True)
+    return replace(base, **kw)
+
+
+def epochs(run: Path) -> list[dict]:
+    return [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()
+            if json.loads(line)["event"] == "epoch"]
+
+
+def weights(path: Path) -> dict[str, torch.Tensor]:
+    return torch.load(path, weights_only=True)["model"]["state_dict"]
+
+
+def strip_times(rec: dict) -> dict:
+    return {k: v for k, v in rec.items() if not k.endswith("_s") and k != "best"}
+
+
+def test_resume_after_interruption_equals_uninterrupted(dataset: Path, tmp_path: Path) -> None:
+    full = train(tiny(dataset, tmp_path / "full"))
+    part = train(tiny(dataset, tmp_path / "part", max_steps=17))  # stops inside epoch 1
+    state = torch.load(part / "last.pt", weights_only=True)
+    assert state["step"] == 17 and state["epoch"] == 0 and state["epoch_pos"] == 17 and not state["done"]
+    assert epochs(part) == []
+    # resume (through the CLI) with no step limit: it must finish exactly like the uninterrupted run
+    assert cli_main(["train", "--resume", str(part)]) == 0
+    a, b = epochs(full), epochs(part)
+    assert [strip_times(r) for r in a] == [strip_times(r) for r in b]
+    assert len(a) == 2 and [r["phase"] for r in a] == ["mse", "nll"]
+    for k, v in weights(full / "last.pt").items():
+        assert torch.equal(v, weights(part / "last.pt")[k]), k
+    summary = json.loads((part / "summary.json").read_text())
+    assert summary["finished"] and summary["stop_reason"] == "epochs"
+
+
+def test_same_seed_same_metrics_other_seed_differs(dataset: Path, tmp_path: Path) -> None:
+    cfg = tiny(dataset, tmp_path / "a", mse_epochs=1, nll_epochs=0, max_steps=None)
+    a = epochs(train(cfg))
+    b = epochs(train(replace(cfg, out=str(tmp_path / "b"))))
+    c = epochs(train(replace(cfg, out=str(tmp_path / "c"), seed=1)))
+    assert [strip_times(r) for r in a] == [strip_times(r) for r in b]
+    assert a[0]["val_loss"] != c[0]["val_loss"]
+
+
+def test_checkpoint_contents_are_weights_only(dataset: Path, tmp_path: Path) -> None:
+    run = train(tiny(dataset, tmp_path / "run", mse_epochs=1, nll_epochs=0))
+    for name in ("best.pt", "last.pt"):
+        ck = torch.load(run / name, weights_only=True)
+        for key in ("model", "optimizer", "scheduler", "epoch", "step", "epoch_pos", "best_metric", "config",
+                    "feature_config", "rng"):
+            assert key in ck, key
+        assert set(ck["rng"]) >= {"torch", "numpy", "python"}
+        assert ck["config"]["model"] == "vlstm" and ck["feature_config"]["representation"] == "cartesian"
+        norm = ck["model"]["normalization"]
+        assert not torch.equal(norm["std"], torch.ones_like(norm["std"]))  # statistics were computed
+    saved = json.loads((run / "config.json").read_text())
+    assert saved["train"]["stride"] == 3
+    assert tomllib.loads((run / "config.toml").read_text())["model"] == "vlstm"
+    # a second fresh run into the same folder is refused
+    with pytest.raises(TrajpoolError, match="--resume"):
+        train(tiny(dataset, tmp_path / "run"))
+
+
+def test_learning_beats_constant_velocity_on_training_data(tmp_path: Path) -> None:
+    """A few hundred steps on a small dataset whose speeds oscillate (constant velocity cannot follow)."""
+    from trajpool.data.store import open_dataset
+    from trajpool.evaluate import evaluate_model
+    from trajpool.models import create_model
+    from trajpool.models.checkpoint import load_model
+
+    data = make_dataset(tmp_path / "ds", amp=(3.0, 5.0))
+    cfg = TrainConfig(data=str(data), model="vlstm", maneuvers=False, out=str(tmp_path / "run"),
+                      model_args={"dec_dim": 64}, batch_size=32, stride=1, val_stride=10, mse_epochs=3,
+                      nll_epochs=0, max_steps=300, threads=1, norm_samples=1024, eval_batch_size=2048)
+    run = train(cfg)
+    ds = open_dataset(data)
+    learned = evaluate_model(load_model(run / "last.pt"), ds, split="train", stride=2)["subsets"]["overall"]
+    cv = evaluate_model(create_model("cv"), ds, split="train", stride=2)["subsets"]["overall"]
+    assert learned["n"] == cv["n"] > 1000
+    assert learned["ade"] < cv["ade"]
+    assert learned["rmse"][4] < cv["rmse"][4] and learned["rmse"][2] < cv["rmse"][2]
+
+
+def test_split_epochs_keeps_ratio_with_one_nll_epoch() -> None:
+    assert [split_epochs(n) for n in (1, 2, 3, 4, 8, 16)] == [(0, 1), (1, 1), (2, 1), (2, 2), (5, 3), (10, 6)]
+    with pytest.raises(ValueError):
+        split_epochs(0)
+
+
+def test_shipped_configs_match_benchmark_variants() -> None:
+    from trajpool.commands.benchmark import VARIANTS
+
+    files = sorted(p.stem for p in (REPO / "configs").glob("*.toml"))
+    assert files == sorted(v for v in VARIANTS if v != "cv")
+    for name in files:
+        cfg = load_train_config(str(REPO / "configs" / f"{name}.toml"))
+        model, maneuvers = VARIANTS[name]
+        assert (cfg.model, cfg.maneuvers) == (model, maneuvers)
+        recipe = TrainConfig()
+        assert (cfg.lr, cfg.batch_size, cfg.grad_clip, cfg.mse_epochs, cfg.nll_epochs) == \
+               (recipe.lr, recipe.batch_size, recipe.grad_clip, 5, 3)
+
+
+def test_config_errors_are_clear(dataset: Path, tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="unknown config key"):
+        load_train_config(None, ["learning_rate=1"])
+    with pytest.raises(ValueError, match="batch_size"):
+        load_train_config(None, ["batch_size=0"])
+    rc = cli_main(["train", "--data", str(dataset), "--model", "cv", "--out", str(tmp_path / "cv")])
+    assert rc == 2  # cv has nothing to train: one-line error, exit code 2
+    rc = cli_main(["train", "--data", str(dataset), "--model", "vlstm", "--out", str(tmp_path / "x"), "lr=-1"])
+    assert rc == 2
+
+
+def test_cli_train_epochs_and_overrides(dataset: Path, tmp_path: Path, capsys) -> None:
+    out = tmp_path / "cli"
+    rc = cli_main(["train", "--data", str(dataset), "--config", str(REPO / "configs" / "sgan_nomaneuver.toml"),
+                   "--out", str(out), "--epochs", "1", "--stride", "6", "batch_size=64", "threads=1",
+                   "val_stride=12", "model_args.enc_dim=16", "model_args.dec_dim=16"])
+    assert rc == 0
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["train"]["model"] == "sgan" and cfg["train"]["maneuvers"] is False
+    assert (cfg["train"]["mse_epochs"], cfg["train"]["nll_epochs"]) == (0, 1)
+    assert cfg["model"]["enc_dim"] == 16
+    rec = epochs(out)
+    assert len(rec) == 1 and rec[0]["phase"] == "nll" and all(np.isfinite(rec[0]["val_rmse"]))
