@@ -44,6 +44,19 @@ def synthetic_columns(rows: int, seed: int = 0) -> dict[str, np.ndarray]:
     return cols
 
 
+def write_combined_csv(path: Path, cols: dict[str, np.ndarray]) -> None:
+    """The 18 columns + O_Zone … Location, as the combined NGSIM CSV export."""
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    n = len(cols["Vehicle_ID"])
+    data = {c: cols[c] for c in NGSIM_COLUMNS}
+    for extra in ("O_Zone", "D_Zone", "Int_ID", "Section_ID", "Direction", "Movement"):
+        data[extra] = np.zeros(n, np.int64)
+    data["Location"] = np.full(n, "us-101")
+    pacsv.write_csv(pa.table(data), path)
+
+
 def _median_time(fn, repeats: int) -> tuple[float, float]:
     """Median wall seconds and median CPU seconds (all threads) of ``fn()``."""
     wall, cpu = [], []
@@ -60,8 +73,8 @@ def main() -> None:
     ap.add_argument("--rows", type=int, default=1_500_000)
     ap.add_argument("--dir", type=Path, default=Path("/tmp/trajpool-bench"))
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--variants", nargs="+", default=["single", "padded", "gzip"],
-                    choices=["single", "padded", "gzip"])
+    ap.add_argument("--variants", nargs="+", default=["single", "padded", "gzip", "csv"],
+                    choices=["single", "padded", "gzip", "csv"])
     args = ap.parse_args()
     args.dir.mkdir(parents=True, exist_ok=True)
     plain = args.dir / f"us101-0750-0805-{args.rows}.txt"
@@ -76,6 +89,10 @@ def main() -> None:
         files["gzip"] = args.dir / f"us101-0750-0805-{args.rows}.txt.gz"
         if not files["gzip"].exists():
             files["gzip"].write_bytes(gzip.compress(plain.read_bytes(), compresslevel=6))
+    if "csv" in args.variants:  # the combined export: header, 25 columns, a Location column
+        files["csv"] = args.dir / f"ngsim-combined-{args.rows}.csv"
+        if not files["csv"].exists():
+            write_combined_csv(files["csv"], synthetic_columns(args.rows))
     table = read_tracks(plain)
     n = len(table)
     result: dict = {"rows": n, "cpu_count": os.cpu_count(), "repeats": args.repeats, "read": {}}

@@ -23,7 +23,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 
-from trajpool.data.readers import READERS, head_bytes, read_bytes
+from trajpool.data.readers import GZIP_MAGIC, READERS, head_bytes, read_bytes
 from trajpool.data.readers.ngsim_text import _NUMBER_RE, table_from_ngsim, warn_if_metres
 from trajpool.data.tracks import RecordingInfo, TrackTable, lane_roles_for, normalise_location
 from trajpool.errors import InputError
@@ -90,19 +90,24 @@ def _locate(path: Path, data: bytes, header: list[str], names: dict[str, str]) -
     return InputError(path, "cannot parse as the NGSIM CSV export")
 
 
-def _read_columns(path: Path, data: bytes) -> tuple[dict[str, np.ndarray], np.ndarray | None]:
-    """NGSIM-named float64 columns (NGSIM units) and the Location strings (or None)."""
-    header = _header(path, data)
+def _read_columns(path: Path, data: bytes | None, head: bytes) -> tuple[dict[str, np.ndarray], np.ndarray | None]:
+    """NGSIM-named float64 columns (NGSIM units) and the Location strings (or None).
+
+    ``data``: the decompressed content of a gzip file, or None to memory-map the plain file (the
+    combined export is ~1.5 GB: no copy into Python bytes unless an error must be located).
+    """
+    header = _header(path, head)
     names = _resolve(path, header)
     types = {names[n]: pa.float64() for n in NUMERIC}
     if "Location" in names:
         types[names["Location"]] = pa.string()
     try:
         # only an empty field is missing: "N/A", "NA", "null" in a numeric column are errors
-        table = pacsv.read_csv(pa.BufferReader(data), convert_options=pacsv.ConvertOptions(
+        source = pa.BufferReader(data) if data is not None else pa.memory_map(str(path))
+        table = pacsv.read_csv(source, convert_options=pacsv.ConvertOptions(
             include_columns=list(types), column_types=types, null_values=[""]))
     except pa.ArrowInvalid:
-        raise _locate(path, data, header, names) from None
+        raise _locate(path, data if data is not None else read_bytes(path), header, names) from None
     cols = {n: table.column(names[n]).to_numpy() for n in NUMERIC}
     for n in ("Vehicle_ID", "Frame_ID", "Global_Time"):
         bad = np.flatnonzero(~np.isfinite(cols[n]))
@@ -153,10 +158,15 @@ def _hhmm(ms: float, location: str | None) -> str:
 def read_ngsim_csv(path: str | Path, location: str | None = None) -> TrackTable:
     """The combined NGSIM CSV (plain or gzip) → TrackTable with one recording per location/period."""
     path = Path(path)
-    data = read_bytes(path)
-    if not data or data.isspace():
+    if not path.is_file():
+        raise InputError(path, "file not found")
+    with open(path, "rb") as f:
+        gz = f.read(2) == GZIP_MAGIC
+    data = read_bytes(path) if gz else None
+    head = data[: 1 << 16] if data is not None else head_bytes(path, 1 << 16)
+    if not head or head.isspace():
         raise InputError(path, "empty file: expected a header row and NGSIM rows")
-    cols, loc_strings = _read_columns(path, data)
+    cols, loc_strings = _read_columns(path, data, head)
     n = len(cols["Frame_ID"])
     if n == 0:
         raise InputError(path, "no data rows after the header", line=2)
