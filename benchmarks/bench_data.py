@@ -69,19 +69,33 @@ def _ngsim_columns(table: TrackTable) -> dict[str, np.ndarray]:
             "Preceding": z, "Following": z, "Space_Headway": z, "Time_Headway": z}
 
 
-def bench_assembly(ds, fc: FeatureConfig, batch: int, seconds: float = 2.0) -> float:
+class Timer:
+    """Wall and CPU (process) seconds: on a shared machine the CPU figure is the stable one."""
+
+    def __enter__(self) -> "Timer":
+        self.w, self.c = time.perf_counter(), time.process_time()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.wall, self.cpu = time.perf_counter() - self.w, time.process_time() - self.c
+
+
+def bench_assembly(ds, fc: FeatureConfig, batch: int, seconds: float = 2.0) -> dict[str, float]:
+    """Samples/s over random batches (wall and per CPU-second)."""
     asm = BatchAssembler(ds, fc)
     rng = np.random.default_rng(0)
     idx = rng.permutation(ds.num_samples)
     asm(idx[:batch])  # warm up (page in the memory map)
-    n, t0, i = 0, time.perf_counter(), 0
-    while time.perf_counter() - t0 < seconds:
-        if i + batch > len(idx):
-            i = 0
-        asm(idx[i:i + batch])
-        i += batch
-        n += batch
-    return n / (time.perf_counter() - t0)
+    n, i = 0, 0
+    with Timer() as t:
+        t0 = time.perf_counter()
+        while time.perf_counter() - t0 < seconds:
+            if i + batch > len(idx):
+                i = 0
+            asm(idx[i:i + batch])
+            i += batch
+            n += batch
+    return {"wall": n / t.wall, "cpu": n / t.cpu}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -97,11 +111,10 @@ def main(argv: list[str] | None = None) -> int:
     table = synthetic_table(args.rows)
     results: dict[str, object] = {"rows": len(table), "batch": args.batch, "machine": "see README (2-core CPU)"}
     with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        write_dataset(table, Path(tmp) / "ds", PrepareConfig())
-        dt = time.perf_counter() - t0
-        results["store_seconds"] = dt
-        results["store_rows_per_s"] = len(table) / dt
+        with Timer() as t:
+            write_dataset(table, Path(tmp) / "ds", PrepareConfig())
+        results["store_seconds"] = {"wall": t.wall, "cpu": t.cpu}
+        results["store_rows_per_s"] = {"wall": len(table) / t.wall, "cpu": len(table) / t.cpu}
         ds = open_dataset(Path(tmp) / "ds")
         results["samples"] = ds.num_samples
         results["neighbours_per_sample"] = ds.summary()["neighbours_per_sample"]
@@ -116,11 +129,10 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 path = Path(tmp) / "trajectories-0750am-0805am.txt"
                 write_ngsim_text(path, _ngsim_columns(table))
-                t0 = time.perf_counter()
-                prepare([path], Path(tmp) / "ds2")
-                dt = time.perf_counter() - t0
-                results["prepare_text_seconds"] = dt
-                results["prepare_text_rows_per_s"] = len(table) / dt
+                with Timer() as t:
+                    prepare([path], Path(tmp) / "ds2")
+                results["prepare_text_seconds"] = {"wall": t.wall, "cpu": t.cpu}
+                results["prepare_text_rows_per_s"] = {"wall": len(table) / t.wall, "cpu": len(table) / t.cpu}
         assembly = {}
         for fc in (FeatureConfig("cartesian", "grid"), FeatureConfig("polar", "distance"),
                    FeatureConfig("polar_vr", "distance")):
@@ -130,15 +142,22 @@ def main(argv: list[str] | None = None) -> int:
     Path(args.out).write_text(json.dumps(results, indent=2) + "\n")
     print(f"rows {results['rows']:,}  samples {results['samples']:,}  "
           f"neighbours/sample {results['neighbours_per_sample']}")
-    print(f"store stage (table → dataset): {results['store_seconds']:.2f} s = {results['store_rows_per_s']:,.0f} rows/s")
+    print(f"{'':<40} {'wall':>12} {'per CPU-s':>12}")
+
+    def line(name: str, key: str, unit: str) -> None:
+        v = results[key]
+        print(f"{name:<40} {v['wall']:>12,.0f} {v['cpu']:>12,.0f}  {unit}")
+
+    line("store stage (table → dataset)", "store_rows_per_s", "rows/s")
     if "prepare_text_seconds" in results:
-        print(f"prepare (NGSIM text → dataset): {results['prepare_text_seconds']:.2f} s = "
-              f"{results['prepare_text_rows_per_s']:,.0f} rows/s")
+        line("prepare (NGSIM text → dataset)", "prepare_text_rows_per_s", "rows/s")
+        print(f"{'  seconds for the recording':<40} {results['prepare_text_seconds']['wall']:>12.2f} "
+              f"{results['prepare_text_seconds']['cpu']:>12.2f}")
     elif "prepare_text" in results:
         print(f"prepare (NGSIM text → dataset): {results['prepare_text']}")
-    print(f"{'assembly (batch ' + str(args.batch) + ', 1 thread)':<36} samples/s")
     for name, v in assembly.items():
-        print(f"  {name:<34} {v:>10,.0f}")
+        print(f"{'assembly ' + name + ' (B=' + str(args.batch) + ', 1 thread)':<40} {v['wall']:>12,.0f} "
+              f"{v['cpu']:>12,.0f}  samples/s")
     return 0
 
 

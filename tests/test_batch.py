@@ -184,3 +184,16 @@ def test_prepare_config_d_lat_changes_distance_set():
     ds = Dataset.from_tracks(scenes.to_table(scenes.neighbour_scene().columns()), PrepareConfig(d_lat=6.0))
     b = BatchAssembler(ds, FeatureConfig("cartesian", "distance", d_lat=6.0))([sample_of(ds, 10, scenes.T_EGO)])
     assert b.nbr_mask.sum() == 8  # vehicle 21 (Δx = 5.5 m) joins
+
+
+def test_numpy_polar_matches_features_cart_to_polar():
+    from trajpool.data.batch import polar_np
+    from trajpool.features import cart_to_polar
+
+    rng = np.random.default_rng(0)
+    xy = rng.normal(0, 10, (200, 2)).astype(np.float32)
+    xy[:5] = 0.0  # r = 0: φ falls back to the heading
+    xy[5] = [-3.0, 0.0]  # straight left: φ = π on both sides of the cut
+    heading = rng.uniform(-np.pi, np.pi, 200).astype(np.float32)
+    ref = cart_to_polar(torch.from_numpy(xy), heading=torch.from_numpy(heading)).numpy()
+    np.testing.assert_allclose(polar_np(xy, heading), ref, atol=1e-6)

@@ -4,7 +4,8 @@ Tracks are stored as consecutive frames, so a sample at row r has its history at
 r−30, r−28, …, r and its future at r+2 … r+50 (masked beyond ``fut_frames``); a neighbour at row n
 has its history at n−30 … n. Each batch is therefore one gather from a packed per-row array
 (x, y relative to a per-recording origin, speed, heading; float32), no per-sample Python and no
-search. Features (SPEC §4) are then computed on whole tensors with ``trajpool.features``.
+search. Features (SPEC §4) are then computed on whole tensors with ``trajpool.features``, for the
+real neighbours only, and scattered into the padded (B, K) layout.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import torch
 
 from trajpool.constants import DOWNSAMPLE, FUT_FRAMES, HIST_FRAMES
 from trajpool.data.batch_types import Batch
-from trajpool.features import REPRESENTATIONS, cart_to_polar, input_dim
+from trajpool.features import REPRESENTATIONS, input_dim
 
 HIST_OFFSETS = np.arange(-HIST_FRAMES, 1, DOWNSAMPLE, dtype=np.int64)  # (16,) −30 … 0
 FUT_OFFSETS = np.arange(DOWNSAMPLE, FUT_FRAMES + 1, DOWNSAMPLE, dtype=np.int64)  # (25,) 2 … 50
@@ -97,82 +98,108 @@ class BatchAssembler:
                                  f"dataset was prepared with (d_lat={prep.d_lat}, d_lon={prep.d_lon}); "
                                  "prepare it again with wider d_lat/d_lon")
             self._narrow = fc.d_lat < prep.d_lat - _TOL or fc.d_lon < prep.d_lon - _TOL
-        self._ar = np.arange(64, dtype=np.int64)
 
     def __len__(self) -> int:
         return int(len(self._rows))
 
     def __call__(self, indices) -> Batch:
-        """Batch of samples ``indices`` (B,) (array, list or tensor of int)."""
+        """Batch of samples ``indices`` (B,) (array, list or tensor of int).
+
+        Features are computed only for real neighbours (packed, ``ne`` entries) and then scattered
+        into the (B, K) padding, so a batch costs its neighbours, not its largest neighbourhood.
+        """
         if isinstance(indices, torch.Tensor):
             indices = indices.numpy()
         idx = np.asarray(indices, dtype=np.int64).reshape(-1)
         b = len(idx)
         rows = self._rows[idx].astype(np.int64)
-        lo = self._lo[idx]
+        lo = self._lo[idx].astype(np.int64)
         cnt = self._hi[idx] - lo
         k = max(int(cnt.max()) if b else 0, 1)
-        if k > len(self._ar):
-            self._ar = np.arange(2 * k, dtype=np.int64)
-        ar = self._ar[:k]
-        kmask = ar < cnt[:, None]  # (B, K)
-        pos = np.where(kmask, lo[:, None] + ar, 0)
-        nrow = np.where(kmask, self._nbr_row[pos], rows[:, None])  # padding points at the ego: valid rows
-        cell = np.where(kmask, self._nbr_cell[pos], -1).astype(np.int64)
+        ne = int(cnt.sum())
+        ar = np.arange(ne, dtype=np.int64)
+        first = np.cumsum(cnt) - cnt
+        owner = np.repeat(np.arange(b, dtype=np.int64), cnt)  # (ne,) sample of each neighbour entry
+        flat = owner * k + ar - np.repeat(first, cnt)  # (ne,) slot in the (B·K) padding
+        epos = np.repeat(lo - first, cnt) + ar
+        nrow = self._nbr_row[epos].astype(np.int64)
+        ncell = self._nbr_cell[epos].astype(np.int64)
+        if self._narrow:  # narrower distance neighbourhood than prepared: judged at t
+            d = np.take(self._pack, nrow, axis=0)[:, :2] - np.take(self._pack, rows[owner], axis=0)[:, :2]
+            keep = (np.abs(d[:, 0]) <= self.config.d_lat + _TOL) & (np.abs(d[:, 1]) <= self.config.d_lon + _TOL)
+            owner, flat, nrow, ncell = owner[keep], flat[keep], nrow[keep], ncell[keep]
+            ne = len(nrow)
         fmask = FUT_OFFSETS <= self._fut_frames[idx][:, None]  # (B, 25)
-        frow = np.where(fmask, rows[:, None] + FUT_OFFSETS, rows[:, None])
-        gather = np.concatenate(((rows[:, None] + HIST_OFFSETS).ravel(), frow.ravel(),
-                                 (nrow[:, :, None] + HIST_OFFSETS).ravel()))
-        g = torch.from_numpy(self._pack[gather])  # (B·16 + B·25 + B·K·16, 4)
-        e = g[: b * 16].view(b, 16, 4)
-        f = g[b * 16: b * 41].view(b, 25, 4)
-        nb = g[b * 41:].view(b, k, 16, 4)
-        km = torch.from_numpy(kmask)
-        fm = torch.from_numpy(fmask)
-        origin = e[:, -1, :2]  # (B, 2) ego at t
-        v0 = e[:, -1, 2]  # (B,)
-        h0 = e[:, -1, 3]
-        hist_xy = e[..., :2] - origin[:, None]
-        fut_xy = (f[..., :2] - origin[:, None]) * fm[..., None]
-        nbr_xy = (nb[..., :2] - origin[:, None, None]) * km[..., None, None]
-        if self._narrow:  # narrower distance neighbourhood than prepared: mask, judged at t
-            at_t = nbr_xy[:, :, -1]
-            km = km & (at_t[..., 0].abs() <= self.config.d_lat + _TOL) & (at_t[..., 1].abs() <= self.config.d_lon + _TOL)
-            nbr_xy = nbr_xy * km[..., None, None]
-            cell = np.where(km.numpy(), cell, -1)
+        ego_rows = np.concatenate((rows[:, None] + HIST_OFFSETS,
+                                   np.where(fmask, rows[:, None] + FUT_OFFSETS, rows[:, None])), axis=1)  # (B, 41)
+        gather = np.concatenate((ego_rows.ravel(), (nrow[:, None] + HIST_OFFSETS).ravel()))
+        g = np.take(self._pack, gather, axis=0)  # (B·41 + ne·16, 4) x, y, speed, heading (~10x faster than pack[gather])
+        ge = g[: b * 41].reshape(b, 41, 4)
+        gn = g[b * 41:].reshape(ne, 16, 4)
+        origin = ge[:, 15, :2]  # (B, 2) the ego at t
+        v0, h0 = ge[:, 15, 2], ge[:, 15, 3]
+        ego_xy = ge[..., :2] - origin[:, None]  # (B, 41, 2) history then future, relative to O
+        n_xy = gn[..., :2] - origin[owner][:, None]  # (ne, 16, 2)
+        hist_xy = ego_xy[:, :16]
+        fut_xy = ego_xy[:, 16:] * fmask[..., None]
         rep = self.config.representation
         if rep == "cartesian":
-            hist, nbr_hist, fut = hist_xy, nbr_xy, fut_xy
+            hist, fut, n_in = hist_xy, fut_xy, n_xy
         else:
-            hist = self._features(hist_xy, e[..., 2], e[..., 3], v0[:, None], h0[:, None])
-            nbr_hist = self._features(nbr_xy, nb[..., 2], nb[..., 3], v0[:, None, None], h0[:, None, None])
-            nbr_hist = nbr_hist * km[..., None, None]
-            fut = self._features(fut_xy, f[..., 2], f[..., 3], v0[:, None], h0[:, None], encode=False)
-            fut = fut * fm[..., None]
+            ego_f = self._features(ego_xy, ge[..., 2], ge[..., 3], v0[:, None], h0[:, None])  # (B, 41, C)
+            n_f = self._features(n_xy, gn[..., 2], gn[..., 3], v0[owner][:, None], h0[owner][:, None])
+            hist, n_in = self._encode(ego_f[:, :16]), self._encode(n_f)
+            fut = ego_f[:, 16:] * fmask[..., None]
+        flat_t = torch.from_numpy(flat)
+        c = n_in.shape[-1]
+        nbr_hist = torch.zeros(b * k, 16, c).index_copy_(0, flat_t, torch.from_numpy(n_in)).view(b, k, 16, c)
+        nbr_xy = torch.zeros(b * k, 16, 2).index_copy_(0, flat_t, torch.from_numpy(n_xy)).view(b, k, 16, 2)
+        mask = np.zeros(b * k, dtype=bool)
+        mask[flat] = True
+        cell = np.full(b * k, -1, dtype=np.int64)
+        cell[flat] = ncell
+        t = lambda a: torch.from_numpy(np.ascontiguousarray(a))
         lab = self._labels
         return Batch(
-            representation=rep, hist=hist.contiguous(), nbr_hist=nbr_hist.contiguous(), nbr_mask=km,
-            nbr_cell=torch.from_numpy(cell), fut=fut.contiguous(), fut_mask=fm, hist_xy=hist_xy,
-            fut_xy=fut_xy, nbr_xy=nbr_xy, ego_speed=v0.clone(), ego_heading=h0.clone(),
+            representation=rep, hist=t(hist), nbr_hist=nbr_hist, nbr_mask=torch.from_numpy(mask.reshape(b, k)),
+            nbr_cell=torch.from_numpy(cell.reshape(b, k)), fut=t(fut), fut_mask=torch.from_numpy(fmask),
+            hist_xy=t(hist_xy), fut_xy=t(fut_xy), nbr_xy=nbr_xy, ego_speed=t(v0), ego_heading=t(h0),
             lat=torch.from_numpy(lab["lat"][idx].astype(np.int64)),
             lon=torch.from_numpy(lab["lon"][idx].astype(np.int64)),
             cls=torch.from_numpy(lab["cls"][idx].astype(np.int64)),
             index=torch.from_numpy(idx.copy()))
 
-    def _features(self, xy: torch.Tensor, speed: torch.Tensor, heading: torch.Tensor, v0: torch.Tensor,
-                  h0: torch.Tensor, encode: bool = True) -> torch.Tensor:
-        """(…, 2) Cartesian → (…, 2|3|4) polar features; φ = the point's own heading where r ≈ 0."""
-        rphi = cart_to_polar(xy, heading=heading)
-        r, phi = rphi[..., 0], rphi[..., 1]
-        chans = [r, phi]
-        if encode and self.config.angle_encoding == "sincos":
-            chans = [r, torch.sin(phi), torch.cos(phi)]
-        if self.config.representation == "polar_vr":
-            if self.config.vr == "paper":
-                vr = (speed - v0) * torch.cos(heading - phi)
-            else:  # physical range rate (v⃗_i − v⃗_0(t)) · r̂
-                vx = speed * torch.cos(heading) - v0 * torch.cos(h0)
-                vy = speed * torch.sin(heading) - v0 * torch.sin(h0)
-                vr = vx * torch.cos(phi) + vy * torch.sin(phi)
-            chans.append(vr)
-        return torch.stack(chans, dim=-1)
+    def _features(self, xy: np.ndarray, speed: np.ndarray, heading: np.ndarray, v0: np.ndarray,
+                  h0: np.ndarray) -> np.ndarray:
+        """(…, 2) Cartesian → (…, 2|3) float32 (r, φ[, Vr]); φ = the point's own heading where r ≈ 0.
+
+        ``speed``/``heading`` (…) of the vehicle at each point; ``v0``/``h0`` the ego's at t
+        (broadcastable). numpy twin of ``features.cart_to_polar`` (tested equal): torch.atan2 on CPU
+        is ~10x slower than numpy's.
+        """
+        rphi = polar_np(xy, heading)
+        if self.config.representation != "polar_vr":
+            return rphi
+        phi = rphi[..., 1]
+        if self.config.vr == "paper":  # Vr = (V_i(j) − V_0(t)) · cos(θ_i(j) − φ_i(j))
+            vr = (speed - v0) * np.cos(heading - phi)
+        else:  # physical range rate (v⃗_i − v⃗_0(t)) · r̂
+            vx = speed * np.cos(heading) - v0 * np.cos(h0)
+            vy = speed * np.sin(heading) - v0 * np.sin(h0)
+            vr = vx * np.cos(phi) + vy * np.sin(phi)
+        return np.concatenate((rphi, vr[..., None].astype(np.float32)), axis=-1)
+
+    def _encode(self, f: np.ndarray) -> np.ndarray:
+        """(…, C) (r, φ[, Vr]) → model inputs: φ → (sin φ, cos φ) with ``angle_encoding="sincos"``."""
+        if self.config.angle_encoding != "sincos":
+            return f
+        phi = f[..., 1:2]
+        return np.concatenate((f[..., :1], np.sin(phi), np.cos(phi), f[..., 2:]), axis=-1)
+
+
+def polar_np(xy: np.ndarray, heading: np.ndarray, eps: float = 1e-6) -> np.ndarray:
+    """numpy ``features.cart_to_polar``: (…, 2) (Δx, Δy) → (…, 2) (r, φ = atan2(Δy, Δx)); φ = heading at r < eps."""
+    x, y = xy[..., 0], xy[..., 1]
+    r = np.sqrt(x * x + y * y)
+    phi = np.where(r < eps, heading, np.arctan2(y, x))
+    return np.stack((r, phi), axis=-1).astype(np.float32, copy=False)
