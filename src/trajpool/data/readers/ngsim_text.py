@@ -68,9 +68,9 @@ def write_ngsim_text(path: str | Path, columns: dict[str, np.ndarray]) -> None:
 # Reader
 # ----------------------------------------------------------------------------------------------
 # The fast path is pyarrow's multi-threaded CSV parser with a single-space delimiter (what
-# write_ngsim_text and the simulator produce: ~0.8 s for 1.5 M rows on 2 cores). Files padded with
+# write_ngsim_text and the simulator produce: ~1.6 CPU-s for 1.5 M rows). Files padded with
 # runs of blanks or tabs (the original NGSIM releases) fail it and take the whitespace-splitting
-# path (one string per line, split, cast: ~2 s for 1.5 M rows), which also yields the exact line
+# path (one string per line, split, cast: ~3 CPU-s for 1.5 M padded rows), which also gives the exact line
 # and field of any error. Nothing loops over lines in Python.
 
 NUM_COLUMNS = len(NGSIM_COLUMNS)
@@ -228,9 +228,12 @@ def _lines(path: Path, data: bytes) -> tuple[pa.ChunkedArray, np.ndarray]:
     except pa.ArrowInvalid as exc:
         raise _locate_text_problem(path, data, exc) from None
     lines = pc.ascii_trim_whitespace(table.column("line"))  # chunked: no copy into one buffer
-    keep = pc.greater(pc.binary_length(lines), 0)
-    numbers = np.flatnonzero(keep.to_numpy(zero_copy_only=False)) + 1
-    return lines.filter(keep), numbers
+    keep = pc.greater(pc.binary_length(lines), 0).to_numpy(zero_copy_only=False)
+    numbers = np.flatnonzero(keep)
+    if len(numbers) and numbers[-1] - numbers[0] + 1 == len(numbers):
+        # blank lines only before/after the data (the usual trailing newline): a zero-copy slice
+        return lines.slice(int(numbers[0]), len(numbers)), numbers + 1
+    return lines.filter(pa.array(keep)), numbers + 1
 
 
 def _locate_text_problem(path: Path, data: bytes, exc: Exception) -> InputError:
