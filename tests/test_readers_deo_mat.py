@@ -164,3 +164,17 @@ def test_export_mat_command(tmp_path, capsys):
     assert scipy.io.loadmat(tmp_path / "mat" / "ValSet.mat")["traj"].shape[1] == 49
     assert main(["export-mat", str(tmp_path / "missing"), "--out", str(tmp_path / "x")]) == 2
     assert "missing" in capsys.readouterr().err
+
+
+def test_location_override_and_traj_only_files(tmp_path):
+    p = _deo_file(tmp_path / "TrainSet.mat", "toolbox", ds_id=1, vehicles=[1, 2])
+    t = read_tracks(p, location="i80")
+    assert t.recordings[0].location == "i80" and t.recordings[0].lane_roles[7] == "onramp"
+    # a file with traj rows only (no tracks cell array): the rows themselves are the tracks
+    m = scipy.io.loadmat(p)
+    q = tmp_path / "ValSet.mat"
+    scipy.io.savemat(q, {"traj": m["traj"]})
+    u = read_tracks(q)
+    assert len(u) == 20 and (u.lane[u.vehicle == 2] == 2).all()
+    np.testing.assert_allclose(u.speed, 40 * FT)
+    assert u.recordings[0].extra["deo_split"] == {"val": [[1, 2]]}

@@ -201,3 +201,14 @@ def test_sniff_reads_content_not_name(tmp_path):
     q = tmp_path / "notes.txt"
     q.write_text("hello world\n")
     assert not READERS.get("ngsim_text").sniff(q)
+
+
+def test_blank_lines_inside_the_file_are_skipped(tmp_path):
+    p = tmp_path / "plain.txt"
+    write_ngsim_text(p, ngsim_columns())
+    lines = p.read_text().splitlines()
+    (tmp_path / "gaps.txt").write_text("\n\n" + "\n".join(lines[:4]) + "\n \t\n\n  " + "  ".join(lines[4].split())
+                                       + "\n" + "\n".join(lines[5:]) + "\n\n")
+    got, ref = parse_ngsim_text(tmp_path / "gaps.txt"), parse_ngsim_text(p)
+    for c in NGSIM_COLUMNS:
+        np.testing.assert_array_equal(got[c], ref[c])
