@@ -145,14 +145,17 @@ def _load(path: Path) -> dict[str, Any]:
     tracks = _cells(path, m, "tracks")
     lanes = _cells(path, m, "trajpool_lane")
     parts: dict[str, list[np.ndarray]] = {k: [] for k in ("ds", "veh", "frame", "x", "y", "vel", "lane")}
+
+    def add(**cols: np.ndarray) -> None:
+        for k, v in cols.items():
+            parts[k].append(v)
+
     has_vel = None
     if tracks is None:
         log.info("%s: no 'tracks' cell array; using the traj rows as the tracks", path.name)
-        parts["ds"].append(traj[:, 0]), parts["veh"].append(traj[:, 1]), parts["frame"].append(traj[:, 2])
-        parts["x"].append(traj[:, 3]), parts["y"].append(traj[:, 4])
         has_vel = layout == "toolbox"
-        parts["vel"].append(traj[:, 7] if has_vel else np.full(len(traj), np.nan))
-        parts["lane"].append(np.full(len(traj), np.nan))
+        add(ds=traj[:, 0], veh=traj[:, 1], frame=traj[:, 2], x=traj[:, 3], y=traj[:, 4],
+            vel=traj[:, 7] if has_vel else np.full(len(traj), np.nan), lane=np.full(len(traj), np.nan))
     else:
         for (d, v), cell in np.ndenumerate(tracks):  # one iteration per vehicle, not per row
             a = np.asarray(cell, dtype=np.float64)
@@ -164,15 +167,13 @@ def _load(path: Path) -> dict[str, Any]:
             if has_vel is None:
                 has_vel = a.shape[0] == 4
             n = a.shape[1]
-            parts["ds"].append(np.full(n, d + 1.0)), parts["veh"].append(np.full(n, v + 1.0))
-            parts["frame"].append(a[0]), parts["x"].append(a[1]), parts["y"].append(a[2])
-            parts["vel"].append(a[3] if a.shape[0] == 4 else np.full(n, np.nan))
             lane = np.full(n, np.nan)
             if lanes is not None and d < lanes.shape[0] and v < lanes.shape[1]:
                 la = np.asarray(lanes[d, v], dtype=np.float64).ravel()
                 if la.size == n:
                     lane = la
-            parts["lane"].append(lane)
+            add(ds=np.full(n, d + 1.0), veh=np.full(n, v + 1.0), frame=a[0], x=a[1], y=a[2],
+                vel=a[3] if a.shape[0] == 4 else np.full(n, np.nan), lane=lane)
     rows = {k: np.concatenate(v) if v else np.zeros(0) for k, v in parts.items()}
     if not np.all(np.isfinite(rows["frame"])):
         raise InputError(path, "'tracks' has non-finite frame numbers")
