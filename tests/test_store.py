@@ -12,6 +12,7 @@ from trajpool.data import store
 from trajpool.data.batch import BatchAssembler, FeatureConfig
 from trajpool.data.splits import assign_splits
 from trajpool.data.store import Dataset, PrepareConfig, open_dataset, write_dataset
+from trajpool.data.tracks import TrackTable
 from trajpool.errors import InputError, TrajpoolError
 
 NGSIM_NAME = "trajectories-0750am-0805am.txt"  # a US-101 period: lane roles from the file name
@@ -219,3 +220,28 @@ def test_cli_prepare_and_inspect_json(tmp_path, capsys):
     assert "error" in capsys.readouterr().err
     assert main(["prepare", str(path), "--out", str(tmp_path / "x"), "nonsense=1"]) == 2
     assert "unknown config key" in capsys.readouterr().err
+
+
+def test_heading_from_smoothed_displacement_and_held_when_standing(table):
+    from trajpool.data.labels import track_index
+    from trajpool.data.store import smoothed_heading
+
+    idx = track_index(table.recording, table.vehicle, table.frame)
+    heading = smoothed_heading(table.x, table.y, idx)
+    sel = np.flatnonzero(table.vehicle == 1)  # 3 → 2: x ramps −12 ft over frames 50…70 (−6 ft/s) at 40 ft/s
+    fr = table.frame[sel]
+    np.testing.assert_allclose(heading[sel][(fr >= 55) & (fr <= 65)], np.arctan2(40, -6), atol=1e-5)
+    np.testing.assert_allclose(heading[sel][fr <= 40], np.pi / 2, atol=1e-6)
+    # a vehicle driving at heading atan2(10, 1) for 40 frames, standing for 30, then driving straight
+    n = 100
+    fr = np.arange(n)
+    t = np.minimum(fr, 40) / 10.0
+    x = 1.0 * t
+    y = 10.0 * t + np.where(fr > 70, (fr - 70) / 10.0 * 10.0, 0.0)
+    tab = TrackTable(recording=np.zeros(n), vehicle=np.ones(n), frame=fr, x=x, y=y, speed=np.zeros(n),
+                     accel=np.zeros(n), lane=np.ones(n), length=np.ones(n), width=np.ones(n), vclass=np.ones(n))
+    h = smoothed_heading(tab.x, tab.y, track_index(tab.recording, tab.vehicle, tab.frame))
+    np.testing.assert_allclose(h[:30], np.arctan2(10, 1), atol=1e-5)
+    stand = (fr > 48) & (fr < 62)  # no displacement within ±5 frames
+    np.testing.assert_allclose(h[stand], np.arctan2(10, 1), atol=1e-5)  # held from the last moving frame
+    np.testing.assert_allclose(h[fr >= 80], np.pi / 2, atol=1e-5)

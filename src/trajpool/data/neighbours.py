@@ -45,7 +45,7 @@ def find_neighbours(recording: np.ndarray, frame: np.ndarray, x: np.ndarray, y: 
     """CSR neighbour arrays of ``sample_rows`` (S,) among the rows where ``candidate`` (N,) is True.
 
     Positions in metres. Returns ``offsets`` (S+1,) int64, ``grid_end`` (S,) int64, ``dist_start``
-    (S,) int64, and per entry ``row`` (neighbour's row at t, int64), ``cell`` (int8 grid cell or -1
+    (S,) int64, and per entry ``row`` (neighbour's row at t, int32), ``cell`` (int8 grid cell or -1
     when the entry is not the grid neighbour of a cell) and ``dist`` (bool: in the distance
     neighbourhood |Δx| ≤ d_lat, |Δy| ≤ d_lon).
     """
@@ -53,7 +53,7 @@ def find_neighbours(recording: np.ndarray, frame: np.ndarray, x: np.ndarray, y: 
     n_samples = len(sample_rows)
     cand = np.flatnonzero(candidate).astype(np.int64)
     empty = {"offsets": np.zeros(n_samples + 1, np.int64), "grid_end": np.zeros(n_samples, np.int64),
-             "dist_start": np.zeros(n_samples, np.int64), "row": np.zeros(0, np.int64),
+             "dist_start": np.zeros(n_samples, np.int64), "row": np.zeros(0, np.int32),
              "cell": np.zeros(0, np.int8), "dist": np.zeros(0, bool)}
     if n_samples == 0 or len(cand) == 0:
         return empty
@@ -93,18 +93,17 @@ def find_neighbours(recording: np.ndarray, frame: np.ndarray, x: np.ndarray, y: 
         s1 = min(max(s1, s0 + 1), n_samples)
         parts.append(_chunk(s0, s1, lo, counts, cand, cx, cy, clane, ego, d_lat, d_lon))
         s0 = s1
-    sample = np.concatenate([p["sample"] for p in parts])
     cat = np.concatenate([p["cat"] for p in parts])
     out_rows = np.concatenate([p["row"] for p in parts])
     cell = np.concatenate([p["cell"] for p in parts])
-    n0 = np.bincount(sample[cat == 0], minlength=n_samples)
-    n1 = np.bincount(sample[cat == 1], minlength=n_samples)
-    total = np.bincount(sample, minlength=n_samples)
+    n0 = np.concatenate([p["n0"] for p in parts])
+    n1 = np.concatenate([p["n1"] for p in parts])
+    total = np.concatenate([p["total"] for p in parts])
     offsets = np.zeros(n_samples + 1, np.int64)
     np.cumsum(total, out=offsets[1:])
-    log.debug("neighbours: %d samples, %d window pairs, %d entries", n_samples, int(cum[-1]), len(sample))
+    log.debug("neighbours: %d samples, %d window pairs, %d entries", n_samples, int(cum[-1]), len(out_rows))
     return {"offsets": offsets, "grid_end": offsets[:-1] + n0 + n1, "dist_start": offsets[:-1] + n0,
-            "row": out_rows, "cell": cell.astype(np.int8), "dist": cat >= 1}
+            "row": out_rows, "cell": cell, "dist": cat >= 1}
 
 
 def _chunk(s0: int, s1: int, lo: np.ndarray, counts: np.ndarray, cand: np.ndarray, cx: np.ndarray,
@@ -146,4 +145,9 @@ def _chunk(s0: int, s1: int, lo: np.ndarray, counts: np.ndarray, cand: np.ndarra
     cell = np.where(winner, cell, -1)[keep]
     # entries are in Δy order within each sample already; a stable sort keeps it within (cat, cell)
     o = np.argsort((sample * 3 + cat) * 40 + (cell + 1), kind="stable")
-    return {"sample": sample[o], "cat": cat[o].astype(np.int8), "row": nrow[o], "cell": cell[o]}
+    local = sample - s0
+    n = s1 - s0
+    row_dtype = np.int32 if len(cand) and cand[-1] < 2**31 else np.int64
+    return {"cat": cat[o].astype(np.int8), "row": nrow[o].astype(row_dtype), "cell": cell[o].astype(np.int8),
+            "n0": np.bincount(local[cat == 0], minlength=n), "n1": np.bincount(local[cat == 1], minlength=n),
+            "total": np.bincount(local, minlength=n)}

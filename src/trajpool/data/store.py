@@ -182,7 +182,7 @@ def build_arrays(table: TrackTable, config: PrepareConfig | None = None,
                     "split": split, "fut_frames": np.minimum(idx.row_end[rows] - rows, FUT_FRAMES).astype(np.int16),
                     "lon_accel": acc_all[rows].astype(np.float32), "nbr_offsets": nb["offsets"],
                     "nbr_grid_end": nb["grid_end"], "nbr_dist_start": nb["dist_start"]},
-        "neighbours": {"row": nb["row"].astype(row_dtype), "cell": nb["cell"], "dist": nb["dist"]},
+        "neighbours": {"row": nb["row"].astype(row_dtype, copy=False), "cell": nb["cell"], "dist": nb["dist"]},
         "lane_changes": changes,
     }
     arrays["_info"] = {"leaky": np.array(leaky), "with_future": np.array(with_future)}
