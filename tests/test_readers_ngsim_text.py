@@ -73,6 +73,9 @@ def test_padded_whitespace_tabs_crlf_and_gzip_read_the_same(tmp_path):
     ("US-101_0820-0835.txt", "us101-0820-0835", "us101"),
     ("my-scene.txt", "my-scene", None),
     ("trajectories-0900-0915.txt", "trajectories-0900-0915", None),
+    ("trajectories-0400pm-0415pm.txt", "trajectories-0400pm-0415pm", None),  # Peachtree's naming
+    ("peachtree-trajectories-1245pm-0100pm.txt", "peachtree-trajectories-1245pm-0100pm", "peachtree"),
+    ("i80-0500pm-0515pm.txt", "i80-1700-1715", "i80"),
 ])
 def test_file_names_give_recording_and_location(name, recording, location):
     from pathlib import Path

@@ -110,7 +110,8 @@ def recording_from_name(path: Path) -> tuple[str, str | None]:
 
     Knows the original names (``trajectories-0750am-0805am.txt``, ``trajectories-0400-0415.txt``)
     and renamed mirrors (``us101-0750-0805.txt``, ``i80-1600-1615.txt``) of the six periods; a
-    name with ``us101``/``i80`` in it gives that location whatever its times.
+    name with ``us101``/``i80`` in it gives that location whatever its times. ``…-0400pm-0415pm``
+    without a location is Peachtree's naming, not I-80's: unknown.
     """
     stem = file_stem(path)
     low = stem.lower()
@@ -126,8 +127,14 @@ def recording_from_name(path: Path) -> tuple[str, str | None]:
         pm = f"{_to24(m_t.group(1), 'pm')}-{_to24(m_t.group(3), 'pm')}"
         if pm in _PERIOD_LOCATION and location in (None, _PERIOD_LOCATION[pm]):
             period = pm
+    if location is None and any(w in low for w in ("lankershim", "peachtree")):
+        return stem, "lankershim" if "lankershim" in low else "peachtree"
     if location is None:
         location = _PERIOD_LOCATION.get(period)
+        # Peachtree's originals are "trajectories-0400pm-0415pm": a pm period alone is not I-80
+        # (whose originals carry no am/pm), so it stays unknown rather than wrongly I-80.
+        if location == "i80" and (m_t.group(2) or m_t.group(4)):
+            location = None
     if location is None:
         return stem, None
     return f"{location}-{period}", location
