@@ -11,7 +11,8 @@ Layout of a dataset folder (every array one ``.npy``, no pickles)::
     tracks/<column>.npy       per cleaned row (N,): recording vehicle frame x y speed accel lane
                               length width vclass (SI, float32 for speed…width) + heading (rad) + track
     track_index/{start,length}.npy   per track (T,): first row, row count (frames consecutive)
-    samples/<name>.npy        per sample (S,): row (of t), lat lon cls split (int8), fut_frames,
+    samples/<name>.npy        per sample (S,) — every row with 3 s of history in its track and at
+                              least one future point (2 frames): row (of t), lat lon cls split (int8), fut_frames,
                               lon_accel (m/s²), nbr_grid_end, nbr_dist_start; nbr_offsets (S+1,)
     neighbours/{row,cell,dist}.npy   CSR entries (see ``neighbours.py``)
     lane_changes/<key>.npy    the lane-change events of ``labels.lane_changes``
@@ -324,9 +325,14 @@ def _meta(config: PrepareConfig, recordings: list[RecordingInfo], inputs: list[d
 
 
 def _input_record(path: Path) -> dict[str, Any]:
+    """Path, size (bytes) and modification time of an input file (a folder: its files summed, newest)."""
+    stamp = lambda t: time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(t))
+    if path.is_dir():
+        files = [f.stat() for f in sorted(path.rglob("*")) if f.is_file()]
+        return {"path": str(path.resolve()), "files": len(files), "size": sum(f.st_size for f in files),
+                "mtime": stamp(max((f.st_mtime for f in files), default=path.stat().st_mtime))}
     st = path.stat()
-    return {"path": str(path.resolve()), "size": st.st_size,
-            "mtime": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(st.st_mtime))}
+    return {"path": str(path.resolve()), "size": st.st_size, "mtime": stamp(st.st_mtime)}
 
 
 def write_dataset(table: TrackTable, out_dir: str | Path, config: PrepareConfig | None = None, *,
@@ -336,6 +342,8 @@ def write_dataset(table: TrackTable, out_dir: str | Path, config: PrepareConfig 
     out_dir = Path(out_dir)
     arrays = build_arrays(table, config, "all")
     info = arrays.pop("_info")
+    if len(arrays["samples"]["row"]) == 0:
+        log.warning("no samples: no track has %g s of history and a future point", HIST_FRAMES / RAW_RATE_HZ)
     meta = _meta(config, table.recordings, [_input_record(Path(p)) for p in inputs], cleaning,
                  leaky=bool(info["leaky"]))
     meta["arrays"] = {g: {k: {"dtype": str(v.dtype), "shape": list(v.shape)} for k, v in arrays[g].items()}
