@@ -20,6 +20,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+from trajpool.commands.train import allow_intermixed_overrides
 from trajpool.errors import TrajpoolError
 
 log = logging.getLogger(__name__)
@@ -50,6 +51,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--threads", type=int, help="torch threads per model (1 is fastest on a busy CPU)")
     parser.add_argument("overrides", nargs="*", metavar="key=value", help="TrainConfig overrides for every model")
+    allow_intermixed_overrides(parser)
 
 
 def variant_config(variant: str, args: argparse.Namespace):

@@ -218,7 +218,7 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
     raw_model = model  # checkpoints are written from the unwrapped module
     if info.enabled:
         model = torch.nn.parallel.DistributedDataParallel(
-            model, device_ids=[device.index] if device.type == "cuda" else None, find_unused_parameters=True)
+            model, device_ids=[device.index] if device.type == "cuda" else None)
 
     # -- optimizer -----------------------------------------------------------------------------------
     optimizer = torch.optim.Adam(raw_model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -278,6 +278,10 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
             batch = batch.to(device, non_blocking=True)
             with autocast(device, cfg.amp):
                 loss = phase_loss(model, batch, phase, cfg.maneuver_weight)
+                # every parameter takes part (the maneuver heads in the MSE phase, a pooling with no
+                # neighbour in the batch): DDP's reducer waits for all of them. Adds exactly 0 to the loss
+                # and gradients; done in one process too so that both step Adam's state identically.
+                loss = loss + 0.0 * sum(p.sum() for p in raw_model.parameters())
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             if cfg.grad_clip > 0:
