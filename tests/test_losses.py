@@ -15,6 +15,15 @@ from trajpool.models.losses import maneuver_loss, mse_loss, nll_loss, nll_xy
 from trajpool.models.prediction import Prediction
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    """Tiny tensors: one intra-op thread is faster and does not fight other processes for cores."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 def _pred(rep, mean, tril, log_w=None, lat=None, lon=None):
     b, m = mean.shape[:2]
     return Prediction(rep, mean, tril, torch.zeros(b, m) if log_w is None else log_w, lat, lon)

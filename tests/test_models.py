@@ -1,0 +1,220 @@
+"""Every registered model: shapes, gradients, invariances, 9-mode decoding, overfitting, extremes."""
+
+from dataclasses import replace
+
+import pytest
+import torch
+
+from trajpool.data.synthetic import random_batch
+from trajpool.models import MODELS, create_model
+from trajpool.models.losses import maneuver_loss, mse_loss, nll_loss, nll_xy
+from trajpool.models.normalization import feature_stats
+
+TRAINABLE = [n for n in MODELS.names() if n != "cv"]
+MAX_POOLS = ["sgan", "polar", "polar_vr"]
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    """Tiny tensors: one intra-op thread is faster and does not fight other processes for cores."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def _setup(name: str, b: int = 8, seed: int = 0, **kw):
+    torch.manual_seed(seed)
+    model = create_model(name, **kw)
+    batch = random_batch(b, model.representation, model.neighbourhood, max_neighbours=8, seed=seed,
+                         angle_encoding=kw.get("angle_encoding", "raw"))
+    if model.trainable:
+        model.set_normalization(*feature_stats(batch))
+    return model, batch
+
+
+def test_registry_lists_the_paper_models_and_attributes():
+    assert MODELS.names() == sorted(["slstm", "csp", "sgan", "polar", "polar_vr", "vlstm", "cv"])
+    for name in MODELS.names():
+        m = create_model(name)
+        assert m.name == name and isinstance(m.config, dict)
+        assert m.representation in ("cartesian", "polar", "polar_vr")
+        assert m.output_dim == (3 if m.representation == "polar_vr" else 2)
+        assert m.neighbourhood == ("grid" if name in ("slstm", "csp") else "distance")
+        assert m.trainable == (name != "cv")
+    assert create_model("csp", neighbourhood="distance").neighbourhood == "distance"
+
+
+def test_create_model_ignores_none_and_rejects_unknown_arguments():
+    assert create_model("polar_vr", maneuvers=None).maneuvers is True
+    assert create_model("csp", maneuvers=None, dec_dim=None).config["dec_dim"] == 128
+    with pytest.raises(ValueError, match="unknown argument.*bogus"):
+        create_model("csp", bogus=1)
+    with pytest.raises(KeyError, match="valid names"):
+        create_model("nope")
+
+
+@pytest.mark.parametrize("name", MODELS.names())
+def test_config_rebuilds_the_same_architecture(name):
+    m = create_model(name, maneuvers=True) if name != "cv" else create_model(name)
+    again = create_model(name, **m.config)
+    assert {k: v.shape for k, v in m.state_dict().items()} == {k: v.shape for k, v in again.state_dict().items()}
+
+
+@pytest.mark.parametrize("name", TRAINABLE)
+@pytest.mark.parametrize("maneuvers", [False, True])
+def test_shapes_weights_and_every_parameter_gets_a_gradient(name, maneuvers):
+    model, batch = _setup(name, maneuvers=maneuvers)
+    d = model.output_dim
+    pred = model(batch, modes="true")
+    assert pred.mean.shape == (8, 1, 25, d) and pred.scale_tril.shape == (8, 1, 25, d, d)
+    loss = nll_loss(pred, batch) + mse_loss(pred, batch) + maneuver_loss(pred, batch)
+    loss.backward()
+    for pname, p in model.named_parameters():
+        assert p.grad is not None, f"{name}: {pname} got no gradient"
+        assert torch.isfinite(p.grad).all() and p.grad.abs().sum() > 0, f"{name}: {pname} gradient is zero/NaN"
+    with torch.no_grad():
+        allp = model(batch, modes="all")
+    m = 9 if maneuvers else 1
+    assert allp.mean.shape == (8, m, 25, d) and allp.log_weights.shape == (8, m)
+    assert torch.allclose(allp.log_weights.logsumexp(1), torch.zeros(8), atol=1e-5)
+    assert (allp.lat_logits is not None) == maneuvers
+    assert torch.isfinite(nll_xy(allp, batch)[batch.fut_mask]).all()
+
+
+@pytest.mark.parametrize("name", [n for n in TRAINABLE])
+def test_nine_mode_batched_decoding_equals_each_mode_alone(name):
+    model, batch = _setup(name, maneuvers=True)
+    model.eval()
+    with torch.no_grad():
+        allp = model(batch, modes="all")
+        for mode in range(9):
+            lat = torch.full_like(batch.lat, mode // 3)
+            lon = torch.full_like(batch.lon, mode % 3)
+            one = model(replace(batch, lat=lat, lon=lon), modes="true")
+            assert torch.allclose(allp.mean[:, mode], one.mean[:, 0], atol=1e-5)
+            assert torch.allclose(allp.scale_tril[:, mode], one.scale_tril[:, 0], atol=1e-5)
+        lp_lat = torch.log_softmax(allp.lat_logits, 1)
+        lp_lon = torch.log_softmax(allp.lon_logits, 1)
+        assert torch.allclose(allp.log_weights[:, 5], lp_lat[:, 1] + lp_lon[:, 2])  # mode = lat*3 + lon
+
+
+def _permute_neighbours(batch, perm):
+    return replace(batch, nbr_hist=batch.nbr_hist[:, perm], nbr_mask=batch.nbr_mask[:, perm],
+                   nbr_cell=batch.nbr_cell[:, perm], nbr_xy=batch.nbr_xy[:, perm])
+
+
+@pytest.mark.parametrize("name", MAX_POOLS + ["slstm", "csp"])
+def test_output_does_not_depend_on_neighbour_order(name):
+    model, batch = _setup(name)
+    model.eval()
+    perm = torch.randperm(batch.nbr_mask.shape[1], generator=torch.Generator().manual_seed(5))
+    with torch.no_grad():
+        a = model(batch).mean
+        b = model(_permute_neighbours(batch, perm)).mean
+    assert torch.allclose(a, b, atol=1e-5)
+
+
+@pytest.mark.parametrize("name", MAX_POOLS)
+def test_max_poolings_see_the_neighbours(name):
+    model, batch = _setup(name)
+    with torch.no_grad():
+        a = model(batch).mean
+        moved = batch.nbr_hist.clone()
+        moved[..., 0] = moved[..., 0] + 3.0  # every neighbour 3 m further (r) / right (x)
+        b = model(replace(batch, nbr_hist=moved)).mean
+    assert not torch.allclose(a, b, atol=1e-4)
+
+
+@pytest.mark.parametrize("name", ["slstm", "csp"])
+def test_grid_poolings_react_to_a_neighbour_changing_cell(name):
+    model, batch = _setup(name)
+    with torch.no_grad():
+        a = model(batch).mean
+        i, j = torch.nonzero(batch.nbr_cell >= 0)[0].tolist()
+        cell = batch.nbr_cell.clone()
+        used = set(cell[i].tolist())
+        cell[i, j] = next(c for c in range(39) if c not in used and c != 19)
+        b = model(replace(batch, nbr_cell=cell)).mean
+    assert not torch.allclose(a[i], b[i], atol=1e-5)  # that sample changes ...
+    others = [k for k in range(len(batch)) if k != i]
+    assert torch.allclose(a[others], b[others], atol=1e-6)  # ... and no other
+
+
+@pytest.mark.parametrize("name", MODELS.names())
+def test_no_neighbours_at_all_and_all_padding_give_the_same_finite_output(name):
+    model, batch = _setup(name, maneuvers=True) if name != "cv" else _setup(name)
+    model.eval()
+    empty = replace(batch, nbr_hist=batch.nbr_hist[:, :0], nbr_mask=batch.nbr_mask[:, :0],
+                    nbr_cell=batch.nbr_cell[:, :0], nbr_xy=batch.nbr_xy[:, :0])
+    padded = replace(batch, nbr_mask=torch.zeros_like(batch.nbr_mask), nbr_cell=torch.full_like(batch.nbr_cell, -1))
+    with torch.no_grad():
+        a, b = model(empty, modes="all"), model(padded, modes="all")
+    assert torch.isfinite(a.mean).all() and torch.isfinite(a.scale_tril).all()
+    assert torch.allclose(a.mean, b.mean, atol=1e-6) and torch.allclose(a.log_weights, b.log_weights, atol=1e-6)
+
+
+@pytest.mark.parametrize("name", TRAINABLE)
+def test_extreme_inputs_give_finite_losses_and_gradients(name):
+    model, batch = _setup(name, maneuvers=True)
+    big = replace(batch, hist=batch.hist * 1e6, nbr_hist=batch.nbr_hist * 1e6, fut=batch.fut * 1e3,
+                  fut_xy=batch.fut_xy * 1e3)
+    pred = model(big, modes="all")
+    loss = nll_loss(pred, big) + mse_loss(pred, big) + maneuver_loss(pred, big)
+    assert torch.isfinite(loss)
+    loss.backward()
+    assert all(torch.isfinite(p.grad).all() for p in model.parameters() if p.grad is not None)
+    assert torch.isfinite(nll_xy(pred, big)[big.fut_mask]).all()
+
+
+@pytest.mark.parametrize("name", TRAINABLE)
+def test_every_trainable_model_overfits_a_tiny_batch(name):
+    model, batch = _setup(name, b=8, seed=1)
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    with torch.no_grad():
+        first = mse_loss(model(batch), batch).item()
+    for _ in range(250):
+        loss = mse_loss(model(batch), batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert loss.item() < first / 10, f"{name}: MSE {first:.3g} → {loss.item():.3g}"
+
+
+def test_sincos_angle_encoding_adds_one_input_channel():
+    for name in ("polar", "polar_vr"):
+        model, batch = _setup(name, angle_encoding="sincos")
+        assert model.input_dim == batch.hist.shape[-1] == (3 if name == "polar" else 4)
+        assert torch.isfinite(model(batch).mean).all()
+
+
+def test_mismatched_batch_and_bad_arguments_raise_clearly():
+    model, batch = _setup("polar")
+    with pytest.raises(ValueError, match="expects polar inputs"):
+        model(random_batch(2, "cartesian"))
+    with pytest.raises(ValueError, match="modes"):
+        model(batch, modes="some")
+    with pytest.raises(ValueError, match="shape"):
+        model.set_normalization(torch.zeros(3), torch.ones(3))
+    with pytest.raises(ValueError, match="std > 0"):
+        model.set_normalization(torch.zeros(2), torch.zeros(2))
+
+
+def test_normalization_is_applied_inside_forward():
+    model, batch = _setup("sgan")
+    model.eval()
+    with torch.no_grad():
+        a = model(batch).mean
+        mean, std = model.in_mean.clone(), model.in_std.clone()
+        shifted = replace(batch, hist=batch.hist * 2 + 1, nbr_hist=torch.where(
+            batch.nbr_mask[..., None, None], batch.nbr_hist * 2 + 1, batch.nbr_hist))
+        model.set_normalization(mean * 2 + 1, std * 2)
+        b = model(shifted).mean
+    assert torch.allclose(a, b, atol=1e-4)
+
+
+def test_feature_stats_ignore_padded_neighbours():
+    batch = random_batch(16, "cartesian", seed=0)
+    mean, std = feature_stats(batch)
+    pts = torch.cat((batch.hist.reshape(-1, 2), batch.nbr_hist[batch.nbr_mask].reshape(-1, 2)))
+    assert torch.allclose(mean, pts.mean(0), atol=1e-4) and torch.allclose(std, pts.std(0, unbiased=False), atol=1e-4)
