@@ -220,6 +220,15 @@ def test_cli_prepare_and_inspect_json(tmp_path, capsys):
     assert "error" in capsys.readouterr().err
     assert main(["prepare", str(path), "--out", str(tmp_path / "x"), "nonsense=1"]) == 2
     assert "unknown config key" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+    toml = tmp_path / "prep.toml"
+    toml.write_text('split = "random_sample"\nsplit_seed = 5\n')
+    other = scenes.maneuver_scene().write(tmp_path / "scene.txt")  # no location in the name
+    assert main(["prepare", str(other), "d_lon=20", "--out", str(tmp_path / "ds3"), "--config", str(toml),
+                 "--location", "us101", "--format", "ngsim_text"]) == 0
+    ds3 = open_dataset(tmp_path / "ds3")
+    assert ds3.config.split == "random_sample" and ds3.config.split_seed == 5 and ds3.config.d_lon == 20.0
+    assert ds3.meta["leaky"] and ds3.summary()["classes"]["merge"] > 0  # lane roles from --location
 
 
 def test_heading_from_smoothed_displacement_and_held_when_standing(table):
