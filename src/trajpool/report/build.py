@@ -109,13 +109,17 @@ def discover(root: str | Path) -> tuple[list[RunResult], list[Path]]:
                 for name, ev in obj["models"].items():
                     if is_evaluation(ev):
                         evals.append((path.with_name(f"{name}.json"), ev))
+        is_run = run.checkpoint is not None or bool(run.metrics)
         for path, obj in evals:
-            if run.evaluation is None and folder != root and len(evals) == 1:
+            if run.evaluation is None and len(evals) == 1 and (folder != root or is_run):
                 run.evaluation = obj
             else:
                 loose.append(RunResult(label=path.stem if folder == root else f"{label}/{path.stem}",
                                        folder=folder, evaluation=obj))
-        tables.extend(p for p in sorted(folder.glob("*.md")) if folder == root or p.name.startswith("table"))
+        mds = [p for p in sorted(folder.glob("*.md")) if folder == root or p.name.startswith("table")]
+        if any(p.name != "tables.md" and p.name.startswith("table") for p in mds):
+            mds = [p for p in mds if p.name != "tables.md"]  # the benchmark's all-in-one copy
+        tables.extend(p for p in mds if p.name.lower() != "readme.md")
         if run.evaluation is not None or run.metrics or run.checkpoint is not None:
             runs[folder] = run
     results = list(runs.values()) + loose
@@ -221,10 +225,15 @@ def write_report(root: str | Path, out: str | Path | None = None, data: str | Pa
     if table_files:
         page.heading("Benchmark tables")
         for path in table_files:
-            found = markdown_tables(path.read_text())
+            text = path.read_text()
+            found = markdown_tables(text)
             if not found:
                 continue
             page.heading(path.stem, level=3)
+            caption = " ".join(line.strip() for line in text.splitlines()
+                               if line.strip() and not line.strip().startswith("|"))
+            if caption:
+                page.paragraph(caption.replace("**", ""))
             for header, rows in found:
                 page.table(header, rows)
 

@@ -91,6 +91,12 @@ def draw_scene(ax: Axes, s: SceneSample, max_modes: int = 3, min_prob: float = 0
     """Draw one scene on ``ax`` (see the module docstring for the axes)."""
     nbr_now = s.nbr_xy[:, -1] if len(s.nbr_xy) else np.zeros((0, 2))
     bounds = s.lane_bounds if s.lane_bounds is not None else default_lane_bounds(nbr_now[:, 0])
+    # only the lanes near the scene: everything drawn plus one lane either side
+    xs = np.concatenate([s.hist_xy[:, 0], s.fut_xy[s.fut_mask][:, 0], s.nbr_xy[..., 0].ravel(),
+                         s.mean_xy[np.argmax(s.probs), :, 0]])
+    lo, hi = min(float(xs.min()), -LANE_WIDTH) - LANE_WIDTH, max(float(xs.max()), LANE_WIDTH) + LANE_WIDTH
+    near = tuple(b for b in bounds if lo <= b <= hi)
+    bounds = near if len(near) >= 2 else default_lane_bounds(nbr_now[:, 0])
     fut = s.fut_xy[s.fut_mask]
     ys = [s.hist_xy[:, 1], fut[:, 1], s.mean_xy[..., 1].ravel()]
     if len(s.nbr_xy):
