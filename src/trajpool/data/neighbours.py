@@ -114,17 +114,16 @@ def _chunk(s0: int, s1: int, lo: np.ndarray, counts: np.ndarray, cand: np.ndarra
     total = int(c.sum())
     first = np.cumsum(c) - c
     pos = np.repeat(lo[s0:s1] - first, c) + np.arange(total, dtype=np.int64)
-    rep = lambda a: np.repeat(a[s0:s1], c)
-    dx = cx[pos] - rep(ego[0])
-    dl = clane[pos] - rep(ego[2])
+    sample = np.repeat(np.arange(s0, s1, dtype=np.int64), c)
+    dx = cx[pos] - ego[0][sample]
+    dl = clane[pos] - ego[2][sample]
     # cheap pre-filter: only adjacent lanes (grid) or laterally close vehicles (distance) survive
-    near = ((dl >= -1) & (dl <= 1)) | (np.abs(dx) <= d_lat + _EPS_M)
-    near &= cand[pos] != rep(ego[3])
-    sel = np.flatnonzero(near)
-    pos, dx, dl = pos[sel], dx[sel], dl[sel]
-    sample = np.repeat(np.arange(s0, s1, dtype=np.int64), c)[sel]
-    dy = cy[pos] - ego[1][sample]
+    sel = np.flatnonzero((np.abs(dl) <= 1) | (np.abs(dx) <= d_lat + _EPS_M))
+    pos, dx, dl, sample = pos[sel], dx[sel], dl[sel], sample[sel]
     nrow = cand[pos]
+    sel = np.flatnonzero(nrow != ego[3][sample])  # not the ego itself
+    pos, dx, dl, sample, nrow = pos[sel], dx[sel], dl[sel], sample[sel], nrow[sel]
+    dy = cy[pos] - ego[1][sample]
     in_dist = (np.abs(dx) <= d_lat + _EPS_M) & (np.abs(dy) <= d_lon + _EPS_M)
     cell = grid_cell(dl, dy)
     in_grid = (cell >= 0) & (cell != EGO_CELL)
