@@ -145,6 +145,15 @@ class _Progress:
             self.bar.close()
 
 
+def _nonfinite_message(what: str, value: float, step: int, epoch: int, phase: str, batch) -> str:
+    """Names the batch (step, sample indices) whose loss or gradient is NaN/inf; nothing is saved for it."""
+    idx = batch.index.tolist()
+    shown = ", ".join(map(str, idx[:16])) + (f", … ({len(idx)} samples)" if len(idx) > 16 else "")
+    return (f"training {what} became {value} at step {step} (epoch {epoch + 1}, {phase}) on the batch of "
+            f"sample indices [{shown}]; stopped before the update, no checkpoint written for it; lower lr "
+            "or check those samples' data")
+
+
 # --- the loop ----------------------------------------------------------------------------------------
 
 def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
@@ -282,17 +291,18 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
                 # neighbour in the batch): DDP's reducer waits for all of them. Adds exactly 0 to the loss
                 # and gradients; done in one process too so that both step Adam's state identically.
                 loss = loss + 0.0 * sum(p.sum() for p in raw_model.parameters())
+            value = float(loss.detach())
+            if not math.isfinite(value):  # checked before the step: no NaN reaches the weights or a checkpoint
+                raise TrajpoolError(_nonfinite_message("loss", value, s["step"] + 1, epoch, phase, batch))
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             if cfg.grad_clip > 0:
-                torch.nn.utils.clip_grad_norm_(raw_model.parameters(), cfg.grad_clip)
+                norm = float(torch.nn.utils.clip_grad_norm_(raw_model.parameters(), cfg.grad_clip))
+                if not math.isfinite(norm):
+                    raise TrajpoolError(_nonfinite_message("gradient norm", norm, s["step"] + 1, epoch, phase, batch))
             optimizer.step()
             s["step"] += 1
             s["epoch_pos"] = pos + 1
-            value = float(loss.detach())
-            if not math.isfinite(value):
-                raise TrajpoolError(f"training loss became {value} at step {s['step']} (epoch {epoch + 1}, {phase}); "
-                                    "lower lr or check the data")
             loss_sum, loss_n = loss_sum + value, loss_n + 1
             s["epoch_loss_sum"], s["epoch_loss_n"] = loss_sum, loss_n
             sps = (pos + 1 - start) * global_batch / max(time.perf_counter() - t0, 1e-9)
