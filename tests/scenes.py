@@ -135,6 +135,12 @@ def neighbour_scene() -> SceneBuilder:
     return s
 
 
+def with_duplicate(cols: dict[str, np.ndarray], vid: int, k: int = 10) -> dict[str, np.ndarray]:
+    """The columns with the k-th row of vehicle ``vid`` written twice (an exact duplicate row)."""
+    i = int(np.flatnonzero(cols["Vehicle_ID"] == vid)[k])
+    return {c: np.insert(v, i, v[i]) for c, v in cols.items()}
+
+
 def to_table(cols: dict[str, np.ndarray], location: str | None = "us101", name: str = "scene") -> TrackTable:
     """NGSIM columns (feet) → sorted ``TrackTable`` (SI), one recording — a stand-in for the reader."""
     roles = dict(US101_LANE_ROLES) if location == "us101" else None

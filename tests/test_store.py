@@ -188,8 +188,8 @@ def test_round_trip_ngsim_text_prepare_batch_feet(tmp_path):
 
 def test_prepare_with_duplicate_row_and_gap(tmp_path):
     cols = scenes.maneuver_scene().columns()
-    dup = int(np.flatnonzero(cols["Vehicle_ID"] == 4)[10])
-    doubled = {c: np.insert(v, dup, v[dup]) for c, v in cols.items()}
+    doubled = scenes.with_duplicate(cols, 4)
+    assert len(doubled["Vehicle_ID"]) == len(cols["Vehicle_ID"]) + 1
     path = tmp_path / NGSIM_NAME
     from trajpool.data.readers.ngsim_text import write_ngsim_text
     write_ngsim_text(path, doubled)
@@ -198,6 +198,9 @@ def test_prepare_with_duplicate_row_and_gap(tmp_path):
     assert ds.num_samples == ref.num_samples  # the duplicate is not doubled, the gap splits the track
     assert ds.summary()["vehicles"] == 9
     assert ds.meta["cleaning"] is not None and ds.meta["inputs"][0]["size"] == path.stat().st_size
+    # with max_gap ≥ 30 the 30-frame gap of vehicle 8 is interpolated instead: one track, more samples
+    ds2 = open_dataset(store.prepare([path], tmp_path / "ds2", config=PrepareConfig(max_gap=30)))
+    assert ds2.summary()["vehicles"] == 8 and ds2.num_samples == ds.num_samples + 62
 
 
 def test_cli_prepare_and_inspect_json(tmp_path, capsys):

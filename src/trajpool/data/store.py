@@ -63,6 +63,7 @@ class PrepareConfig:
     split_seed: int = 0
     heading_half_window: int = 5  # frames each side of the displacement that gives the heading
     heading_min_speed: float = 0.5  # m/s; slower than this the heading is held from the last moving frame
+    max_gap: int = 3  # frames; cleaning interpolates gaps up to this, longer ones split the track
 
 
 def smoothed_heading(x: np.ndarray, y: np.ndarray, idx: lab.TrackIndex, half_window: int = 5,
@@ -378,7 +379,7 @@ def prepare(paths: Sequence[str | Path] | str | Path, out_dir: str | Path, *, fm
         if info.lane_roles is None:
             log.info("recording %s: location unknown, so no lane roles and no merge class "
                      "(give --location us101 or i80)", info.name)
-    table, report = clean(table)
+    table, report = clean(table, max_gap=config.max_gap if config else PrepareConfig().max_gap)
     return write_dataset(table, out_dir, config, cleaning=report, inputs=paths)
 
 
