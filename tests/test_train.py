@@ -154,3 +154,23 @@ def test_cli_train_epochs_and_overrides(dataset: Path, tmp_path: Path, capsys) -
     assert cfg["model"]["enc_dim"] == 16
     rec = epochs(out)
     assert len(rec) == 1 and rec[0]["phase"] == "nll" and all(np.isfinite(rec[0]["val_rmse"]))
+
+
+def test_end_of_epoch_phases_patience_and_best() -> None:
+    from trajpool.train.loop import end_of_epoch
+
+    cfg = TrainConfig(mse_epochs=3, nll_epochs=2, patience=1)
+    s = {"epoch": 0, "epoch_pos": 7, "phase": "mse", "phase_epoch": 0, "best_metric": float("inf"),
+         "best_epoch": None, "bad_epochs": 0, "done": False, "stop_reason": None}
+    assert end_of_epoch(s, 5.0, cfg) is True and s["phase"] == "mse" and s["epoch_pos"] == 0
+    assert end_of_epoch(s, 6.0, cfg) is False  # no better: patience 1 exhausted → NLL phase
+    assert (s["phase"], s["phase_epoch"], s["best_metric"], s["epoch"]) == ("nll", 0, float("inf"), 2)
+    assert end_of_epoch(s, 9.0, cfg) is True and s["best_epoch"] == 3  # first NLL epoch is the new best
+    assert end_of_epoch(s, 8.0, cfg) is True and s["done"] and s["stop_reason"] == "epochs"
+    s2 = dict(s, phase="nll", phase_epoch=0, best_metric=1.0, bad_epochs=0, done=False)
+    assert end_of_epoch(s2, float("nan"), cfg) is False and s2["done"] and s2["stop_reason"] == "patience"
+    # without patience the MSE phase runs all its epochs
+    s3 = dict(s, phase="mse", phase_epoch=0, best_metric=1.0, bad_epochs=0, done=False)
+    for _ in range(3):
+        end_of_epoch(s3, 2.0, replace(cfg, patience=0))
+    assert s3["phase"] == "nll" and not s3["done"]

@@ -59,6 +59,30 @@ def phase_loss(model: torch.nn.Module, batch, phase: str, maneuver_weight: float
     return losses.nll_loss(pred, batch) + maneuver_weight * losses.maneuver_loss(pred, batch)
 
 
+def end_of_epoch(s: dict[str, Any], val_loss: float, cfg: TrainConfig) -> bool:
+    """Update the loop state ``s`` after an epoch's validation; True when it is the phase's best so far.
+
+    Counts the epoch, tracks the best validation loss of the phase and the epochs without improvement;
+    a phase ends after its epochs or ``patience`` epochs without improvement: MSE hands over to NLL
+    (the best-loss comparison restarts, the losses differ), NLL (or an MSE-only recipe) ends the run.
+    """
+    improved = bool(val_loss < s["best_metric"])
+    if improved:
+        s["best_metric"], s["best_epoch"], s["bad_epochs"] = val_loss, s["epoch"] + 1, 0
+    else:
+        s["bad_epochs"] += 1
+    s["epoch"], s["epoch_pos"], s["phase_epoch"] = s["epoch"] + 1, 0, s["phase_epoch"] + 1
+    phase_len = cfg.mse_epochs if s["phase"] == "mse" else cfg.nll_epochs
+    out_of_patience = bool(cfg.patience) and s["bad_epochs"] >= cfg.patience
+    if s["phase_epoch"] >= phase_len or out_of_patience:
+        if s["phase"] == "mse" and cfg.nll_epochs > 0:
+            s.update(phase="nll", phase_epoch=0, best_metric=math.inf, bad_epochs=0)
+        else:
+            s["done"] = True
+            s["stop_reason"] = "patience" if s["phase_epoch"] < phase_len else "epochs"
+    return improved
+
+
 def prefetched(fn, items: Iterable, enabled: bool) -> Iterator:
     """``fn(item)`` for each item, computing the next one in a background thread while this one is used."""
     if not enabled:
@@ -175,6 +199,9 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
     cfg = config
     out = Path(cfg.out)
     info = D.setup(cfg.device)
+    if ckpt is not None and int(ckpt.get("world_size", 1)) != info.world:
+        raise TrajpoolError(f"{out} was trained on {ckpt.get('world_size', 1)} process(es); resume it with the same "
+                            f"number (now {info.world}) so the batches and the epoch position mean the same")
     if ckpt is None and (out / "last.pt").exists():
         raise TrajpoolError(f"{out} already holds a run (last.pt); continue it with --resume {out} "
                             "or choose another --out")
@@ -234,7 +261,8 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
     s: dict[str, Any] = {"epoch": 0, "step": 0, "epoch_pos": 0, "phase": "mse" if cfg.mse_epochs else "nll",
                          "phase_epoch": 0, "best_metric": math.inf, "best_epoch": None, "bad_epochs": 0,
                          "done": False, "stop_reason": None,
-                         "epoch_loss_sum": 0.0, "epoch_loss_n": 0}  # running train loss of the epoch
+                         "epoch_loss_sum": 0.0, "epoch_loss_n": 0,  # running train loss of the epoch
+                         "train_s": 0.0, "samples_seen": 0}  # wall time in training steps, samples stepped
     if ckpt is not None:
         optimizer.load_state_dict(ckpt["optimizer"])
         s.update({k: ckpt[k] for k in s if k in ckpt})
@@ -315,6 +343,8 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
                 break
         progress.close()
         train_time = time.perf_counter() - t0
+        s["train_s"] += train_time
+        s["samples_seen"] += (s["epoch_pos"] - start) * global_batch
         train_loss = D.all_reduce_mean(loss_sum / max(loss_n, 1), info)
         if stop:  # interrupted mid-epoch by max_steps: keep the position for --resume
             s["stop_reason"] = "max_steps"
@@ -331,14 +361,7 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
         val = validate()
         val_time = time.perf_counter() - t1
         rate = (steps_per_epoch - start) * global_batch / max(train_time, 1e-9)
-        improved = val["val_loss"] < s["best_metric"]
-        if improved:
-            s["best_metric"], s["best_epoch"], s["bad_epochs"] = val["val_loss"], epoch + 1, 0
-        else:
-            s["bad_epochs"] += 1
-        s["epoch"], s["epoch_pos"], s["phase_epoch"] = epoch + 1, 0, s["phase_epoch"] + 1
-        phase_len = cfg.mse_epochs if phase == "mse" else cfg.nll_epochs
-        phase_over = s["phase_epoch"] >= phase_len or (cfg.patience and s["bad_epochs"] >= cfg.patience)
+        improved = end_of_epoch(s, val["val_loss"], cfg)
         record = {"event": "epoch", "epoch": epoch + 1, "phase": phase, "step": s["step"],
                   "train_loss": _clean(train_loss), **{k: _clean(v) for k, v in val.items()},
                   "best": bool(improved), "epoch_train_s": train_time, "val_s": val_time,
@@ -351,12 +374,6 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
                      epoch + 1, phase, train_loss, val["val_loss"],
                      " ".join("—" if v is None else f"{v:.2f}" for v in val["val_rmse"]), train_time, rate,
                      " (best)" if improved else "")
-        if phase_over:
-            if phase == "mse" and cfg.nll_epochs > 0:
-                s.update(phase="nll", phase_epoch=0, best_metric=math.inf, bad_epochs=0)
-            else:
-                s["done"] = True
-                s["stop_reason"] = "patience" if s["phase_epoch"] < phase_len else "epochs"
         if cfg.max_steps and s["step"] >= cfg.max_steps and not s["done"]:
             stop = True
             s["stop_reason"] = "max_steps"
@@ -365,15 +382,16 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
 
     if info.is_main:
         epochs_done = [r for r in _read_jsonl(metrics_path) if r.get("event") == "epoch"]
-        rates = [r["train_samples_per_s"] for r in epochs_done]
         epoch_times = [r["epoch_train_s"] for r in epochs_done]
         write_json_atomic(out / "summary.json", {
             "model": raw_model.name, "finished": bool(s["done"]), "stop_reason": s["stop_reason"],
             "epochs": s["epoch"], "steps": s["step"], "best_epoch": s["best_epoch"],
             "best_val_loss": _clean(float(s["best_metric"])), "world_size": info.world, "device": str(device),
             "train_samples": int(len(train_idx)), "stride": cfg.stride,
-            "train_samples_per_s": _clean(float(np.mean(rates))) if rates else None,
+            "train_samples_per_s": _clean(s["samples_seen"] / s["train_s"]) if s["train_s"] > 0 else None,
+            "train_s": s["train_s"], "samples_seen": s["samples_seen"],
             "epoch_train_s": _clean(float(np.mean(epoch_times))) if epoch_times else None,
+            "steps_per_epoch": steps_per_epoch,
             "threads": torch.get_num_threads()})
     D.barrier(info)
     D.teardown(info)
