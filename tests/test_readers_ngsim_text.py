@@ -175,6 +175,15 @@ def test_truncated_last_line(tmp_path):
     assert e.value.line == len(lines)
 
 
+def test_file_cut_in_the_padding_of_the_last_line(tmp_path):
+    lines = _lines(tmp_path)
+    p = tmp_path / "cut.txt"
+    p.write_text("\n".join(lines) + "\n   ")  # the last line lost everything but its leading blanks
+    with pytest.raises(InputError, match="truncated last line") as e:
+        read_tracks(p)
+    assert e.value.line == len(lines) + 1
+
+
 def test_empty_file(tmp_path):
     p = tmp_path / "empty.txt"
     p.write_text("\n \n")

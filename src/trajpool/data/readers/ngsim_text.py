@@ -293,6 +293,10 @@ def parse_ngsim_text(path: str | Path, data: bytes | None = None) -> dict[str, n
         data = read_bytes(path)
     if not data or data.isspace():
         raise InputError(path, "empty file: expected NGSIM rows of 18 numeric columns")
+    tail = data[data.rfind(b"\n") + 1:]
+    if tail and tail.isspace():  # blanks after the last newline and no newline: cut in the padding
+        raise InputError(path, "truncated last line: only blanks and no newline at the end (was the file "
+                               "cut off?)", line=data.count(b"\n") + 1)
     columns = _read_single_space(data)
     if columns is None:
         values, _ = _read_whitespace(path, data)
