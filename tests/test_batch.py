@@ -10,6 +10,7 @@ import scenes
 from trajpool.constants import FT
 from trajpool.data.batch import BatchAssembler, FeatureConfig
 from trajpool.data.store import Dataset, PrepareConfig
+from trajpool.errors import TrajpoolError
 
 DX16, DY16 = -12 * FT, 30 * FT  # vehicle 16 at T_EGO relative to the ego (left lane, 30 ft ahead)
 
@@ -164,7 +165,7 @@ def test_narrower_distance_neighbourhood_masks_and_wider_is_refused(ds):
     assert wide.nbr_mask.sum() == 7
     at_t = narrow.nbr_xy[0, :, -1][narrow.nbr_mask[0]]
     assert len(at_t) == 2 and torch.all(at_t[:, 1].abs() <= 10 * FT + 1e-5)  # vehicles 11 and 12 (±7.5 ft)
-    with pytest.raises(ValueError, match="wider"):
+    with pytest.raises(TrajpoolError, match="wider"):
         BatchAssembler(ds, FeatureConfig("cartesian", "distance", d_lat=8.0))
 
 

@@ -18,6 +18,7 @@ import torch
 
 from trajpool.constants import DOWNSAMPLE, FUT_FRAMES, HIST_FRAMES
 from trajpool.data.batch_types import Batch
+from trajpool.errors import TrajpoolError
 from trajpool.features import REPRESENTATIONS, input_dim
 
 HIST_OFFSETS = np.arange(-HIST_FRAMES, 1, DOWNSAMPLE, dtype=np.int64)  # (16,) −30 … 0
@@ -94,7 +95,7 @@ class BatchAssembler:
         if fc.neighbourhood == "distance":
             prep = dataset.config
             if fc.d_lat > prep.d_lat + _TOL or fc.d_lon > prep.d_lon + _TOL:
-                raise ValueError(f"distance neighbourhood d_lat={fc.d_lat}, d_lon={fc.d_lon} is wider than the "
+                raise TrajpoolError(f"distance neighbourhood d_lat={fc.d_lat}, d_lon={fc.d_lon} is wider than the "
                                  f"dataset was prepared with (d_lat={prep.d_lat}, d_lon={prep.d_lon}); "
                                  "prepare it again with wider d_lat/d_lon")
             self._narrow = fc.d_lat < prep.d_lat - _TOL or fc.d_lon < prep.d_lon - _TOL
