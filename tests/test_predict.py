@@ -150,6 +150,12 @@ def test_refuses_incompatible_checkpoint_and_empty_selection(tmp_path):
         Predictor.from_checkpoint(tmp_path / "bad.pt")
     with pytest.raises(CheckpointError):
         Predictor.from_checkpoint(tmp_path / "missing")
+    model = create_model("csp")
+    state = model_state(model)
+    state["format_version"] = 99
+    save_checkpoint(tmp_path / "future.pt", {"model": state})
+    with pytest.raises(CheckpointError, match="newer than this trajpool"):
+        Predictor.from_checkpoint(tmp_path / "future.pt")
     write_checkpoint(tmp_path / "ok.pt", "cv")
     with pytest.raises(InputError, match="no vehicle with 3 s of history"):
         Predictor.from_checkpoint(tmp_path / "ok.pt").predict(scene_table(), at=110)

@@ -175,6 +175,26 @@ def test_discover_and_write_report(tmp_path):
     assert html.count("<table>") >= 5 + 1 + 1  # five subsets, maneuver accuracy, the benchmark table
 
 
+def test_discover_joins_benchmark_results_to_runs(tmp_path):
+    """trajpool benchmark's layout: runs/<variant>/ (metrics, checkpoint) and results/<variant>.json."""
+    root = tmp_path / "bench"
+    for name in ("csp", "polar_vr"):
+        (root / "runs" / name).mkdir(parents=True)
+        (root / "runs" / name / "metrics.jsonl").write_text('{"step": 1, "loss": 2.0}\n')
+    (root / "results").mkdir()
+    for name in ("csp", "polar_vr", "cv"):
+        (root / "results" / f"{name}.json").write_text(json.dumps(evaluation(name, 1.0)))
+    (root / "table1.md").write_text("**Table I.** caption\n\n| h | a |\n|---|---:|\n| 1 | **0.5** |\n")
+    (root / "tables.md").write_text("| h | a |\n|---|---:|\n| 1 | 0.5 |\n")
+    (root / "README.md").write_text("| not | a table of results |\n|---|---|\n")
+    runs, tables = discover(root)
+    by_label = {r.label: r for r in runs}
+    assert set(by_label) == {"csp", "polar_vr", "cv"}
+    assert by_label["csp"].metrics and by_label["csp"].evaluation["model"] == "csp"
+    assert by_label["cv"].evaluation["model"] == "cv" and not by_label["cv"].metrics
+    assert [t.name for t in tables] == ["table1.md"]
+
+
 def test_report_rejects_empty_folder(tmp_path):
     from trajpool.errors import InputError
 

@@ -120,7 +120,7 @@ def export_model(model: nn.Module, fmt: str, out: str | Path, angle_encoding: st
             traced.save(str(tmp))
         else:
             _export_onnx(wrapper, example, tmp)
-    log.info("exported %s as %s to %s", getattr(model, "name", "model"), fmt, out)
+    log.debug("exported %s as %s to %s", getattr(model, "name", "model"), fmt, out)
     return out
 
 

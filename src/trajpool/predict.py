@@ -304,5 +304,5 @@ def predict_file(checkpoint: str | Path, tracks_path: str | Path, out: str | Pat
     table = read_tracks([Path(tracks_path)], fmt=fmt, location=location)
     result = predictor.predict(table, at=at, vehicles=vehicles)
     result.write(out)
-    log.info("wrote %d prediction(s) × %d mode(s) to %s", len(result), result.probs.shape[1], out)
+    log.debug("wrote %d prediction(s) × %d mode(s) to %s", len(result), result.probs.shape[1], out)
     return result

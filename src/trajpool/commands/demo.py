@@ -24,19 +24,21 @@ SEED = 7
 @dataclass(frozen=True)
 class Budget:
     minutes: float  # recorded minutes per scene
-    max_steps: int  # optimizer steps per model
-    stride: int  # every k-th frame a training sample
-    epochs: int
+    max_steps: int  # optimizer steps per model at most (the epochs below normally end first)
+    stride: int  # every k-th frame a training (and validation) sample
+    epochs: int  # split MSE : NLL as the recipe (2 → 1 + 1, 3 → 2 + 1)
+    eval_stride: int  # every k-th frame a test sample
 
 
-QUICK = Budget(minutes=2.0, max_steps=150, stride=2, epochs=2)
-FULL = Budget(minutes=12.0, max_steps=1200, stride=2, epochs=8)
+# Sized for a 2-core laptop CPU: quick ≈ 170 steps per model, full ≈ 1,000 (≈ 20–30 min in all).
+QUICK = Budget(minutes=2.0, max_steps=300, stride=10, epochs=2, eval_stride=10)
+FULL = Budget(minutes=10.0, max_steps=1200, stride=15, epochs=3, eval_stride=10)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true",
-                        help=f"a few minutes: {QUICK.minutes:g} simulated min per scene, {QUICK.max_steps} steps per model "
-                             f"(default: {FULL.minutes:g} min per scene, {FULL.max_steps} steps per model, ~20–30 min)")
+                        help=f"a few minutes: {QUICK.minutes:g} simulated min per scene, {QUICK.epochs} short epochs "
+                             f"per model (default: {FULL.minutes:g} min per scene, {FULL.epochs} epochs, ~20–30 min)")
     parser.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
     parser.add_argument("--max-steps", type=int, default=None, help="override the optimizer steps per model")
     parser.add_argument("--minutes", type=float, default=None, help="override the simulated minutes per scene")
@@ -80,7 +82,7 @@ def benchmark_argv(data: Path, out: Path, budget: Budget) -> list[str]:
     known = {s for a in parser._actions for s in a.option_strings}
     argv = ["benchmark", "--data", str(data), "--out", str(out)]
     for flag, value in (("--max-steps", budget.max_steps), ("--stride", budget.stride), ("--epochs", budget.epochs),
-                        ("--seed", SEED)):
+                        ("--eval-stride", budget.eval_stride), ("--seed", SEED)):
         if flag in known:
             argv += [flag, str(value)]
     return argv
@@ -107,14 +109,14 @@ def run(args: argparse.Namespace) -> int:
 
     base = QUICK if args.quick else FULL
     budget = Budget(minutes=args.minutes or base.minutes, max_steps=args.max_steps or base.max_steps,
-                    stride=base.stride, epochs=base.epochs)
+                    stride=base.stride, epochs=base.epochs, eval_stride=base.eval_stride)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     tag = f"{budget.minutes:g}min"
     files = _simulate(budget, out / f"sim-{tag}")
     data = _prepare(files, out / f"data-{tag}")
-    bench = out / f"bench-{tag}-{budget.max_steps}steps"
+    bench = out / f"bench-{tag}-s{budget.stride}e{budget.epochs}m{budget.max_steps}"
     argv = benchmark_argv(data, bench, budget)
     log.info("demo: trajpool %s", " ".join(argv))
     rc = cli_main(argv)

@@ -122,7 +122,24 @@ def discover(root: str | Path) -> tuple[list[RunResult], list[Path]]:
         tables.extend(p for p in mds if p.name.lower() != "readme.md")
         if run.evaluation is not None or run.metrics or run.checkpoint is not None:
             runs[folder] = run
-    results = list(runs.values()) + loose
+    # the benchmark layout: results/<variant>.json belongs to runs/<variant>/
+    by_name: dict[str, list[RunResult]] = {}
+    for r in runs.values():
+        by_name.setdefault(r.folder.name, []).append(r)
+    unmatched = []
+    for r in loose:
+        stem = r.label.rsplit("/", 1)[-1]
+        owners = [o for o in by_name.get(stem, []) if o.evaluation is None]
+        if len(owners) == 1:
+            owners[0].evaluation = r.evaluation
+        else:
+            unmatched.append(r)
+    results = list(runs.values()) + unmatched
+    # short labels: the last path component where that is unambiguous
+    short = [r.label.rsplit("/", 1)[-1] for r in results]
+    for r, name in zip(results, short):
+        if short.count(name) == 1:
+            r.label = name
     # single run folder: label it by its model name rather than "."
     for r in results:
         if r.folder == root and r.evaluation is not None and r.label == root.name:
@@ -250,7 +267,7 @@ def write_report(root: str | Path, out: str | Path | None = None, data: str | Pa
                    cls="note")
     html_path = out / "report.html"
     write_text_atomic(html_path, page.render())
-    log.info("report written to %s (%d figures)", html_path, len(written))
+    log.debug("report written to %s (%d figures)", html_path, len(written))
     return html_path
 
 
