@@ -275,3 +275,19 @@ def test_xml_fcd_fallback_matches_parquet(tmp_path, monkeypatch):
     for name in NGSIM_COLUMNS:
         np.testing.assert_allclose(cb[name], ca[name], atol=0.01 if name != "Time_Headway" else 0.02,
                                    err_msg=name)
+
+
+def test_realism_command_json_matches_sidecar(us101, capsys):
+    from trajpool.cli import main
+
+    result, _ = us101
+    assert main(["realism", str(result.path), "--json"]) == 0
+    (s,) = json.loads(capsys.readouterr().out)
+    counts = json.loads(result.sidecar.read_text())["counts"]
+    assert s["vehicles"] == counts["vehicles"] and s["rows"] == counts["rows"]
+    assert s["lane_changes"]["left"] == counts["lane_changes_left"]
+    assert s["lane_changes"]["right"] == counts["lane_changes_right"]
+    assert s["lane_changes"]["merges"] == counts["merges"]
+    assert len(s["speed_per_minute_mps"]) == 1 and 0 < s["mean_speed_mps"] < 35
+    assert main(["realism", str(result.path.parent)]) == 0  # a folder works too
+    assert "lane changes:" in capsys.readouterr().out

@@ -108,7 +108,7 @@ def run_sumo(scene: Scene, work: Path, *, minutes: float, seed: int, demand_scal
            "--threads", "1", "--fcd-output", str(fcd),
            "--fcd-output.attributes", "x,y,speed,acceleration,lane,type",
            "--fcd-output.filter-edges.input-file", str(edges_file), "--device.fcd.begin", f"{warmup:.1f}",
-           "--lanechange-output", str(lc), "--max-depart-delay", "120", "--time-to-teleport", "300",
+           "--lanechange-output", str(lc), "--lanechange.overtake-right", "true", "--max-depart-delay", "120", "--time-to-teleport", "300",
            "--collision.action", "warn", "--no-step-log", "true", "--duration-log.disable", "true",
            "--no-warnings", "true"]
     if sublane:

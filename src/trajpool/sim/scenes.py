@@ -42,18 +42,20 @@ class VehicleType:
 
 
 def _car(name: str, share: float, length: float, width: float, accel: float, tau: float,
-         lc_speed_gain: str = "1.5", sumo_class: str = "passenger") -> VehicleType:
+         lc_speed_gain: str = "2.5", sumo_class: str = "passenger") -> VehicleType:
     return VehicleType(name, share, 2, sumo_class, length, width, accel, 3.5, tau, 40.0,
                        "normc(1.0,0.1,0.75,1.3)", 0.5, 2.0, 1.0,
                        (("lcStrategic", "1.0"), ("lcSpeedGain", lc_speed_gain), ("lcKeepRight", "0.3"),
-                        ("lcCooperative", "0.8"), ("lcSigma", "0.15"), ("lcAssertive", "1.3")))
+                        ("lcCooperative", "0.8"), ("lcSigma", "0.15"), ("lcAssertive", "1.3"),
+                        # US rules: passing on the right is allowed, and drivers do it
+                        ("lcSpeedGainRight", "1.0"), ("lcImpatience", "0.5")))
 
 
 FLEET: tuple[VehicleType, ...] = (
-    _car("car_small", 0.30, 4.2, 1.75, 2.8, 1.3, "2.0"),
+    _car("car_small", 0.30, 4.2, 1.75, 2.8, 1.3, "3.0"),
     _car("car", 0.31, 4.7, 1.85, 2.6, 1.3),
-    _car("suv", 0.22, 5.1, 2.0, 2.3, 1.4, "1.2"),
-    _car("pickup", 0.10, 5.7, 2.05, 2.2, 1.45, "1.0"),
+    _car("suv", 0.22, 5.1, 2.0, 2.3, 1.4, "2.0"),
+    _car("pickup", 0.10, 5.7, 2.05, 2.2, 1.45, "1.6"),
     VehicleType("truck", 0.025, 3, "truck", 9.5, 2.45, 1.3, 3.0, 1.6, 29.0, "normc(0.95,0.05,0.8,1.1)",
                 0.4, 2.5, 0.8, (("lcStrategic", "1.0"), ("lcSpeedGain", "0.3"), ("lcKeepRight", "1.0"),
                                 ("lcCooperative", "1.0"), ("lcSigma", "0.05"), ("lcAssertive", "1.0"))),
