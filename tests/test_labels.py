@@ -123,3 +123,14 @@ def test_no_lane_change_across_a_gap_or_between_vehicles():
 def test_unknown_rule_raises(table, idx):
     with pytest.raises(ValueError, match="paper, deo"):
         lab.lateral_labels(table.lane, idx, "sideways")
+
+
+def test_deo_rule_merge_class_for_changes_ahead_and_behind(table, idx):
+    lat, from_lane = lab.lateral_labels(table.lane, idx, "deo")
+    cls = lab.evaluation_class(lat, from_lane, table.recording, table.recordings)
+    sel, t = rows_of(table, 3)  # 7 → 6 at 60, 6 → 5 at 100, frames 1 … 150
+    by_t = dict(zip(t.tolist(), zip(lat[sel].tolist(), from_lane[sel].tolist(), cls[sel].tolist())))
+    assert by_t[50] == (lab.LAT_LEFT, 7, lab.CLS_MERGE)  # change ahead, from the on-ramp
+    assert by_t[80] == (lab.LAT_LEFT, 6, lab.CLS_MERGE)  # change ahead (100), from the auxiliary lane
+    assert by_t[130] == (lab.LAT_LEFT, 6, lab.CLS_MERGE)  # change 3 s behind: from lane(t − 40) = 6
+    assert by_t[145] == (lab.LAT_KEEP, 5, lab.CLS_KEEP)  # both changes more than 4 s behind
