@@ -28,12 +28,20 @@ class _IntermixedParser(argparse.ArgumentParser):
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.__class__ = _IntermixedParser  # the sub-parser is created by cli.py; only its parsing changes
+    import dataclasses
+
+    from trajpool.data.store import PrepareConfig
+
+    keys = ", ".join(f"{f.name}={f.default}" for f in dataclasses.fields(PrepareConfig))
+    parser.epilog = f"config keys (defaults): {keys}"
     parser.add_argument("items", nargs="+", metavar="PATH|key=value",
                         help="raw files or folders (NGSIM text/CSV, Deo .mat, highD), then PrepareConfig "
                              "overrides such as lat_label=deo split=random_vehicle d_lat=5.49")
     parser.add_argument("--out", required=True, metavar="DATASET_DIR", help="dataset folder to write")
-    parser.add_argument("--format", dest="fmt", default=None, help="force a reader (default: from the content)")
-    parser.add_argument("--location", default=None, help="us101 or i80: sets the lane roles (merge class)")
+    parser.add_argument("--format", dest="fmt", default=None, metavar="F",
+                        help="force a reader (default: detected from the content)")
+    parser.add_argument("--location", default=None, metavar="L",
+                        help="us101 or i80: sets the lane roles (and so the merge class)")
     parser.add_argument("--config", default=None, metavar="TOML", help="PrepareConfig values in a TOML file")
 
 
