@@ -44,7 +44,13 @@ def load_inference_model(path: str | Path) -> tuple[torch.nn.Module, dict[str, A
     model_state = state.get("model")
     if not isinstance(model_state, dict):
         raise CheckpointError(f"{file}: checkpoint holds no model state")
-    model = model_from_state(model_state)
+    try:
+        model = model_from_state(model_state)
+    except CheckpointError as exc:
+        raise CheckpointError(f"{file}: {exc}") from None
+    from trajpool.runtime_checks import check_checkpoint_features
+
+    check_checkpoint_features(model, state.get("feature_config"), file)
     model.eval()
     features: dict[str, Any] = {}
     for key in ("features", "feature_config", "config", "train_config"):
