@@ -39,9 +39,17 @@ def load_target(target: str) -> tuple[Any, dict[str, Any] | None, str]:
             raise TrajpoolError(f"model {target!r} must be trained first: trajpool train --model {target} …; "
                                 f"then evaluate the run folder")
         return model, None, target
+    from trajpool.errors import CheckpointError
+    from trajpool.runtime_checks import check_checkpoint_features
+
     ckpt_path = find_checkpoint(path)
     state = load_checkpoint(ckpt_path)
-    return model_from_state(state["model"]), state.get("feature_config"), str(ckpt_path)
+    try:
+        model = model_from_state(state.get("model"))
+    except CheckpointError as exc:
+        raise CheckpointError(f"{ckpt_path}: {exc}") from None
+    check_checkpoint_features(model, state.get("feature_config"), ckpt_path)
+    return model, state.get("feature_config"), str(ckpt_path)
 
 
 def render(result: dict[str, Any]) -> str:
