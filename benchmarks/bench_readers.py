@@ -82,9 +82,10 @@ def main() -> None:
         write_ngsim_text(plain, synthetic_columns(args.rows))
     files = {"single": plain}
     if "padded" in args.variants:  # original-NGSIM-like: runs of blanks, leading blanks, CRLF
-        files["padded"] = args.dir / f"padded-{args.rows}.txt"
-        if not files["padded"].exists():
-            files["padded"].write_bytes(b"  " + plain.read_bytes().replace(b" ", b"   ").replace(b"\n", b"\r\n  "))
+        files["padded"] = args.dir / f"padded2-{args.rows}.txt"
+        if not files["padded"].exists():  # "  f1   f2 …   f18  \r\n" per line
+            body = plain.read_bytes().replace(b" ", b"   ").replace(b"\n", b"  \r\n  ")
+            files["padded"].write_bytes(b"  " + body[:-2])
     if "gzip" in args.variants:
         files["gzip"] = args.dir / f"us101-0750-0805-{args.rows}.txt.gz"
         if not files["gzip"].exists():
