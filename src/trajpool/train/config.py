@@ -51,6 +51,7 @@ class TrainConfig:
     patience: int = 3  # epochs without val-loss improvement before leaving the phase (0 = never)
     eval_batch_size: int = 512  # samples per validation batch
     log_every: int = 50  # steps between "step" lines in metrics.jsonl (and log lines off a terminal)
+    checkpoint_every: int = 0  # steps between mid-epoch last.pt saves (resume after a crash); 0 = epoch ends only
 
     # --- hardware ------------------------------------------------------------------------------
     device: str = "cpu"  # "cpu" | "cuda" | "cuda:N"
@@ -74,6 +75,7 @@ class TrainConfig:
             (self.patience >= 0, "patience must be ≥ 0"),
             (self.grad_clip >= 0, "grad_clip must be ≥ 0"),
             (self.norm_samples >= 1, "norm_samples must be ≥ 1"),
+            (self.checkpoint_every >= 0, "checkpoint_every must be ≥ 0"),
             (0 <= self.min_future_s <= 5, "min_future_s must be within [0, 5] s"),
         ]
         for ok, message in checks:

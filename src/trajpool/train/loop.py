@@ -272,9 +272,15 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
 
     metrics_path = out / "metrics.jsonl"
     if info.is_main:
-        out.mkdir(parents=True, exist_ok=True)
+        from trajpool.runtime_checks import check_output_dir, checkpoint_bytes
+
+        check_output_dir(out, 2 * checkpoint_bytes(raw_model))  # last.pt + best.pt; before any work
         if ckpt is None:  # a fresh run never appends to a stale log of a run that never checkpointed
             metrics_path.unlink(missing_ok=True)
+        elif ckpt.get("metrics_bytes") is not None and metrics_path.exists():
+            # lines written after last.pt (by a run killed later) are redone by this one: drop them
+            with metrics_path.open("r+b") as f:
+                f.truncate(min(int(ckpt["metrics_bytes"]), metrics_path.stat().st_size))
         resolved = asdict(cfg)
         write_text_atomic(out / "config.toml", to_toml(resolved))
         write_json_atomic(out / "config.json", {"train": resolved, "feature": asdict(fc), "world_size": info.world,
@@ -284,9 +290,10 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
                  len(train_idx), steps_per_epoch, global_batch, device)
 
     def state(**extra: Any) -> dict[str, Any]:
+        metrics_bytes = metrics_path.stat().st_size if metrics_path.exists() else 0  # resume truncates to it
         return {"model": model_state(raw_model), "optimizer": optimizer.state_dict(), "scheduler": None,
                 **s, "config": asdict(cfg), "feature_config": asdict(fc), "world_size": info.world,
-                "rng": rng_state(device), **extra}
+                "rng": rng_state(device), "metrics_bytes": metrics_bytes, **extra}
 
     def validate() -> dict[str, Any]:
         sums, loss_sum, n = accumulate(
@@ -341,6 +348,9 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
             if cfg.max_steps and s["step"] >= cfg.max_steps and pos + 1 < steps_per_epoch:
                 stop = True
                 break
+            if info.is_main and cfg.checkpoint_every and s["step"] % cfg.checkpoint_every == 0 \
+                    and pos + 1 < steps_per_epoch:  # a crash loses at most checkpoint_every steps
+                save_checkpoint(out / "last.pt", state())
         progress.close()
         train_time = time.perf_counter() - t0
         s["train_s"] += train_time
