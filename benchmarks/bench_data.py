@@ -15,6 +15,8 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
+import platform
 import sys
 import tempfile
 import time
@@ -109,7 +111,9 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING)
     torch.set_num_threads(1)
     table = synthetic_table(args.rows)
-    results: dict[str, object] = {"rows": len(table), "batch": args.batch, "machine": "see README (2-core CPU)"}
+    results: dict[str, object] = {"rows": len(table), "batch": args.batch,
+                                  "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
+                                              "load_average": list(os.getloadavg())}}
     with tempfile.TemporaryDirectory() as tmp:
         with Timer() as t:
             write_dataset(table, Path(tmp) / "ds", PrepareConfig())
