@@ -98,7 +98,8 @@ def discover(root: str | Path) -> tuple[list[RunResult], list[Path]]:
                 break
         cfg = folder / "config.json"
         if cfg.exists():
-            run.config = _load_json(cfg) if isinstance(_load_json(cfg), dict) else None
+            obj = _load_json(cfg)
+            run.config = obj if isinstance(obj, dict) else None
         evals = []
         for path in sorted(folder.glob("*.json")):
             obj = _load_json(path)
@@ -261,6 +262,11 @@ def write_report(root: str | Path, out: str | Path | None = None, data: str | Pa
 
     if scenes:
         _scenes(page, emit, results, data, scene_model, max_scene_samples)
+
+    readme = root / "README.md"
+    if readme.exists():  # the benchmark's record of commands, versions and machine
+        page.heading("How these results were made")
+        page.code(readme.read_text()[:20000])
 
     page.heading("Files")
     page.paragraph("The same figures as PNG files: " + ", ".join(p.name for p in written) + f" (in {fig_dir}).",
