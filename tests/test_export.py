@@ -97,3 +97,20 @@ def test_export_checkpoint_and_refusals(tmp_path):
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError):
         export_checkpoint(tmp_path / "junk.pt", "torchscript")
+
+
+def test_cli_export_torchscript(tmp_path, capsys):
+    from trajpool.cli import main
+
+    model = _model("csp", maneuvers=True)
+    run = tmp_path / "run"
+    run.mkdir()
+    save_checkpoint(run / "best.pt", {"model": model_state(model), "feature_config": {"representation": "cartesian"}})
+    assert main(["export", str(run), "--format", "torchscript", "--out", str(tmp_path / "m.pt")]) == 0
+    assert "hist, nbr_hist, nbr_mask, nbr_cell" in capsys.readouterr().out
+    loaded = torch.jit.load(str(tmp_path / "m.pt"))
+    batch = random_batch(4, representation="cartesian", neighbourhood="grid", seed=5)
+    with torch.no_grad():
+        pred = model(batch, modes="all")
+        assert _close(loaded(*_inputs(batch)), (pred.mean, pred.scale_tril, pred.log_weights)) < ATOL
+    assert main(["export", str(tmp_path / "nope"), "--format", "onnx"]) == 2  # one-line error, exit 2
