@@ -97,6 +97,18 @@ def train_or_reuse(variant: str, cfg) -> Path:
     return train(cfg)
 
 
+def _reusable_result(path: Path, ckpt: Path | None, args: argparse.Namespace) -> dict | None:
+    """An earlier evaluation of the same checkpoint on the same data and test stride, else None."""
+    if not path.exists():
+        return None
+    res = json.loads(path.read_text())
+    if res.get("stride") != args.eval_stride or res.get("data") != str(args.data):
+        return None
+    if ckpt is not None and ckpt.stat().st_mtime > path.stat().st_mtime:
+        return None
+    return res
+
+
 def versions() -> dict[str, Any]:
     import numpy
     import torch
@@ -151,21 +163,29 @@ def run(args: argparse.Namespace) -> int:
     speed: dict[str, dict] = {}
     for variant in names:
         t0 = time.perf_counter()
+        result_path = out / "results" / f"{variant}.json"
         if VARIANTS[variant][0] == "cv":
-            model, stored = create_model("cv"), None
+            model, stored, ckpt_path = create_model("cv"), None, None
         else:
             cfg = variant_config(variant, args)
             run_dir = train_or_reuse(variant, cfg)
-            state = load_checkpoint(find_checkpoint(run_dir))
+            ckpt_path = find_checkpoint(run_dir)
+            state = load_checkpoint(ckpt_path)
             model, stored = model_from_state(state["model"]), state.get("feature_config")
             speed[variant] = json.loads((run_dir / "summary.json").read_text())
+        previous = _reusable_result(result_path, ckpt_path, args)
+        if previous is not None:
+            log.info("%s: reusing the evaluation %s", variant, result_path)
+            results[variant] = previous
+            continue
         t1 = time.perf_counter()
         res = evaluate_model(model, dataset, "test", "deo", stride=args.eval_stride, device=args.device,
                              feature_config=feature_config_for(model, stored))
         res["variant"] = variant
+        res["data"] = str(args.data)
         res["eval_s"] = time.perf_counter() - t1
         results[variant] = res
-        write_json_atomic(out / "results" / f"{variant}.json", res)
+        write_json_atomic(result_path, res)
         log.info("%s: done in %.0f s (RMSE 1–5 s: %s m)", variant, time.perf_counter() - t0,
                  " ".join(_fmt(v) for v in res["subsets"]["overall"]["rmse"]))
 
