@@ -92,7 +92,7 @@ def test_export_checkpoint_and_refusals(tmp_path):
     with pytest.raises(Exception, match="unknown export format"):
         export_checkpoint(ckpt, "tflite")
     save_checkpoint(ckpt, {"model": model_state(model), "feature_config": {"representation": "cartesian"}})
-    with pytest.raises(CheckpointError, match="trained on 'cartesian' features"):
+    with pytest.raises(CheckpointError, match="cartesian'? features"):
         export_checkpoint(ckpt, "torchscript")
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError):

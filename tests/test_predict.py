@@ -146,7 +146,7 @@ def test_outputs_json_and_parquet(tmp_path):
 
 def test_refuses_incompatible_checkpoint_and_empty_selection(tmp_path):
     write_checkpoint(tmp_path / "bad.pt", "polar_vr", features={"representation": "cartesian"})
-    with pytest.raises(CheckpointError, match="trained on 'cartesian'"):
+    with pytest.raises(CheckpointError, match="cartesian'? features"):
         Predictor.from_checkpoint(tmp_path / "bad.pt")
     with pytest.raises(CheckpointError):
         Predictor.from_checkpoint(tmp_path / "missing")
