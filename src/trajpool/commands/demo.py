@@ -102,6 +102,28 @@ def headline(bench: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
+def screenshot(html: Path, png: Path) -> Path | None:
+    """A PNG of the report's first screen by headless Chromium, when installed (for the README)."""
+    import shutil
+    import subprocess
+    import tempfile
+
+    browser = shutil.which("chromium") or shutil.which("chromium-browser")
+    if browser is None:
+        return None
+    with tempfile.TemporaryDirectory(prefix="trajpool-chromium-") as profile:
+        cmd = [browser, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+               "--disable-component-update", "--disable-sync", "--no-first-run", f"--user-data-dir={profile}",
+               "--virtual-time-budget=5000", "--window-size=1280,1600", f"--screenshot={png}",
+               html.resolve().as_uri()]
+        try:
+            subprocess.run(cmd, capture_output=True, timeout=120, check=True)
+        except (subprocess.SubprocessError, OSError) as exc:
+            log.warning("demo: no screenshot (%s)", exc)
+            return None
+    return png if png.exists() else None
+
+
 def run(args: argparse.Namespace) -> int:
     from trajpool.cli import main as cli_main
     from trajpool.errors import TrajpoolError
@@ -126,7 +148,10 @@ def run(args: argparse.Namespace) -> int:
     (out / "demo.json").write_text(json.dumps({"budget": asdict(budget), "data": str(data), "benchmark": str(bench),
                                                "report": str(report), "seconds": time.perf_counter() - t0},
                                               indent=2) + "\n")
+    shot = screenshot(report, report.parent / "screenshot.png")
     print(headline(bench))
     print(f"report: {report.resolve()}")
+    if shot is not None:
+        print(f"screenshot: {shot.resolve()}")
     print(f"demo finished in {(time.perf_counter() - t0) / 60:.1f} min (outputs in {out})")
     return 0
