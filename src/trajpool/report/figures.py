@@ -172,11 +172,15 @@ def training_curves(runs: Mapping[str, Sequence[Mapping[str, Any]]]) -> Figure:
     xlabel = "step"
     for colour, (label, records) in zip(colours, runs.items()):
         losses, rmses = metric_keys(records)
+        phases = list(dict.fromkeys(r.get("phase") for r in records))
         for s, key in enumerate(losses[:4]):
-            x, y, xlabel = _series(records, key)
-            if len(x):
-                ax_loss.plot(x, y, styles[s], color=colour, marker="." if len(x) < 30 else None,
-                             label=f"{label} {key}")
+            first = True
+            for phase in phases:  # MSE and NLL losses are different quantities: never join them by a line
+                x, y, xlabel = _series([r for r in records if r.get("phase") == phase], key)
+                if len(x):
+                    ax_loss.plot(x, y, styles[s], color=colour, marker="." if len(x) < 30 else None,
+                                 label=f"{label} {key}" if first else None)
+                    first = False
         for key in rmses[:1]:
             x, y, xlabel = _series(records, key)
             if len(x):
@@ -184,8 +188,11 @@ def training_curves(runs: Mapping[str, Sequence[Mapping[str, Any]]]) -> Figure:
         switch = next((r.get("step") for r in records if r.get("phase") == "nll" and "step" in r), None)
         if switch is not None and any(r.get("phase") == "mse" for r in records):
             ax_loss.axvline(float(switch), color=colour, lw=0.8, ls=":")  # MSE → NLL phase change
-    ax_loss.set_title("loss (dotted: MSE → NLL phase)" if any(r.get("phase") == "nll" for rs in runs.values()
-                                                            for r in rs) else "training and validation loss")
+    two_phases = any(r.get("phase") == "nll" for rs in runs.values() for r in rs) and \
+        any(r.get("phase") == "mse" for rs in runs.values() for r in rs)
+    ax_loss.set_title("loss: MSE phase, then NLL (dotted line)" if two_phases else "training and validation loss")
+    if two_phases:
+        ax_loss.set_yscale("symlog", linthresh=1.0)  # MSE (m²) and NLL (nats, may be < 0) on one axis
     ax_rmse.set_title("validation RMSE at the longest horizon (m)")
     for ax in (ax_loss, ax_rmse):
         ax.set_xlabel(xlabel)
