@@ -28,11 +28,12 @@ class Budget:
     stride: int  # every k-th frame a training (and validation) sample
     epochs: int  # split MSE : NLL as the recipe (2 → 1 + 1, 3 → 2 + 1)
     eval_stride: int  # every k-th frame a test sample
+    val_stride: int  # every k-th frame a validation sample (validation runs once per epoch)
 
 
 # Sized for a 2-core laptop CPU: quick ≈ 170 steps per model, full ≈ 1,000 (≈ 20–30 min in all).
-QUICK = Budget(minutes=2.0, max_steps=300, stride=10, epochs=2, eval_stride=10)
-FULL = Budget(minutes=10.0, max_steps=1200, stride=15, epochs=3, eval_stride=10)
+QUICK = Budget(minutes=2.0, max_steps=300, stride=10, epochs=2, eval_stride=40, val_stride=40)
+FULL = Budget(minutes=10.0, max_steps=1200, stride=15, epochs=3, eval_stride=10, val_stride=30)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -85,6 +86,7 @@ def benchmark_argv(data: Path, out: Path, budget: Budget) -> list[str]:
                         ("--eval-stride", budget.eval_stride), ("--seed", SEED)):
         if flag in known:
             argv += [flag, str(value)]
+    argv.append(f"val_stride={budget.val_stride}")  # a TrainConfig override, passed to every model
     return argv
 
 
@@ -131,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
 
     base = QUICK if args.quick else FULL
     budget = Budget(minutes=args.minutes or base.minutes, max_steps=args.max_steps or base.max_steps,
-                    stride=base.stride, epochs=base.epochs, eval_stride=base.eval_stride)
+                    stride=base.stride, epochs=base.epochs, eval_stride=base.eval_stride, val_stride=base.val_stride)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
