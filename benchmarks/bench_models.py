@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import statistics
+import os
 import time
 from pathlib import Path
 
@@ -36,17 +36,19 @@ def _model(name: str, maneuvers: bool | None) -> torch.nn.Module:
     return model
 
 
-def train_rate(name: str, batch_size: int, steps: int, maneuvers: bool | None) -> float:
-    """samples/s of forward + loss + backward + Adam step (median of ``steps`` timed steps)."""
+def train_rate(name: str, batch_size: int, steps: int, maneuvers: bool | None) -> tuple[float, float]:
+    """samples/s of forward + loss + backward + Adam step (best of ``steps`` timed steps: on a shared
+    machine the best step is the one least disturbed by other processes), and the same from process
+    CPU time (all threads together), which other processes disturb less."""
     model = _model(name, maneuvers)
     model.train()
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
     batches = [random_batch(batch_size, model.representation, model.neighbourhood, MAX_NEIGHBOURS, seed=s)
                for s in range(3)]
-    times = []
+    times, cpu = [], []
     for i in range(steps + 2):
         batch = batches[i % len(batches)]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         pred = model(batch, modes="true")
         loss = nll_loss(pred, batch) + maneuver_loss(pred, batch)
         opt.zero_grad(set_to_none=True)
@@ -55,11 +57,12 @@ def train_rate(name: str, batch_size: int, steps: int, maneuvers: bool | None) -
         opt.step()
         if i >= 2:  # warm-up
             times.append(time.perf_counter() - t0)
-    return batch_size / statistics.median(times)
+            cpu.append(time.process_time() - c0)
+    return batch_size / min(times), batch_size / min(cpu)
 
 
 def infer_ms(name: str, agents: int, repeats: int, maneuvers: bool | None) -> float:
-    """Median milliseconds of one 9-mode (modes="all") forward for ``agents`` samples."""
+    """Best-of-``repeats`` milliseconds of one 9-mode (modes="all") forward for ``agents`` samples."""
     model = _model(name, maneuvers).eval()
     batch = random_batch(agents, model.representation, model.neighbourhood, MAX_NEIGHBOURS, seed=3)
     times = []
@@ -69,7 +72,7 @@ def infer_ms(name: str, agents: int, repeats: int, maneuvers: bool | None) -> fl
             model(batch, modes="all")
             if i >= 2:
                 times.append(time.perf_counter() - t0)
-    return 1000.0 * statistics.median(times)
+    return 1000.0 * min(times)
 
 
 def main() -> None:
@@ -87,26 +90,29 @@ def main() -> None:
         row: dict[str, object] = {"name": name}
         # maneuvers=True is what the 9-mode inference is about; training uses the model's default
         if MODELS.get(name)().trainable:
-            row["train_128"] = train_rate(name, 128, steps, None)
-            row["train_1024"] = train_rate(name, 1024, max(3, steps // 4), None)
+            row["train_128"], row["train_128_cpu"] = train_rate(name, 128, steps, None)
+            row["train_1024"], row["train_1024_cpu"] = train_rate(name, 1024, max(3, steps // 4), None)
         mnv = True if name != "cv" else None
         for agents in (1, 64, 1024):
             row[f"infer9_{agents}_ms"] = infer_ms(name, agents, repeats if agents < 1024 else max(3, repeats // 4), mnv)
         rows.append(row)
         print(json.dumps(row))
-    meta = {"torch": torch.__version__, "threads": args.threads, "flush_denormal": not args.no_flush_denormal,
+    meta = {"load_average_1min": os.getloadavg()[0], "torch": torch.__version__, "threads": args.threads, "flush_denormal": not args.no_flush_denormal,
             "machine": platform.processor() or platform.machine(), "max_neighbours": MAX_NEIGHBOURS}
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "bench_models.json").write_text(json.dumps({"meta": meta, "results": rows}, indent=2) + "\n")
-    lines = ["| model | train samples/s @128 | train samples/s @1024 | 9 modes, 1 agent (ms) | "
-             "9 modes, 64 agents (ms) | 9 modes, 1024 agents (ms) |", "|---|---|---|---|---|---|"]
+    lines = ["| model | train samples/s @128 (wall) | @128 (CPU time) | @1024 (wall) | @1024 (CPU time) | "
+             "9 modes, 1 agent (ms) | 9 modes, 64 agents (ms) | 9 modes, 1024 agents (ms) |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         def fmt(key: str, digits: int = 0) -> str:
             return f"{r[key]:.{digits}f}" if key in r else "—"
-        lines.append(f"| {r['name']} | {fmt('train_128')} | {fmt('train_1024')} | {fmt('infer9_1_ms', 2)} | "
+        lines.append(f"| {r['name']} | {fmt('train_128')} | {fmt('train_128_cpu')} | {fmt('train_1024')} | "
+                     f"{fmt('train_1024_cpu')} | {fmt('infer9_1_ms', 2)} | "
                      f"{fmt('infer9_64_ms', 2)} | {fmt('infer9_1024_ms', 1)} |")
     (args.out / "bench_models.md").write_text(
-        f"torch {meta['torch']}, {args.threads} threads, flush_denormal={meta['flush_denormal']}\n\n"
+        f"torch {meta['torch']}, {args.threads} threads, flush_denormal={meta['flush_denormal']}, "
+        f"best of repeated runs, load average at the end {meta['load_average_1min']:.1f}\n\n"
         + "\n".join(lines) + "\n")
     print("\n".join(lines))
 

@@ -99,6 +99,15 @@ def test_nine_mode_batched_decoding_equals_each_mode_alone(name):
         assert torch.allclose(allp.log_weights[:, 5], lp_lat[:, 1] + lp_lon[:, 2])  # mode = lat*3 + lon
 
 
+def test_constant_input_decoder_equals_nn_lstm_on_the_repeated_input():
+    from trajpool.models.backbone import constant_input_lstm
+
+    lstm = torch.nn.LSTM(7, 16, batch_first=True)
+    x = torch.randn(5, 7)
+    ref, _ = lstm(x.unsqueeze(1).expand(-1, 25, -1))
+    assert torch.allclose(constant_input_lstm(lstm, x, 25), ref, atol=1e-6)
+
+
 def _permute_neighbours(batch, perm):
     return replace(batch, nbr_hist=batch.nbr_hist[:, perm], nbr_mask=batch.nbr_mask[:, perm],
                    nbr_cell=batch.nbr_cell[:, perm], nbr_xy=batch.nbr_xy[:, perm])

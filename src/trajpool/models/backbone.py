@@ -42,6 +42,29 @@ def _all_mode_onehots() -> torch.Tensor:
     return torch.cat((F.one_hot(lat, len(LAT_NAMES)), F.one_hot(lon, len(LON_NAMES))), dim=1).float()
 
 
+def constant_input_lstm(lstm: nn.LSTM, x: torch.Tensor, steps: int) -> torch.Tensor:
+    """``lstm`` run for ``steps`` steps on the same input ``x`` (N, E) at every step → (N, steps, H).
+
+    Equal to ``lstm(x.unsqueeze(1).expand(-1, steps, -1))[0]`` (zero initial state), but the input
+    projection W_ih·x + b is computed once instead of at every step; the recurrence is written out
+    (a loop over the 25 time steps, never over samples). Measured on CPU: ~30 % faster forward +
+    backward at batch 128 than ``nn.LSTM`` on the expanded input, the same at inference. The module's
+    own parameters are used, so checkpoints keep the standard ``nn.LSTM`` names.
+    """
+    gx = F.linear(x, lstm.weight_ih_l0, lstm.bias_ih_l0 + lstm.bias_hh_l0)  # (N, 4H), gates i, f, g, o
+    w_hh = lstm.weight_hh_l0.t()  # (H, 4H)
+    outs = []
+    h = c = None
+    for _ in range(steps):
+        gates = gx if h is None else torch.addmm(gx, h, w_hh)
+        i, f, g, o = gates.chunk(4, dim=1)
+        i, f, g, o = torch.sigmoid(i), torch.sigmoid(f), torch.tanh(g), torch.sigmoid(o)
+        c = i * g if c is None else f * c + i * g
+        h = o * torch.tanh(c)
+        outs.append(h)
+    return torch.stack(outs, dim=1)
+
+
 class TrajectoryModel(nn.Module):
     """One encoder–decoder; the pooling is chosen by name (``POOLINGS``)."""
 
@@ -129,8 +152,7 @@ class TrajectoryModel(nn.Module):
 
     def decode(self, dec_in: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(N, E) decoder inputs → mean (N, 25, D), scale_tril (N, 25, D, D)."""
-        seq = dec_in.unsqueeze(1).expand(-1, FUT_LEN, -1)  # same input at all 25 steps
-        h, _ = self.decoder(seq)
+        h = constant_input_lstm(self.decoder, dec_in, FUT_LEN)  # (N, 25, dec_dim)
         raw = self.out(h)  # (N, 25, P)
         return dist.from_raw(raw, self.output_dim, self.out_scale, self.out_offset)
 
