@@ -24,11 +24,17 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--format", dest="fmt", default=None, help="force the reader (default: detected)")
     parser.add_argument("--location", default=None, help="us101 | i80 (lane roles), when the file name does not say")
     parser.add_argument("--out", required=True, help="output file, .json (nested) or .parquet (one row per step)")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch threads (1 is fastest on a busy CPU; default: torch's choice)")
 
 
 def run(args: argparse.Namespace) -> int:
     from trajpool.predict import predict_file
 
+    if args.threads is not None:
+        import torch
+
+        torch.set_num_threads(max(1, args.threads))
     at = _ints(args.at, "at") if args.at is not None else None
     vehicles = _ints(args.vehicles, "vehicles") if args.vehicles is not None else None
     result = predict_file(args.checkpoint, args.tracks, args.out, at=at, vehicles=vehicles, fmt=args.fmt,
