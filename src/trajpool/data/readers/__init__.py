@@ -117,6 +117,17 @@ def _expand(path: Path, fmt: str | None) -> list[tuple[Path, str]]:
     return found
 
 
+def _release_arrow_memory() -> None:
+    """Hand pyarrow's freed parse buffers back to the OS: its allocator keeps them (~4× the file size)
+    and NumPy, which cleaning and the store use next, cannot reuse them, so they add to prepare's peak."""
+    try:
+        import pyarrow as pa
+
+        pa.default_memory_pool().release_unused()
+    except (ImportError, AttributeError):  # pragma: no cover - older pyarrow
+        pass
+
+
 def read_tracks(paths: str | Path | Iterable[str | Path], fmt: str | None = None,
                 location: str | None = None) -> TrackTable:
     """Read files and folders into one track table sorted by (recording, vehicle, frame).
@@ -145,6 +156,7 @@ def read_tracks(paths: str | Path | Iterable[str | Path], fmt: str | None = None
         else:
             tables.extend(reader.read(f, location) for f in files)
     table = tables[0] if len(tables) == 1 else TrackTable.concat(tables)
+    _release_arrow_memory()
     if not is_sorted(table):
         table = table.sort()
     log.debug("read %d rows, %d recordings from %d file(s)", len(table), len(table.recordings), len(items))
