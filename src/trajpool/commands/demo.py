@@ -33,7 +33,7 @@ class Budget:
 
 # Sized for a 2-core laptop CPU: quick ≈ 170 steps per model, full ≈ 1,000 (≈ 20–30 min in all).
 QUICK = Budget(minutes=2.0, max_steps=300, stride=10, epochs=2, eval_stride=40, val_stride=40)
-FULL = Budget(minutes=10.0, max_steps=1200, stride=15, epochs=3, eval_stride=10, val_stride=30)
+FULL = Budget(minutes=10.0, max_steps=1200, stride=15, epochs=3, eval_stride=20, val_stride=30)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
