@@ -169,28 +169,34 @@ def training_curves(runs: Mapping[str, Sequence[Mapping[str, Any]]]) -> Figure:
     ax_loss, ax_rmse = fig.subplots(1, 2)
     colours = [f"C{i % 10}" for i in range(len(runs))]
     styles = ["-", "--", ":", "-."]
+    loss_keys: dict[str, str] = {}
     xlabel = "step"
     for colour, (label, records) in zip(colours, runs.items()):
         losses, rmses = metric_keys(records)
         phases = list(dict.fromkeys(r.get("phase") for r in records))
+        named = False
         for s, key in enumerate(losses[:4]):
-            first = True
             for phase in phases:  # MSE and NLL losses are different quantities: never join them by a line
                 x, y, xlabel = _series([r for r in records if r.get("phase") == phase], key)
                 if len(x):
                     ax_loss.plot(x, y, styles[s], color=colour, marker="." if len(x) < 30 else None,
-                                 label=f"{label} {key}" if first else None)
-                    first = False
+                                 label=None if named else label)  # one legend entry per run
+                    named = True
+        if losses:
+            loss_keys.update({k: styles[i] for i, k in enumerate(losses[:4]) if k not in loss_keys})
         for key in rmses[:1]:
             x, y, xlabel = _series(records, key)
             if len(x):
-                ax_rmse.plot(x, y, color=colour, marker="o" if len(x) < 30 else None, label=f"{label} {key}")
+                ax_rmse.plot(x, y, color=colour, marker="o" if len(x) < 30 else None, label=label)
         switch = next((r.get("step") for r in records if r.get("phase") == "nll" and "step" in r), None)
         if switch is not None and any(r.get("phase") == "mse" for r in records):
-            ax_loss.axvline(float(switch), color=colour, lw=0.8, ls=":")  # MSE → NLL phase change
+            ax_loss.axvline(float(switch), color=colour, lw=0.6, ls="-.", alpha=0.5)  # MSE → NLL phase change
     two_phases = any(r.get("phase") == "nll" for rs in runs.values() for r in rs) and \
         any(r.get("phase") == "mse" for rs in runs.values() for r in rs)
-    ax_loss.set_title("loss: MSE phase, then NLL (dotted line)" if two_phases else "training and validation loss")
+    style_names = {"-": "solid", "--": "dashed", ":": "dotted", "-.": "dash-dot"}
+    keys_text = ", ".join(f"{style_names[st]} {k}" for k, st in loss_keys.items())
+    ax_loss.set_title(("loss, MSE then NLL phase" if two_phases else "loss") + (f" ({keys_text})" if keys_text else ""),
+                      fontsize=9)
     if two_phases:
         ax_loss.set_yscale("symlog", linthresh=1.0)  # MSE (m²) and NLL (nats, may be < 0) on one axis
     ax_rmse.set_title("validation RMSE at the longest horizon (m)")
@@ -198,7 +204,7 @@ def training_curves(runs: Mapping[str, Sequence[Mapping[str, Any]]]) -> Figure:
         ax.set_xlabel(xlabel)
         ax.grid(alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=7)
+            ax.legend(fontsize=7, ncols=2 if len(runs) > 6 else 1)
         else:
             ax.text(0.5, 0.5, "no records", ha="center", va="center", transform=ax.transAxes)
     return fig
