@@ -124,7 +124,7 @@ SCENES.register("us101", Scene(
                 6: "auxiliary", 7: "onramp", 8: "offramp"},
     mainline_lanes=5, study_length=640.0, ramp_lane=7, ramp_lane_length=130.0,
     aux_lane=6, aux_end=440.0, offramp_lane=8,
-    mainline_flow=7800.0, ramp_flow=1300.0, bottleneck_speed=20 * MPH,
+    mainline_flow=7800.0, ramp_flow=1300.0, bottleneck_speed=18 * MPH,
     # US-101 (Hollywood Freeway) study area, State Plane-like offsets; 2005-06-15 07:50 PDT
     global_offset_ft=(6451000.0, 1872000.0), start_epoch_ms=1118847000000,
 ))
