@@ -255,3 +255,24 @@ def test_free_space_check_is_against_the_checkpoint_size(tmp_path: Path, monkeyp
             check_output_dir(tmp_path / "b", need)
     with pytest.raises(TrajpoolError, match="MiB free"):
         check_output_dir(tmp_path / "c", 10**12)  # a terabyte of checkpoints
+
+
+def test_prepare_refuses_an_unwritable_or_full_output_before_reading(tmp_path: Path, monkeypatch):
+    from trajpool import runtime_checks
+    from trajpool.data import readers, store
+
+    raw = tmp_path / "us101-0750-0805.txt"
+    raw.write_bytes(b"1 1 1 0 6 100 0 0 15 6 2 40 0 1 0 0 0 0\n" * 10)
+    assert runtime_checks.estimated_dataset_bytes([raw]) == 2 * raw.stat().st_size
+
+    def never(*a, **k):
+        raise AssertionError("the input was read before the output check")
+
+    monkeypatch.setattr(readers, "read_tracks", never)
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(TrajpoolError, match="not a folder"):
+        store.prepare([raw], blocker / "ds")
+    monkeypatch.setattr(runtime_checks, "free_bytes", lambda path: 2**20)
+    with pytest.raises(TrajpoolError, match="MiB free"):
+        store.prepare([raw], tmp_path / "ds")

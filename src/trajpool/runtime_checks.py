@@ -2,7 +2,8 @@
 
 - ``check_output_dir(path, need_bytes)``: the run / dataset folder can be created and written, and
   its file system has room for what will be written there (free space vs. an estimate);
-- ``checkpoint_bytes(model)``: that estimate for a run checkpoint (weights + Adam moments);
+- ``checkpoint_bytes(model)``, ``estimated_dataset_bytes(inputs)``: those estimates for a run
+  checkpoint (weights + Adam moments) and for a prepared dataset;
 - ``check_checkpoint_features(model, stored, source)``: a checkpoint's recorded feature settings fit
   the model rebuilt from it (representation, neighbourhood, angle encoding), else CheckpointError.
 """
@@ -89,3 +90,15 @@ def check_checkpoint_features(model: Any, stored: Mapping[str, Any] | None, sour
             raise CheckpointError(f"{source}: checkpoint was trained with {key}={got!r} features but its model "
                                   f"{model.name!r} takes {key}={want!r}; the checkpoint is inconsistent or from an "
                                   "incompatible trajpool version")
+
+
+def estimated_dataset_bytes(inputs: list[Path]) -> int:
+    """Rough size of the dataset ``prepare`` writes from ``inputs``: ~1.7× an NGSIM text file (measured:
+    455 MiB of text → 762 MiB), so 2× the inputs, 8× for gzip (text compresses ~4×); folders summed."""
+    total = 0
+    for p in inputs:
+        files = [f for f in Path(p).rglob("*") if f.is_file()] if Path(p).is_dir() else [Path(p)]
+        for f in files:
+            size = f.stat().st_size
+            total += size * (8 if f.name.endswith(".gz") else 2)
+    return total
