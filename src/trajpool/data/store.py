@@ -374,6 +374,10 @@ def prepare(paths: Sequence[str | Path] | str | Path, out_dir: str | Path, *, fm
     for p in paths:
         if not p.exists():
             raise InputError(p, "file does not exist")
+    from trajpool.runtime_checks import check_output_dir, estimated_dataset_bytes
+
+    # an unwritable or full output location fails now, not after reading and labelling everything
+    check_output_dir(Path(out_dir).absolute().parent, estimated_dataset_bytes(paths))
     table = read_tracks(paths, fmt=fmt, location=location)
     for info in table.recordings:
         if info.lane_roles is None:
