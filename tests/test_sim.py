@@ -190,11 +190,12 @@ def test_i80_hov_and_onramp(i80):
 def test_same_seed_same_bytes_other_seed_differs(tmp_path):
     from trajpool.sim.simulate import simulate
 
-    a = simulate("i80", tmp_path / "a", minutes=0.2, seed=11, warmup=30.0, lc_model="lc2013")
-    b = simulate("i80", tmp_path / "b", minutes=0.2, seed=11, warmup=30.0, lc_model="lc2013")
+    for model in ("sl2015", "lc2013"):
+        a = simulate("i80", tmp_path / f"a{model}", minutes=0.2, seed=11, warmup=30.0, lc_model=model)
+        b = simulate("i80", tmp_path / f"b{model}", minutes=0.2, seed=11, warmup=30.0, lc_model=model)
+        assert a.path.read_bytes() == b.path.read_bytes(), model
+        assert a.sidecar.read_bytes() == b.sidecar.read_bytes(), model
     c = simulate("i80", tmp_path / "c", minutes=0.2, seed=12, warmup=30.0, lc_model="lc2013")
-    assert a.path.read_bytes() == b.path.read_bytes()
-    assert a.sidecar.read_bytes() == b.sidecar.read_bytes()
     assert a.path.read_bytes() != c.path.read_bytes()
     # lc2013 keeps vehicles on lane centres: x is one of the lane centres (± rounding) off lane changes
     cols = load(a.path)
