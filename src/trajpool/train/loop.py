@@ -277,10 +277,13 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
         check_output_dir(out, 2 * checkpoint_bytes(raw_model))  # last.pt + best.pt; before any work
         if ckpt is None:  # a fresh run never appends to a stale log of a run that never checkpointed
             metrics_path.unlink(missing_ok=True)
-        elif ckpt.get("metrics_bytes") is not None and metrics_path.exists():
-            # lines written after last.pt (by a run killed later) are redone by this one: drop them
-            with metrics_path.open("r+b") as f:
-                f.truncate(min(int(ckpt["metrics_bytes"]), metrics_path.stat().st_size))
+        else:
+            for stale in out.glob(".*.pt.*.tmp"):  # checkpoint writes a crash interrupted (not the real files)
+                stale.unlink(missing_ok=True)
+            if ckpt.get("metrics_bytes") is not None and metrics_path.exists():
+                # lines written after last.pt (by a run killed later) are redone by this one: drop them
+                with metrics_path.open("r+b") as f:
+                    f.truncate(min(int(ckpt["metrics_bytes"]), metrics_path.stat().st_size))
         resolved = asdict(cfg)
         write_text_atomic(out / "config.toml", to_toml(resolved))
         write_json_atomic(out / "config.json", {"train": resolved, "feature": asdict(fc), "world_size": info.world,
