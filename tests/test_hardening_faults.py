@@ -147,6 +147,7 @@ def test_sigkill_at_random_points_then_resume_equals_an_uninterrupted_run(tmp_pa
     assert sum(k["killed"] for k in kills) >= KILLS - 2, kills  # really killed, not finished early
     assert sum(k["resumed"] for k in kills) >= 3, kills  # and resumed from a mid-run checkpoint many times
     assert log["checks"] > KILLS
+    assert log["stale_tmp"] == []  # a resume removes temp files of interrupted checkpoint writes
     ref, run = tmp_path / "reference", tmp_path / "killed"
     assert _records(run / "metrics.jsonl") == _records(ref / "metrics.jsonl")
     s_ref, s_run = (json.loads((d / "summary.json").read_text()) for d in (ref, run))
