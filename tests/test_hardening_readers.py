@@ -163,7 +163,7 @@ def write_bytes(path: Path, data: bytes, gz: bool) -> Path:
 
 # ==== NGSIM text ======================================================================================
 
-@settings(max_examples=60, **SETTINGS)
+@settings(max_examples=100, **SETTINGS)
 @given(seed=st.integers(0, 2**31), n_veh=st.integers(1, 5), max_frames=st.integers(1, 30),
        layout=st.sampled_from(["writer", "single", "padded", "tabs"]), eol=st.sampled_from(["\n", "\r\n"]),
        gz=st.booleans(), shuffle=st.booleans())
@@ -220,7 +220,7 @@ def _corrupt_tokens(kind: str, tokens: list[list[str]], rng: np.random.Generator
     raise AssertionError(kind)
 
 
-@settings(max_examples=400, **SETTINGS)
+@settings(max_examples=800, **SETTINGS)
 @given(seed=st.integers(0, 2**31), kind=st.sampled_from(TEXT_CORRUPTIONS), gz=st.booleans(),
        padded=st.booleans())
 def test_ngsim_text_corruptions(tmp_path_factory, seed, kind, gz, padded):
@@ -291,6 +291,8 @@ def test_ngsim_text_corruptions(tmp_path_factory, seed, kind, gz, padded):
     else:
         raise AssertionError(kind)
     path = write_bytes(path, data, gz)
+    auto, auto_err = read_or_error(path)  # format detection on a corrupt file: a table or an InputError only
+    assert auto is None or auto_err is None
     table, err = read_or_error(path, fmt="ngsim_text")
     if expect is not None and err_at is None:
         assert err is None, f"{kind}: unexpected error {err}"
@@ -325,7 +327,7 @@ def _case(name: str, rng: np.random.Generator) -> str:
     return str(rng.choice([name, name.upper(), name.lower(), name.swapcase()]))
 
 
-@settings(max_examples=50, **SETTINGS)
+@settings(max_examples=80, **SETTINGS)
 @given(seed=st.integers(0, 2**31), n_veh=st.integers(1, 5), max_frames=st.integers(1, 20),
        eol=st.sampled_from(["\n", "\r\n"]), gz=st.booleans(), case=st.booleans())
 def test_ngsim_csv_round_trip(tmp_path_factory, seed, n_veh, max_frames, eol, gz, case):
@@ -348,7 +350,7 @@ CSV_CORRUPTIONS = ["truncate_end", "drop_tail", "extra_field", "missing_field", 
                    "header_case"]
 
 
-@settings(max_examples=300, **SETTINGS)
+@settings(max_examples=600, **SETTINGS)
 @given(seed=st.integers(0, 2**31), kind=st.sampled_from(CSV_CORRUPTIONS), gz=st.booleans(),
        eol=st.sampled_from(["\n", "\r\n"]))
 def test_ngsim_csv_corruptions(tmp_path_factory, seed, kind, gz, eol):
@@ -434,6 +436,7 @@ def test_ngsim_csv_corruptions(tmp_path_factory, seed, kind, gz, eol):
     else:
         raise AssertionError(kind)
     path = write_bytes(tmp_path_factory.mktemp("badcsv") / "ngsim.csv", data, gz)
+    read_or_error(path)  # format detection on a corrupt file: a table or an InputError only
     table, err = read_or_error(path, fmt="ngsim_csv")
     if err_at is not None:
         assert table is None and err is not None, f"{kind}: a corrupt file was read without an error"
@@ -490,7 +493,7 @@ def mat_bytes(d: dict) -> bytes:
     return buf.getvalue()
 
 
-@settings(max_examples=30, **SETTINGS)
+@settings(max_examples=50, **SETTINGS)
 @given(seed=st.integers(0, 2**31), n_veh=st.integers(1, 5), max_frames=st.integers(1, 40),
        toolbox=st.booleans(), gz=st.booleans())
 def test_deo_mat_round_trip(tmp_path_factory, seed, n_veh, max_frames, toolbox, gz):
@@ -508,7 +511,7 @@ DEO_CORRUPTIONS = ["nonfinite_track", "huge_track", "nonfinite_id", "bad_columns
                    "unsorted_track", "duplicate_traj", "one_row", "wrong_shape_cell", "no_traj"]
 
 
-@settings(max_examples=150, **SETTINGS)
+@settings(max_examples=250, **SETTINGS)
 @given(seed=st.integers(0, 2**31), kind=st.sampled_from(DEO_CORRUPTIONS), gz=st.booleans())
 def test_deo_mat_corruptions(tmp_path_factory, seed, kind, gz):
     CASES[f"deo_mat {kind}"] += 1
@@ -562,6 +565,7 @@ def test_deo_mat_corruptions(tmp_path_factory, seed, kind, gz):
         data = data[:128] + bytes(rng.integers(0, 256, 300).astype(np.uint8))
         expect = "any"
     path = write_bytes(tmp_path_factory.mktemp("badmat") / "TestSet.mat", data, gz)
+    read_or_error(path)  # format detection on a corrupt file: a table or an InputError only
     table, err = read_or_error(path, fmt="deo_mat")
     if error:
         assert err is not None and table is None, kind
@@ -606,7 +610,7 @@ def highd_vehicles(seed: int, n_veh: int) -> list[dict]:
     return out
 
 
-@settings(max_examples=25, **SETTINGS)
+@settings(max_examples=40, **SETTINGS)
 @given(seed=st.integers(0, 2**31), n_veh=st.integers(1, 5), gz=st.booleans())
 def test_highd_round_trip(tmp_path_factory, seed, n_veh, gz):
     CASES["highd valid"] += 1
@@ -631,7 +635,7 @@ HIGHD_CORRUPTIONS = ["text", "nonfinite", "huge", "drop_tail", "extra_field", "t
                      "unsorted", "one_row", "header_case", "missing_column", "empty", "crlf"]
 
 
-@settings(max_examples=150, **SETTINGS)
+@settings(max_examples=250, **SETTINGS)
 @given(seed=st.integers(0, 2**31), kind=st.sampled_from(HIGHD_CORRUPTIONS), gz=st.booleans())
 def test_highd_corruptions(tmp_path_factory, seed, kind, gz):
     CASES[f"highd {kind}"] += 1
