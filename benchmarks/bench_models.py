@@ -61,18 +61,19 @@ def train_rate(name: str, batch_size: int, steps: int, maneuvers: bool | None) -
     return batch_size / min(times), batch_size / min(cpu)
 
 
-def infer_ms(name: str, agents: int, repeats: int, maneuvers: bool | None) -> float:
+def infer_ms(name: str, agents: int, repeats: int, maneuvers: bool | None) -> tuple[float, float]:
     """Best-of-``repeats`` milliseconds of one 9-mode (modes="all") forward for ``agents`` samples."""
     model = _model(name, maneuvers).eval()
     batch = random_batch(agents, model.representation, model.neighbourhood, MAX_NEIGHBOURS, seed=3)
-    times = []
+    times, cpu = [], []
     with torch.inference_mode():
         for i in range(repeats + 2):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             model(batch, modes="all")
             if i >= 2:
                 times.append(time.perf_counter() - t0)
-    return 1000.0 * min(times)
+                cpu.append(time.process_time() - c0)
+    return 1000.0 * min(times), 1000.0 * min(cpu)
 
 
 def main() -> None:
@@ -94,7 +95,7 @@ def main() -> None:
             row["train_1024"], row["train_1024_cpu"] = train_rate(name, 1024, max(3, steps // 4), None)
         mnv = True if name != "cv" else None
         for agents in (1, 64, 1024):
-            row[f"infer9_{agents}_ms"] = infer_ms(name, agents, repeats if agents < 1024 else max(3, repeats // 4), mnv)
+            row[f"infer9_{agents}_ms"], row[f"infer9_{agents}_cpu_ms"] = infer_ms(name, agents, repeats if agents < 1024 else max(3, repeats // 4), mnv)
         rows.append(row)
         print(json.dumps(row))
     meta = {"load_average_1min": os.getloadavg()[0], "torch": torch.__version__, "threads": args.threads, "flush_denormal": not args.no_flush_denormal,
@@ -102,14 +103,14 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "bench_models.json").write_text(json.dumps({"meta": meta, "results": rows}, indent=2) + "\n")
     lines = ["| model | train samples/s @128 (wall) | @128 (CPU time) | @1024 (wall) | @1024 (CPU time) | "
-             "9 modes, 1 agent (ms) | 9 modes, 64 agents (ms) | 9 modes, 1024 agents (ms) |",
-             "|---|---|---|---|---|---|---|---|"]
+             "9 modes, 1 agent (ms) | 9 modes, 64 agents (ms) | 64 agents (CPU ms) | 9 modes, 1024 agents (ms) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         def fmt(key: str, digits: int = 0) -> str:
             return f"{r[key]:.{digits}f}" if key in r else "—"
         lines.append(f"| {r['name']} | {fmt('train_128')} | {fmt('train_128_cpu')} | {fmt('train_1024')} | "
                      f"{fmt('train_1024_cpu')} | {fmt('infer9_1_ms', 2)} | "
-                     f"{fmt('infer9_64_ms', 2)} | {fmt('infer9_1024_ms', 1)} |")
+                     f"{fmt('infer9_64_ms', 2)} | {fmt('infer9_64_cpu_ms', 2)} | {fmt('infer9_1024_ms', 1)} |")
     (args.out / "bench_models.md").write_text(
         f"torch {meta['torch']}, {args.threads} threads, flush_denormal={meta['flush_denormal']}, "
         f"best of repeated runs, load average at the end {meta['load_average_1min']:.1f}\n\n"
