@@ -227,3 +227,24 @@ def test_feature_stats_ignore_padded_neighbours():
     mean, std = feature_stats(batch)
     pts = torch.cat((batch.hist.reshape(-1, 2), batch.nbr_hist[batch.nbr_mask].reshape(-1, 2)))
     assert torch.allclose(mean, pts.mean(0), atol=1e-4) and torch.allclose(std, pts.std(0, unbiased=False), atol=1e-4)
+
+
+@pytest.mark.parametrize("name", MODELS.names())
+def test_models_run_on_batches_from_the_real_assembler(name):
+    """The agreed interface end to end: Dataset.from_tracks → BatchAssembler → model → nll_xy."""
+    scenes = pytest.importorskip("scenes")
+    from trajpool.data.batch import BatchAssembler, FeatureConfig
+    from trajpool.data.store import Dataset
+
+    ds = Dataset.from_tracks(scenes.to_table(scenes.neighbour_scene().columns()))
+    model = create_model(name, maneuvers=True) if name != "cv" else create_model(name)
+    fc = FeatureConfig(representation=model.representation, neighbourhood=model.neighbourhood)
+    batch = BatchAssembler(ds, fc)(torch.arange(min(ds.num_samples, 32)))
+    if model.trainable:
+        model.set_normalization(*feature_stats(batch))
+    pred = model(batch, modes="all")
+    assert pred.mean.shape[0] == len(batch)
+    nll = nll_xy(pred, batch)
+    assert torch.isfinite(nll[batch.fut_mask]).all() and torch.isnan(nll[~batch.fut_mask]).all()
+    if model.trainable:
+        (nll_loss(model(batch), batch) + maneuver_loss(pred, batch)).backward()
