@@ -213,19 +213,20 @@ def write_report(root: str | Path, out: str | Path | None = None, data: str | Pa
     evals = {r.label: r.evaluation for r in results if r.evaluation is not None}
     if evals:
         horizons = sorted({str(ev.get("horizon", "deo")) for ev in evals.values()})
-        page.heading("Tables")
-        page.paragraph(f"Horizon convention: {', '.join(horizons)}.", cls="note")
-        for subset in F.SUBSETS:
-            header, rows = rmse_table(evals, subset)
-            page.heading(f"{subset}", level=3)
-            page.table(header, rows)
         page.heading("RMSE against horizon")
+        page.paragraph(f"Horizon convention: {', '.join(horizons)}. Dashed: without maneuver recognition.",
+                       cls="note")
         emit(F.rmse_vs_horizon(evals, ("overall",)), "rmse_horizon_overall", "RMSE (m) against horizon, overall")
         emit(F.rmse_vs_horizon(evals, F.SUBSETS[1:]), "rmse_horizon_classes",
              "RMSE (m) against horizon per maneuver class")
         page.heading("RMSE per maneuver class")
         for h in (3, 5):
             emit(F.rmse_bars(evals, h), f"rmse_bars_{h}s", f"RMSE (m) at {h} s per maneuver class")
+        page.heading("Tables")
+        for subset in F.SUBSETS:
+            header, rows = rmse_table(evals, subset)
+            page.heading(f"{subset}", level=3)
+            page.table(header, rows)
         conf = [(label, F.confusion_matrices(ev)) for label, ev in evals.items()]
         conf = [(label, m) for label, m in conf if m]
         acc_rows = [[label, _fmt((ev.get("maneuver_accuracy") or {}).get("lat"), 3),

@@ -35,6 +35,13 @@ def figure_png(fig: Figure, dpi: int = 100) -> bytes:
     return buf.getvalue()
 
 
+def colour(j: int, n: int) -> Any:
+    """Distinct colours for up to 20 series (tab10, or tab20 when there are more than 10)."""
+    from matplotlib import colormaps
+
+    return f"C{j % 10}" if n <= 10 else colormaps["tab20"](j % 20)
+
+
 def _finite(values: Any) -> np.ndarray:
     """A float array where None/missing entries are NaN."""
     if values is None:
@@ -68,7 +75,8 @@ def rmse_vs_horizon(evaluations: Mapping[str, Mapping[str, Any]],
             n, rmse = subset_stats(ev, subset)
             if n == 0 or not np.isfinite(rmse).any():
                 continue
-            ax.plot(HORIZONS_S[: len(rmse)], rmse, marker="o", label=label, color=f"C{j % 10}")
+            ax.plot(HORIZONS_S[: len(rmse)], rmse, marker="o", label=label, color=colour(j, len(evaluations)),
+                    ls="--" if label.endswith("nomaneuver") else "-")
             drawn = True
         ns = {subset_stats(ev, subset)[0] for ev in evaluations.values()}
         ax.set_title(f"{subset} (n={'/'.join(str(n) for n in sorted(ns))})", fontsize=10)
@@ -96,14 +104,14 @@ def rmse_bars(evaluations: Mapping[str, Mapping[str, Any]], horizon_s: int,
     """Grouped bars: RMSE (m) at ``horizon_s`` per subset (groups) and model (bars)."""
     k = HORIZONS_S.index(horizon_s)
     labels = list(evaluations)
-    fig = new_figure(max(6.0, 1.2 * len(subsets) + 0.25 * len(labels) * len(subsets)), 3.6)
+    fig = new_figure(min(14.0, max(6.0, 1.2 * len(subsets) + 0.25 * len(labels) * len(subsets))), 3.8)
     ax = fig.subplots()
     width = 0.8 / max(1, len(labels))
     x = np.arange(len(subsets), dtype=float)
     for j, label in enumerate(labels):
         heights = np.array([subset_stats(evaluations[label], s)[1][k] for s in subsets])
         pos = x + (j - (len(labels) - 1) / 2) * width
-        ax.bar(pos, np.where(np.isfinite(heights), heights, 0.0), width, label=label, color=f"C{j % 10}")
+        ax.bar(pos, np.where(np.isfinite(heights), heights, 0.0), width, label=label, color=colour(j, len(labels)))
         for p in pos[~np.isfinite(heights)]:
             ax.text(p, 0, "n/a", ha="center", va="bottom", fontsize=7, rotation=90)
     for i, subset in enumerate(subsets):
@@ -167,11 +175,11 @@ def training_curves(runs: Mapping[str, Sequence[Mapping[str, Any]]]) -> Figure:
     """
     fig = new_figure(11, 3.6)
     ax_loss, ax_rmse = fig.subplots(1, 2)
-    colours = [f"C{i % 10}" for i in range(len(runs))]
+    colours = [colour(i, len(runs)) for i in range(len(runs))]
     styles = ["-", "--", ":", "-."]
     loss_keys: dict[str, str] = {}
     xlabel = "step"
-    for colour, (label, records) in zip(colours, runs.items()):
+    for col, (label, records) in zip(colours, runs.items()):
         losses, rmses = metric_keys(records)
         phases = list(dict.fromkeys(r.get("phase") for r in records))
         named = False
@@ -179,7 +187,7 @@ def training_curves(runs: Mapping[str, Sequence[Mapping[str, Any]]]) -> Figure:
             for phase in phases:  # MSE and NLL losses are different quantities: never join them by a line
                 x, y, xlabel = _series([r for r in records if r.get("phase") == phase], key)
                 if len(x):
-                    ax_loss.plot(x, y, styles[s], color=colour, marker="." if len(x) < 30 else None,
+                    ax_loss.plot(x, y, styles[s], color=col, marker="." if len(x) < 30 else None,
                                  label=None if named else label)  # one legend entry per run
                     named = True
         if losses:
@@ -187,10 +195,10 @@ def training_curves(runs: Mapping[str, Sequence[Mapping[str, Any]]]) -> Figure:
         for key in rmses[:1]:
             x, y, xlabel = _series(records, key)
             if len(x):
-                ax_rmse.plot(x, y, color=colour, marker="o" if len(x) < 30 else None, label=label)
+                ax_rmse.plot(x, y, color=col, marker="o" if len(x) < 30 else None, label=label)
         switch = next((r.get("step") for r in records if r.get("phase") == "nll" and "step" in r), None)
         if switch is not None and any(r.get("phase") == "mse" for r in records):
-            ax_loss.axvline(float(switch), color=colour, lw=0.6, ls="-.", alpha=0.5)  # MSE → NLL phase change
+            ax_loss.axvline(float(switch), color=col, lw=0.6, ls="-.", alpha=0.5)  # MSE → NLL phase change
     two_phases = any(r.get("phase") == "nll" for rs in runs.values() for r in rs) and \
         any(r.get("phase") == "mse" for rs in runs.values() for r in rs)
     style_names = {"-": "solid", "--": "dashed", ":": "dotted", "-.": "dash-dot"}
