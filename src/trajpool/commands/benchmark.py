@@ -192,6 +192,9 @@ def run(args: argparse.Namespace) -> int:
     tables = paper_tables(results)
     write_tables(tables, out)
     command = "trajpool " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:] else "(python API)"
+    history = out / "commands.txt"  # every call that trained or evaluated into DIR, in order
+    with history.open("a") as f:
+        f.write(f"{started}  {command}\n")
     ver = versions()
     meta = dataset.meta.get("counts", {})
     header = [f"# trajpool benchmark", "",
@@ -200,7 +203,9 @@ def run(args: argparse.Namespace) -> int:
               f"Data: `{args.data}` ({dataset.num_samples} samples; counts {json.dumps(meta)[:400]})  ",
               f"Budget per model: epochs {args.epochs or 8} (MSE:NLL 5:3, at least one NLL epoch), max steps "
               f"{args.max_steps or '—'}, training stride {args.stride}, test stride {args.eval_stride}, seed "
-              f"{args.seed}, overrides {' '.join(args.overrides) or '—'}.  ",
+              f"{args.seed}, torch threads {args.threads or 'default'}, overrides {' '.join(args.overrides) or '—'}.  ",
+              "Commands run into this folder (runs and evaluations are reused across them):", "",
+              *[f"    {line}" for line in history.read_text().splitlines()], "",
               "RMSE in metres at exactly 1–5 s (Deo convention), Cartesian, point = mean of the most probable "
               "maneuver mode; Tables II–III use the variants with maneuver recognition. Best of each row "
               "(per column group) in bold; — = no samples / not run.", "",

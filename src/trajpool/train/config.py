@@ -56,7 +56,8 @@ class TrainConfig:
     # --- hardware ------------------------------------------------------------------------------
     device: str = "cpu"  # "cpu" | "cuda" | "cuda:N"
     amp: bool = False  # bfloat16 autocast on CUDA (ignored on CPU)
-    threads: int | None = None  # torch intra-op threads; None = torch's default
+    threads: int | None = None  # torch intra-op threads; None = torch's default (on the shared 2-core dev
+    # machine 1 thread trained ~1.3× faster than 2, and 10× faster when the cores were oversubscribed)
 
     @property
     def epochs(self) -> int:
