@@ -10,6 +10,12 @@ forward(batch, modes):
 Output conditioning: means are ``raw · out_scale + out_offset`` and σ's are ``exp(raw) · out_scale``,
 with a fixed per-channel scale (default ``DEFAULT_OUTPUT_SCALE``), so the last layer works with O(1)
 numbers although positions reach ~150 m at 5 s; the offset π/2 on φ is "straight ahead".
+
+``anchor="cv"`` (beyond the paper) replaces the fixed offset by the constant-velocity extrapolation of
+the ego's history, expressed in the model's output space ((x, y), (r, φ), or (r, φ, Vr = 0)): the
+network then learns the correction to a kinematic guess instead of the whole trajectory, which is
+what lets a CPU budget of a few thousand steps beat the constant-velocity baseline. ``"none"``
+(default) is the paper's parameterisation.
 """
 
 from __future__ import annotations
@@ -21,9 +27,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from trajpool.constants import FUT_LEN, LAT_NAMES, LON_NAMES, NUM_MODES
+from trajpool.constants import FUT_LEN, LAT_NAMES, LON_NAMES, MODEL_DT, NUM_MODES
 from trajpool.data.batch_types import Batch
-from trajpool.features import input_dim, output_dim
+from trajpool.features import cart_to_polar, input_dim, output_dim
+from trajpool.models.baselines import constant_velocity_xy
 from trajpool.models import distributions as dist
 from trajpool.models.normalization import check_stats
 from trajpool.models.pooling import POOLINGS, PoolingInput
@@ -32,6 +39,7 @@ from trajpool.models.prediction import Prediction
 DEFAULT_OUTPUT_SCALE = {"cartesian": (1.0, 10.0), "polar": (10.0, 0.1), "polar_vr": (10.0, 0.1, 1.0)}
 DEFAULT_OUTPUT_OFFSET = {"cartesian": (0.0, 0.0), "polar": (0.0, math.pi / 2), "polar_vr": (0.0, math.pi / 2, 0.0)}
 NEIGHBOURHOODS = ("grid", "distance")
+ANCHORS = ("none", "cv")
 MODE_SELECTIONS = ("true", "all")
 
 
@@ -74,8 +82,11 @@ class TrajectoryModel(nn.Module):
                  neighbourhood: str = "distance", maneuvers: bool = False, angle_encoding: str = "raw",
                  embed_dim: int = 32, enc_dim: int = 64, dyn_dim: int = 32, dec_dim: int = 128,
                  output_scale: list[float] | tuple[float, ...] | None = None,
-                 pooling_args: dict[str, Any] | None = None) -> None:
+                 pooling_args: dict[str, Any] | None = None, anchor: str = "none") -> None:
         super().__init__()
+        if anchor not in ANCHORS:
+            raise ValueError(f"unknown anchor {anchor!r}; valid: {', '.join(ANCHORS)}")
+        self.anchor = anchor
         if neighbourhood not in NEIGHBOURHOODS:
             raise ValueError(f"unknown neighbourhood {neighbourhood!r}; valid: {', '.join(NEIGHBOURHOODS)}")
         if angle_encoding not in ("raw", "sincos"):
@@ -97,6 +108,7 @@ class TrajectoryModel(nn.Module):
         self.register_buffer("out_scale", torch.tensor(scale, dtype=torch.float32))
         self.register_buffer("out_offset", torch.tensor(DEFAULT_OUTPUT_OFFSET[representation]))
         self.register_buffer("mode_onehots", _all_mode_onehots(), persistent=False)
+        self.register_buffer("fut_t", torch.arange(1, FUT_LEN + 1, dtype=torch.float32) * MODEL_DT, persistent=False)
 
         self.embed = nn.Linear(self.input_dim, embed_dim)
         self.encoder = nn.LSTM(embed_dim, enc_dim, batch_first=True)
@@ -150,11 +162,24 @@ class TrajectoryModel(nn.Module):
         pooled = self.pooling(PoolingInput(nbr_h, batch.nbr_mask, batch.nbr_cell, nbr_pos))
         return torch.cat((pooled, ego_dyn), dim=1)
 
-    def decode(self, dec_in: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(N, E) decoder inputs → mean (N, 25, D), scale_tril (N, 25, D, D)."""
+    def output_offset(self, batch: Batch) -> torch.Tensor:
+        """(B, 25, D) or (D,): what the scaled network output is added to (see ``anchor``)."""
+        if self.anchor == "none":
+            return self.out_offset
+        cv_xy = constant_velocity_xy(batch.hist_xy, self.fut_t)  # (B, 25, 2) m
+        if self.representation == "cartesian":
+            return cv_xy
+        off = cart_to_polar(cv_xy, batch.ego_heading.view(-1, 1))  # (B, 25, 2) (r, φ)
+        if self.output_dim == 3:
+            off = torch.cat((off, off.new_zeros(*off.shape[:-1], 1)), dim=-1)  # Vr = 0 at constant velocity
+        return off
+
+    def decode(self, dec_in: torch.Tensor, offset: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(N, E) decoder inputs → mean (N, 25, D), scale_tril (N, 25, D, D); ``offset`` (N, 25, D) or
+        (D,) defaults to the fixed ``out_offset``."""
         h = constant_input_lstm(self.decoder, dec_in, FUT_LEN)  # (N, 25, dec_dim)
         raw = self.out(h)  # (N, 25, P)
-        return dist.from_raw(raw, self.output_dim, self.out_scale, self.out_offset)
+        return dist.from_raw(raw, self.output_dim, self.out_scale, self.out_offset if offset is None else offset)
 
     def forward(self, batch: Batch, modes: str = "true") -> Prediction:
         """``modes="true"``: M = 1, conditioned on the batch's true lat/lon when ``maneuvers``;
@@ -164,9 +189,10 @@ class TrajectoryModel(nn.Module):
             raise ValueError(f"modes must be one of {MODE_SELECTIONS}, got {modes!r}")
         enc = self.encode(batch)
         b = enc.shape[0]
+        offset = self.output_offset(batch)
         lat_logits = lon_logits = None
         if not self.maneuvers:
-            mean, tril = self.decode(enc)
+            mean, tril = self.decode(enc, offset)
             log_w = enc.new_zeros(b, 1)
             m = 1
         else:
@@ -174,14 +200,16 @@ class TrajectoryModel(nn.Module):
             if modes == "true":
                 onehot = torch.cat((F.one_hot(batch.lat, len(LAT_NAMES)),
                                     F.one_hot(batch.lon, len(LON_NAMES))), dim=1).to(enc.dtype)
-                mean, tril = self.decode(torch.cat((enc, onehot), dim=1))
+                mean, tril = self.decode(torch.cat((enc, onehot), dim=1), offset)
                 log_w = enc.new_zeros(b, 1)
                 m = 1
             else:
                 m = NUM_MODES
                 onehots = self.mode_onehots.to(enc.dtype).unsqueeze(0).expand(b, -1, -1)  # (B, 9, 6)
                 dec_in = torch.cat((enc.unsqueeze(1).expand(-1, m, -1), onehots), dim=2)  # (B, 9, E+6)
-                mean, tril = self.decode(dec_in.reshape(b * m, -1))
+                if offset.dim() == 3:  # per-sample anchor, repeated for the 9 modes (sample-major)
+                    offset = offset.unsqueeze(1).expand(-1, m, -1, -1).reshape(b * m, *offset.shape[1:])
+                mean, tril = self.decode(dec_in.reshape(b * m, -1), offset)
                 lp_lat = F.log_softmax(lat_logits, dim=1)
                 lp_lon = F.log_softmax(lon_logits, dim=1)
                 log_w = (lp_lat.unsqueeze(2) + lp_lon.unsqueeze(1)).reshape(b, m)  # lat*3 + lon

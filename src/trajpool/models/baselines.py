@@ -13,6 +13,14 @@ from trajpool.models.normalization import check_stats
 from trajpool.models.prediction import Prediction
 
 
+def constant_velocity_xy(hist_xy: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """(B, 16, 2) history (Cartesian m) → (B, T, 2) positions at times ``t`` (T,) s, extrapolating the
+    velocity between the last two history points (0.2 s apart)."""
+    last = hist_xy[:, -1, :]  # (B, 2)
+    vel = (last - hist_xy[:, -2, :]) / MODEL_DT  # (B, 2) m/s
+    return last.unsqueeze(1) + vel.unsqueeze(1) * t.to(hist_xy.dtype).view(1, -1, 1)
+
+
 class ConstantVelocity(nn.Module):
     """Extrapolates the velocity between the last two points of ``batch.hist_xy`` (Cartesian metres,
     0.2 s apart) over the 25 future steps. To make its NLL defined it outputs an axis-aligned Gaussian
@@ -49,9 +57,7 @@ class ConstantVelocity(nn.Module):
     def forward(self, batch: Batch, modes: str = "true") -> Prediction:
         if modes not in ("true", "all"):
             raise ValueError(f"modes must be one of ('true', 'all'), got {modes!r}")
-        last = batch.hist_xy[:, -1, :]  # (B, 2)
-        vel = (last - batch.hist_xy[:, -2, :]) / MODEL_DT  # (B, 2) m/s
-        mean = last.unsqueeze(1) + vel.unsqueeze(1) * self.t.view(1, -1, 1)  # (B, 25, 2)
+        mean = constant_velocity_xy(batch.hist_xy, self.t)  # (B, 25, 2)
         b = mean.shape[0]
         tril = torch.diag_embed(self.sigma).to(mean.dtype).expand(b, -1, -1, -1)  # (B, 25, 2, 2)
         return Prediction("cartesian", mean.unsqueeze(1), tril.unsqueeze(1), mean.new_zeros(b, 1))

@@ -16,7 +16,8 @@ from trajpool.models.baselines import ConstantVelocity
 from trajpool.models.registry import MODELS
 
 COMMON = {"neighbourhood": "distance", "maneuvers": False, "angle_encoding": "raw", "embed_dim": 32,
-          "enc_dim": 64, "dyn_dim": 32, "dec_dim": 128, "output_scale": None}
+          "enc_dim": 64, "dyn_dim": 32, "dec_dim": 128, "output_scale": None,
+          "anchor": "none"}
 
 
 def _plain(value: Any) -> Any:
