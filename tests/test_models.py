@@ -108,6 +108,19 @@ def test_constant_input_decoder_equals_nn_lstm_on_the_repeated_input():
     assert torch.allclose(constant_input_lstm(lstm, x, 25), ref, atol=1e-6)
 
 
+
+@pytest.mark.parametrize("name", ["csp", "polar_vr"])
+def test_training_and_inference_decoders_agree(name):
+    """With gradients the decoder runs the written-out recurrence, without them the fused kernel."""
+    model = create_model(name, maneuvers=True).eval()
+    batch = random_batch(6, model.representation, model.neighbourhood, max_neighbours=5, seed=3)
+    with_grad = model(batch, modes="all")
+    with torch.no_grad():
+        without = model(batch, modes="all")
+    assert with_grad.mean.requires_grad and not without.mean.requires_grad
+    assert torch.allclose(with_grad.mean, without.mean, atol=1e-5)
+    assert torch.allclose(with_grad.scale_tril, without.scale_tril, atol=1e-5)
+
 def _permute_neighbours(batch, perm):
     return replace(batch, nbr_hist=batch.nbr_hist[:, perm], nbr_mask=batch.nbr_mask[:, perm],
                    nbr_cell=batch.nbr_cell[:, perm], nbr_xy=batch.nbr_xy[:, perm])
