@@ -11,14 +11,16 @@ from trajpool.commands import demo
 def test_benchmark_argv_uses_the_budget_flags_the_benchmark_offers():
     argv = demo.benchmark_argv(Path("d"), Path("b"), demo.QUICK)
     assert argv[:5] == ["benchmark", "--data", "d", "--out", "b"]
-    assert argv[-1] == f"val_stride={demo.QUICK.val_stride}"
-    flags = dict(zip(argv[5:-1:2], argv[6:-1:2]))
+    n_over = 1 + len(demo.MODEL_OVERRIDES)
+    assert argv[-n_over:] == [f"val_stride={demo.QUICK.val_stride}", *demo.MODEL_OVERRIDES]
+    flags = dict(zip(argv[5:-n_over:2], argv[6:-n_over:2]))
     assert flags["--epochs"] == str(demo.QUICK.epochs) and flags["--stride"] == str(demo.QUICK.stride)
     assert flags["--max-steps"] == str(demo.QUICK.max_steps) and flags["--seed"] == str(demo.SEED)
     from trajpool.cli import build_parser
 
     args = build_parser("benchmark").parse_args(argv)  # the real parser accepts every flag
-    assert args.epochs == demo.QUICK.epochs and args.overrides == [f"val_stride={demo.QUICK.val_stride}"]
+    assert args.epochs == demo.QUICK.epochs and args.overrides == [f"val_stride={demo.QUICK.val_stride}",
+                                                                 "model_args.anchor=cv"]
 
 
 def test_headline_prefers_table2_else_builds_an_overall_table(tmp_path):

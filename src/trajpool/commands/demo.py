@@ -31,15 +31,22 @@ class Budget:
     val_stride: int  # every k-th frame a validation sample (validation runs once per epoch)
 
 
-# Sized for a 2-core laptop CPU: quick ≈ 170 steps per model, full ≈ 1,000 (≈ 20–30 min in all).
-QUICK = Budget(minutes=2.0, max_steps=300, stride=10, epochs=2, eval_stride=40, val_stride=40)
-FULL = Budget(minutes=10.0, max_steps=1200, stride=15, epochs=3, eval_stride=20, val_stride=30)
+# Sized for a 2-core laptop CPU so that the epochs end before ``max_steps`` (the NLL epoch, which
+# trains the maneuver heads, must run): quick ≈ 2 × 70 steps per model, full ≈ 2 × 360 (≈ 25 min in all).
+QUICK = Budget(minutes=2.0, max_steps=200, stride=25, epochs=2, eval_stride=40, val_stride=60)
+FULL = Budget(minutes=10.0, max_steps=1000, stride=25, epochs=2, eval_stride=20, val_stride=40)
+
+# The demo's models predict a correction to the constant-velocity extrapolation (``anchor=cv``, an
+# option beyond the paper): at a CPU budget of minutes per model the paper's parameterisation does not
+# yet beat constant velocity (on the 15-min scenes, 2 × 671 steps: Polar-Vr 3.86 m vs CV 4.31 m at 5 s
+# without the anchor, 3.35 m with it). ``trajpool benchmark`` itself keeps the paper's default.
+MODEL_OVERRIDES = ("model_args.anchor=cv",)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true",
                         help=f"a few minutes: {QUICK.minutes:g} simulated min per scene, {QUICK.epochs} short epochs "
-                             f"per model (default: {FULL.minutes:g} min per scene, {FULL.epochs} epochs, ~20–30 min)")
+                             f"per model (default: {FULL.minutes:g} min per scene, {FULL.epochs} epochs, ~25 min)")
     parser.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
     parser.add_argument("--max-steps", type=int, default=None, help="override the optimizer steps per model")
     parser.add_argument("--minutes", type=float, default=None, help="override the simulated minutes per scene")
@@ -87,6 +94,7 @@ def benchmark_argv(data: Path, out: Path, budget: Budget) -> list[str]:
         if flag in known:
             argv += [flag, str(value)]
     argv.append(f"val_stride={budget.val_stride}")  # a TrainConfig override, passed to every model
+    argv.extend(MODEL_OVERRIDES)
     return argv
 
 
@@ -140,7 +148,7 @@ def run(args: argparse.Namespace) -> int:
     tag = f"{budget.minutes:g}min"
     files = _simulate(budget, out / f"sim-{tag}")
     data = _prepare(files, out / f"data-{tag}")
-    bench = out / f"bench-{tag}-s{budget.stride}e{budget.epochs}m{budget.max_steps}"
+    bench = out / f"bench-{tag}-s{budget.stride}e{budget.epochs}m{budget.max_steps}-anchor-cv"
     argv = benchmark_argv(data, bench, budget)
     log.info("demo: trajpool %s", " ".join(argv))
     rc = cli_main(argv)
