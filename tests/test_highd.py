@@ -493,3 +493,24 @@ def test_cli_prepare_and_inspect_a_highd_folder(tmp_path: Path, capsys):
     assert main(["prepare", str(tmp_path / "highD" / "data"), "--out", str(tmp_path / "ds2")]) == 2
     err = capsys.readouterr().err
     assert "01_tracks.csv, line 6, column 3" in err and not (tmp_path / "ds2").exists()
+
+
+def test_prepare_with_the_highd_split(tmp_path: Path):
+    from trajpool.cli import main
+    from trajpool.data.store import open_dataset
+
+    folder = tmp_path / "highD" / "data"
+    write_recording(folder, 1, main_vehicles())
+    assert main(["prepare", str(folder), "--out", str(tmp_path / "ds"), "split=highd"]) == 0
+    ds = open_dataset(tmp_path / "ds")
+    assert ds.config.split == "highd" and ds.summary()["split_method"] == "highd"
+    keys = ds.sample_keys()
+    tracks_rec, tracks_veh = np.asarray(ds.tracks["recording"]), np.asarray(ds.tracks["vehicle"])
+    expected = highd.highd_split(keys["recording"], keys["vehicle"], pool=(tracks_rec, tracks_veh))
+    assert np.array_equal(np.asarray(ds.samples["split"]), expected)
+    # every vehicle in one split only
+    pairs = {(r, v): s for r, v, s in zip(keys["recording"], keys["vehicle"], np.asarray(ds.samples["split"]))}
+    for (r, v), s in pairs.items():
+        sel = (keys["recording"] == r) & (keys["vehicle"] == v)
+        assert set(np.asarray(ds.samples["split"])[sel].tolist()) == {s}
+    assert main(["prepare", str(folder), "--out", str(tmp_path / "bad"), "split=nope"]) == 2

@@ -6,6 +6,9 @@
 - ``random_vehicle``: the (recording, vehicle) pairs shuffled with ``seed``, 72/10/18 of them.
 - ``random_sample``: the samples shuffled with ``seed``, 72/10/18 — the paper's protocol, which puts
   the same vehicle (a few frames apart) in train and test: flagged *leaky* in the dataset metadata.
+- ``highd``: the split of the most quoted highD results (PiP's port of Deo's preprocessing, see
+  ``readers.highd.highd_split``): per recording-direction, the vehicle ids *sorted*, the ones up to the
+  id at position round(0.7·n) train, up to round(0.8·n) val, the rest test.
 """
 
 from __future__ import annotations
@@ -13,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 SPLIT_NAMES = ("train", "val", "test")
-SPLIT_METHODS = ("vehicle", "random_vehicle", "random_sample")
+SPLIT_METHODS = ("vehicle", "random_vehicle", "random_sample", "highd")
 RANDOM_FRACTIONS = (0.72, 0.10, 0.18)
 
 
@@ -40,11 +43,13 @@ def _random_codes(n: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def assign_splits(sample_recording: np.ndarray, sample_vehicle: np.ndarray, method: str = "vehicle",
-                  seed: int = 0, max_vehicle_id: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
+                  seed: int = 0, max_vehicle_id: np.ndarray | None = None,
+                  pool: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, bool]:
     """Split code (S,) int8 per sample and whether the split is leaky.
 
     ``max_vehicle_id`` (R,) is the largest vehicle id of each recording (over all its rows, as in
-    Deo's code); by default the largest id among the samples of the recording.
+    Deo's code); by default the largest id among the samples of the recording. ``pool``
+    (recording, vehicle) of every table row: the ids the ``highd`` cut is taken over.
     """
     rec = np.asarray(sample_recording, dtype=np.int64)
     veh = np.asarray(sample_vehicle, dtype=np.int64)
@@ -69,6 +74,10 @@ def assign_splits(sample_recording: np.ndarray, sample_vehicle: np.ndarray, meth
         key = rec * (int(veh.max()) - vmin + 1) + (veh - vmin)  # one int per (recording, vehicle)
         pairs, inverse = np.unique(key, return_inverse=True)
         return _random_codes(len(pairs), rng)[inverse.reshape(-1)], False
+    if method == "highd":
+        from trajpool.data.readers.highd import highd_split
+
+        return highd_split(rec, veh, pool=pool), False
     if method == "random_sample":
         return _random_codes(n, rng), True
     raise ValueError(f"unknown split method {method!r}; valid: {', '.join(SPLIT_METHODS)}")

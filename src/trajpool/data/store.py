@@ -59,7 +59,7 @@ class PrepareConfig:
     lon_threshold: float = 0.2  # m/s², |mean future acceleration| above it → speeding / slowing
     d_lat: float = 5.49  # m, distance neighbourhood |Δx| (1.5 lane widths of 12 ft)
     d_lon: float = 27.432  # m, distance neighbourhood |Δy| (90 ft, the grid's half-length)
-    split: Literal["vehicle", "random_vehicle", "random_sample"] = "vehicle"
+    split: Literal["vehicle", "random_vehicle", "random_sample", "highd"] = "vehicle"  # highd: PiP's highD split
     split_seed: int = 0
     heading_half_window: int = 5  # frames each side of the displacement that gives the heading
     heading_min_speed: float = 0.5  # m/s; slower than this the heading is held from the last moving frame
@@ -169,7 +169,7 @@ def build_arrays(table: TrackTable, config: PrepareConfig | None = None,
     max_id = np.full(n_rec, np.iinfo(np.int64).min, dtype=np.int64)
     np.maximum.at(max_id, table.recording.astype(np.int64), table.vehicle)
     split, leaky = assign_splits(table.recording[rows], table.vehicle[rows], config.split, config.split_seed,
-                                 max_vehicle_id=max_id)
+                                 max_vehicle_id=max_id, pool=(table.recording, table.vehicle))
     all_rows = np.arange(len(table), dtype=np.int64)
     candidate = all_rows - idx.row_start >= HIST_FRAMES
     nb = find_neighbours(table.recording, table.frame, table.x, table.y, table.lane, candidate, rows,
