@@ -61,15 +61,15 @@ def test_write_open_round_trip(written, table):
 def test_failed_write_keeps_the_old_dataset(written, table, monkeypatch):
     before = sorted(p.name for p in written.parent.iterdir())
     calls = {"n": 0}
-    real_save = np.save
+    real_open = np.lib.format.open_memmap
 
-    def failing_save(*a, **k):
+    def failing_open(*a, **k):  # the 5th array file cannot be written
         calls["n"] += 1
         if calls["n"] == 5:
             raise OSError("disk full")
-        return real_save(*a, **k)
+        return real_open(*a, **k)
 
-    monkeypatch.setattr(store.np, "save", failing_save)
+    monkeypatch.setattr(np.lib.format, "open_memmap", failing_open)
     with pytest.raises(OSError, match="disk full"):
         write_dataset(table, written, PrepareConfig(lat_label="deo"))
     monkeypatch.undo()
@@ -257,3 +257,45 @@ def test_heading_from_smoothed_displacement_and_held_when_standing(table):
     stand = (fr > 48) & (fr < 62)  # no displacement within ±5 frames
     np.testing.assert_allclose(h[stand], np.arctan2(10, 1), atol=1e-5)  # held from the last moving frame
     np.testing.assert_allclose(h[fr >= 80], np.pi / 2, atol=1e-5)
+
+
+@pytest.mark.parametrize("split", ["vehicle", "random_sample", "random_vehicle"])
+def test_prepare_streams_units_and_equals_the_whole_table(tmp_path, split):
+    """Three input files are read, cleaned and written one after another; the dataset equals the one
+    built in memory from the three tables concatenated: every array, every index shifted right,
+    and a random split drawn over all samples (not per file)."""
+    from trajpool.data.cleaning import clean
+    from trajpool.data.readers import read_tracks
+
+    paths = [scenes.maneuver_scene().write(tmp_path / "trajectories-0750am-0805am.txt"),
+             scenes.neighbour_scene().write(tmp_path / "trajectories-0805am-0820am.txt"),
+             scenes.maneuver_scene().write(tmp_path / "trajectories-0400-0415.txt")]
+    config = PrepareConfig(split=split, split_seed=3)
+    ds = open_dataset(store.prepare(paths, tmp_path / "ds", config=config))
+    table, report = clean(read_tracks(paths))
+    ref = Dataset.from_tracks(table, config)
+    assert [r.name for r in ds.recordings] == [r.name for r in ref.recordings] and len(ds.recordings) == 3
+    for group in store.GROUPS:
+        ours, theirs = getattr(ds, {"lane_changes": "lane_change_events"}.get(group, group)), \
+            getattr(ref, {"lane_changes": "lane_change_events"}.get(group, group))
+        assert sorted(ours) == sorted(theirs), group
+        for name in theirs:
+            a, b = np.asarray(ours[name]), np.asarray(theirs[name])
+            if a.dtype.kind == "f":  # running sums start afresh per unit: the last bits may differ
+                np.testing.assert_allclose(a, b, rtol=0, atol=1e-9, err_msg=f"{group}/{name}")
+            else:
+                np.testing.assert_array_equal(a, b, err_msg=f"{group}/{name}")
+            assert np.asarray(ours[name]).dtype == np.asarray(theirs[name]).dtype, f"{group}/{name}"
+    assert ds.summary() == ref.summary()
+    assert ds.meta["cleaning"]["rows_in"] == report.rows_in and ds.meta["cleaning"]["tracks"] == report.tracks
+    assert ds.meta["leaky"] == (split == "random_sample")
+    # batches assemble across the unit boundaries (neighbour rows point into the right unit)
+    batch = BatchAssembler(ds, FeatureConfig("polar_vr", "distance"))(np.arange(ds.num_samples))
+    want = BatchAssembler(ref, FeatureConfig("polar_vr", "distance"))(np.arange(ref.num_samples))
+    assert torch_equal(batch.nbr_hist, want.nbr_hist) and torch_equal(batch.fut_xy, want.fut_xy)
+
+
+def torch_equal(a, b) -> bool:
+    import torch
+
+    return bool(torch.equal(a, b))

@@ -28,7 +28,7 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, Sequence
+from typing import Any, Iterable, Literal, Sequence
 
 import numpy as np
 
@@ -336,37 +336,165 @@ def _input_record(path: Path) -> dict[str, Any]:
     return {"path": str(path.resolve()), "size": st.st_size, "mtime": stamp(st.st_mtime)}
 
 
+def _merge_reports(reports: list[Any]) -> Any:
+    """One cleaning report for several units: counts summed (None when no unit was cleaned)."""
+    reports = [r for r in reports if r is not None]
+    if not reports:
+        return None
+    if len(reports) == 1:
+        return reports[0]
+    total = dataclasses.replace(reports[0], dropped=dict(reports[0].dropped))
+    for r in reports[1:]:
+        for f in dataclasses.fields(r):
+            if f.name == "dropped":
+                for k, v in r.dropped.items():
+                    total.dropped[k] = total.dropped.get(k, 0) + v
+            else:
+                setattr(total, f.name, getattr(total, f.name) + getattr(r, f.name))
+    return total
+
+
+class _UnitWriter:
+    """Appends the arrays of one unit after another to raw files in ``folder``, shifting every index
+    that points into an earlier array (rows, tracks, recordings, neighbour entries) by what is
+    already written; ``finish`` turns them into ``.npy`` files. Memory: one unit's arrays."""
+
+    _ROW_INDEX = {("samples", "row"), ("track_index", "start"), ("neighbours", "row")}
+    _ENTRY_INDEX = {("samples", "nbr_offsets"), ("samples", "nbr_grid_end"), ("samples", "nbr_dist_start")}
+    _RECORDING_INDEX = {("tracks", "recording"), ("lane_changes", "recording")}
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = folder
+        self.rows = self.tracks = self.entries = self.recordings = self.units = 0
+        self.dtypes: dict[tuple[str, str], np.dtype] = {}
+        self.lengths: dict[tuple[str, str], int] = {}
+        self.leaky = False
+
+    def add(self, arrays: dict[str, dict[str, np.ndarray]], n_recordings: int) -> None:
+        for group in GROUPS:
+            for name, arr in arrays[group].items():
+                key = (group, name)
+                arr = np.asarray(arr)
+                if arr.ndim != 1:
+                    raise TrajpoolError(f"{group}/{name}: expected a 1-D array, got shape {arr.shape}")
+                if key in self._ROW_INDEX:
+                    arr = arr + self.rows
+                elif key in self._ENTRY_INDEX:
+                    arr = arr + self.entries
+                    if name == "nbr_offsets" and self.units:
+                        arr = arr[1:]  # the shared boundary is already written
+                elif key in self._RECORDING_INDEX:
+                    arr = arr + self.recordings
+                elif key == ("tracks", "track"):
+                    arr = arr + self.tracks
+                if key in self.dtypes and arr.dtype != self.dtypes[key]:
+                    arr = arr.astype(np.result_type(arr.dtype, self.dtypes[key]))
+                    if arr.dtype != self.dtypes[key]:
+                        raise TrajpoolError(f"{group}/{name}: {self.dtypes[key]} cannot hold unit {self.units + 1}")
+                self.dtypes.setdefault(key, arr.dtype)
+                (self.folder / group).mkdir(exist_ok=True)
+                with open(self.folder / group / f"{name}.raw", "ab") as f:
+                    f.write(np.ascontiguousarray(arr).tobytes())
+                self.lengths[key] = self.lengths.get(key, 0) + len(arr)
+        if int(arrays["_info"]["leaky"]):
+            self.leaky = True
+        self.rows += len(arrays["tracks"]["frame"])
+        self.tracks += len(arrays["track_index"]["start"])
+        self.entries += len(arrays["neighbours"]["row"])
+        self.recordings += n_recordings
+        self.units += 1
+        if self.rows >= 2**31 and self.dtypes.get(("neighbours", "row")) == np.int32:
+            raise TrajpoolError("more than 2^31 rows: prepare the inputs in parts")
+
+    def finish(self) -> dict[str, dict[str, Any]]:
+        """The ``.npy`` files (chunked copy, no array in memory whole); returns meta's ``arrays``."""
+        specs: dict[str, dict[str, Any]] = {g: {} for g in GROUPS}
+        chunk = 1 << 26  # bytes per copy
+        for (group, name), dtype in self.dtypes.items():
+            raw = self.folder / group / f"{name}.raw"
+            n = self.lengths[(group, name)]
+            out = np.lib.format.open_memmap(self.folder / group / f"{name}.npy", mode="w+", dtype=dtype, shape=(n,))
+            step = max(chunk // max(dtype.itemsize, 1), 1)
+            for lo in range(0, n, step):
+                out[lo:lo + step] = np.fromfile(raw, dtype=dtype, count=min(step, n - lo), offset=lo * dtype.itemsize)
+            out.flush()
+            del out
+            raw.unlink()
+            specs[group][name] = {"dtype": str(dtype), "shape": [n]}
+        return specs
+
+
+def write_units(units: Iterable[tuple[TrackTable, Any]], out_dir: str | Path, config: PrepareConfig | None = None,
+                *, inputs: Sequence[str | Path] = ()) -> Path:
+    """Write cleaned track tables (with their cleaning reports), one unit after another, as ONE
+    dataset at ``out_dir``, atomically. Each unit's samples, labels and neighbours are built on its own
+    (no recording spans two units); the splits are assigned at the end over all samples, so the
+    result equals ``write_dataset`` of the concatenated table."""
+    config = config or PrepareConfig()
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not (out_dir / "meta.json").exists() and any(out_dir.iterdir()):
+        raise InputError(out_dir, "exists and is not a trajpool dataset; refusing to replace it")
+    recordings: list[RecordingInfo] = []
+    reports: list[Any] = []
+    with atomic_dir(out_dir) as tmp:
+        writer = _UnitWriter(tmp)
+        for table, report in units:
+            writer.add(build_arrays(table, config, "all"), len(table.recordings))
+            recordings.extend(table.recordings)
+            reports.append(report)
+            del table
+        if writer.units == 0:
+            raise InputError(out_dir, "no input tables to write")
+        specs = writer.finish()
+        meta = _meta(config, recordings, [_input_record(Path(p)) for p in inputs], _merge_reports(reports),
+                     leaky=writer.leaky)
+        meta["arrays"] = specs
+        _assign_splits_on_disk(tmp, meta, config)
+        ds = _open_arrays(tmp, meta)
+        if ds.num_samples == 0:
+            log.warning("no samples: no track has %g s of history and a future point", HIST_FRAMES / RAW_RATE_HZ)
+        meta["counts"] = ds.summary()
+        n_rows = int(len(ds.tracks["frame"]))
+        del ds
+        (tmp / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
+    log.info("wrote %s: %d rows, %d samples", out_dir, n_rows, sum(meta["counts"]["samples"].values()))
+    return out_dir
+
+
+def _assign_splits_on_disk(folder: Path, meta: dict[str, Any], config: PrepareConfig) -> None:
+    """The split of every sample over the whole dataset (a random split must see all the samples)."""
+    ds = _open_arrays(folder, meta)
+    rows = np.asarray(ds.samples["row"])
+    rec = np.asarray(ds.tracks["recording"])
+    veh = np.asarray(ds.tracks["vehicle"])
+    n_rec = max(len(meta["recordings"]), int(rec.max()) + 1 if len(rec) else 0)
+    max_id = np.full(n_rec, np.iinfo(np.int64).min, dtype=np.int64)
+    np.maximum.at(max_id, rec.astype(np.int64), veh)
+    split, leaky = assign_splits(rec[rows], veh[rows], config.split, config.split_seed, max_vehicle_id=max_id,
+                                 pool=(rec, veh))
+    del ds, rows, rec, veh
+    out = np.load(folder / "samples" / "split.npy", mmap_mode="r+")
+    out[:] = split
+    out.flush()
+    del out
+    meta["leaky"] = bool(leaky)
+
+
 def write_dataset(table: TrackTable, out_dir: str | Path, config: PrepareConfig | None = None, *,
                   cleaning: Any = None, inputs: Sequence[str | Path] = ()) -> Path:
     """Build the arrays of a cleaned table and write them to ``out_dir`` atomically."""
-    config = config or PrepareConfig()
-    out_dir = Path(out_dir)
-    arrays = build_arrays(table, config, "all")
-    info = arrays.pop("_info")
-    if len(arrays["samples"]["row"]) == 0:
-        log.warning("no samples: no track has %g s of history and a future point", HIST_FRAMES / RAW_RATE_HZ)
-    meta = _meta(config, table.recordings, [_input_record(Path(p)) for p in inputs], cleaning,
-                 leaky=bool(info["leaky"]))
-    meta["arrays"] = {g: {k: {"dtype": str(v.dtype), "shape": list(v.shape)} for k, v in arrays[g].items()}
-                      for g in GROUPS}
-    meta["counts"] = Dataset(meta, arrays).summary()
-    if out_dir.exists() and not (out_dir / "meta.json").exists() and any(out_dir.iterdir()):
-        raise InputError(out_dir, "exists and is not a trajpool dataset; refusing to replace it")
-    with atomic_dir(out_dir) as tmp:
-        for group in GROUPS:
-            (tmp / group).mkdir()
-            for name, arr in arrays[group].items():
-                np.save(tmp / group / f"{name}.npy", np.ascontiguousarray(arr), allow_pickle=False)
-        (tmp / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
-    log.info("wrote %s: %d rows, %d samples", out_dir, len(table), len(arrays["samples"]["row"]))
-    return out_dir
+    return write_units([(table, cleaning)], out_dir, config, inputs=inputs)
 
 
 def prepare(paths: Sequence[str | Path] | str | Path, out_dir: str | Path, *, fmt: str | None = None,
             location: str | None = None, config: PrepareConfig | None = None) -> Path:
-    """Raw files → cleaned track table → on-disk dataset at ``out_dir`` (returned)."""
+    """Raw files → cleaned track tables → on-disk dataset at ``out_dir`` (returned).
+
+    Streams: one input unit (a file, or the files a reader reads together) is read, cleaned,
+    labelled and written before the next is read, so peak memory is that of the largest unit, not
+    of the whole dataset."""
     from trajpool.data.cleaning import clean
-    from trajpool.data.readers import read_tracks
+    from trajpool.data.readers import iter_track_units
 
     if isinstance(paths, (str, os.PathLike)):
         paths = [paths]
@@ -378,13 +506,17 @@ def prepare(paths: Sequence[str | Path] | str | Path, out_dir: str | Path, *, fm
 
     # an unwritable or full output location fails now, not after reading and labelling everything
     check_output_dir(Path(out_dir).absolute().parent, estimated_dataset_bytes(paths))
-    table = read_tracks(paths, fmt=fmt, location=location)
-    for info in table.recordings:
-        if info.lane_roles is None:
-            log.info("recording %s: location unknown, so no lane roles and no merge class "
-                     "(give --location us101 or i80)", info.name)
-    table, report = clean(table, max_gap=config.max_gap if config else PrepareConfig().max_gap)
-    return write_dataset(table, out_dir, config, cleaning=report, inputs=paths)
+    max_gap = config.max_gap if config else PrepareConfig().max_gap
+
+    def cleaned_units():
+        for table in iter_track_units(paths, fmt=fmt, location=location):
+            for info in table.recordings:
+                if info.lane_roles is None:
+                    log.info("recording %s: location unknown, so no lane roles and no merge class "
+                             "(give --location us101 or i80)", info.name)
+            yield clean(table, max_gap=max_gap)
+
+    return write_units(cleaned_units(), out_dir, config, inputs=paths)
 
 
 def open_dataset(path: str | Path) -> Dataset:
@@ -404,6 +536,12 @@ def open_dataset(path: str | Path) -> Dataset:
     if meta.get("format_version") != FORMAT_VERSION:
         raise InputError(meta_path, f"dataset format version {meta.get('format_version')} is not supported by "
                          f"trajpool {__version__} (expects {FORMAT_VERSION}); prepare it again")
+    return _open_arrays(path, meta)
+
+
+def _open_arrays(path: Path, meta: dict[str, Any]) -> Dataset:
+    """The arrays ``meta`` lists, memory-mapped read-only and checked against their shapes."""
+    meta_path = path / "meta.json"
     arrays: dict[str, dict[str, np.ndarray]] = {}
     for group, specs in meta.get("arrays", {}).items():
         arrays[group] = {}

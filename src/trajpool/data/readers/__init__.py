@@ -19,7 +19,7 @@ import gzip
 import importlib
 import logging
 from pathlib import Path
-from typing import Iterable, Protocol, runtime_checkable
+from typing import Callable, Iterable, Iterator, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -128,12 +128,13 @@ def _release_arrow_memory() -> None:
         pass
 
 
-def read_tracks(paths: str | Path | Iterable[str | Path], fmt: str | None = None,
-                location: str | None = None) -> TrackTable:
-    """Read files and folders into one track table sorted by (recording, vehicle, frame).
+def iter_track_units(paths: str | Path | Iterable[str | Path], fmt: str | None = None,
+                     location: str | None = None) -> Iterator[TrackTable]:
+    """The inputs as a sequence of track tables, one per unit a reader reads on its own (a file, or
+    the files a ``read_many`` reader needs together), each sorted by (recording, vehicle, frame).
 
-    ``fmt`` forces a reader (else detected from each file's content); ``location`` (e.g. "us101")
-    overrides the location and lane roles every reader would infer. Not cleaned: see ``clean``.
+    A recording never spans two units, so ``prepare`` builds each unit's samples and neighbours
+    separately and holds only one unit in memory. The formats are checked before the first is read.
     """
     if isinstance(paths, (str, Path)):
         paths = [paths]
@@ -147,19 +148,34 @@ def read_tracks(paths: str | Path | Iterable[str | Path], fmt: str | None = None
     by_format: dict[str, list[Path]] = {}
     for f, name in items:
         by_format.setdefault(name, []).append(f)
-    tables: list[TrackTable] = []
     for name, files in by_format.items():
         reader = READERS.get(name)
         many = getattr(reader, "read_many", None)
+        groups: list[Callable[[], TrackTable]]
         if many is not None:
-            tables.append(many(files, location))
+            groups = [lambda files=files: many(files, location)]
         else:
-            tables.extend(reader.read(f, location) for f in files)
+            groups = [lambda f=f: reader.read(f, location) for f in files]
+        for read_group in groups:
+            table = read_group()
+            _release_arrow_memory()
+            if not is_sorted(table):
+                table = table.sort()
+            log.debug("read %d rows, %d recordings", len(table), len(table.recordings))
+            yield table
+
+
+def read_tracks(paths: str | Path | Iterable[str | Path], fmt: str | None = None,
+                location: str | None = None) -> TrackTable:
+    """Read files and folders into one track table sorted by (recording, vehicle, frame).
+
+    ``fmt`` forces a reader (else detected from each file's content); ``location`` (e.g. "us101")
+    overrides the location and lane roles every reader would infer. Not cleaned: see ``clean``.
+    """
+    tables = list(iter_track_units(paths, fmt, location))
     table = tables[0] if len(tables) == 1 else TrackTable.concat(tables)
-    _release_arrow_memory()
     if not is_sorted(table):
         table = table.sort()
-    log.debug("read %d rows, %d recordings from %d file(s)", len(table), len(table.recordings), len(items))
     return table
 
 
