@@ -60,16 +60,13 @@ def test_write_open_round_trip(written, table):
 
 def test_failed_write_keeps_the_old_dataset(written, table, monkeypatch):
     before = sorted(p.name for p in written.parent.iterdir())
-    calls = {"n": 0}
-    real_open = np.lib.format.open_memmap
+    real_finish = store._UnitWriter.finish
 
-    def failing_open(*a, **k):  # the 5th array file cannot be written
-        calls["n"] += 1
-        if calls["n"] == 5:
-            raise OSError("disk full")
-        return real_open(*a, **k)
+    def failing_finish(self):  # every array written, then the disk fills up while the headers are
+        real_finish(self)
+        raise OSError("disk full")
 
-    monkeypatch.setattr(np.lib.format, "open_memmap", failing_open)
+    monkeypatch.setattr(store._UnitWriter, "finish", failing_finish)
     with pytest.raises(OSError, match="disk full"):
         write_dataset(table, written, PrepareConfig(lat_label="deo"))
     monkeypatch.undo()

@@ -21,6 +21,7 @@ Layout of a dataset folder (every array one ``.npy``, no pickles)::
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
 import logging
 import math
@@ -354,10 +355,13 @@ def _merge_reports(reports: list[Any]) -> Any:
     return total
 
 
+_NPY_HEADER = 128  # bytes of a version-1.0 .npy header of a 1-D array (padded to 64)
+
+
 class _UnitWriter:
-    """Appends the arrays of one unit after another to raw files in ``folder``, shifting every index
-    that points into an earlier array (rows, tracks, recordings, neighbour entries) by what is
-    already written; ``finish`` turns them into ``.npy`` files. Memory: one unit's arrays."""
+    """Appends the arrays of one unit after another to their ``.npy`` files in ``folder``, shifting
+    every index that points into an earlier array (rows, tracks, recordings, neighbour entries) by
+    what is already written; ``finish`` writes the headers. Memory: one unit's arrays."""
 
     _ROW_INDEX = {("samples", "row"), ("track_index", "start"), ("neighbours", "row")}
     _ENTRY_INDEX = {("samples", "nbr_offsets"), ("samples", "nbr_grid_end"), ("samples", "nbr_dist_start")}
@@ -393,7 +397,10 @@ class _UnitWriter:
                         raise TrajpoolError(f"{group}/{name}: {self.dtypes[key]} cannot hold unit {self.units + 1}")
                 self.dtypes.setdefault(key, arr.dtype)
                 (self.folder / group).mkdir(exist_ok=True)
-                with open(self.folder / group / f"{name}.raw", "ab") as f:
+                path = self.folder / group / f"{name}.npy"
+                with open(path, "ab") as f:
+                    if f.tell() == 0:
+                        f.write(b"\0" * _NPY_HEADER)  # the header is written by ``finish``
                     f.write(np.ascontiguousarray(arr).tobytes())
                 self.lengths[key] = self.lengths.get(key, 0) + len(arr)
         if int(arrays["_info"]["leaky"]):
@@ -407,19 +414,17 @@ class _UnitWriter:
             raise TrajpoolError("more than 2^31 rows: prepare the inputs in parts")
 
     def finish(self) -> dict[str, dict[str, Any]]:
-        """The ``.npy`` files (chunked copy, no array in memory whole); returns meta's ``arrays``."""
+        """Fill in each ``.npy`` header now that the lengths are known; returns meta's ``arrays``."""
         specs: dict[str, dict[str, Any]] = {g: {} for g in GROUPS}
-        chunk = 1 << 26  # bytes per copy
         for (group, name), dtype in self.dtypes.items():
-            raw = self.folder / group / f"{name}.raw"
             n = self.lengths[(group, name)]
-            out = np.lib.format.open_memmap(self.folder / group / f"{name}.npy", mode="w+", dtype=dtype, shape=(n,))
-            step = max(chunk // max(dtype.itemsize, 1), 1)
-            for lo in range(0, n, step):
-                out[lo:lo + step] = np.fromfile(raw, dtype=dtype, count=min(step, n - lo), offset=lo * dtype.itemsize)
-            out.flush()
-            del out
-            raw.unlink()
+            header = io.BytesIO()
+            np.lib.format.write_array_header_1_0(
+                header, {"descr": np.lib.format.dtype_to_descr(dtype), "fortran_order": False, "shape": (n,)})
+            if len(header.getvalue()) != _NPY_HEADER:  # never for a 1-D array of a plain dtype
+                raise TrajpoolError(f"{group}/{name}: unexpected .npy header size {len(header.getvalue())}")
+            with open(self.folder / group / f"{name}.npy", "r+b") as f:
+                f.write(header.getvalue())
             specs[group][name] = {"dtype": str(dtype), "shape": [n]}
         return specs
 
