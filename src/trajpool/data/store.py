@@ -447,7 +447,7 @@ def write_units(units: Iterable[tuple[TrackTable, Any]], out_dir: str | Path, co
             writer.add(build_arrays(table, config, "all"), len(table.recordings))
             recordings.extend(table.recordings)
             reports.append(report)
-            del table
+            del table  # before the next unit is read
         if writer.units == 0:
             raise InputError(out_dir, "no input tables to write")
         specs = writer.finish()
@@ -513,15 +513,16 @@ def prepare(paths: Sequence[str | Path] | str | Path, out_dir: str | Path, *, fm
     check_output_dir(Path(out_dir).absolute().parent, estimated_dataset_bytes(paths))
     max_gap = config.max_gap if config else PrepareConfig().max_gap
 
-    def cleaned_units():
-        for table in iter_track_units(paths, fmt=fmt, location=location):
-            for info in table.recordings:
-                if info.lane_roles is None:
-                    log.info("recording %s: location unknown, so no lane roles and no merge class "
-                             "(give --location us101 or i80)", info.name)
-            yield clean(table, max_gap=max_gap)
+    def cleaned(table: TrackTable) -> tuple[TrackTable, Any]:
+        for info in table.recordings:
+            if info.lane_roles is None:
+                log.info("recording %s: location unknown, so no lane roles and no merge class "
+                         "(give --location us101 or i80)", info.name)
+        return clean(table, max_gap=max_gap)
 
-    return write_units(cleaned_units(), out_dir, config, inputs=paths)
+    # a lazy map: only the unit being written is alive (the raw table is freed once cleaned)
+    return write_units(map(cleaned, iter_track_units(paths, fmt=fmt, location=location)), out_dir, config,
+                       inputs=paths)
 
 
 def open_dataset(path: str | Path) -> Dataset:

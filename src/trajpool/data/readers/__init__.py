@@ -157,12 +157,16 @@ def iter_track_units(paths: str | Path | Iterable[str | Path], fmt: str | None =
         else:
             groups = [lambda f=f: reader.read(f, location) for f in files]
         for read_group in groups:
-            table = read_group()
-            _release_arrow_memory()
-            if not is_sorted(table):
-                table = table.sort()
-            log.debug("read %d rows, %d recordings", len(table), len(table.recordings))
-            yield table
+            yield _read_sorted(read_group)  # no local name keeps a unit alive while the next is read
+
+
+def _read_sorted(read_group: Callable[[], TrackTable]) -> TrackTable:
+    table = read_group()
+    _release_arrow_memory()
+    if not is_sorted(table):
+        table = table.sort()
+    log.debug("read %d rows, %d recordings", len(table), len(table.recordings))
+    return table
 
 
 def read_tracks(paths: str | Path | Iterable[str | Path], fmt: str | None = None,
