@@ -478,7 +478,7 @@ def _assign_splits_on_disk(folder: Path, meta: dict[str, Any], config: PrepareCo
     split, leaky = assign_splits(rec[rows], veh[rows], config.split, config.split_seed, max_vehicle_id=max_id,
                                  pool=(rec, veh))
     del ds, rows, rec, veh
-    out = np.load(folder / "samples" / "split.npy", mmap_mode="r+")
+    out = np.load(folder / "samples" / "split.npy", mmap_mode="r+", allow_pickle=False)
     out[:] = split
     out.flush()
     del out
