@@ -56,8 +56,8 @@ class TrainConfig:
     # --- hardware ------------------------------------------------------------------------------
     device: str = "cpu"  # "cpu" | "cuda" | "cuda:N"
     amp: bool = False  # bfloat16 autocast on CUDA (ignored on CPU)
-    threads: int | None = None  # torch intra-op threads; None = torch's default (on the shared 2-core dev
-    # machine 1 thread trained ~1.3× faster than 2, and 10× faster when the cores were oversubscribed)
+    threads: int | None = None  # torch intra-op threads; None = on CPU the process's cores less one (the
+    # prefetch thread's), e.g. 1 on 2 cores, where it trained 25–50 % faster than 2 threads at batch 128
 
     @property
     def epochs(self) -> int:

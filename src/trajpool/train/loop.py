@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import random
 import sys
 import time
@@ -180,6 +181,16 @@ def _nonfinite_message(what: str, value: float, step: int, epoch: int, phase: st
 
 # --- the loop ----------------------------------------------------------------------------------------
 
+def default_threads(device: torch.device, processes: int = 1) -> int:
+    """Intra-op threads when the config says none: on CPU, this process's share of the cores less one,
+    which the prefetch thread assembling the next batch uses (measured on 2 cores at batch 128: 1
+    thread + prefetch ran the step 25–50 % faster than 2 threads, csp 992 vs 777 samples/s)."""
+    cores = os.cpu_count() or 1
+    if device.type != "cpu":
+        return torch.get_num_threads()  # torch's own default: the GPU does the work
+    return max(1, cores // max(processes, 1) - 1)
+
+
 def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
     """Train one model; returns the run folder (config.toml/json, metrics.jsonl, best.pt, last.pt,
     summary.json). ``resume``: a run folder whose ``last.pt`` is continued (its saved config is used,
@@ -215,9 +226,8 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
     np.random.seed(cfg.seed % 2**32)
     random.seed(cfg.seed)
     torch.set_flush_denormal(True)
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
     device = torch.device(cfg.device)
+    torch.set_num_threads(cfg.threads or default_threads(device, info.world))
     if device.type == "cuda":
         if not torch.cuda.is_available():
             raise TrajpoolError("--device cuda: no CUDA device is available (use --device cpu)")
