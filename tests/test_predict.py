@@ -98,6 +98,19 @@ def test_batched_call_equals_one_vehicle_at_a_time(tmp_path, name):
         assert np.allclose(one.probs[0], allp.probs[i], atol=1e-5)
 
 
+
+@pytest.mark.parametrize("name", ["csp", "polar_vr"])
+def test_bf16_prediction_is_close_to_float32(tmp_path, name):
+    write_checkpoint(tmp_path / f"{name}.pt", name)
+    table = scene_table()
+    fp32 = Predictor.from_checkpoint(tmp_path / f"{name}.pt").predict(table, at=[150, 170])
+    bf16 = Predictor.from_checkpoint(tmp_path / f"{name}.pt", bf16=True).predict(table, at=[150, 170])
+    assert bf16.mean.dtype == np.float64 and bf16.mean.shape == fp32.mean.shape
+    assert not np.array_equal(bf16.mean, fp32.mean)  # autocast really ran in bfloat16
+    assert np.abs(bf16.mean - fp32.mean).max() < 0.25  # metres
+    assert np.abs(bf16.probs - fp32.probs).max() < 0.05
+    assert np.all(np.linalg.eigvalsh(bf16.cov) > 0)
+
 def test_dataframe_and_dict_inputs_give_the_same_result(tmp_path):
     pd = pytest.importorskip("pandas")
     write_checkpoint(tmp_path / "m.pt", "polar_vr")

@@ -222,15 +222,21 @@ class PredictionResult:
 class Predictor:
     """A trained model plus the feature settings it was trained with."""
 
-    def __init__(self, model: torch.nn.Module, features: Mapping[str, Any], batch_size: int = 1024):
+    def __init__(self, model: torch.nn.Module, features: Mapping[str, Any], batch_size: int = 1024,
+                 bf16: bool = False):
+        """``bf16``: run the network under CPU bfloat16 autocast (AMX/AVX-512-BF16 CPUs): 2–3× lower
+        latency for 64 agents × 9 modes on the 2-core dev CPU (``benchmarks/run.py``). Measured with a
+        trained Polar-Vr on 177 vehicles: the most probable mode's means within 5 cm of float32, but
+        3 % of the (vehicle, mode) pairs — unlikely maneuvers, p ≈ 0.01 — off by 0.5–9 m. Off by default."""
         self.model = model.eval()
         self.features = dict(features)
         self.batch_size = batch_size
+        self.bf16 = bool(bf16)
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, batch_size: int = 1024) -> "Predictor":
+    def from_checkpoint(cls, path: str | Path, batch_size: int = 1024, bf16: bool = False) -> "Predictor":
         model, features, _ = load_inference_model(path)
-        return cls(model, features, batch_size=batch_size)
+        return cls(model, features, batch_size=batch_size, bf16=bf16)
 
     def predict(self, tracks: Any, at: int | Sequence[int] | None = None,
                 vehicles: Sequence[int] | None = None, location: str | None = None) -> PredictionResult:
@@ -255,7 +261,8 @@ class Predictor:
         with torch.no_grad():
             for start in range(0, dataset.num_samples, self.batch_size):
                 idx = np.arange(start, min(start + self.batch_size, dataset.num_samples), dtype=np.int64)
-                pred = self.model(assembler(idx), modes="all")  # every vehicle of the chunk in one call
+                with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
+                    pred = self.model(assembler(idx), modes="all")  # every vehicle of the chunk in one call
                 out["probs"].append(pred.log_weights.double().softmax(-1).numpy())
                 out["mean_rel"].append(pred.mean_xy.double().numpy())
                 out["cov"].append(pred.cov_xy.double().numpy())
@@ -299,14 +306,14 @@ class Predictor:
 
 
 def predict_file(checkpoint: str | Path, tracks_path: str | Path, out: str | Path, at=None, vehicles=None,
-                 fmt: str | None = None, location: str | None = None) -> PredictionResult:
+                 fmt: str | None = None, location: str | None = None, bf16: bool = False) -> PredictionResult:
     """Read a track file with the data layer, predict, write ``out`` (.json or .parquet)."""
     from trajpool.data.readers import read_tracks
 
     out = Path(out)
     if out.suffix not in (".json", ".parquet"):
         raise InputError(out, "output must end in .json or .parquet")
-    predictor = Predictor.from_checkpoint(checkpoint)
+    predictor = Predictor.from_checkpoint(checkpoint, bf16=bf16)
     table = read_tracks([Path(tracks_path)], fmt=fmt, location=location)
     result = predictor.predict(table, at=at, vehicles=vehicles)
     result.write(out)
