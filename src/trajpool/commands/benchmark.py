@@ -145,6 +145,8 @@ def details_markdown(results: dict[str, dict], speed: dict[str, dict]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    import torch
+
     from trajpool.data.store import open_dataset
     from trajpool.evaluate.evaluate import evaluate_model, feature_config_for
     from trajpool.evaluate.tables import paper_tables, to_markdown, write_tables
@@ -180,6 +182,9 @@ def run(args: argparse.Namespace) -> int:
             results[variant] = previous
             continue
         t1 = time.perf_counter()
+        # evaluation assembles its batches inline (no prefetch thread): every core for the model
+        # (measured on 2 cores: 765 vs 569 samples/s with 2 vs 1 thread); --threads still wins
+        torch.set_num_threads(args.threads or os.cpu_count() or 1)
         res = evaluate_model(model, dataset, "test", "deo", stride=args.eval_stride, device=args.device,
                              feature_config=feature_config_for(model, stored))
         res["variant"] = variant
