@@ -81,31 +81,19 @@ def _sync(device: torch.device) -> None:
 def step_rates(name: str, ds, device: torch.device, batch_size: int, amp: bool, steps: int,
                repeats: int) -> dict[str, Any]:
     """Whole-step and device-only samples/s (median, min, max of ``repeats`` runs of ``steps``)."""
-    from run import _setup, spread
+    from run import _setup, batch_indices, spread, training_step
 
-    from trajpool.train.loop import phase_loss, prefetched
+    from trajpool.train.loop import prefetched
 
     model, asm, idx = _setup(name, ds)
     model.to(device).train()
-    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
-    order = np.random.default_rng(1).permutation(idx)
+    one = training_step(model, torch.optim.Adam(model.parameters(), lr=1e-3), device.type, amp)
+    chunk = batch_indices(np.random.default_rng(1).permutation(idx), batch_size)
     cuda = device.type == "cuda"
-
-    def chunk(s: int) -> np.ndarray:
-        lo = (s * batch_size) % max(len(order) - batch_size, 1)
-        return order[lo:lo + batch_size]
 
     def load(indices):
         b = asm(indices)
         return b.pin_memory() if cuda else b
-
-    def one(batch) -> None:
-        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp):
-            loss = phase_loss(model, batch, "nll", 1.0)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
-        opt.step()
 
     def whole(start: int) -> tuple[float, float]:
         it = iter(prefetched(load, (chunk(s) for s in range(start, start + steps)), True))

@@ -201,35 +201,48 @@ def _setup(name: str, ds, maneuvers: bool | None = None):
     return model, asm, idx
 
 
+def training_step(model, opt, device_type: str = "cpu", bf16: bool = False) -> Callable[[Any], None]:
+    """One optimizer step as ``trajpool.train`` runs it (NLL + maneuver loss, backward, clip 10, Adam),
+    optionally under bfloat16 autocast; shared by this suite and ``gpu.py``."""
+    from trajpool.train.loop import phase_loss
+
+    def step(batch) -> None:
+        with torch.autocast(device_type, dtype=torch.bfloat16, enabled=bf16):
+            loss = phase_loss(model, batch, "nll", 1.0)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+        opt.step()
+    return step
+
+
+def batch_indices(order: np.ndarray, batch_size: int) -> Callable[[int], np.ndarray]:
+    """Step number → the ``batch_size`` sample indices of that step (wrapping around ``order``)."""
+    def chunk(s: int) -> np.ndarray:
+        lo = (s * batch_size) % max(len(order) - batch_size, 1)
+        return order[lo:lo + batch_size]
+    return chunk
+
+
 def train_step_rate(name: str, ds, batch_size: int, steps: int, repeats: int, bf16: bool = False) -> dict[str, Any]:
     """Samples/s of the whole step with the loop's prefetch thread; data wait = time blocked on a batch.
     ``bf16``: forward and loss under CPU bfloat16 autocast (an option measured, not the default)."""
-    from trajpool.train.loop import phase_loss, prefetched
+    from trajpool.train.loop import prefetched
 
     model, asm, idx = _setup(name, ds)
     model.train()
-    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
-    order = np.random.default_rng(1).permutation(idx)
-
-    def chunks(start: int, n: int):
-        for s in range(start, start + n):
-            lo = (s * batch_size) % max(len(order) - batch_size, 1)
-            yield order[lo:lo + batch_size]
+    step = training_step(model, torch.optim.Adam(model.parameters(), lr=1e-3), "cpu", bf16)
+    chunk = batch_indices(np.random.default_rng(1).permutation(idx), batch_size)
 
     def run(start: int, n: int) -> tuple[float, float, float]:
-        it = iter(prefetched(asm, chunks(start, n), True))
+        it = iter(prefetched(asm, (chunk(s) for s in range(start, start + n)), True))
         wait = 0.0
         w0, c0 = time.perf_counter(), time.process_time()
         for _ in range(n):
             t = time.perf_counter()
             batch = next(it)
             wait += time.perf_counter() - t
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-                loss = phase_loss(model, batch, "nll", 1.0)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
-            opt.step()
+            step(batch)
         wall, cpu = time.perf_counter() - w0, time.process_time() - c0
         for _ in it:  # drain
             pass
