@@ -148,7 +148,8 @@ def run(args: argparse.Namespace) -> int:
     tag = f"{budget.minutes:g}min"
     files = _simulate(budget, out / f"sim-{tag}")
     data = _prepare(files, out / f"data-{tag}")
-    bench = out / f"bench-{tag}-s{budget.stride}e{budget.epochs}m{budget.max_steps}-anchor-cv"
+    overrides = "".join("-" + o.rsplit(".", 1)[-1].replace("=", "-") for o in MODEL_OVERRIDES)  # -anchor-cv
+    bench = out / f"bench-{tag}-s{budget.stride}e{budget.epochs}m{budget.max_steps}{overrides}"
     argv = benchmark_argv(data, bench, budget)
     log.info("demo: trajpool %s", " ".join(argv))
     rc = cli_main(argv)

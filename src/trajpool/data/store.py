@@ -140,6 +140,16 @@ def _resolve_samples(table: TrackTable, idx: lab.TrackIndex, samples: Any) -> tu
     return out.astype(np.int64), False
 
 
+def _splits(recording: np.ndarray, vehicle: np.ndarray, rows: np.ndarray, n_recordings: int,
+            config: PrepareConfig) -> tuple[np.ndarray, bool]:
+    """Split codes of the samples at ``rows`` of a table (its per-row recording and vehicle columns)."""
+    n_rec = max(n_recordings, int(recording.max()) + 1 if len(recording) else 0)
+    max_id = np.full(n_rec, np.iinfo(np.int64).min, dtype=np.int64)
+    np.maximum.at(max_id, recording.astype(np.int64), vehicle)
+    return assign_splits(recording[rows], vehicle[rows], config.split, config.split_seed, max_vehicle_id=max_id,
+                         pool=(recording, vehicle))
+
+
 def build_arrays(table: TrackTable, config: PrepareConfig | None = None,
                  samples: Any = "all") -> dict[str, dict[str, np.ndarray]]:
     """All dataset arrays of a cleaned, sorted track table, grouped as on disk (see module doc)."""
@@ -166,11 +176,7 @@ def build_arrays(table: TrackTable, config: PrepareConfig | None = None,
     lat_all, from_lane = lab.lateral_labels(table.lane, idx, config.lat_label)
     lon_all, acc_all = lab.longitudinal_labels(table.speed, idx, config.lon_threshold)
     cls_all = lab.evaluation_class(lat_all, from_lane, table.recording, table.recordings)
-    n_rec = max(len(table.recordings), int(table.recording.max()) + 1 if len(table) else 0)
-    max_id = np.full(n_rec, np.iinfo(np.int64).min, dtype=np.int64)
-    np.maximum.at(max_id, table.recording.astype(np.int64), table.vehicle)
-    split, leaky = assign_splits(table.recording[rows], table.vehicle[rows], config.split, config.split_seed,
-                                 max_vehicle_id=max_id, pool=(table.recording, table.vehicle))
+    split, leaky = _splits(table.recording, table.vehicle, rows, len(table.recordings), config)
     all_rows = np.arange(len(table), dtype=np.int64)
     candidate = all_rows - idx.row_start >= HIST_FRAMES
     nb = find_neighbours(table.recording, table.frame, table.x, table.y, table.lane, candidate, rows,
@@ -372,7 +378,6 @@ class _UnitWriter:
         self.rows = self.tracks = self.entries = self.recordings = self.units = 0
         self.dtypes: dict[tuple[str, str], np.dtype] = {}
         self.lengths: dict[tuple[str, str], int] = {}
-        self.leaky = False
 
     def add(self, arrays: dict[str, dict[str, np.ndarray]], n_recordings: int) -> None:
         for group in GROUPS:
@@ -403,8 +408,6 @@ class _UnitWriter:
                         f.write(b"\0" * _NPY_HEADER)  # the header is written by ``finish``
                     f.write(np.ascontiguousarray(arr).tobytes())
                 self.lengths[key] = self.lengths.get(key, 0) + len(arr)
-        if int(arrays["_info"]["leaky"]):
-            self.leaky = True
         self.rows += len(arrays["tracks"]["frame"])
         self.tracks += len(arrays["track_index"]["start"])
         self.entries += len(arrays["neighbours"]["row"])
@@ -451,10 +454,10 @@ def write_units(units: Iterable[tuple[TrackTable, Any]], out_dir: str | Path, co
         if writer.units == 0:
             raise InputError(out_dir, "no input tables to write")
         specs = writer.finish()
+        leaky = _assign_splits_on_disk(tmp, specs, len(recordings), config)
         meta = _meta(config, recordings, [_input_record(Path(p)) for p in inputs], _merge_reports(reports),
-                     leaky=writer.leaky)
+                     leaky=leaky)
         meta["arrays"] = specs
-        _assign_splits_on_disk(tmp, meta, config)
         ds = _open_arrays(tmp, meta)
         if ds.num_samples == 0:
             log.warning("no samples: no track has %g s of history and a future point", HIST_FRAMES / RAW_RATE_HZ)
@@ -466,23 +469,18 @@ def write_units(units: Iterable[tuple[TrackTable, Any]], out_dir: str | Path, co
     return out_dir
 
 
-def _assign_splits_on_disk(folder: Path, meta: dict[str, Any], config: PrepareConfig) -> None:
-    """The split of every sample over the whole dataset (a random split must see all the samples)."""
-    ds = _open_arrays(folder, meta)
-    rows = np.asarray(ds.samples["row"])
-    rec = np.asarray(ds.tracks["recording"])
-    veh = np.asarray(ds.tracks["vehicle"])
-    n_rec = max(len(meta["recordings"]), int(rec.max()) + 1 if len(rec) else 0)
-    max_id = np.full(n_rec, np.iinfo(np.int64).min, dtype=np.int64)
-    np.maximum.at(max_id, rec.astype(np.int64), veh)
-    split, leaky = assign_splits(rec[rows], veh[rows], config.split, config.split_seed, max_vehicle_id=max_id,
-                                 pool=(rec, veh))
-    del ds, rows, rec, veh
+def _assign_splits_on_disk(folder: Path, specs: dict[str, Any], n_recordings: int, config: PrepareConfig) -> bool:
+    """Rewrite the split of every sample over the whole dataset (a random split must see all the
+    samples, not one unit's); returns whether the split is leaky."""
+    ds = _open_arrays(folder, {"arrays": specs})
+    split, leaky = _splits(np.asarray(ds.tracks["recording"]), np.asarray(ds.tracks["vehicle"]),
+                           np.asarray(ds.samples["row"]), n_recordings, config)
+    del ds
     out = np.load(folder / "samples" / "split.npy", mmap_mode="r+", allow_pickle=False)
     out[:] = split
     out.flush()
     del out
-    meta["leaky"] = bool(leaky)
+    return bool(leaky)
 
 
 def write_dataset(table: TrackTable, out_dir: str | Path, config: PrepareConfig | None = None, *,
