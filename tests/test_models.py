@@ -99,19 +99,48 @@ def test_nine_mode_batched_decoding_equals_each_mode_alone(name):
         assert torch.allclose(allp.log_weights[:, 5], lp_lat[:, 1] + lp_lon[:, 2])  # mode = lat*3 + lon
 
 
-def test_constant_input_decoder_equals_nn_lstm_on_the_repeated_input():
-    from trajpool.models.backbone import constant_input_lstm
+def _grads(out, weight, inputs):
+    return torch.autograd.grad((out * weight).sum(), inputs)
 
-    lstm = torch.nn.LSTM(7, 16, batch_first=True)
-    x = torch.randn(5, 7)
-    ref, _ = lstm(x.unsqueeze(1).expand(-1, 25, -1))
-    assert torch.allclose(constant_input_lstm(lstm, x, 25), ref, atol=1e-6)
 
+@pytest.mark.parametrize("steps", [1, 2, 9])
+def test_hand_written_lstm_equals_nn_lstm_values_and_gradients(steps):
+    """models/lstm.py against nn.LSTM (float64): the last hidden state of a sequence, and every
+    hidden state of a constant input, with the gradients of the input and all four parameters."""
+    from trajpool.models.lstm import lstm_constant_input, lstm_last_hidden
+
+    torch.manual_seed(0)
+    lstm = torch.nn.LSTM(5, 7, batch_first=True).double()
+    params = list(lstm.parameters())
+    x = torch.randn(4, steps, 5, dtype=torch.float64, requires_grad=True)
+    ref = lstm(x)[1][0][-1]  # (N, H)
+    w = torch.randn_like(ref)
+    mine = lstm_last_hidden(lstm, x.permute(1, 2, 0))
+    assert mine.shape == ref.shape and torch.allclose(mine, ref, atol=1e-12)
+    for a, b in zip(_grads(mine, w, [x, *params]), _grads(ref, w, [x, *params])):
+        assert torch.allclose(a, b, atol=1e-12)
+
+    xc = torch.randn(3, 5, dtype=torch.float64, requires_grad=True)
+    ref = lstm(xc.unsqueeze(1).expand(-1, steps, -1))[0]  # (N, steps, H)
+    w = torch.randn_like(ref)
+    mine = lstm_constant_input(lstm, xc, steps)
+    assert mine.shape == ref.shape and torch.allclose(mine, ref, atol=1e-12)
+    for a, b in zip(_grads(mine, w, [xc, *params]), _grads(ref, w, [xc, *params])):
+        assert torch.allclose(a, b, atol=1e-12)
+
+
+def test_hand_written_lstm_passes_gradcheck():
+    from trajpool.models.lstm import _Recurrence
+
+    gx = torch.randn(3, 8, 4, dtype=torch.float64, requires_grad=True)  # (T, 4H, N), H = 2
+    w = torch.randn(8, 2, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda a, b: _Recurrence.apply(a, b, 3), (gx, w))
+    assert torch.autograd.gradcheck(lambda a, b: _Recurrence.apply(a, b, 4), (gx[0].detach().requires_grad_(), w))
 
 
 @pytest.mark.parametrize("name", ["csp", "polar_vr"])
 def test_training_and_inference_decoders_agree(name):
-    """With gradients the decoder runs the written-out recurrence, without them the fused kernel."""
+    """With gradients encoder and decoder run models/lstm.py, without them the fused kernel."""
     model = create_model(name, maneuvers=True).eval()
     batch = random_batch(6, model.representation, model.neighbourhood, max_neighbours=5, seed=3)
     with_grad = model(batch, modes="all")

@@ -31,6 +31,7 @@ from trajpool.constants import FUT_LEN, LAT_NAMES, LON_NAMES, MODEL_DT, NUM_MODE
 from trajpool.data.batch_types import Batch
 from trajpool.features import cart_to_polar, input_dim, output_dim
 from trajpool.models.baselines import constant_velocity_xy
+from trajpool.models.lstm import lstm_constant_input, lstm_last_hidden
 from trajpool.models import distributions as dist
 from trajpool.models.normalization import check_stats
 from trajpool.models.pooling import POOLINGS, PoolingInput
@@ -48,29 +49,6 @@ def _all_mode_onehots() -> torch.Tensor:
     lat = torch.arange(NUM_MODES) // len(LON_NAMES)
     lon = torch.arange(NUM_MODES) % len(LON_NAMES)
     return torch.cat((F.one_hot(lat, len(LAT_NAMES)), F.one_hot(lon, len(LON_NAMES))), dim=1).float()
-
-
-def constant_input_lstm(lstm: nn.LSTM, x: torch.Tensor, steps: int) -> torch.Tensor:
-    """``lstm`` run for ``steps`` steps on the same input ``x`` (N, E) at every step → (N, steps, H).
-
-    Equal to ``lstm(x.unsqueeze(1).expand(-1, steps, -1))[0]`` (zero initial state), but the input
-    projection W_ih·x + b is computed once instead of at every step; the recurrence is written out
-    (a loop over the 25 time steps, never over samples). Measured on CPU: ~30 % faster forward +
-    backward at batch 128 than ``nn.LSTM`` on the expanded input, the same at inference. The module's
-    own parameters are used, so checkpoints keep the standard ``nn.LSTM`` names.
-    """
-    gx = F.linear(x, lstm.weight_ih_l0, lstm.bias_ih_l0 + lstm.bias_hh_l0)  # (N, 4H), gates i, f, g, o
-    w_hh = lstm.weight_hh_l0.t()  # (H, 4H)
-    outs = []
-    h = c = None
-    for _ in range(steps):
-        gates = gx if h is None else torch.addmm(gx, h, w_hh)
-        i, f, g, o = gates.chunk(4, dim=1)
-        i, f, g, o = torch.sigmoid(i), torch.sigmoid(f), torch.tanh(g), torch.sigmoid(o)
-        c = i * g if c is None else f * c + i * g
-        h = o * torch.tanh(c)
-        outs.append(h)
-    return torch.stack(outs, dim=1)
 
 
 class TrajectoryModel(nn.Module):
@@ -149,8 +127,13 @@ class TrajectoryModel(nn.Module):
         else:
             seq = batch.hist
         x = (seq - self.in_mean) / self.in_std
-        _, (h_n, _) = self.encoder(F.leaky_relu(self.embed(x), 0.1))
-        h = h_n[-1]  # (B + N, H)
+        if torch.is_grad_enabled() and x.device.type == "cpu":  # CPU training: models/lstm.py
+            x_t = x.permute(1, 2, 0)  # (16, F, B + N)
+            w = self.embed.weight.unsqueeze(0).expand(x_t.shape[0], -1, -1)
+            emb_t = F.leaky_relu(torch.baddbmm(self.embed.bias.view(1, -1, 1), w, x_t), 0.1)
+            h = lstm_last_hidden(self.encoder, emb_t)  # (B + N, H)
+        else:  # inference, CUDA: the fused (oneDNN/cuDNN) kernel
+            h = self.encoder(F.leaky_relu(self.embed(x), 0.1))[1][0][-1]
         ego_dyn = F.leaky_relu(self.dyn(h[:b]), 0.1)
         if uses_nbrs:
             hid = h.shape[1]
@@ -177,9 +160,9 @@ class TrajectoryModel(nn.Module):
     def decode(self, dec_in: torch.Tensor, offset: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """(N, E) decoder inputs → mean (N, 25, D), scale_tril (N, 25, D, D); ``offset`` (N, 25, D) or
         (D,) defaults to the fixed ``out_offset``."""
-        if torch.is_grad_enabled():  # training: the written-out recurrence is the faster backward
-            h = constant_input_lstm(self.decoder, dec_in, FUT_LEN)  # (N, 25, dec_dim)
-        else:  # inference: the fused (oneDNN/cuDNN) kernel, ~27 % faster at 9 modes × 512 on CPU
+        if torch.is_grad_enabled() and dec_in.device.type == "cpu":  # CPU training: models/lstm.py
+            h = lstm_constant_input(self.decoder, dec_in, FUT_LEN)  # (N, 25, dec_dim)
+        else:  # inference, CUDA: the fused (oneDNN/cuDNN) kernel, ~27 % faster at 9 modes × 512 on CPU
             h = self.decoder(dec_in.unsqueeze(1).expand(-1, FUT_LEN, -1))[0]
         raw = self.out(h)  # (N, 25, P)
         return dist.from_raw(raw, self.output_dim, self.out_scale, self.out_offset if offset is None else offset)

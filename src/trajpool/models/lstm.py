@@ -1,0 +1,120 @@
+"""A single-layer LSTM with a hand-written backward, for training.
+
+Why: at our sizes (hidden 64 over ~850 sequences × 16 steps in the encoder, hidden 128 over 128 × 25
+steps in the decoder) the training step is bound by per-step overheads, not by FLOPs: oneDNN's LSTM
+backward and autograd's graph of a written-out loop both spend most of their time outside the
+matrix products. Two choices make this one faster:
+
+- the state is kept transposed, (H, N): each gate is then a contiguous block of the (4H, N) gate
+  matrix, and every element-wise op runs on contiguous memory (4× faster here than on the strided
+  column slices of an (N, 4H) matrix);
+- the backward is written by hand: per step one ``addmm`` for the state gradient, one for the
+  recurrent weight gradient (accumulated while the step's data is in cache) and a dozen small
+  element-wise ops; no autograd graph over the steps.
+
+The input projection ``W_ih · x + b`` is left to the caller (ordinary autograd): computed for all
+steps at once, or once for a constant input (the decoder, whose input is the same at all 25 steps).
+Used on CPU only (on CUDA, cuDNN's fused LSTM is the fast path). Under bfloat16 autocast the
+recurrence itself stays float32. The parameters stay those of an ``nn.LSTM`` (gate order i, f, g, o), so checkpoints keep the standard
+names and inference can use the fused kernel on the same weights.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch.autograd.function import once_differentiable
+
+
+class _Recurrence(torch.autograd.Function):
+    """gx (T, 4H, N), or (4H, N) for an input that is the same at every step, and w_hh (4H, H)
+    → h (T, H, N), from a zero initial state."""
+
+    @staticmethod
+    @torch.amp.custom_fwd(device_type="cpu", cast_inputs=torch.float32)  # the recurrence stays float32
+    def forward(ctx, gx: torch.Tensor, w_hh: torch.Tensor, steps: int) -> torch.Tensor:  # type: ignore[override]
+        constant = gx.dim() == 2
+        hid, n = w_hh.shape[1], gx.shape[-1]
+        acts = gx.new_empty(steps, 4 * hid, n)  # σ(i), σ(f), tanh(g), σ(o)
+        cells = gx.new_empty(steps, hid, n)
+        tanh_c = gx.new_empty(steps, hid, n)
+        hs = gx.new_empty(steps, hid, n)
+        for t in range(steps):
+            a = acts[t]
+            g_in = gx if constant else gx[t]
+            if t == 0:
+                a.copy_(g_in)
+            else:
+                torch.addmm(g_in, w_hh, hs[t - 1], out=a)
+            torch.sigmoid_(a[:2 * hid])
+            torch.tanh_(a[2 * hid:3 * hid])
+            torch.sigmoid_(a[3 * hid:])
+            i, f, g, o = a[:hid], a[hid:2 * hid], a[2 * hid:3 * hid], a[3 * hid:]
+            if t == 0:
+                torch.mul(i, g, out=cells[0])
+            else:
+                torch.mul(f, cells[t - 1], out=cells[t]).addcmul_(i, g)
+            torch.tanh(cells[t], out=tanh_c[t])
+            torch.mul(o, tanh_c[t], out=hs[t])
+        ctx.constant = constant
+        ctx.save_for_backward(w_hh, acts, cells, tanh_c, hs)
+        return hs
+
+    @staticmethod
+    @once_differentiable
+    @torch.amp.custom_bwd(device_type="cpu")
+    def backward(ctx, grad_h: torch.Tensor):  # type: ignore[override]
+        w_hh, acts, cells, tanh_c, hs = ctx.saved_tensors
+        steps, hid, n = hs.shape
+        grad_h = grad_h.contiguous()
+        d_gates = acts.new_empty(steps, 4 * hid, n)
+        grad_w = w_hh.new_zeros(w_hh.shape)
+        w_t = w_hh.t()
+        dh = grad_h[steps - 1].clone()
+        dc = torch.zeros_like(dh)
+        tmp = torch.empty_like(dh)
+        for t in range(steps - 1, -1, -1):
+            a, d = acts[t], d_gates[t]
+            i, f, g, o = a[:hid], a[hid:2 * hid], a[2 * hid:3 * hid], a[3 * hid:]
+            d_i, d_f, d_g, d_o = d[:hid], d[hid:2 * hid], d[2 * hid:3 * hid], d[3 * hid:]
+            tc = tanh_c[t]
+            # dc += dh · o · (1 − tanh²c);  d_o = dh · tanh c · o(1 − o)
+            torch.mul(dh, o, out=tmp)
+            dc.add_(tmp)
+            torch.mul(tmp, tc, out=d_o)  # dh·o·tanh c
+            dc.addcmul_(d_o, tc, value=-1.0)
+            d_o.sub_(d_o * o)
+            # d_i = dc · g · i(1 − i);  d_g = dc · i · (1 − g²);  d_f = dc · c_prev · f(1 − f)
+            torch.mul(dc, i, out=d_g)
+            torch.mul(d_g, g, out=d_i)
+            d_i.sub_(d_i * i)
+            d_g.addcmul_(d_g * g, g, value=-1.0)
+            if t > 0:
+                torch.mul(dc, cells[t - 1], out=d_f).mul_(f)
+                d_f.sub_(d_f * f)
+                dc.mul_(f)
+                grad_w.addmm_(d, hs[t - 1].t())
+                dh = torch.addmm(grad_h[t - 1], w_t, d)
+            else:
+                d_f.zero_()
+        grad_gx = d_gates.sum(0) if ctx.constant else d_gates
+        return grad_gx, grad_w, None
+
+
+def _bias(lstm: nn.LSTM) -> torch.Tensor:
+    return (lstm.bias_ih_l0 + lstm.bias_hh_l0).unsqueeze(1)  # (4H, 1)
+
+
+def lstm_last_hidden(lstm: nn.LSTM, x_t: torch.Tensor) -> torch.Tensor:
+    """``lstm`` (one layer) on x_t (T, E, N) — time-major, transposed — from a zero state → the last
+    hidden state (N, H)."""
+    w_ih = lstm.weight_ih_l0.unsqueeze(0).expand(x_t.shape[0], -1, -1)
+    gx = torch.baddbmm(_bias(lstm).unsqueeze(0), w_ih, x_t)  # (T, 4H, N)
+    return _Recurrence.apply(gx, lstm.weight_hh_l0, x_t.shape[0])[-1].t()
+
+
+def lstm_constant_input(lstm: nn.LSTM, x: torch.Tensor, steps: int) -> torch.Tensor:
+    """``lstm`` run ``steps`` steps on the same input x (N, E) at every step → (N, steps, H); the
+    input projection is computed once instead of at every step."""
+    gx = torch.addmm(_bias(lstm), lstm.weight_ih_l0, x.t())  # (4H, N)
+    return _Recurrence.apply(gx, lstm.weight_hh_l0, steps).permute(2, 0, 1)
