@@ -151,10 +151,14 @@ class BatchAssembler:
             n_f = self._features(n_xy, gn[..., 2], gn[..., 3], v0[owner][:, None], h0[owner][:, None])
             hist, n_in = self._encode(ego_f[:, :16]), self._encode(n_f)
             fut = ego_f[:, 16:] * fmask[..., None]
-        flat_t = torch.from_numpy(flat)
+        # numpy only, no torch ops: the batch is assembled in a background thread, and a torch op there
+        # would start a second OpenMP team that fights the training step's for the cores (measured:
+        # the step ran at half speed on 2 cores)
         c = n_in.shape[-1]
-        nbr_hist = torch.zeros(b * k, 16, c).index_copy_(0, flat_t, torch.from_numpy(n_in)).view(b, k, 16, c)
-        nbr_xy = torch.zeros(b * k, 16, 2).index_copy_(0, flat_t, torch.from_numpy(n_xy)).view(b, k, 16, 2)
+        nbr_hist = np.zeros((b * k, 16, c), dtype=np.float32)
+        nbr_hist[flat] = n_in
+        nbr_xy = np.zeros((b * k, 16, 2), dtype=np.float32)
+        nbr_xy[flat] = n_xy
         mask = np.zeros(b * k, dtype=bool)
         mask[flat] = True
         cell = np.full(b * k, -1, dtype=np.int64)
@@ -162,9 +166,9 @@ class BatchAssembler:
         t = lambda a: torch.from_numpy(np.ascontiguousarray(a))
         lab = self._labels
         return Batch(
-            representation=rep, hist=t(hist), nbr_hist=nbr_hist, nbr_mask=torch.from_numpy(mask.reshape(b, k)),
+            representation=rep, hist=t(hist), nbr_hist=torch.from_numpy(nbr_hist.reshape(b, k, 16, c)), nbr_mask=torch.from_numpy(mask.reshape(b, k)),
             nbr_cell=torch.from_numpy(cell.reshape(b, k)), fut=t(fut), fut_mask=torch.from_numpy(fmask),
-            hist_xy=t(hist_xy), fut_xy=t(fut_xy), nbr_xy=nbr_xy, ego_speed=t(v0), ego_heading=t(h0),
+            hist_xy=t(hist_xy), fut_xy=t(fut_xy), nbr_xy=torch.from_numpy(nbr_xy.reshape(b, k, 16, 2)), ego_speed=t(v0), ego_heading=t(h0),
             lat=torch.from_numpy(lab["lat"][idx].astype(np.int64)),
             lon=torch.from_numpy(lab["lon"][idx].astype(np.int64)),
             cls=torch.from_numpy(lab["cls"][idx].astype(np.int64)),
