@@ -129,6 +129,18 @@ def test_hand_written_lstm_equals_nn_lstm_values_and_gradients(steps):
         assert torch.allclose(a, b, atol=1e-12)
 
 
+def test_inference_decoder_equals_nn_lstm_and_head():
+    from trajpool.models.lstm import lstm_constant_input_inference
+
+    torch.manual_seed(1)
+    lstm, head = torch.nn.LSTM(6, 16, batch_first=True), torch.nn.Linear(16, 5)
+    x = torch.randn(11, 6)
+    with torch.no_grad():
+        ref = head(lstm(x.unsqueeze(1).expand(-1, 25, -1))[0])
+        mine = lstm_constant_input_inference(lstm, head, x, 25)
+    assert mine.shape == (11, 25, 5) and torch.allclose(mine, ref, atol=1e-5)
+
+
 def test_hand_written_lstm_passes_gradcheck():
     from trajpool.models.lstm import _Recurrence
 

@@ -31,7 +31,7 @@ from trajpool.constants import FUT_LEN, LAT_NAMES, LON_NAMES, MODEL_DT, NUM_MODE
 from trajpool.data.batch_types import Batch
 from trajpool.features import cart_to_polar, input_dim, output_dim
 from trajpool.models.baselines import constant_velocity_xy
-from trajpool.models.lstm import lstm_constant_input, lstm_last_hidden
+from trajpool.models.lstm import lstm_constant_input, lstm_constant_input_inference, lstm_last_hidden
 from trajpool.models import distributions as dist
 from trajpool.models.normalization import check_stats
 from trajpool.models.pooling import POOLINGS, PoolingInput
@@ -127,12 +127,13 @@ class TrajectoryModel(nn.Module):
         else:
             seq = batch.hist
         x = (seq - self.in_mean) / self.in_std
-        if torch.is_grad_enabled() and x.device.type == "cpu":  # CPU training: models/lstm.py
+        if torch.is_grad_enabled() and x.device.type == "cpu" and not torch.is_autocast_enabled("cpu"):
+            # CPU training: models/lstm.py's hand-written backward
             x_t = x.permute(1, 2, 0)  # (16, F, B + N)
             w = self.embed.weight.unsqueeze(0).expand(x_t.shape[0], -1, -1)
             emb_t = F.leaky_relu(torch.baddbmm(self.embed.bias.view(1, -1, 1), w, x_t), 0.1)
             h = lstm_last_hidden(self.encoder, emb_t)  # (B + N, H)
-        else:  # inference, CUDA: the fused (oneDNN/cuDNN) kernel
+        else:  # inference (oneDNN's forward is 2× faster here), CUDA, bf16 autocast: the fused kernel
             h = self.encoder(F.leaky_relu(self.embed(x), 0.1))[1][0][-1]
         ego_dyn = F.leaky_relu(self.dyn(h[:b]), 0.1)
         if uses_nbrs:
@@ -160,11 +161,15 @@ class TrajectoryModel(nn.Module):
     def decode(self, dec_in: torch.Tensor, offset: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """(N, E) decoder inputs → mean (N, 25, D), scale_tril (N, 25, D, D); ``offset`` (N, 25, D) or
         (D,) defaults to the fixed ``out_offset``."""
-        if torch.is_grad_enabled() and dec_in.device.type == "cpu":  # CPU training: models/lstm.py
-            h = lstm_constant_input(self.decoder, dec_in, FUT_LEN)  # (N, 25, dec_dim)
-        else:  # inference, CUDA: the fused (oneDNN/cuDNN) kernel, ~27 % faster at 9 modes × 512 on CPU
-            h = self.decoder(dec_in.unsqueeze(1).expand(-1, FUT_LEN, -1))[0]
-        raw = self.out(h)  # (N, 25, P)
+        if dec_in.device.type != "cpu":  # CUDA: cuDNN's fused kernel
+            raw = self.out(self.decoder(dec_in.unsqueeze(1).expand(-1, FUT_LEN, -1))[0])
+        elif torch.is_grad_enabled():  # CPU training: the hand-written backward (models/lstm.py)
+            raw = self.out(lstm_constant_input(self.decoder, dec_in, FUT_LEN))  # (N, 25, P)
+        elif not torch.is_autocast_enabled("cpu"):  # CPU inference: input projection once, not at each
+            # of the 25 steps (half the FLOPs); 30 % faster than oneDNN's fused LSTM at 64 agents × 9 modes
+            raw = lstm_constant_input_inference(self.decoder, self.out, dec_in, FUT_LEN)
+        else:  # bfloat16 autocast: oneDNN's fused bf16 LSTM is the faster one at these sizes
+            raw = self.out(self.decoder(dec_in.unsqueeze(1).expand(-1, FUT_LEN, -1))[0])
         return dist.from_raw(raw, self.output_dim, self.out_scale, self.out_offset if offset is None else offset)
 
     def forward(self, batch: Batch, modes: str = "true") -> Prediction:

@@ -26,37 +26,46 @@ from torch import nn
 from torch.autograd.function import once_differentiable
 
 
+def recurrence(gx: torch.Tensor, w_hh: torch.Tensor, steps: int, save: bool = False):
+    """The forward recurrence: gx (T, 4H, N), or (4H, N) for a constant input, and w_hh (4H, H) →
+    h (T, H, N) from a zero state. ``save`` keeps every step's gate activations, cells and tanh(cell)
+    for the backward (returned after h); without it one buffer of each is reused (inference)."""
+    constant = gx.dim() == 2
+    hid, n = w_hh.shape[1], gx.shape[-1]
+    k = steps if save else 1
+    acts = gx.new_empty(k, 4 * hid, n)  # σ(i), σ(f), tanh(g), σ(o)
+    cells = gx.new_empty(steps if save else 2, hid, n)
+    tanh_c = gx.new_empty(k, hid, n)
+    hs = gx.new_empty(steps, hid, n)
+    for t in range(steps):
+        a, tc = acts[t % k], tanh_c[t % k]
+        c, c_prev = cells[t % len(cells)], cells[(t - 1) % len(cells)]
+        g_in = gx if constant else gx[t]
+        if t == 0:
+            a.copy_(g_in)
+        else:
+            torch.addmm(g_in, w_hh, hs[t - 1], out=a)
+        torch.sigmoid_(a[:2 * hid])
+        torch.tanh_(a[2 * hid:3 * hid])
+        torch.sigmoid_(a[3 * hid:])
+        i, f, g, o = a[:hid], a[hid:2 * hid], a[2 * hid:3 * hid], a[3 * hid:]
+        if t == 0:
+            torch.mul(i, g, out=c)
+        else:
+            torch.mul(f, c_prev, out=c).addcmul_(i, g)
+        torch.tanh(c, out=tc)
+        torch.mul(o, tc, out=hs[t])
+    return hs, acts, cells, tanh_c
+
+
 class _Recurrence(torch.autograd.Function):
-    """gx (T, 4H, N), or (4H, N) for an input that is the same at every step, and w_hh (4H, H)
-    → h (T, H, N), from a zero initial state."""
+    """``recurrence`` with its hand-written backward."""
 
     @staticmethod
     @torch.amp.custom_fwd(device_type="cpu", cast_inputs=torch.float32)  # the recurrence stays float32
     def forward(ctx, gx: torch.Tensor, w_hh: torch.Tensor, steps: int) -> torch.Tensor:  # type: ignore[override]
-        constant = gx.dim() == 2
-        hid, n = w_hh.shape[1], gx.shape[-1]
-        acts = gx.new_empty(steps, 4 * hid, n)  # σ(i), σ(f), tanh(g), σ(o)
-        cells = gx.new_empty(steps, hid, n)
-        tanh_c = gx.new_empty(steps, hid, n)
-        hs = gx.new_empty(steps, hid, n)
-        for t in range(steps):
-            a = acts[t]
-            g_in = gx if constant else gx[t]
-            if t == 0:
-                a.copy_(g_in)
-            else:
-                torch.addmm(g_in, w_hh, hs[t - 1], out=a)
-            torch.sigmoid_(a[:2 * hid])
-            torch.tanh_(a[2 * hid:3 * hid])
-            torch.sigmoid_(a[3 * hid:])
-            i, f, g, o = a[:hid], a[hid:2 * hid], a[2 * hid:3 * hid], a[3 * hid:]
-            if t == 0:
-                torch.mul(i, g, out=cells[0])
-            else:
-                torch.mul(f, cells[t - 1], out=cells[t]).addcmul_(i, g)
-            torch.tanh(cells[t], out=tanh_c[t])
-            torch.mul(o, tanh_c[t], out=hs[t])
-        ctx.constant = constant
+        hs, acts, cells, tanh_c = recurrence(gx, w_hh, steps, save=True)
+        ctx.constant = gx.dim() == 2
         ctx.save_for_backward(w_hh, acts, cells, tanh_c, hs)
         return hs
 
@@ -107,7 +116,8 @@ def _bias(lstm: nn.LSTM) -> torch.Tensor:
 
 def lstm_last_hidden(lstm: nn.LSTM, x_t: torch.Tensor) -> torch.Tensor:
     """``lstm`` (one layer) on x_t (T, E, N) — time-major, transposed — from a zero state → the last
-    hidden state (N, H)."""
+    hidden state (N, H), with the hand-written backward. (Without gradients oneDNN's fused forward is
+    2× faster at these sizes: use ``nn.LSTM`` there.)"""
     w_ih = lstm.weight_ih_l0.unsqueeze(0).expand(x_t.shape[0], -1, -1)
     gx = torch.baddbmm(_bias(lstm).unsqueeze(0), w_ih, x_t)  # (T, 4H, N)
     return _Recurrence.apply(gx, lstm.weight_hh_l0, x_t.shape[0])[-1].t()
@@ -118,3 +128,15 @@ def lstm_constant_input(lstm: nn.LSTM, x: torch.Tensor, steps: int) -> torch.Ten
     input projection is computed once instead of at every step."""
     gx = torch.addmm(_bias(lstm), lstm.weight_ih_l0, x.t())  # (4H, N)
     return _Recurrence.apply(gx, lstm.weight_hh_l0, steps).permute(2, 0, 1)
+
+
+def lstm_constant_input_inference(lstm: nn.LSTM, head: nn.Linear, x: torch.Tensor, steps: int) -> torch.Tensor:
+    """Without gradients: ``head`` applied to every hidden state of ``lstm`` run ``steps`` steps on the
+    constant input x (N, E) → (N, steps, P). The whole recurrence runs in the input projection's dtype
+    (bfloat16 under autocast uses the CPU's bf16 matrix units) and keeps no per-step state but h."""
+    gx = torch.addmm(_bias(lstm), lstm.weight_ih_l0, x.t())  # (4H, N); bf16 under autocast
+    dtype = gx.dtype
+    hs = recurrence(gx, lstm.weight_hh_l0.to(dtype), steps)[0]  # (T, H, N)
+    w = head.weight.to(dtype).unsqueeze(0).expand(steps, -1, -1)
+    raw = torch.baddbmm(head.bias.to(dtype).view(1, -1, 1), w, hs)  # (T, P, N), no copy of hs
+    return raw.permute(2, 0, 1)
