@@ -176,13 +176,13 @@ def test_end_of_epoch_phases_patience_and_best() -> None:
     assert s3["phase"] == "nll" and not s3["done"]
 
 
-def test_default_threads_leave_a_core_for_the_prefetch_thread(monkeypatch):
+def test_default_threads_are_the_process_share_of_the_cores(monkeypatch):
     import torch
 
     from trajpool.train import loop
 
     cpu = torch.device("cpu")
-    for cores, procs, want in ((2, 1, 1), (1, 1, 1), (8, 1, 7), (8, 2, 3), (4, 4, 1)):
+    for cores, procs, want in ((2, 1, 2), (1, 1, 1), (8, 1, 8), (8, 2, 4), (4, 4, 1), (2, 4, 1)):
         monkeypatch.setattr(loop.os, "cpu_count", lambda c=cores: c)
         assert loop.default_threads(cpu, procs) == want, (cores, procs)
     assert loop.default_threads(torch.device("cuda"), 1) == torch.get_num_threads()

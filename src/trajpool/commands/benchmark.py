@@ -50,7 +50,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--threads", type=int,
-                        help="torch threads per model (default: as train, the cores less one on a CPU)")
+                        help="torch threads per model (default: as train, all cores on a CPU)")
     parser.add_argument("overrides", nargs="*", metavar="key=value", help="TrainConfig overrides for every model")
     allow_intermixed_overrides(parser)
 

@@ -182,13 +182,14 @@ def _nonfinite_message(what: str, value: float, step: int, epoch: int, phase: st
 # --- the loop ----------------------------------------------------------------------------------------
 
 def default_threads(device: torch.device, processes: int = 1) -> int:
-    """Intra-op threads when the config says none: on CPU, this process's share of the cores less one,
-    which the prefetch thread assembling the next batch uses (measured on 2 cores at batch 128: 1
-    thread + prefetch ran the step 25–50 % faster than 2 threads, csp 992 vs 777 samples/s)."""
+    """Intra-op threads when the config says none: on CPU, this process's share of the cores. (The
+    prefetch thread assembling the next batch is numpy only and needs no core of its own: measured
+    on 2 cores at batch 128, 2 threads + prefetch ran 35–45 % faster than 1, csp 1,170 vs 850–940
+    and sgan 1,330–1,370 vs 910–1,020 samples/s.)"""
     cores = os.cpu_count() or 1
     if device.type != "cpu":
         return torch.get_num_threads()  # torch's own default: the GPU does the work
-    return max(1, cores // max(processes, 1) - 1)
+    return max(1, cores // max(processes, 1))
 
 
 def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
