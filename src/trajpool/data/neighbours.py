@@ -12,6 +12,8 @@ grid = [offsets[s], grid_end[s]), distance = [dist_start[s], offsets[s+1]).
 from __future__ import annotations
 
 import logging
+import os
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -84,15 +86,19 @@ def find_neighbours(recording: np.ndarray, frame: np.ndarray, x: np.ndarray, y: 
 
     cx, cy, clane = x[cand], y[cand], lane[cand].astype(np.int64)  # contiguous in window order
     ego = (x[sample_rows], y[sample_rows], lane[sample_rows].astype(np.int64), sample_rows)
-    parts: list[dict[str, np.ndarray]] = []
     cum = np.cumsum(counts)
-    s0 = 0
+    bounds, s0 = [], 0
     while s0 < n_samples:
         base = cum[s0 - 1] if s0 else 0
         s1 = int(np.searchsorted(cum, base + CHUNK_PAIRS, side="right"))
         s1 = min(max(s1, s0 + 1), n_samples)
-        parts.append(_chunk(s0, s1, lo, counts, cand, cx, cy, clane, ego, d_lat, d_lon))
+        bounds.append((s0, s1))
         s0 = s1
+    # chunks are independent and numpy releases the GIL in its array loops: a thread per core
+    workers = min(len(bounds), os.cpu_count() or 1)
+    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="trajpool-nbr") as pool:
+        parts = list(pool.map(lambda b: _chunk(b[0], b[1], lo, counts, cand, cx, cy, clane, ego, d_lat, d_lon),
+                              bounds))
     cat = np.concatenate([p["cat"] for p in parts])
     out_rows = np.concatenate([p["row"] for p in parts])
     cell = np.concatenate([p["cell"] for p in parts])
