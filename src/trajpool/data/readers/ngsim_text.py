@@ -220,7 +220,22 @@ def _read_single_space(data: bytes) -> dict[str, np.ndarray] | None:
         return None
     if table.num_rows == 0:
         return None
-    return {name: table.column(i).to_numpy() for i, name in enumerate(NGSIM_COLUMNS)}
+    return {name: _float64_column(table.column(i)) for i, name in enumerate(NGSIM_COLUMNS)}
+
+
+def _float64_column(column: pa.ChunkedArray) -> np.ndarray:
+    """One float64 array from the chunks' data buffers. (pyarrow's own ``to_numpy`` imports pandas,
+    0.5 s, and was 3× slower here; the columns cannot hold nulls: no null spellings are allowed.)"""
+    out = np.empty(len(column), dtype=np.float64)
+    pos = 0
+    for chunk in column.chunks:
+        n = len(chunk)
+        if chunk.null_count:  # pragma: no cover - excluded by the convert options
+            out[pos:pos + n] = chunk.to_numpy(zero_copy_only=False)
+        else:
+            out[pos:pos + n] = np.frombuffer(chunk.buffers()[1], dtype=np.float64, count=n, offset=chunk.offset * 8)
+        pos += n
+    return out
 
 
 def _lines(path: Path, data: bytes) -> tuple[pa.ChunkedArray, np.ndarray]:
