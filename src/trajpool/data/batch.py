@@ -159,6 +159,7 @@ class BatchAssembler:
         nbr_hist[flat] = n_in
         nbr_xy = np.zeros((b * k, 16, 2), dtype=np.float32)
         nbr_xy[flat] = n_xy
+        nbr_hist, nbr_xy = nbr_hist.reshape(b, k, 16, c), nbr_xy.reshape(b, k, 16, 2)
         mask = np.zeros(b * k, dtype=bool)
         mask[flat] = True
         cell = np.full(b * k, -1, dtype=np.int64)
@@ -166,9 +167,10 @@ class BatchAssembler:
         t = lambda a: torch.from_numpy(np.ascontiguousarray(a))
         lab = self._labels
         return Batch(
-            representation=rep, hist=t(hist), nbr_hist=torch.from_numpy(nbr_hist.reshape(b, k, 16, c)), nbr_mask=torch.from_numpy(mask.reshape(b, k)),
+            representation=rep, hist=t(hist), nbr_hist=torch.from_numpy(nbr_hist),
+            nbr_mask=torch.from_numpy(mask.reshape(b, k)),
             nbr_cell=torch.from_numpy(cell.reshape(b, k)), fut=t(fut), fut_mask=torch.from_numpy(fmask),
-            hist_xy=t(hist_xy), fut_xy=t(fut_xy), nbr_xy=torch.from_numpy(nbr_xy.reshape(b, k, 16, 2)), ego_speed=t(v0), ego_heading=t(h0),
+            hist_xy=t(hist_xy), fut_xy=t(fut_xy), nbr_xy=torch.from_numpy(nbr_xy), ego_speed=t(v0), ego_heading=t(h0),
             lat=torch.from_numpy(lab["lat"][idx].astype(np.int64)),
             lon=torch.from_numpy(lab["lon"][idx].astype(np.int64)),
             cls=torch.from_numpy(lab["cls"][idx].astype(np.int64)),

@@ -161,14 +161,13 @@ class TrajectoryModel(nn.Module):
     def decode(self, dec_in: torch.Tensor, offset: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """(N, E) decoder inputs → mean (N, 25, D), scale_tril (N, 25, D, D); ``offset`` (N, 25, D) or
         (D,) defaults to the fixed ``out_offset``."""
-        if dec_in.device.type != "cpu":  # CUDA: cuDNN's fused kernel
-            raw = self.out(self.decoder(dec_in.unsqueeze(1).expand(-1, FUT_LEN, -1))[0])
-        elif torch.is_grad_enabled():  # CPU training: the hand-written backward (models/lstm.py)
+        cpu = dec_in.device.type == "cpu"
+        if cpu and torch.is_grad_enabled():  # CPU training: the hand-written backward (models/lstm.py)
             raw = self.out(lstm_constant_input(self.decoder, dec_in, FUT_LEN))  # (N, 25, P)
-        elif not torch.is_autocast_enabled("cpu"):  # CPU inference: input projection once, not at each
-            # of the 25 steps (half the FLOPs); 30 % faster than oneDNN's fused LSTM at 64 agents × 9 modes
+        elif cpu and not torch.is_autocast_enabled("cpu"):  # CPU inference: input projection once, not at
+            # each of the 25 steps (half the FLOPs); 30 % faster than oneDNN's fused LSTM at 64 agents × 9 modes
             raw = lstm_constant_input_inference(self.decoder, self.out, dec_in, FUT_LEN)
-        else:  # bfloat16 autocast: oneDNN's fused bf16 LSTM is the faster one at these sizes
+        else:  # CUDA (cuDNN), and bf16 autocast on CPU (oneDNN's fused bf16 LSTM is faster at these sizes)
             raw = self.out(self.decoder(dec_in.unsqueeze(1).expand(-1, FUT_LEN, -1))[0])
         return dist.from_raw(raw, self.output_dim, self.out_scale, self.out_offset if offset is None else offset)
 

@@ -15,8 +15,8 @@ matrix products. Two choices make this one faster:
 The input projection ``W_ih · x + b`` is left to the caller (ordinary autograd): computed for all
 steps at once, or once for a constant input (the decoder, whose input is the same at all 25 steps).
 Used on CPU only (on CUDA, cuDNN's fused LSTM is the fast path). Under bfloat16 autocast the
-recurrence itself stays float32. The parameters stay those of an ``nn.LSTM`` (gate order i, f, g, o), so checkpoints keep the standard
-names and inference can use the fused kernel on the same weights.
+training recurrence stays float32. The parameters stay those of an ``nn.LSTM`` (gate order i, f, g,
+o), so checkpoints keep the standard names and inference can use the fused kernel on the same weights.
 """
 
 from __future__ import annotations
@@ -131,12 +131,10 @@ def lstm_constant_input(lstm: nn.LSTM, x: torch.Tensor, steps: int) -> torch.Ten
 
 
 def lstm_constant_input_inference(lstm: nn.LSTM, head: nn.Linear, x: torch.Tensor, steps: int) -> torch.Tensor:
-    """Without gradients: ``head`` applied to every hidden state of ``lstm`` run ``steps`` steps on the
-    constant input x (N, E) → (N, steps, P). The whole recurrence runs in the input projection's dtype
-    (bfloat16 under autocast uses the CPU's bf16 matrix units) and keeps no per-step state but h."""
-    gx = torch.addmm(_bias(lstm), lstm.weight_ih_l0, x.t())  # (4H, N); bf16 under autocast
-    dtype = gx.dtype
-    hs = recurrence(gx, lstm.weight_hh_l0.to(dtype), steps)[0]  # (T, H, N)
-    w = head.weight.to(dtype).unsqueeze(0).expand(steps, -1, -1)
-    raw = torch.baddbmm(head.bias.to(dtype).view(1, -1, 1), w, hs)  # (T, P, N), no copy of hs
+    """Without gradients, float32 (no autocast): ``head`` applied to every hidden state of ``lstm`` run
+    ``steps`` steps on the constant input x (N, E) → (N, steps, P); keeps no per-step state but h."""
+    gx = torch.addmm(_bias(lstm), lstm.weight_ih_l0, x.t())  # (4H, N)
+    hs = recurrence(gx, lstm.weight_hh_l0, steps)[0]  # (T, H, N)
+    w = head.weight.unsqueeze(0).expand(steps, -1, -1)
+    raw = torch.baddbmm(head.bias.view(1, -1, 1), w, hs)  # (T, P, N), no copy of hs
     return raw.permute(2, 0, 1)
