@@ -5,7 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from trajpool.data.cleaning import CleaningReport, clean
+from trajpool.data.cleaning import MAX_ACCEL, MAX_LENGTH, MAX_POSITION, MAX_SPEED, MAX_WIDTH, REASONS, \
+    VALID_RANGES, CleaningReport, clean
 from trajpool.data.tracks import RecordingInfo, TrackTable
 from trajpool.errors import InputError
 
@@ -55,8 +56,8 @@ def test_impossible_rows_dropped_with_counts_per_reason():
                speed=[12, 12, 12, 12, 150, 12, 12, 12],
                accel=[0, 0, 0, 0, 0, np.inf, 80, 0])
     c, r = clean(t)
-    assert r.dropped == {"non_finite": 2, "bad_size": 1, "bad_lane": 1, "absurd_speed": 1, "absurd_accel": 1,
-                         "absurd_position": 0}
+    assert r.dropped == {"non_finite": 2, "bad_size": 1, "bad_lane": 1, "negative_speed": 0, "absurd_speed": 1,
+                         "absurd_accel": 1, "absurd_position": 0}
     assert r.rows_dropped == 6 and r.rows_out == 2 + 0  # frames 1 and 8 left; gap 6 > 3 stays
     assert c.frame.tolist() == [1, 8] and r.long_gaps == 1
 
@@ -92,3 +93,66 @@ def test_report_json_and_summary():
 def test_empty_table():
     c, r = clean(_table([], []))
     assert len(c) == 0 and r.rows_out == 0 and r.tracks == 0
+
+
+# one bad value per case: (column, value, reason, the range the strict message names)
+BAD_VALUES = [
+    ("x", np.nan, "non_finite", "finite"),
+    ("accel", -np.inf, "non_finite", "finite"),
+    ("length", 0.0, "bad_size", "(0, 60]"),
+    ("length", MAX_LENGTH + 0.5, "bad_size", "(0, 60]"),
+    ("width", -1.8, "bad_size", "(0, 10]"),
+    ("width", MAX_WIDTH + 0.1, "bad_size", "(0, 10]"),
+    ("lane", 0, "bad_lane", "[1, inf)"),
+    ("speed", -1.524, "negative_speed", "[0, 90]"),  # −5 ft/s, the fuzzer's v_Vel
+    ("speed", MAX_SPEED + 1, "absurd_speed", "[0, 90]"),
+    ("accel", -MAX_ACCEL - 1, "absurd_accel", "[-50, 50]"),
+    ("accel", MAX_ACCEL + 1, "absurd_accel", "[-50, 50]"),
+    ("x", -2 * MAX_POSITION, "absurd_position", "[-1e+06, 1e+06]"),
+    ("y", 2 * MAX_POSITION, "absurd_position", "[-1e+06, 1e+06]"),
+]
+
+
+def _with_bad(column, value, k=2):
+    """Five consecutive frames of vehicle 7 with ``column`` = ``value`` at frame k + 1 (row k)."""
+    t = _table([7] * 5, [1, 2, 3, 4, 5])
+    col = getattr(t, column).copy()
+    col[k] = value
+    setattr(t, column, col)
+    return t
+
+
+def test_every_reason_of_the_table_is_tested():
+    assert set(REASONS) == {r for _, _, r, _ in BAD_VALUES}
+    assert {v.column for v in VALID_RANGES} == {"x", "y", "speed", "accel", "lane", "length", "width"}
+
+
+@pytest.mark.parametrize("column, value, reason, valid", BAD_VALUES)
+def test_a_value_outside_its_range_is_dropped_and_counted(column, value, reason, valid):
+    c, r = clean(_with_bad(column, value))
+    assert r.dropped == {k: int(k == reason) for k in REASONS}
+    assert c.frame.tolist() == [1, 2, 3, 4, 5] and r.rows_interpolated == 1  # frame 3 dropped, refilled
+    want = getattr(_table([7] * 5, [1, 2, 3, 4, 5]), column)  # the valid table is linear in every column
+    np.testing.assert_allclose(getattr(c, column), want, rtol=1e-12)  # so the refilled row is exact
+    assert np.isfinite(c.speed).all() and (c.speed >= 0).all()
+
+
+@pytest.mark.parametrize("column, value, reason, valid", BAD_VALUES)
+def test_strict_refuses_with_file_vehicle_frame_column_value_and_range(column, value, reason, valid):
+    with pytest.raises(InputError) as err:
+        clean(_with_bad(column, value), strict=True)
+    msg = str(err.value)
+    assert err.value.path == "test.txt"
+    assert "recording rec, vehicle 7, frame 3" in msg
+    assert f"{column} = {value:g}" in msg and valid in msg, msg
+
+
+def test_negative_speed_never_becomes_a_valid_speed():
+    t = _table([1] * 4, [1, 2, 3, 4], speed=[3.0, -1.524, 0.0, 2.0])
+    c, r = clean(t)
+    assert r.dropped["negative_speed"] == 1 and r.rows_dropped == 1
+    np.testing.assert_allclose(c.speed, [3.0, 1.5, 0.0, 2.0])  # frame 2 refilled half-way between 3.0 and 0.0
+    assert "negative_speed 1" in r.summary()
+    with pytest.raises(InputError, match=r"speed = -1\.524 is outside its valid range \[0, 90\]"):
+        clean(t, strict=True)
+    clean(_table([1] * 4, [1, 2, 3, 4], speed=[3.0, 0.0, 0.0, 2.0]), strict=True)  # standing is valid

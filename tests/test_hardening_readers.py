@@ -27,7 +27,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from trajpool.constants import FT
-from trajpool.data.cleaning import clean
+from trajpool.data.cleaning import VALID_RANGES, clean
 from trajpool.data.readers import read_tracks
 from trajpool.data.readers.ngsim_text import NGSIM_COLUMNS, write_ngsim_text
 from trajpool.data.tracks import TrackTable
@@ -128,8 +128,11 @@ def check_clean_is_sane(table: TrackTable) -> None:
     for c in ("x", "y", "speed", "accel", "length", "width"):
         assert np.isfinite(getattr(t, c)).all(), c
     assert (t.length > 0).all() and (t.width > 0).all() and (t.lane >= 1).all()
-    assert (np.abs(t.speed) <= 90).all() and (np.abs(t.accel) <= 50).all()
+    assert (t.speed >= 0).all() and (t.speed <= 90).all() and (np.abs(t.accel) <= 50).all()  # no negative speed
     assert (np.abs(t.x) < 1e7).all() and (np.abs(t.y) < 1e7).all()
+    for rng in VALID_RANGES:  # the one table cleaning enforces
+        v = getattr(t, rng.column)
+        assert not (rng.below(v) | rng.above(v)).any(), rng.column
     if len(t) > 1:
         same = (t.recording[1:] == t.recording[:-1]) & (t.vehicle[1:] == t.vehicle[:-1])
         assert (np.diff(t.frame)[same] > 0).all()

@@ -3,11 +3,14 @@
 ``clean(table) -> (TrackTable, CleaningReport)``, all vectorised. In order:
 
 1. Rows with impossible values are dropped, each counted under the first reason that applies:
-   ``non_finite`` (NaN/inf in x, y, speed, accel, length or width), ``bad_size`` (length or width
+   ``non_finite`` (NaN/inf in x, y, speed, accel, length or width), then the ranges of
+   ``VALID_RANGES``, the ONE table of what a physical column may hold: ``bad_size`` (length or width
    ≤ 0, length > ``MAX_LENGTH`` = 60 m or width > ``MAX_WIDTH`` = 10 m), ``bad_lane`` (lane < 1),
-   ``absurd_speed`` (|speed| > ``MAX_SPEED`` = 90 m/s, ~200 mph),
-   ``absurd_accel`` (|accel| > ``MAX_ACCEL`` = 50 m/s²), ``absurd_position`` (|x| or |y| >
-   ``MAX_POSITION`` = 1000 km: a corrupt or overflowed field).
+   ``negative_speed`` (speed < 0: a speed is a magnitude, and a negative one would enter Vr),
+   ``absurd_speed`` (speed > ``MAX_SPEED`` = 90 m/s, ~200 mph), ``absurd_accel`` (|accel| >
+   ``MAX_ACCEL`` = 50 m/s²), ``absurd_position`` (|x| or |y| > ``MAX_POSITION`` = 1000 km: a corrupt
+   or overflowed field). ``strict=True`` refuses the first such row instead, with an InputError that
+   names the source file, the recording, vehicle and frame, the column, the value and the valid range.
 2. Duplicate (recording, vehicle, frame) rows: exact copies (every column equal) are dropped and
    counted (``exact_duplicates``). Conflicting ones (same key, different values: e.g. two vehicles
    that share an id) keep the first row in source order, are counted (``conflicting_duplicates``) and
@@ -18,6 +21,14 @@
    interpolation of x, y, speed and accel; lane, size and class are the previous row's. Longer gaps
    stay frame jumps (counted as ``long_gaps``): the store starts a new track at each jump.
    One-row tracks are kept (they simply yield no samples).
+
+Causality (SPEC §4: a model input at t depends on frames ≤ t only). Every step is per row or per
+key except the gap filling: a filled row r uses the rows just before and after the gap. For a
+sample at t whose own row exists, every filled row ≤ t of its track lies in a gap that ends at or
+before t, so it uses rows ≤ t only. The one remaining edge case: a *neighbour* whose row at t
+was itself missing (a gap of ≤ ``max_gap`` frames around t) gets a position at t interpolated
+towards its next recorded row, after t; a table cut at t has no row of it at t, so it is simply
+not a neighbour there.
 """
 
 from __future__ import annotations
@@ -41,6 +52,47 @@ MAX_WIDTH = 10.0  # m
 MAX_GAP = 3  # missing frames bridged by interpolation
 _FLOAT = ("x", "y", "speed", "accel", "length", "width")
 _INTERP = ("x", "y", "speed", "accel")
+
+
+@dataclass(frozen=True)
+class ValidRange:
+    """Valid values of one column: ``low`` ≤ v ≤ ``high`` (``low`` excluded when ``open_low``).
+    Below the range is ``low_reason``, above it ``high_reason`` (the names in ``CleaningReport.dropped``)."""
+
+    column: str
+    low: float
+    high: float
+    low_reason: str
+    high_reason: str
+    open_low: bool = False
+
+    def describe(self) -> str:
+        """The range as a message shows it, e.g. ``(0, 60]`` or ``[1, inf)``."""
+        lo = "(" if self.open_low else "["
+        hi = "]" if np.isfinite(self.high) else ")"
+        return f"{lo}{self.low:g}, {self.high:g}{hi}"
+
+    def below(self, v: np.ndarray) -> np.ndarray:
+        return v <= self.low if self.open_low else v < self.low
+
+    def above(self, v: np.ndarray) -> np.ndarray:
+        return v > self.high
+
+
+# The one table of valid physical values (SI), checked in this order; a row is counted under the
+# first reason that applies (NaN/inf first, as ``non_finite``).
+VALID_RANGES: tuple[ValidRange, ...] = (
+    ValidRange("length", 0.0, MAX_LENGTH, "bad_size", "bad_size", open_low=True),
+    ValidRange("width", 0.0, MAX_WIDTH, "bad_size", "bad_size", open_low=True),
+    ValidRange("lane", 1, np.inf, "bad_lane", "bad_lane"),
+    ValidRange("speed", 0.0, MAX_SPEED, "negative_speed", "absurd_speed"),
+    ValidRange("accel", -MAX_ACCEL, MAX_ACCEL, "absurd_accel", "absurd_accel"),
+    ValidRange("x", -MAX_POSITION, MAX_POSITION, "absurd_position", "absurd_position"),
+    ValidRange("y", -MAX_POSITION, MAX_POSITION, "absurd_position", "absurd_position"),
+)
+# every reason, in the order of the report (other code and tests rely on these names)
+REASONS: tuple[str, ...] = ("non_finite", *dict.fromkeys(
+    r for v in VALID_RANGES for r in (v.low_reason, v.high_reason)))
 
 
 @dataclass
@@ -77,25 +129,53 @@ class CleaningReport:
 
 
 def _impossible(t: TrackTable) -> dict[str, np.ndarray]:
-    """Boolean masks per reason, each excluding the rows an earlier reason already claimed."""
+    """Boolean masks per reason (``REASONS``), each excluding the rows an earlier check already
+    claimed; ``_first_violation`` says which column and value made a row fail."""
+    claimed = np.zeros(len(t), bool)
+    out = {r: np.zeros(len(t), bool) for r in REASONS}
+
+    def claim(reason: str, mask: np.ndarray) -> None:
+        nonlocal claimed
+        out[reason] |= mask & ~claimed
+        claimed = claimed | mask
+
     finite = np.ones(len(t), bool)
     for c in _FLOAT:
         finite &= np.isfinite(getattr(t, c))
+    claim("non_finite", ~finite)
     with np.errstate(invalid="ignore"):
-        tests = {
-            "non_finite": ~finite,
-            "bad_size": (t.length <= 0) | (t.width <= 0) | (t.length > MAX_LENGTH) | (t.width > MAX_WIDTH),
-            "bad_lane": t.lane < 1,
-            "absurd_speed": np.abs(t.speed) > MAX_SPEED,
-            "absurd_accel": np.abs(t.accel) > MAX_ACCEL,
-            "absurd_position": (np.abs(t.x) > MAX_POSITION) | (np.abs(t.y) > MAX_POSITION),
-        }
-    claimed = np.zeros(len(t), bool)
-    out = {}
-    for reason, mask in tests.items():
-        out[reason] = mask & ~claimed
-        claimed |= mask
+        for rng in VALID_RANGES:
+            v = getattr(t, rng.column)
+            claim(rng.low_reason, rng.below(v))
+            claim(rng.high_reason, rng.above(v))
     return out
+
+
+def _first_violation(t: TrackTable, i: int) -> tuple[str, float, str]:
+    """(column, value, valid range) of the first check row ``i`` fails (in ``_impossible``'s order)."""
+    for c in _FLOAT:
+        v = float(getattr(t, c)[i])
+        if not np.isfinite(v):
+            return c, v, "finite"
+    for rng in VALID_RANGES:
+        v = getattr(t, rng.column)[i : i + 1]
+        if rng.below(v)[0] or rng.above(v)[0]:
+            return rng.column, float(v[0]), rng.describe()
+    raise AssertionError("row passes every check")  # pragma: no cover - only called for a failing row
+
+
+def _refuse(t: TrackTable, bad: np.ndarray, counts: dict[str, int]) -> None:
+    """strict mode: an InputError naming the first impossible row, its column, value and valid range."""
+    i = int(np.flatnonzero(bad)[0])
+    column, value, valid = _first_violation(t, i)
+    rec = int(t.recording[i])
+    info = t.recordings[rec] if 0 <= rec < len(t.recordings) else None
+    source = info.source if info else "(track table)"
+    name = info.name if info else str(rec)
+    total = ", ".join(f"{k} {v}" for k, v in counts.items() if v)
+    raise InputError(source, f"recording {name}, vehicle {t.vehicle[i]}, frame {t.frame[i]}: {column} = {value:g} "
+                             f"is outside its valid range {valid} ({int(bad.sum())} such rows: {total}); "
+                             "without strict mode these rows are dropped and counted")
 
 
 def _same_key(t: TrackTable) -> np.ndarray:
@@ -171,13 +251,17 @@ def _fill_gaps(t: TrackTable, max_gap: int, report: CleaningReport) -> TrackTabl
 
 
 def clean(table: TrackTable, *, max_gap: int = MAX_GAP, strict: bool = False) -> tuple[TrackTable, CleaningReport]:
-    """Drop impossible rows, resolve duplicates, sort, fill short gaps (see the module docstring)."""
+    """Drop impossible rows, resolve duplicates, sort, fill short gaps (see the module docstring).
+
+    ``strict``: impossible values and conflicting duplicates are an InputError instead of dropped rows."""
     report = CleaningReport(rows_in=len(table))
     masks = _impossible(table)
     report.dropped = {k: int(v.sum()) for k, v in masks.items()}
     bad = np.zeros(len(table), bool)
     for m in masks.values():
         bad |= m
+    if strict and bad.any():
+        _refuse(table, bad, report.dropped)
     t = table.take(~bad) if bad.any() else table
     order = np.lexsort((t.frame, t.vehicle, t.recording))  # stable: duplicates keep source order
     if not np.array_equal(order, np.arange(len(t))):
