@@ -134,3 +134,58 @@ def test_deo_rule_merge_class_for_changes_ahead_and_behind(table, idx):
     assert by_t[80] == (lab.LAT_LEFT, 6, lab.CLS_MERGE)  # change ahead (100), from the auxiliary lane
     assert by_t[130] == (lab.LAT_LEFT, 6, lab.CLS_MERGE)  # change 3 s behind: from lane(t − 40) = 6
     assert by_t[145] == (lab.LAT_KEEP, 5, lab.CLS_KEEP)  # both changes more than 4 s behind
+
+
+def disagreeing_table(n_frames: int = 100) -> TrackTable:
+    """Two recordings, one vehicle each, frames 0…99: the speed falls at −0.5 m/s² throughout, while
+    the recorded accel column says 0 before frame 40 and +0.5 m/s² from it (recording 0) or is all
+    zeros (recording 1: a format without acceleration)."""
+    from trajpool.data.tracks import RecordingInfo
+
+    fr = np.arange(n_frames)
+    one = dict(vehicle=np.full(n_frames, 5), frame=fr, x=np.full(n_frames, 1.8), y=2.0 * fr - 0.0025 * fr ** 2,
+               speed=20.0 - 0.05 * fr, lane=np.full(n_frames, 2), length=np.full(n_frames, 4.5),
+               width=np.full(n_frames, 1.8), vclass=np.full(n_frames, 2))
+    cols = {k: np.concatenate([v, v]) for k, v in one.items()}
+    cols["recording"] = np.repeat([0, 1], n_frames)
+    cols["accel"] = np.concatenate([np.where(fr >= 40, 0.5, 0.0), np.zeros(n_frames)])
+    recs = [RecordingInfo("with-accel", "a.txt"), RecordingInfo("no-accel", "b.txt")]
+    return TrackTable.from_columns(cols, recs)
+
+
+def test_acceleration_rule_is_the_mean_recorded_accel_over_the_future():
+    t = disagreeing_table()
+    idx = lab.track_index(t.recording, t.vehicle, t.frame)
+    lon, acc = lab.acceleration_labels(t.accel, idx, 0.2)
+    a = acc[:100]
+    # t = 0: frames 1…50, 11 of them (40…50) at 0.5 → 0.11; t = 9: 10…59, 20 → 0.2 (not above it);
+    # t = 10: 11…60, 21 → 0.21; t = 60: 61…99 (h = 39), all 0.5; t = 98: frame 99 alone; t = 99: no future
+    np.testing.assert_allclose(a[[0, 9, 10, 60, 98, 99]], [0.11, 0.2, 0.21, 0.5, 0.5, 0.0], atol=1e-12)
+    assert lon[:100][[0, 9, 10, 60, 98, 99]].tolist() == [lab.LON_CONSTANT, lab.LON_CONSTANT, lab.LON_SPEEDING,
+                                                         lab.LON_SPEEDING, lab.LON_SPEEDING, lab.LON_CONSTANT]
+    fr = np.arange(100)
+    h = np.minimum(50, 99 - fr)
+    count = np.maximum(0, fr + h - np.maximum(fr, 39))  # future frames ≥ 40 in (t, t+h]
+    np.testing.assert_allclose(a, np.where(h > 0, 0.5 * count / np.maximum(h, 1), 0.0), atol=1e-12)
+    # the speed rule on the same track: the speed really falls at 0.5 m/s², so every row with a future slows
+    lon_s, acc_s = lab.longitudinal_labels(t.speed, idx, 0.2)
+    np.testing.assert_allclose(acc_s[:99], -0.5, atol=1e-9)
+    assert np.all(lon_s[:99] == lab.LON_SLOWING) and lon_s[99] == lab.LON_CONSTANT
+    assert np.all(lon[:100][(fr >= 10) & (fr < 99)] == lab.LON_SPEEDING)  # the two rules disagree there
+
+
+def test_auto_rule_uses_acceleration_only_where_the_column_is_usable():
+    t = disagreeing_table()
+    assert lab.usable_acceleration(t.accel, t.recording, 2).tolist() == [True, False]
+    assert lab.resolve_lon_rules("auto", t.accel, t.recording, 2) == ["acceleration", "speed"]
+    assert lab.resolve_lon_rules("speed", t.accel, t.recording, 2) == ["speed", "speed"]
+    nan = t.accel.copy()
+    nan[5] = np.nan
+    assert lab.usable_acceleration(nan, t.recording, 3).tolist() == [False, False, False]  # no rows: unusable
+    idx = lab.track_index(t.recording, t.vehicle, t.frame)
+    lon, acc = lab.longitudinal_by_rule(["acceleration", "speed"], t.speed, t.accel, t.recording, idx, 0.2)
+    np.testing.assert_array_equal(acc[:100], lab.acceleration_labels(t.accel, idx)[1][:100])
+    np.testing.assert_array_equal(acc[100:], lab.longitudinal_labels(t.speed, idx)[1][100:])
+    assert lon[10] == lab.LON_SPEEDING and lon[110] == lab.LON_SLOWING
+    with pytest.raises(ValueError, match="auto, acceleration, speed"):
+        lab.resolve_lon_rules("jerk", t.accel, t.recording, 2)

@@ -20,6 +20,7 @@ LON_CONSTANT, LON_SLOWING, LON_SPEEDING = 0, 1, 2
 CLS_KEEP, CLS_MERGE, CLS_LEFT, CLS_RIGHT = 0, 1, 2, 3
 DEO_WINDOW = 40  # Deo & Trivedi's lateral rule looks 4 s (40 frames) back and ahead
 SPEED_AVG_FRAMES = 5  # speeds are averaged over 0.5 s at both ends of the horizon (NGSIM v_Vel is noisy)
+LON_RULES = ("auto", "acceleration", "speed")  # PrepareConfig.lon_rule
 
 
 @dataclass(frozen=True)
@@ -128,7 +129,9 @@ def lateral_labels(lane: np.ndarray, idx: TrackIndex, rule: str = "paper",
 
 def longitudinal_labels(speed: np.ndarray, idx: TrackIndex, threshold: float = 0.2,
                         horizon: int = FUT_FRAMES, rate_hz: float = RAW_RATE_HZ) -> tuple[np.ndarray, np.ndarray]:
-    """Longitudinal label per row (0 constant, 1 slowing, 2 speeding) and the mean future accel (m/s²).
+    """The *speed* rule: longitudinal label per row (0 constant, 1 slowing, 2 speeding) and the mean
+    future acceleration (m/s²) from a difference of smoothed speeds (for inputs without a usable
+    acceleration column; ``acceleration_labels`` is the paper's rule).
 
     Mean acceleration over the available horizon h = min(horizon, frames to the track end) is the
     speed difference over h frames divided by h/rate: exactly the mean of a ∂v/∂t. To damp the noise of
@@ -149,10 +152,67 @@ def longitudinal_labels(speed: np.ndarray, idx: TrackIndex, threshold: float = 0
     v0 = window_mean(np.maximum(rows - w + 1, idx.row_start), rows)
     v1 = window_mean(np.maximum(end - w + 1, rows), end)
     acc = np.where(h > 0, (v1 - v0) / np.maximum(h, 1) * rate_hz, 0.0)
-    lon = np.full(n, LON_CONSTANT, dtype=np.int8)
+    return _lon_codes(acc, threshold), acc
+
+
+def acceleration_labels(accel: np.ndarray, idx: TrackIndex, threshold: float = 0.2,
+                        horizon: int = FUT_FRAMES) -> tuple[np.ndarray, np.ndarray]:
+    """The paper's rule (and its reference code's): label per row and the mean of the recorded
+    acceleration (NGSIM v_Acc, m/s²) over the future rows (t, t+h], h = min(horizon, frames to the
+    track end), against ±``threshold``. Rows with no future get 0 (constant)."""
+    n = len(accel)
+    rows = np.arange(n, dtype=np.int64)
+    csum = np.concatenate(([0.0], np.cumsum(accel, dtype=np.float64)))
+    end = np.minimum(rows + horizon, idx.row_end)
+    h = end - rows
+    acc = np.where(h > 0, (csum[end + 1] - csum[rows + 1]) / np.maximum(h, 1), 0.0)
+    return _lon_codes(acc, threshold), acc
+
+
+def _lon_codes(acc: np.ndarray, threshold: float) -> np.ndarray:
+    lon = np.full(len(acc), LON_CONSTANT, dtype=np.int8)
     lon[acc > threshold] = LON_SPEEDING
     lon[acc < -threshold] = LON_SLOWING
-    return lon, acc
+    return lon
+
+
+def usable_acceleration(accel: np.ndarray, recording: np.ndarray, n_recordings: int) -> np.ndarray:
+    """(R,) bool: is recording r's acceleration column usable for the paper's rule?
+
+    Usable = every value finite and at least one value non-zero. A reader writes zeros where its
+    format has no acceleration (a dict without ``accel``, Deo files read by ``predict``), so an
+    all-zero column means "not recorded" and would label every sample *constant*. A recording
+    without rows counts as not usable.
+    """
+    rec = recording.astype(np.int64)
+    size = max(n_recordings, int(rec.max()) + 1 if len(rec) else 0)
+    finite = np.bincount(rec, weights=~np.isfinite(accel), minlength=size) == 0
+    nonzero = np.bincount(rec, weights=np.isfinite(accel) & (accel != 0), minlength=size) > 0
+    return finite & nonzero
+
+
+def resolve_lon_rules(rule: str, accel: np.ndarray, recording: np.ndarray, n_recordings: int) -> list[str]:
+    """The rule used per recording: ``rule`` itself, or for "auto" "acceleration" where the
+    recording's acceleration column is usable (``usable_acceleration``), else "speed"."""
+    if rule not in LON_RULES:
+        raise ValueError(f"unknown lon_rule {rule!r}; valid: {', '.join(LON_RULES)}")
+    if rule != "auto":
+        return [rule] * n_recordings
+    usable = usable_acceleration(accel, recording, n_recordings)[:n_recordings]
+    return ["acceleration" if u else "speed" for u in usable]
+
+
+def longitudinal_by_rule(rules: list[str], speed: np.ndarray, accel: np.ndarray, recording: np.ndarray,
+                         idx: TrackIndex, threshold: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
+    """Label and mean future acceleration per row, each recording by its rule (``resolve_lon_rules``)."""
+    by_acc = np.array([r == "acceleration" for r in rules] + [False], dtype=bool)
+    use_acc = by_acc[np.minimum(recording.astype(np.int64), len(rules))]
+    acc = np.zeros(len(speed))
+    if use_acc.any():
+        acc = np.where(use_acc, acceleration_labels(accel, idx, threshold)[1], acc)
+    if not use_acc.all():
+        acc = np.where(use_acc, acc, longitudinal_labels(speed, idx, threshold)[1])
+    return _lon_codes(acc, threshold), acc
 
 
 def evaluation_class(lat: np.ndarray, from_lane: np.ndarray, recording: np.ndarray,
