@@ -152,3 +152,36 @@ def to_table(cols: dict[str, np.ndarray], location: str | None = "us101", name: 
         lane=cols["Lane_ID"], length=cols["v_Length"] * FT, width=cols["v_Width"] * FT, vclass=cols["v_Class"],
         recordings=[info])
     return table.sort()
+
+
+def disagreeing_accel_table(n_frames: int = 100) -> TrackTable:
+    """Two recordings (SI), one vehicle (id 5) each, frames 0…99: the speed falls at −0.5 m/s²
+    throughout, while the recorded accel column says 0 before frame 40 and +0.5 m/s² from it
+    (recording 0, "with-accel") or is all zeros (recording 1, "no-accel": a format without it)."""
+    fr = np.arange(n_frames)
+    one = dict(vehicle=np.full(n_frames, 5), frame=fr, x=np.full(n_frames, 1.8), y=2.0 * fr - 0.0025 * fr ** 2,
+               speed=20.0 - 0.05 * fr, lane=np.full(n_frames, 2), length=np.full(n_frames, 4.5),
+               width=np.full(n_frames, 1.8), vclass=np.full(n_frames, 2))
+    cols = {k: np.concatenate([v, v]) for k, v in one.items()}
+    cols["recording"] = np.repeat([0, 1], n_frames)
+    cols["accel"] = np.concatenate([np.where(fr >= 40, 0.5, 0.0), np.zeros(n_frames)])
+    recs = [RecordingInfo("with-accel", "a.txt"), RecordingInfo("no-accel", "b.txt")]
+    return TrackTable.from_columns(cols, recs)
+
+
+def events_scene() -> SceneBuilder:
+    """Ten vehicles, far apart; with the default vehicle split (max id 10) 1–7 are train, 8 val,
+    9–10 test. Lane-change vehicles per split: train left {1, 2}, right {2, 5}, merge {3};
+    val left {8}; test left {9}, right {10}, merge {9}."""
+    s = SceneBuilder()
+    s.lane_change(1, [3, 2], [60], y0=100.0, speed=40.0)
+    s.lane_change(2, [3, 2, 3], [60, 120], y0=1100.0, speed=40.0)  # a left, then a right
+    s.lane_change(3, [7, 6, 5], [60, 100], y0=2100.0, speed=40.0)  # two merges (on-ramp, auxiliary)
+    s.straight(4, 2, 3100.0, 40.0)
+    s.lane_change(5, [2, 3], [80], y0=4100.0, speed=40.0)
+    s.straight(6, 3, 5100.0, 40.0)
+    s.straight(7, 4, 6100.0, 40.0)
+    s.lane_change(8, [4, 3], [60], y0=7100.0, speed=40.0)
+    s.lane_change(9, [7, 6, 5, 4], [40, 80, 120], y0=8100.0, speed=40.0)  # merge, merge, then a plain left
+    s.lane_change(10, [3, 4], [90], y0=9100.0, speed=40.0)
+    return s

@@ -136,25 +136,8 @@ def test_deo_rule_merge_class_for_changes_ahead_and_behind(table, idx):
     assert by_t[145] == (lab.LAT_KEEP, 5, lab.CLS_KEEP)  # both changes more than 4 s behind
 
 
-def disagreeing_table(n_frames: int = 100) -> TrackTable:
-    """Two recordings, one vehicle each, frames 0…99: the speed falls at −0.5 m/s² throughout, while
-    the recorded accel column says 0 before frame 40 and +0.5 m/s² from it (recording 0) or is all
-    zeros (recording 1: a format without acceleration)."""
-    from trajpool.data.tracks import RecordingInfo
-
-    fr = np.arange(n_frames)
-    one = dict(vehicle=np.full(n_frames, 5), frame=fr, x=np.full(n_frames, 1.8), y=2.0 * fr - 0.0025 * fr ** 2,
-               speed=20.0 - 0.05 * fr, lane=np.full(n_frames, 2), length=np.full(n_frames, 4.5),
-               width=np.full(n_frames, 1.8), vclass=np.full(n_frames, 2))
-    cols = {k: np.concatenate([v, v]) for k, v in one.items()}
-    cols["recording"] = np.repeat([0, 1], n_frames)
-    cols["accel"] = np.concatenate([np.where(fr >= 40, 0.5, 0.0), np.zeros(n_frames)])
-    recs = [RecordingInfo("with-accel", "a.txt"), RecordingInfo("no-accel", "b.txt")]
-    return TrackTable.from_columns(cols, recs)
-
-
 def test_acceleration_rule_is_the_mean_recorded_accel_over_the_future():
-    t = disagreeing_table()
+    t = scenes.disagreeing_accel_table()
     idx = lab.track_index(t.recording, t.vehicle, t.frame)
     lon, acc = lab.acceleration_labels(t.accel, idx, 0.2)
     a = acc[:100]
@@ -175,7 +158,7 @@ def test_acceleration_rule_is_the_mean_recorded_accel_over_the_future():
 
 
 def test_auto_rule_uses_acceleration_only_where_the_column_is_usable():
-    t = disagreeing_table()
+    t = scenes.disagreeing_accel_table()
     assert lab.usable_acceleration(t.accel, t.recording, 2).tolist() == [True, False]
     assert lab.resolve_lon_rules("auto", t.accel, t.recording, 2) == ["acceleration", "speed"]
     assert lab.resolve_lon_rules("speed", t.accel, t.recording, 2) == ["speed", "speed"]

@@ -231,17 +231,21 @@ def test_cli_prepare_and_inspect_json(tmp_path, capsys):
     assert ds3.meta["leaky"] and ds3.summary()["classes"]["merge"] > 0  # lane roles from --location
 
 
-def test_heading_from_smoothed_displacement_and_held_when_standing(table):
+def test_heading_from_the_past_displacement_and_held_when_standing(table):
+    """The heading at t is the direction of the displacement t−10 → t (frames ≤ t only, SPEC §4)."""
     from trajpool.data.labels import track_index
-    from trajpool.data.store import smoothed_heading
+    from trajpool.data.store import causal_heading
 
     idx = track_index(table.recording, table.vehicle, table.frame)
-    heading = smoothed_heading(table.x, table.y, idx)
-    sel = np.flatnonzero(table.vehicle == 1)  # 3 → 2: x ramps −12 ft over frames 50…70 (−6 ft/s) at 40 ft/s
+    heading = causal_heading(table.x, table.y, idx)
+    sel = np.flatnonzero(table.vehicle == 1)  # 3 → 2: x ramps −12 ft over frames 50…70 (−0.6 ft/frame), 4 ft/frame in y
     fr = table.frame[sel]
-    np.testing.assert_allclose(heading[sel][(fr >= 55) & (fr <= 65)], np.arctan2(40, -6), atol=1e-5)
-    np.testing.assert_allclose(heading[sel][fr <= 40], np.pi / 2, atol=1e-6)
-    # a vehicle driving at heading atan2(10, 1) for 40 frames, standing for 30, then driving straight
+    in_ramp = np.clip(fr, 50, 70) - np.clip(fr - 10, 50, 70)  # frames of the window t−10…t inside the ramp
+    want = np.arctan2(40.0, -0.6 * in_ramp)  # Δy = 40 ft over any 10 frames (rows ≥ 11: no clipping)
+    np.testing.assert_allclose(heading[sel][fr >= 11], want[fr >= 11], atol=1e-5)
+    np.testing.assert_allclose(heading[sel][(fr >= 60) & (fr <= 70)], np.arctan2(40, -6), atol=1e-5)
+    np.testing.assert_allclose(heading[sel][fr <= 50], np.pi / 2, atol=1e-6)  # the change ahead is not seen
+    # a vehicle driving at heading atan2(10, 1) (1.005 m/frame) for 40 frames, standing for 30, then straight
     n = 100
     fr = np.arange(n)
     t = np.minimum(fr, 40) / 10.0
@@ -249,11 +253,27 @@ def test_heading_from_smoothed_displacement_and_held_when_standing(table):
     y = 10.0 * t + np.where(fr > 70, (fr - 70) / 10.0 * 10.0, 0.0)
     tab = TrackTable(recording=np.zeros(n), vehicle=np.ones(n), frame=fr, x=x, y=y, speed=np.zeros(n),
                      accel=np.zeros(n), lane=np.ones(n), length=np.ones(n), width=np.ones(n), vclass=np.ones(n))
-    h = smoothed_heading(tab.x, tab.y, track_index(tab.recording, tab.vehicle, tab.frame))
-    np.testing.assert_allclose(h[:30], np.arctan2(10, 1), atol=1e-5)
-    stand = (fr > 48) & (fr < 62)  # no displacement within ±5 frames
-    np.testing.assert_allclose(h[stand], np.arctan2(10, 1), atol=1e-5)  # held from the last moving frame
-    np.testing.assert_allclose(h[fr >= 80], np.pi / 2, atol=1e-5)
+    h = causal_heading(tab.x, tab.y, track_index(tab.recording, tab.vehicle, tab.frame))
+    assert h[0] == np.float32(np.pi / 2)  # the first row has no past: straight along +y, never the next heading
+    np.testing.assert_allclose(h[1:50], np.arctan2(10, 1), atol=1e-5)  # moving: t−10…t holds ≥ 1 frame of travel
+    np.testing.assert_allclose(h[50:71], np.arctan2(10, 1), atol=1e-5)  # standing: held from the last moving frame
+    np.testing.assert_allclose(h[fr >= 71], np.pi / 2, atol=1e-5)  # 1 m in 10 frames (> 0.5 m/s): moving again
+    # a vehicle that stands from its first frame on has heading π/2 until it first moves
+    still = causal_heading(np.r_[np.zeros(20), -0.1 * np.arange(1, 11)], np.zeros(30),
+                           track_index(np.zeros(30), np.ones(30), np.arange(30)))
+    # it creeps along −x from frame 20 at 0.1 m/frame: moving once the 10-frame displacement 0.1·(j+1)
+    # exceeds 0.5 m/s × 1 s, i.e. from frame 25 on
+    assert np.all(still[:25] == np.float32(np.pi / 2))
+    np.testing.assert_allclose(still[25:], np.pi, atol=1e-6)
+
+
+def test_old_configs_load_and_map_the_centred_window():
+    cfg = PrepareConfig.from_json({"lat_label": "deo", "heading_half_window": 4, "heading_min_speed": 0.5,
+                                   "some_future_key": 1})
+    assert cfg.lat_label == "deo" and cfg.heading_window == 8 and cfg.lon_rule == "auto"
+    assert PrepareConfig.from_json({"heading_half_window": 5}) == PrepareConfig()  # today's span of 10 frames
+    assert PrepareConfig.from_json(None) == PrepareConfig()
+    assert PrepareConfig(lon_rule="speed", d_lon=20.0).overrides() == ["lon_rule=speed", "d_lon=20.0"]
 
 
 @pytest.mark.parametrize("split", ["vehicle", "random_sample", "random_vehicle"])
@@ -296,3 +316,141 @@ def torch_equal(a, b) -> bool:
     import torch
 
     return bool(torch.equal(a, b))
+
+
+# ---- longitudinal rule, events, versions ------------------------------------------------------------
+
+def test_lon_rule_auto_per_recording_and_recorded_in_meta():
+    from trajpool.data import labels as lab
+
+    table = scenes.disagreeing_accel_table()
+    ds = Dataset.from_tracks(table)  # auto
+    k = ds.sample_keys()
+    rows = np.asarray(ds.samples["row"])
+    fr, rec = k["frame"], k["recording"]
+    lon = np.asarray(ds.labels["lon"])
+    # recording 0 (usable accel): the paper's rule, e.g. t = 30: frames 31…80 with 41 at +0.5 → 0.41 m/s²
+    assert lon[(rec == 0) & (fr == 30)].tolist() == [lab.LON_SPEEDING]
+    np.testing.assert_allclose(ds.samples["lon_accel"][(rec == 0) & (fr == 30)], 0.41, atol=1e-6)
+    assert np.all(lon[rec == 0] == lab.LON_SPEEDING)  # t ≥ 30: always more than 40 % of the future at +0.5
+    assert np.all(lon[rec == 1] == lab.LON_SLOWING)  # all-zero accel column: the speed rule, −0.5 m/s²
+    assert rows.size == 2 * (97 - 30 + 1)  # t = 30 … 97 (3 s of history, 2 frames of future)
+    assert ds.meta["lon_rule"] == {"requested": "auto", "used": "mixed",
+                                   "recordings": [{"name": "with-accel", "rule": "acceleration"},
+                                                  {"name": "no-accel", "rule": "speed"}]}
+    assert ds.summary()["lon_rule"] == ds.meta["lon_rule"]
+    speed = Dataset.from_tracks(table, PrepareConfig(lon_rule="speed"))
+    assert np.all(np.asarray(speed.labels["lon"]) == lab.LON_SLOWING) and speed.lon_rule()["used"] == "speed"
+    acc = Dataset.from_tracks(table, PrepareConfig(lon_rule="acceleration"))
+    lon_a, rec_a = np.asarray(acc.labels["lon"]), acc.sample_keys()["recording"]
+    assert np.all(lon_a[rec_a == 0] == lab.LON_SPEEDING) and np.all(lon_a[rec_a == 1] == lab.LON_CONSTANT)
+    assert acc.meta["lon_rule"]["used"] == "acceleration"
+    old = Dataset({**ds.meta, "lon_rule": None}, {"tracks": ds.tracks, "track_index": ds.track_index,
+                                                  "samples": ds.samples, "neighbours": ds.neighbours,
+                                                  "lane_changes": ds.lane_change_events})
+    assert old.lon_rule()["used"] == "speed" and old.lon_rule()["requested"] is None  # before lon_rule: speed
+
+
+def test_events_count_distinct_vehicles_per_split_and_class():
+    ds = Dataset.from_tracks(scenes.to_table(scenes.events_scene().columns()))
+    assert ds.summary()["events"] == {"train": {"left": 2, "right": 2, "merge": 1},
+                                      "val": {"left": 1, "right": 0, "merge": 0},
+                                      "test": {"left": 1, "right": 1, "merge": 1}}
+    # the sample counts are much larger: one change gives up to 50 samples
+    assert ds.summary()["classes"]["left"] > 100
+    straight = Dataset.from_tracks(scenes.to_table(scenes.neighbour_scene().columns()))  # no lane change
+    assert straight.events() == {s: {"left": 0, "right": 0, "merge": 0} for s in ("train", "val", "test")}
+
+
+def test_cli_prepare_lon_rule_and_inspect_shows_rule_versions_events(tmp_path, capsys):
+    from trajpool.versions import DATA_VERSIONS
+
+    path = scenes.events_scene().write(tmp_path / NGSIM_NAME)
+    assert main(["prepare", str(path), "--out", str(tmp_path / "ds"), "lon_rule=speed"]) == 0
+    assert "longitudinal labels: speed rule (lon_rule=speed)" in capsys.readouterr().out
+    ds = open_dataset(tmp_path / "ds")
+    assert ds.config.lon_rule == "speed" and ds.meta["lon_rule"]["used"] == "speed"
+    assert ds.meta["versions"] == DATA_VERSIONS and ds.stale_versions() == []
+    assert main(["inspect", str(tmp_path / "ds"), "--json"]) == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert obj["versions"] == DATA_VERSIONS and obj["stale_versions"] == []
+    assert obj["lon_rule"] == {"requested": "speed", "used": "speed",
+                               "recordings": [{"name": ds.recordings[0].name, "rule": "speed"}]}
+    assert obj["events"]["test"] == {"left": 1, "right": 1, "merge": 1}
+    assert main(["inspect", str(tmp_path / "ds")]) == 0
+    text = capsys.readouterr().out
+    assert "speed rule (lon_rule=speed)" in text and "format 1" in text and "STALE" not in text
+    assert "test" in text and "merge 1" in text
+    assert main(["prepare", str(path), "--out", str(tmp_path / "auto")]) == 0  # v_Acc all 0 in this scene
+    assert "speed rule (lon_rule=auto)" in capsys.readouterr().out
+    braking = scenes.maneuver_scene().write(tmp_path / "m" / NGSIM_NAME)  # a recorded v_Acc: the paper's rule
+    assert main(["prepare", str(braking), "--out", str(tmp_path / "auto")]) == 0
+    assert "acceleration rule (lon_rule=auto)" in capsys.readouterr().out
+
+
+def test_cli_prepare_strict_refuses_a_negative_speed(tmp_path, capsys):
+    from trajpool.data.readers.ngsim_text import write_ngsim_text
+
+    cols = scenes.maneuver_scene().columns()
+    i = int(np.flatnonzero((cols["Vehicle_ID"] == 4) & (cols["Frame_ID"] == 77))[0])
+    cols["v_Vel"][i] = -5.0  # ft/s, as the fuzzer found
+    path = tmp_path / NGSIM_NAME
+    write_ngsim_text(path, cols)
+    assert main(["prepare", str(path), "--out", str(tmp_path / "ds")]) == 0
+    capsys.readouterr()
+    assert open_dataset(tmp_path / "ds").meta["cleaning"]["dropped"]["negative_speed"] == 1
+    assert main(["prepare", str(path), "--out", str(tmp_path / "strict"), "--strict"]) == 2
+    err = capsys.readouterr().err
+    assert str(path) in err and "vehicle 4, frame 77" in err and "speed = -1.524" in err and "[0, 90]" in err
+    assert not (tmp_path / "strict").exists()
+
+
+def _age(ds_path, **older):
+    meta = json.loads((ds_path / "meta.json").read_text())
+    if older:
+        meta["versions"] = {**meta["versions"], **older}
+    else:
+        del meta["versions"]
+    (ds_path / "meta.json").write_text(json.dumps(meta))
+
+
+def test_stale_dataset_is_refused_with_the_one_command_that_rebuilds_it(tmp_path, monkeypatch, capsys):
+    import shlex
+
+    from trajpool.data.store import require_current
+    from trajpool.versions import DATA_VERSIONS
+
+    other = scenes.maneuver_scene().write(tmp_path / "scene.txt")  # no location in the name
+    out = tmp_path / "my data"  # a space: the command must quote it
+    assert main(["prepare", str(other), "--out", str(out), "--location", "us101", "--format", "ngsim_text",
+                 "lon_rule=speed", "d_lon=20"]) == 0
+    fresh = open_dataset(out)
+    assert fresh.stale_versions() == [] and require_current(fresh) is None
+    assert require_current(Dataset.from_tracks(scenes.to_table(scenes.maneuver_scene().columns()))) is None
+    _age(out, heading=1, labels=1)
+    stale = open_dataset(out)
+    assert stale.stale_versions() == ["heading", "labels"]
+    with pytest.raises(TrajpoolError) as err:
+        require_current(stale)
+    msg = str(err.value)
+    assert "heading 1 → 2" in msg and "labels 1 → 2" in msg and str(out) in msg
+    command = msg.splitlines()[-1].strip()
+    assert command == stale.rebuild_command()
+    words = shlex.split(command)
+    assert words[:3] == ["trajpool", "prepare", str(other.resolve())]
+    assert words[3:] == ["--out", str(out), "--format", "ngsim_text", "--location", "us101",
+                         "lon_rule=speed", "d_lon=20.0"]
+    del stale
+    # the command really rebuilds it, in place, with the same config
+    assert main(words[1:]) == 0
+    capsys.readouterr()
+    again = open_dataset(out)
+    assert again.stale_versions() == [] and require_current(again) is None
+    assert again.config == fresh.config and again.num_samples == fresh.num_samples
+    assert again.summary()["classes"]["merge"] > 0  # --location came back too
+    _age(out)  # made before versioning: every version is stale
+    assert open_dataset(out).stale_versions() == sorted(DATA_VERSIONS)
+    with pytest.raises(TrajpoolError, match="no versions recorded"):
+        require_current(open_dataset(out))
+    assert main(["inspect", str(out)]) == 0
+    assert "STALE" in capsys.readouterr().out

@@ -1,4 +1,5 @@
-"""``trajpool inspect DATASET [--json]``: the counts of a prepared dataset."""
+"""``trajpool inspect DATASET [--json]``: the counts of a prepared dataset, the data versions that
+made it (``"versions"``; stale ones are named) and the longitudinal label rule it used."""
 
 from __future__ import annotations
 
@@ -16,7 +17,16 @@ def format_table(s: dict) -> str:
     lines = []
     width = 24
     for key, value in s.items():
-        if isinstance(value, dict):
+        if key == "lon_rule":
+            from trajpool.commands.prepare import describe_lon_rule
+
+            lines.append(f"{key:<{width}} {describe_lon_rule(value)}")
+        elif key == "events":  # split → class → vehicles
+            lines.append(f"{key}: (vehicles with a lane change of each class)")
+            for split, counts in value.items():
+                shown = ", ".join(f"{c} {n:,}" for c, n in counts.items())
+                lines.append(f"  {split:<{width - 2}} {shown}")
+        elif isinstance(value, dict):
             lines.append(f"{key}:")
             for k, v in value.items():
                 shown = f"{v:,.2f}" if isinstance(v, float) else f"{v:,}" if isinstance(v, int) else str(v)
@@ -32,10 +42,25 @@ def run(args: argparse.Namespace) -> int:
 
     ds = open_dataset(args.dataset)
     summary = ds.summary()
+    versions = ds.meta.get("versions")
+    stale = ds.stale_versions()
     if args.json:
-        print(json.dumps(summary))
+        print(json.dumps({**summary, "versions": versions, "stale_versions": stale}))
     else:
         print(f"dataset {args.dataset} (trajpool {ds.meta.get('trajpool_version')}, "
               f"lat_label={ds.config.lat_label}, split={ds.config.split})")
         print(format_table(summary))
+        print(f"{'versions':<24} {describe_versions(versions)}")
+        if stale:
+            from trajpool.versions import DATA_VERSIONS, describe_stale
+
+            print(f"STALE: made by other data versions ({describe_stale(versions, DATA_VERSIONS)}); "
+                  f"rebuild with: {ds.rebuild_command()}")
     return 0
+
+
+def describe_versions(versions: object) -> str:
+    """``format 1, cleaning 2, …`` or a note for a dataset made before versioning."""
+    if not isinstance(versions, dict):
+        return "none recorded (made before versioning)"
+    return ", ".join(f"{k} {v}" for k, v in versions.items())

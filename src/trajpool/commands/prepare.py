@@ -1,4 +1,7 @@
-"""``trajpool prepare PATH... --out DATASET_DIR [--format F] [--location L] [--config TOML] [key=value ...]``."""
+"""``trajpool prepare PATH... --out DATASET_DIR [--format F] [--location L] [--strict] [--config TOML] [key=value ...]``.
+
+``--out`` may name an existing dataset folder: it is replaced atomically (the old one stays until the
+new one is complete), so the command a stale dataset's error message prints rebuilds it in place."""
 
 from __future__ import annotations
 
@@ -43,6 +46,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--location", default=None, metavar="L",
                         help="us101 or i80: sets the lane roles (and so the merge class)")
     parser.add_argument("--config", default=None, metavar="TOML", help="PrepareConfig values in a TOML file")
+    parser.add_argument("--strict", action="store_true",
+                        help="refuse an input with an impossible value (negative speed, lane 0, …) or a conflicting "
+                             "duplicate row, naming the file, vehicle, frame, column and valid range "
+                             "(default: such rows are dropped and counted in the cleaning report)")
 
 
 def split_items(items: list[str]) -> tuple[list[str], list[str]]:
@@ -67,7 +74,8 @@ def run(args: argparse.Namespace) -> int:
         config = load_config(PrepareConfig, args.config, overrides)
     except (ValueError, FileNotFoundError) as exc:
         raise InputError(args.config or "(command line)", str(exc)) from None
-    out = prepare(paths, args.out, fmt=args.fmt, location=args.location, config=config)
+    out = prepare(paths, args.out, fmt=args.fmt, location=args.location, config=config,
+                  strict=getattr(args, "strict", False))
     s = open_dataset(out).summary()
     smp, cls = s["samples"], s["classes"]
     print(f"{out}: {s['recordings']} recording(s), {s['vehicles']:,} tracks, {s['rows']:,} rows, "
@@ -75,4 +83,16 @@ def run(args: argparse.Namespace) -> int:
     print(f"classes: keep {cls['keep']:,}, merge {cls['merge']:,}, left {cls['left']:,}, right {cls['right']:,}; "
           f"lane changes: {s['lane_changes']['left']:,} left, {s['lane_changes']['right']:,} right"
           + ("; split is LEAKY (random samples)" if s["leaky"] else ""))
+    print(f"longitudinal labels: {describe_lon_rule(s['lon_rule'])}")
     return 0
+
+
+def describe_lon_rule(rule: dict) -> str:
+    """One line: the rule used overall (and as configured), and per recording when they differ."""
+    line = f"{rule.get('used')} rule"
+    if rule.get("requested"):
+        line += f" (lon_rule={rule['requested']})"
+    recs = rule.get("recordings") or []
+    if len({r["rule"] for r in recs}) > 1:
+        line += ": " + ", ".join(f"{r['name']} {r['rule']}" for r in recs)
+    return line

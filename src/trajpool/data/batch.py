@@ -67,12 +67,7 @@ class BatchAssembler:
         x, y = np.asarray(tr["x"]), np.asarray(tr["y"])
         n = len(x)
         n_rec = int(rec.max()) + 1 if n else 1
-        x0 = np.zeros(n_rec)
-        y0 = np.zeros(n_rec)
-        if n:  # per-recording origin keeps float32 positions precise (≲ 1e-4 m for NGSIM's 700 m)
-            first = np.flatnonzero(np.r_[True, rec[1:] != rec[:-1]])
-            x0[rec[first]] = np.minimum.reduceat(x, first)
-            y0[rec[first]] = np.minimum.reduceat(y, first)
+        x0, y0 = recording_origins(rec, np.asarray(tr["frame"]), x, y, n_rec)
         pack = np.empty((max(n, 1), 4), dtype=np.float32)  # x, y, speed, heading per row
         if n:
             pack[:, 0] = x - x0[rec]
@@ -202,6 +197,28 @@ class BatchAssembler:
             return f
         phi = f[..., 1:2]
         return np.concatenate((f[..., :1], np.sin(phi), np.cos(phi), f[..., 2:]), axis=-1)
+
+
+def recording_origins(rec: np.ndarray, frame: np.ndarray, x: np.ndarray, y: np.ndarray,
+                      n_rec: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-recording origin (n_rec,) of the float32 packed positions: the position of the first row at
+    the recording's earliest frame (rows sorted by recording).
+
+    A local origin keeps float32 positions precise (≲ 1e-4 m over NGSIM's 700 m). It must not depend
+    on rows after any sample's t (the min over all rows did): the float32 rounding of x − x0 would
+    then change an input at t when only later rows change. The earliest frame is ≤ every t.
+    """
+    x0, y0 = np.zeros(n_rec), np.zeros(n_rec)
+    if len(rec) == 0:
+        return x0, y0
+    first = np.flatnonzero(np.r_[True, rec[1:] != rec[:-1]])
+    block = np.cumsum(np.r_[False, rec[1:] != rec[:-1]])  # (N,) recording block of each row
+    fmin = np.minimum.reduceat(frame, first)
+    at_min = np.flatnonzero(frame == fmin[block])  # ascending, so the first of each block comes first
+    ref = at_min[np.r_[True, block[at_min][1:] != block[at_min][:-1]]]
+    x0[rec[first]] = x[ref]
+    y0[rec[first]] = y[ref]
+    return x0, y0
 
 
 def polar_np(xy: np.ndarray, heading: np.ndarray, eps: float = 1e-6) -> np.ndarray:

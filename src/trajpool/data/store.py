@@ -7,7 +7,9 @@ builds the same in memory (for prediction on a track file).
 
 Layout of a dataset folder (every array one ``.npy``, no pickles)::
 
-    meta.json                 format, version, config, inputs, recordings, cleaning report, counts
+    meta.json                 format, version, versions (``versions.DATA_VERSIONS``), config, options
+                              (format, location, strict of ``prepare``), inputs, recordings, lon_rule,
+                              cleaning report, counts (``Dataset.summary``)
     tracks/<column>.npy       per cleaned row (N,): recording vehicle frame x y speed accel lane
                               length width vclass (SI, float32 for speed…width) + heading (rad) + track
     track_index/{start,length}.npy   per track (T,): first row, row count (frames consecutive)
@@ -26,6 +28,7 @@ import json
 import logging
 import math
 import os
+import shlex
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,6 +44,7 @@ from trajpool.data.splits import SPLIT_NAMES, assign_splits, split_code
 from trajpool.data.tracks import RecordingInfo, TrackTable
 from trajpool.errors import InputError, TrajpoolError
 from trajpool.io import atomic_dir
+from trajpool.versions import DATA_VERSIONS, describe_stale, stale_keys
 
 log = logging.getLogger(__name__)
 
@@ -58,38 +62,63 @@ class PrepareConfig:
 
     lat_label: Literal["paper", "deo"] = "paper"  # first change in (t, t+5 s] | Deo's ±4 s rule
     lon_threshold: float = 0.2  # m/s², |mean future acceleration| above it → speeding / slowing
+    # "acceleration": mean recorded accel over (t, t+5 s] (the paper's rule); "speed": difference of
+    # smoothed speeds; "auto": acceleration for each recording whose accel column is usable, else speed
+    lon_rule: Literal["auto", "acceleration", "speed"] = "auto"
     d_lat: float = 5.49  # m, distance neighbourhood |Δx| (1.5 lane widths of 12 ft)
     d_lon: float = 27.432  # m, distance neighbourhood |Δy| (90 ft, the grid's half-length)
     split: Literal["vehicle", "random_vehicle", "random_sample", "highd"] = "vehicle"  # highd: PiP's highD split
     split_seed: int = 0
-    heading_half_window: int = 5  # frames each side of the displacement that gives the heading
+    heading_window: int = 10  # frames back: the heading at t is the direction of the displacement t−10 → t
     heading_min_speed: float = 0.5  # m/s; slower than this the heading is held from the last moving frame
     max_gap: int = 3  # frames; cleaning interpolates gaps up to this, longer ones split the track
 
+    @classmethod
+    def from_json(cls, d: dict[str, Any] | None) -> "PrepareConfig":
+        """The config recorded in a dataset's ``meta.json``, also by older versions: the centred
+        ``heading_half_window`` k (heading versions < 2) becomes ``heading_window`` = 2k (the same
+        10-frame span by default); keys this version does not know are ignored (logged)."""
+        d = dict(d or {})
+        if "heading_half_window" in d:
+            k = d.pop("heading_half_window")
+            d.setdefault("heading_window", 2 * int(k))
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            log.info("dataset config: ignoring unknown key(s) %s (written by another trajpool version)",
+                     ", ".join(unknown))
+        return cls(**{k: v for k, v in d.items() if k in names})
 
-def smoothed_heading(x: np.ndarray, y: np.ndarray, idx: lab.TrackIndex, half_window: int = 5,
-                     min_speed: float = 0.5, rate_hz: float = RAW_RATE_HZ) -> np.ndarray:
-    """Heading (N,) float32 rad in the axes of φ (atan2(Δy, Δx); π/2 = straight along +y).
+    def overrides(self) -> list[str]:
+        """``key=value`` for each field that differs from the default (what ``prepare`` needs to make it again)."""
+        default = PrepareConfig()
+        return [f"{f.name}={getattr(self, f.name)}" for f in dataclasses.fields(self)
+                if getattr(self, f.name) != getattr(default, f.name)]
 
-    From the displacement between frames t−k and t+k (clipped to the track): a centred difference
-    that averages out NGSIM's position noise. Where the mean speed over that window is below
-    ``min_speed`` the vehicle stands still and the heading is held from its last moving frame (or
-    taken from its first one; π/2 for a track that never moves).
+
+def causal_heading(x: np.ndarray, y: np.ndarray, idx: lab.TrackIndex, window: int = 10,
+                   min_speed: float = 0.5, rate_hz: float = RAW_RATE_HZ) -> np.ndarray:
+    """Heading (N,) float32 rad in the axes of φ (atan2(Δy, Δx); π/2 = straight along +y), from
+    frames ≤ t only (SPEC §4: it is an input of Polar and Polar-Vr at t).
+
+    The direction of the displacement from frame t−``window`` to t (clipped at the track start, so
+    the first rows use a shorter span), a backward difference that averages out NGSIM's position
+    noise over 1 s like the old centred ±5-frame window did. Where that displacement is below
+    ``min_speed`` × its span the vehicle stands still (or the row is its track's first): the heading
+    is held from its last moving row, and before its first moving row it is π/2 (straight along +y,
+    the direction of travel in trajpool's axes). Nothing after t is looked at, so a vehicle that
+    stands at t keeps its last heading whatever it does next.
     """
     n = len(x)
     rows = np.arange(n, dtype=np.int64)
-    start, end = idx.row_start, idx.row_end
-    a = np.maximum(rows - half_window, start)
-    b = np.minimum(rows + half_window, end)
-    dx, dy = x[b] - x[a], y[b] - y[a]
-    span = (b - a) / rate_hz
-    moving = np.hypot(dx, dy) > min_speed * np.maximum(span, 1e-9)
-    moving &= b > a
+    start = idx.row_start
+    a = np.maximum(rows - window, start)
+    dx, dy = x - x[a], y - y[a]
+    span = (rows - a) / rate_hz
+    moving = (rows > a) & (np.hypot(dx, dy) > min_speed * span)
     raw = np.arctan2(dy, dx)
     last = np.maximum.accumulate(np.where(moving, rows, -1)) if n else rows
-    nxt = np.minimum.accumulate(np.where(moving, rows, n)[::-1])[::-1] if n else rows
-    src = np.where(last >= start, last, np.where(nxt <= end, nxt, -1))
-    heading = np.where(src >= 0, raw[np.maximum(src, 0)], math.pi / 2)
+    heading = np.where(last >= start, raw[np.maximum(last, 0)], math.pi / 2)
     return heading.astype(np.float32)
 
 
@@ -172,9 +201,11 @@ def build_arrays(table: TrackTable, config: PrepareConfig | None = None,
                                     "(clean the table first)")
     idx = lab.track_index(table.recording, table.vehicle, table.frame)
     rows, with_future = _resolve_samples(table, idx, samples)
-    heading = smoothed_heading(table.x, table.y, idx, config.heading_half_window, config.heading_min_speed)
+    heading = causal_heading(table.x, table.y, idx, config.heading_window, config.heading_min_speed)
     lat_all, from_lane = lab.lateral_labels(table.lane, idx, config.lat_label)
-    lon_all, acc_all = lab.longitudinal_labels(table.speed, idx, config.lon_threshold)
+    lon_rules = lab.resolve_lon_rules(config.lon_rule, table.accel, table.recording, len(table.recordings))
+    lon_all, acc_all = lab.longitudinal_by_rule(lon_rules, table.speed, table.accel, table.recording, idx,
+                                                config.lon_threshold)
     cls_all = lab.evaluation_class(lat_all, from_lane, table.recording, table.recordings)
     split, leaky = _splits(table.recording, table.vehicle, rows, len(table.recordings), config)
     all_rows = np.arange(len(table), dtype=np.int64)
@@ -194,7 +225,8 @@ def build_arrays(table: TrackTable, config: PrepareConfig | None = None,
         "neighbours": {"row": nb["row"].astype(row_dtype, copy=False), "cell": nb["cell"], "dist": nb["dist"]},
         "lane_changes": changes,
     }
-    arrays["_info"] = {"leaky": np.array(leaky), "with_future": np.array(with_future)}
+    arrays["_info"] = {"leaky": np.array(leaky), "with_future": np.array(with_future),
+                       "lon_rules": np.array(lon_rules, dtype=str)}
     log.debug("build_arrays: %d rows, %d samples in %.2f s", len(table), len(rows), time.perf_counter() - t0)
     return arrays
 
@@ -211,7 +243,7 @@ class Dataset:
         self.neighbours: dict[str, np.ndarray] = arrays["neighbours"]
         self.lane_change_events: dict[str, np.ndarray] = arrays["lane_changes"]
         self.recordings = [RecordingInfo.from_json(r) for r in meta.get("recordings", [])]
-        self.config = PrepareConfig(**meta.get("config", {}))
+        self.config = PrepareConfig.from_json(meta.get("config"))
 
     # --- the agreed API -------------------------------------------------------------------------
     @property
@@ -246,7 +278,8 @@ class Dataset:
         config = config or PrepareConfig()
         arrays = build_arrays(table, config, samples)
         info = arrays.pop("_info")
-        meta = _meta(config, table.recordings, inputs=[], cleaning=None, leaky=bool(info["leaky"]))
+        meta = _meta(config, table.recordings, inputs=[], cleaning=None, leaky=bool(info["leaky"]),
+                     lon_rules=info["lon_rules"].tolist())
         ds = cls(meta, arrays)
         ds.meta["counts"] = ds.summary()
         return ds
@@ -295,15 +328,96 @@ class Dataset:
             "split_method": self.config.split,
             "leaky": bool(self.meta.get("leaky", False)),
             "unique_vehicles": self._unique_vehicles(),
+            "events": self.events(),
+            "lon_rule": self.lon_rule(),
         }
 
     def _unique_vehicles(self) -> int:
         start = np.asarray(self.track_index["start"])
         if len(start) == 0:
             return 0
-        rec = np.asarray(self.tracks["recording"])[start].astype(np.int64)
-        veh = np.asarray(self.tracks["vehicle"])[start].astype(np.int64)
-        return int(len(np.unique(rec * (int(veh.max()) - int(veh.min()) + 1) + (veh - veh.min()))))
+        rec = np.asarray(self.tracks["recording"])[start]
+        veh = np.asarray(self.tracks["vehicle"])[start]
+        return int(len(np.unique(_vehicle_keys(rec, veh))))
+
+    def events(self) -> dict[str, dict[str, int]]:
+        """Per split, the number of distinct vehicles (recording, vehicle) with at least one sample of
+        each lane-change class: {"train"|"val"|"test": {"left", "right", "merge"}} (how many lane
+        changes a split can score, which sample counts hide: one change gives up to 50 samples)."""
+        s = self.samples
+        rows = np.asarray(s["row"])
+        cls_ = np.asarray(s["cls"], dtype=np.int64)
+        sel = cls_ != lab.CLS_KEEP
+        key = _vehicle_keys(np.asarray(self.tracks["recording"])[rows[sel]],
+                            np.asarray(self.tracks["vehicle"])[rows[sel]])
+        group = np.asarray(s["split"], dtype=np.int64)[sel] * 4 + cls_[sel]  # (split, class)
+        order = np.lexsort((key, group))
+        g, k = group[order], key[order]
+        first = np.ones(len(g), dtype=bool)
+        first[1:] = (g[1:] != g[:-1]) | (k[1:] != k[:-1])
+        counts = np.bincount(g[first], minlength=len(SPLIT_NAMES) * 4).reshape(len(SPLIT_NAMES), 4)
+        cols = {"left": lab.CLS_LEFT, "right": lab.CLS_RIGHT, "merge": lab.CLS_MERGE}
+        return {name: {c: int(counts[i, code]) for c, code in cols.items()} for i, name in enumerate(SPLIT_NAMES)}
+
+    def lon_rule(self) -> dict[str, Any]:
+        """The longitudinal label rule: as configured, as used overall ("acceleration", "speed" or
+        "mixed") and per recording. Datasets made before ``lon_rule`` existed used the speed rule."""
+        rec = self.meta.get("lon_rule")
+        if isinstance(rec, dict):
+            return rec
+        return _lon_rule_meta(None, ["speed"] * len(self.recordings), self.recordings)
+
+    def stale_versions(self) -> list[str]:
+        """Names of ``versions.DATA_VERSIONS`` whose value this dataset did not record (all of them for a
+        dataset made before versioning): its labels, headings or layout are not what this code makes."""
+        return stale_keys(self.meta.get("versions"), DATA_VERSIONS)
+
+    def rebuild_command(self) -> str:
+        """The one ``trajpool prepare`` command that makes this dataset again with the current code."""
+        return rebuild_command(self.meta, self.path)
+
+
+def _vehicle_keys(recording: np.ndarray, vehicle: np.ndarray) -> np.ndarray:
+    """One int64 per (recording, vehicle) pair."""
+    veh = np.asarray(vehicle).astype(np.int64)
+    if len(veh) == 0:
+        return veh
+    lo = int(veh.min())
+    return np.asarray(recording).astype(np.int64) * (int(veh.max()) - lo + 1) + (veh - lo)
+
+
+def _lon_rule_meta(requested: str | None, rules: Sequence[str], recordings: Sequence[RecordingInfo]) -> dict[str, Any]:
+    """meta.json's ``lon_rule``: {"requested", "used", "recordings": [{"name", "rule"}, ...]}."""
+    used = sorted(set(rules))
+    return {"requested": requested, "used": used[0] if len(used) == 1 else ("mixed" if used else None),
+            "recordings": [{"name": r.name, "rule": rule} for r, rule in zip(recordings, rules)]}
+
+
+def rebuild_command(meta: dict[str, Any], path: str | Path | None) -> str:
+    """``trajpool prepare <inputs> --out <path> [--format F] [--location L] [--strict] [key=value ...]``
+    from a dataset's ``meta.json``: its recorded inputs and options, and each config field that
+    differs from the default. ``prepare`` replaces an existing dataset folder (atomically)."""
+    inputs = [str(i["path"]) for i in meta.get("inputs", []) if isinstance(i, dict) and "path" in i]
+    words = ["trajpool", "prepare", *(inputs or ["<INPUT FILES>"]), "--out", str(path) if path else "<DATASET>"]
+    options = meta.get("options") or {}
+    for key in ("format", "location"):
+        if options.get(key):
+            words += [f"--{key}", str(options[key])]
+    if options.get("strict"):
+        words.append("--strict")
+    words += PrepareConfig.from_json(meta.get("config")).overrides()
+    return " ".join(shlex.quote(w) if not w.startswith("<") else w for w in words)
+
+
+def require_current(dataset: Dataset) -> None:
+    """Raise ``TrajpoolError`` unless ``dataset`` was made by the current data versions; the message
+    says which versions changed and gives the one command that rebuilds it."""
+    if not dataset.stale_versions():
+        return
+    where = dataset.path or "(in memory)"
+    raise TrajpoolError(f"dataset {where} was made by other data versions "
+                        f"({describe_stale(dataset.meta.get('versions'), DATA_VERSIONS)}); its labels, headings or "
+                        f"layout differ from what this trajpool makes. Rebuild it with:\n  {dataset.rebuild_command()}")
 
 
 def _jsonable(obj: Any) -> Any:
@@ -325,11 +439,13 @@ def _jsonable(obj: Any) -> Any:
 
 
 def _meta(config: PrepareConfig, recordings: list[RecordingInfo], inputs: list[dict[str, Any]],
-          cleaning: Any, leaky: bool) -> dict[str, Any]:
+          cleaning: Any, leaky: bool, lon_rules: Sequence[str], options: dict[str, Any] | None = None) -> dict[str, Any]:
     return {"format": FORMAT, "format_version": FORMAT_VERSION, "trajpool_version": __version__,
-            "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            "config": dataclasses.asdict(config), "inputs": inputs,
-            "recordings": [r.to_json() for r in recordings], "cleaning": _jsonable(cleaning), "leaky": leaky}
+            "versions": dict(DATA_VERSIONS), "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "config": dataclasses.asdict(config), "options": dict(options or {}), "inputs": inputs,
+            "recordings": [r.to_json() for r in recordings],
+            "lon_rule": _lon_rule_meta(config.lon_rule, list(lon_rules), recordings),
+            "cleaning": _jsonable(cleaning), "leaky": leaky}
 
 
 def _input_record(path: Path) -> dict[str, Any]:
@@ -433,21 +549,27 @@ class _UnitWriter:
 
 
 def write_units(units: Iterable[tuple[TrackTable, Any]], out_dir: str | Path, config: PrepareConfig | None = None,
-                *, inputs: Sequence[str | Path] = ()) -> Path:
+                *, inputs: Sequence[str | Path] = (), options: dict[str, Any] | None = None) -> Path:
     """Write cleaned track tables (with their cleaning reports), one unit after another, as ONE
     dataset at ``out_dir``, atomically. Each unit's samples, labels and neighbours are built on its own
     (no recording spans two units); the splits are assigned at the end over all samples, so the
-    result equals ``write_dataset`` of the concatenated table."""
+    result equals ``write_dataset`` of the concatenated table. An existing dataset folder (one with a
+    ``meta.json``) or an empty folder at ``out_dir`` is replaced; any other folder is refused.
+    ``options``: how ``prepare`` read the inputs (format, location, strict), recorded for the rebuild command."""
     config = config or PrepareConfig()
     out_dir = Path(out_dir)
     if out_dir.exists() and not (out_dir / "meta.json").exists() and any(out_dir.iterdir()):
         raise InputError(out_dir, "exists and is not a trajpool dataset; refusing to replace it")
     recordings: list[RecordingInfo] = []
     reports: list[Any] = []
+    lon_rules: list[str] = []
     with atomic_dir(out_dir) as tmp:
         writer = _UnitWriter(tmp)
         for table, report in units:
-            writer.add(build_arrays(table, config, "all"), len(table.recordings))
+            arrays = build_arrays(table, config, "all")
+            writer.add(arrays, len(table.recordings))
+            lon_rules.extend(arrays["_info"]["lon_rules"].tolist())
+            del arrays
             recordings.extend(table.recordings)
             reports.append(report)
             del table  # before the next unit is read
@@ -456,7 +578,7 @@ def write_units(units: Iterable[tuple[TrackTable, Any]], out_dir: str | Path, co
         specs = writer.finish()
         leaky = _assign_splits_on_disk(tmp, specs, len(recordings), config)
         meta = _meta(config, recordings, [_input_record(Path(p)) for p in inputs], _merge_reports(reports),
-                     leaky=leaky)
+                     leaky=leaky, lon_rules=lon_rules, options=options)
         meta["arrays"] = specs
         ds = _open_arrays(tmp, meta)
         if ds.num_samples == 0:
@@ -490,12 +612,13 @@ def write_dataset(table: TrackTable, out_dir: str | Path, config: PrepareConfig 
 
 
 def prepare(paths: Sequence[str | Path] | str | Path, out_dir: str | Path, *, fmt: str | None = None,
-            location: str | None = None, config: PrepareConfig | None = None) -> Path:
+            location: str | None = None, config: PrepareConfig | None = None, strict: bool = False) -> Path:
     """Raw files → cleaned track tables → on-disk dataset at ``out_dir`` (returned).
 
     Streams: one input unit (a file, or the files a reader reads together) is read, cleaned,
     labelled and written before the next is read, so peak memory is that of the largest unit, not
-    of the whole dataset."""
+    of the whole dataset. ``strict``: an impossible value or a conflicting duplicate is an
+    InputError (see ``cleaning.clean``) instead of a dropped, counted row."""
     from trajpool.data.cleaning import clean
     from trajpool.data.readers import iter_track_units
 
@@ -516,11 +639,11 @@ def prepare(paths: Sequence[str | Path] | str | Path, out_dir: str | Path, *, fm
             if info.lane_roles is None:
                 log.info("recording %s: location unknown, so no lane roles and no merge class "
                          "(give --location us101 or i80)", info.name)
-        return clean(table, max_gap=max_gap)
+        return clean(table, max_gap=max_gap, strict=strict)
 
     # a lazy map: only the unit being written is alive (the raw table is freed once cleaned)
     return write_units(map(cleaned, iter_track_units(paths, fmt=fmt, location=location)), out_dir, config,
-                       inputs=paths)
+                       inputs=paths, options={"format": fmt, "location": location, "strict": strict})
 
 
 def open_dataset(path: str | Path) -> Dataset:
@@ -539,7 +662,8 @@ def open_dataset(path: str | Path) -> Dataset:
         raise InputError(meta_path, f"is not a trajpool dataset (format {meta.get('format') if isinstance(meta, dict) else None!r})")
     if meta.get("format_version") != FORMAT_VERSION:
         raise InputError(meta_path, f"dataset format version {meta.get('format_version')} is not supported by "
-                         f"trajpool {__version__} (expects {FORMAT_VERSION}); prepare it again")
+                         f"trajpool {__version__} (expects {FORMAT_VERSION}); prepare it again: "
+                         f"{rebuild_command(meta, path)}")
     return _open_arrays(path, meta)
 
 
