@@ -119,7 +119,13 @@ def as_track_table(tracks: Any, location: str | None = None) -> TrackTable:
 
 
 def _speed_from_positions(cols: Mapping[str, np.ndarray], rate_hz: float = 10.0) -> np.ndarray:
-    """m/s from the displacement to the previous frame of the same track (the next one at a track start)."""
+    """m/s from the displacement to the previous frame of the same track (the next one at a track start).
+
+    Causal, like every model input at t (SPEC §4): a backward difference, so a table cut at t gives
+    the same speeds at rows ≤ t as the full table. The one forward difference, at a track's first
+    row, uses its second row, which precedes every t at which that track is an input (3 s of
+    history are needed). Rows are sorted by (recording, vehicle, frame) here.
+    """
     x, y = np.asarray(cols["x"], float), np.asarray(cols["y"], float)
     same = (np.diff(cols["vehicle"]) == 0) & (np.diff(cols["recording"]) == 0)
     dt = np.diff(cols["frame"]).astype(float) / rate_hz

@@ -11,9 +11,16 @@ The exchange format of Deo & Trivedi's CS-LSTM code (SPEC §2), all in FEET at 1
 Reading builds the track table from ``tracks`` (the full tracks) and takes, per row:
 - lane: the ``traj`` row of the same (dataset, vehicle, frame); rows without one (the first 3 s of
   each track are never samples) take the nearest known lane of the same track (previous, else next),
-  and tracks with no ``traj`` row at all the lane whose median x in that dataset is closest;
-- speed: ``v_Vel`` when present, else central differences of y (ft/s → m/s); accel: ``v_Acc`` of
-  the ``traj`` row when present, else differences of speed;
+  and tracks with no ``traj`` row at all the lane whose median x in that dataset is closest
+  (causality, SPEC §4: a lane is an input at t only through the grid cell of the ego and its
+  neighbours at t; a row at t that has 3 s of history but no ``traj`` row before it in its track
+  takes the *next* known lane, and a track without any the median x of the whole recording — the
+  two places where a Deo file's lane at t can depend on later frames);
+- speed: ``v_Vel`` when present, else the backward difference of y (ft/s → m/s): the speed at a
+  row uses that row and the one before only, since speed is a model input at t (SPEC §4; a
+  track's first row takes the forward difference to its second, a row that precedes every
+  sample's t); accel: ``v_Acc`` of the ``traj`` row when present, else (central) differences of
+  speed — accel only feeds the labels, which may look ahead;
 - length/width/class: not in the format: ``DEFAULT_LENGTH_FT`` × ``DEFAULT_WIDTH_FT`` (15 ft × 6 ft),
   class 2 (auto), recorded in ``RecordingInfo.extra["defaults"]``.
 Dataset ids 1–6 are Deo's order (us101 0750, 0805, 0820, i80 1600, 1700, 1715) → names, locations and
@@ -206,8 +213,9 @@ def _fill_along_tracks(values: np.ndarray, start: np.ndarray) -> np.ndarray:
     return out
 
 
-def _derivative(v: np.ndarray, frame: np.ndarray, start: np.ndarray) -> np.ndarray:
-    """d v / dt per row (central where both neighbours are in the track), 10 Hz frames; 0 alone."""
+def _differences(v: np.ndarray, frame: np.ndarray, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(forward, backward) d v / dt per row within its track (NaN where that neighbour row is in
+    another track), 10 Hz frames."""
     n = len(v)
     fwd = np.full(n, np.nan)
     if n > 1:
@@ -217,9 +225,22 @@ def _derivative(v: np.ndarray, frame: np.ndarray, start: np.ndarray) -> np.ndarr
         fwd[:-1] = np.where(same, d, np.nan)
     bwd = np.full(n, np.nan)
     bwd[1:] = fwd[:-1]
+    return fwd, bwd
+
+
+def _derivative(v: np.ndarray, frame: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """d v / dt per row (central where both neighbours are in the track), 10 Hz frames; 0 alone."""
+    fwd, bwd = _differences(v, frame, start)
     with np.errstate(over="ignore", invalid="ignore"):
         out = np.where(np.isnan(fwd), bwd, np.where(np.isnan(bwd), fwd, 0.5 * (fwd + bwd)))
     return np.nan_to_num(out, nan=0.0, posinf=np.inf, neginf=-np.inf)
+
+
+def _backward_derivative(v: np.ndarray, frame: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """d v / dt per row from the row before in the track (causal: a model input at t uses frames ≤ t);
+    a track's first row takes the forward difference to its second; 0 for a one-row track."""
+    fwd, bwd = _differences(v, frame, start)
+    return np.nan_to_num(np.where(np.isnan(bwd), fwd, bwd), nan=0.0, posinf=np.inf, neginf=-np.inf)
 
 
 def _nearest_lane(x: np.ndarray, lane: np.ndarray, ds: np.ndarray) -> np.ndarray:
@@ -288,7 +309,7 @@ def _build(loaded: list[dict[str, Any]], location: str | None) -> TrackTable:
                     int(np.isnan(lane).sum()))
     speed = rows["vel"]
     if np.isnan(speed).any():
-        speed = np.where(np.isnan(speed), _derivative(rows["y"], frame, start), speed)
+        speed = np.where(np.isnan(speed), _backward_derivative(rows["y"], frame, start), speed)
     accel = _derivative(speed, frame, start)
     tb = matched & toolbox[tr]
     accel[tb] = traj[tr[tb], 6]  # v_Acc of the toolbox layout

@@ -22,6 +22,10 @@ What the track table gets (SPEC §1–§3):
   between the two source frames around it; lane and size are the previous source frame's (at 25 Hz
   every 10 Hz frame is a source frame or exactly half-way between two). Source gaps of more than
   ``MAX_INTERP_GAP`` frames are not bridged (cleaning then sees a gap).
+  Causality (SPEC §4): a 10 Hz row half-way between two source frames uses the later one, 0.02 s
+  after its time — a sub-frame look-ahead the resampling cannot avoid without a lag; and X_ref
+  (a per-recording constant) is the max over all rows, so a later row can move the origin of y
+  by whole metres (relative positions are unchanged up to float64 rounding).
 - lane roles from the data (``lane_roles_from_data``): every lane mainline, except that the outermost
   lane is an on-ramp (off-ramp) only when the traffic in it shows one.
 
