@@ -1,5 +1,6 @@
 """Evaluation pass: polar predictions converted before the error, subsets partition the split, the
-issue's JSON object, the ``evaluate`` command (cv and a run)."""
+issue's JSON object, stratified strides, per-sample errors and their intervals, the ``evaluate`` command
+(cv and a run)."""
 
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ from trajpool.evaluate.metrics import summarise
 from trajpool.models.prediction import Prediction
 
 SUBSETS = ("overall", "keep", "merge", "left", "right")
-ENTRY_KEYS = {"n", "rmse", "nll", "ade", "fde", "min_ade", "min_fde"}
+ENTRY_KEYS = {"n", "rmse", "nll", "ade", "fde", "min_ade", "min_fde", "n_split", "vehicles", "rmse_ci"}
 
 
 @pytest.fixture(scope="module")
@@ -84,6 +85,8 @@ def test_subsets_partition_the_split_and_json_shape(dataset: Path) -> None:
     counts = np.bincount(np.asarray(ds.labels["cls"])[test], minlength=4)
     assert [res["subsets"][c]["n"] for c in SUBSETS[1:]] == counts.tolist()
     assert res["subsets"]["overall"]["n"] == len(test) == counts.sum()
+    assert [res["subsets"][c]["n_split"] for c in SUBSETS[1:]] == counts.tolist()
+    assert res["stride"] == 1 and res["keep_weight"] == 1.0 and res["versions"]["code"]["evaluation"] >= 2
     json.dumps(res, allow_nan=False)
     # the bucket convention differs from Deo's and is reported as such
     bucket = evaluate_model(create_model("cv"), ds, split="test", horizon="bucket")
@@ -110,3 +113,95 @@ def test_evaluate_command_cv_and_run(dataset: Path, tmp_path: Path, capsys) -> N
     assert cli_main(["evaluate", str(tmp_path / "nothing"), "--data", str(dataset)]) == 2
     assert cli_main(["evaluate", "sgan", "--data", str(dataset)]) == 2  # trainable: needs a run
     assert "must be trained first" in capsys.readouterr().err
+
+
+class ClassOffset(torch.nn.Module):
+    """Predicts the truth shifted sideways by 1, 2, 3, 4 m for keep, merge, left, right samples."""
+
+    representation = "cartesian"
+    neighbourhood = "grid"
+    maneuvers = False
+    name = "class_offset"
+
+    def forward(self, batch, modes: str = "all") -> Prediction:
+        shift = (batch.cls.double() + 1).view(-1, 1).to(batch.fut_xy.dtype)
+        mean = batch.fut_xy.clone()
+        mean[..., 0] += shift
+        mean = mean.unsqueeze(1)
+        return Prediction("cartesian", mean, torch.diag_embed(torch.ones_like(mean)), torch.zeros(len(mean), 1))
+
+
+def test_stratified_stride_keeps_every_lane_change_and_reweights_overall(dataset: Path) -> None:
+    from trajpool.data.store import open_dataset
+    from trajpool.evaluate.samples import stratified_indices
+
+    ds = open_dataset(dataset)
+    full = ds.split_indices("train")
+    cls = np.asarray(ds.samples["cls"])
+    idx, weight = stratified_indices(ds, "train", 5)
+    frames = ds.sample_keys(idx)["frame"]
+    assert set(full[cls[full] != 0]) <= set(idx)  # every merge, left and right sample
+    assert ((cls[idx] != 0) | (frames % 5 == 0)).all()  # keep samples only at t ≡ 0 mod 5
+    kept = np.intersect1d(ds.split_indices("train", 5), full[cls[full] == 0])
+    np.testing.assert_array_equal(np.sort(idx[cls[idx] == 0]), kept)
+    assert weight == pytest.approx((cls[full] == 0).sum() / len(kept))
+    assert stratified_indices(ds, "train", 1)[1] == 1.0
+
+    a, ea = evaluate_model(ClassOffset(), ds, "train", bootstrap=0, return_errors=True)
+    b, eb = evaluate_model(ClassOffset(), ds, "train", stride=5, bootstrap=200, return_errors=True)
+    counts = np.bincount(cls[full], minlength=4)
+    assert b["keep_weight"] == pytest.approx(weight) and b["stride"] == 5
+    for i, name in enumerate(SUBSETS[1:]):
+        assert b["subsets"][name]["n_split"] == counts[i]
+        if name != "keep":
+            assert b["subsets"][name]["n"] == counts[i] and b["subsets"][name]["rmse"] == a["subsets"][name]["rmse"]
+    assert b["subsets"]["keep"]["n"] == len(kept) and b["subsets"]["overall"]["n"] == len(idx)
+    # the error is constant per class, so the thinned keep samples are representative: the weighted
+    # ADE is exactly the full split's, (Σ_c n_c (c + 1)) / Σ_c n_c; unweighted it would not be
+    expected_ade = float((counts * np.arange(1, 5)).sum() / counts.sum())
+    assert a["subsets"]["overall"]["ade"] == pytest.approx(expected_ade)
+    assert b["subsets"]["overall"]["ade"] == pytest.approx(expected_ade)
+    n_eval = np.bincount(cls[idx], minlength=4)
+    assert (n_eval * np.arange(1, 5)).sum() / n_eval.sum() > expected_ade + 0.1  # what no weight would give
+    # the RMSE at each horizon agrees to the few keep samples whose futures end early
+    np.testing.assert_allclose(b["subsets"]["overall"]["rmse"], a["subsets"]["overall"]["rmse"], rtol=0.01)
+    assert b["subsets"]["keep"]["rmse"] == pytest.approx([1.0] * 5)
+    assert ea.keep_weight == 1.0 and eb.keep_weight == pytest.approx(weight)
+    np.testing.assert_array_equal(eb.index, idx)
+    for entry in b["subsets"].values():  # constant errors within each class
+        for k, ci in enumerate(entry["rmse_ci"]):
+            if entry["rmse"][k] is not None and ci is not None:
+                assert ci[0] <= entry["rmse"][k] + 1e-6 and entry["rmse"][k] - 1e-6 <= ci[1]
+
+
+def test_sample_errors_match_the_result_and_intervals(dataset: Path) -> None:
+    from trajpool.data.store import open_dataset
+    from trajpool.evaluate.bootstrap import rmse_ci
+    from trajpool.evaluate.metrics import rmse_from_sums
+    from trajpool.models import create_model
+
+    ds = open_dataset(dataset)
+    res, err = evaluate_model(create_model("cv"), ds, "test", bootstrap=300, ci_seed=5, return_errors=True)
+    test = ds.split_indices("test")
+    np.testing.assert_array_equal(err.index, test)
+    np.testing.assert_array_equal(err.cls, np.asarray(ds.samples["cls"])[test])
+    keys = ds.sample_keys(test)
+    assert len(np.unique(err.group)) == len({(r, v) for r, v in zip(keys["recording"], keys["vehicle"])})
+    assert res["subsets"]["overall"]["vehicles"] == len(np.unique(err.group))
+    sq = err.sq_err.astype(np.float64)
+    np.testing.assert_allclose(rmse_from_sums(np.nansum(sq, 0), (~np.isnan(sq)).sum(0)),
+                               res["subsets"]["overall"]["rmse"], rtol=1e-5)
+    ci = np.array(res["subsets"]["overall"]["rmse_ci"])
+    np.testing.assert_allclose(ci, rmse_ci(err, "overall", "deo", 300, 5))  # seeded, reproducible
+    p = np.array(res["subsets"]["overall"]["rmse"])
+    assert ((ci[:, 0] <= p) & (p <= ci[:, 1])).all()
+    assert res["bootstrap"] == {"resamples": 300, "seed": 5, "level": 0.95, "unit": "vehicle",
+                                "interval": "percentile"}
+    assert all(v is None for v in res["subsets"]["left"]["rmse_ci"])  # no left sample in this test split
+    off = evaluate_model(create_model("cv"), ds, "test", bootstrap=0)
+    assert all(v is None for v in off["subsets"]["overall"]["rmse_ci"])
+    assert off["subsets"]["overall"]["rmse"] == res["subsets"]["overall"]["rmse"]
+    bucket = evaluate_model(create_model("cv"), ds, "test", "bucket", bootstrap=200)
+    b = np.array(bucket["subsets"]["overall"]["rmse"])
+    bci = np.array(bucket["subsets"]["overall"]["rmse_ci"])
+    assert ((bci[:, 0] <= b) & (b <= bci[:, 1])).all() and not np.allclose(bci, ci[:, :])

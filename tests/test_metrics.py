@@ -148,3 +148,45 @@ def test_merge_of_shards_equals_whole() -> None:
     whole = M.summarise(_sums_for(cls, off))
     parts = _sums_for(cls[:3], off[:3]).merge(_sums_for(cls[3:], off[3:]))
     assert M.summarise(parts) == whole
+
+
+def test_class_weights_reweight_overall_only_by_hand() -> None:
+    # 2 keep samples off by 1 m, 1 left off by 3 m; keep weighted ×3 stands for 6 keep samples
+    cls = torch.tensor([0, 0, 2])
+    sums = _sums_for(cls, torch.tensor([1.0, 1.0, 3.0]))
+    plain, weighted = M.summarise(sums), M.summarise(sums, class_weights=M.keep_class_weights(3.0))
+    np.testing.assert_allclose(plain["subsets"]["overall"]["rmse"], [math.sqrt((1 + 1 + 9) / 3)] * 5)
+    np.testing.assert_allclose(weighted["subsets"]["overall"]["rmse"], [math.sqrt((6 * 1 + 9) / 7)] * 5)
+    assert weighted["subsets"]["overall"]["ade"] == pytest.approx((6 * 1 + 3) / 7)
+    assert weighted["subsets"]["overall"]["n"] == 3  # counts stay the evaluated samples
+    for name in ("keep", "left"):  # a class on its own is a ratio within the class
+        assert weighted["subsets"][name] == plain["subsets"][name]
+    with pytest.raises(ValueError, match="class weights"):
+        M.summarise(sums, class_weights=[1.0, 2.0])
+
+
+def test_maneuver_accuracy_weighted_confusion_counts_raw() -> None:
+    cls = torch.tensor([0, 0, 2, 3])
+    y = _truth(4)
+    sums = M.SubsetSums()
+    sums.add(point_xy=y, modes_xy=y.unsqueeze(1), nll=torch.zeros(4, 25), fut_xy=y,
+             fut_mask=torch.ones(4, 25, dtype=torch.bool), cls=cls,
+             lat=torch.tensor([0, 0, 1, 2]), lon=torch.zeros(4, dtype=torch.long),
+             lat_pred=torch.tensor([0, 0, 0, 0]), lon_pred=torch.zeros(4, dtype=torch.long))
+    assert sums.lat_confusion.shape == (4, 3, 3) and sums.lat_confusion[2, 1, 0] == 1
+    out = M.summarise(sums, class_weights=M.keep_class_weights(4.0))
+    # keep samples right (weight 4 each), the two lane changes wrong: 8 / 10
+    assert out["maneuver_accuracy"]["lat"] == pytest.approx(0.8)
+    assert M.summarise(sums)["maneuver_accuracy"]["lat"] == pytest.approx(0.5)
+    assert out["confusion"]["lat"] == [[2, 0, 0], [1, 0, 0], [1, 0, 0]]  # raw counts of evaluated samples
+    assert out["confusion"]["weighted"]["lat"] == [[8.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 0.0, 0.0]]
+
+
+def test_by_horizon_vectorised_over_leading_axes() -> None:
+    per_step = np.arange(50, dtype=np.float64).reshape(2, 25)
+    per_step[1, 5:10] = np.nan  # bucket 2 of row 1 has no sample
+    deo, bucket = M._by_horizon(per_step, "deo"), M._by_horizon(per_step, "bucket")
+    np.testing.assert_array_equal(deo[0], [4, 9, 14, 19, 24])
+    np.testing.assert_array_equal(bucket[0], [2, 7, 12, 17, 22])
+    assert np.isnan(bucket[1, 1]) and bucket[1, 0] == 27
+    np.testing.assert_array_equal(M._by_horizon(per_step[0], "bucket"), bucket[0])

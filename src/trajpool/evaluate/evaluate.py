@@ -1,11 +1,17 @@
 """Deterministic evaluation of a model over a whole split (SPEC §7), in fixed order, no sampling.
 
-``evaluate_model`` returns the JSON object of issue 5:
-``{"model", "horizon", "split", "stride", "subsets": {"overall"|"keep"|"merge"|"left"|"right":
-{"n", "rmse": [5], "nll": [5], "ade", "fde", "min_ade", "min_fde"}}, "maneuver_accuracy", "confusion"}``.
+``evaluate_model`` returns the JSON object of issue 5, extended by issue 13 (fields are only ever added):
+``{"model", "horizon", "split", "stride", "keep_weight", "subsets": {"overall"|"keep"|"merge"|"left"|"right":
+{"n", "rmse": [5], "nll": [5], "ade", "fde", "min_ade", "min_fde", "n_split", "vehicles",
+"rmse_ci": [[low, high] | null × 5]}}, "maneuver_accuracy", "confusion", "bootstrap", "versions", …}``.
 All models are decoded with ``modes="all"`` (9 maneuver combinations when the model has the maneuver
 module): the point prediction is the mean of the most probable mode, the NLL the full mixture
 (``models.losses.nll_xy``: Cartesian metres, Jacobian for polar outputs), minADE/minFDE over the modes.
+
+Stratified (``stride`` K > 1): only keep samples are thinned (``samples.stratified_indices``); each
+subset's ``n`` is the number evaluated, ``n_split`` the number in the split, and "overall" weights the
+keep samples by ``keep_weight`` so that it estimates the whole split. ``rmse_ci`` is a 95 % vehicle
+(cluster) bootstrap interval (``bootstrap.py``), seeded by ``ci_seed``; ``bootstrap=0`` gives nulls.
 """
 
 from __future__ import annotations
@@ -18,7 +24,8 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
-from trajpool.evaluate.metrics import HORIZONS, SubsetSums, summarise
+from trajpool.evaluate.metrics import HORIZONS, SubsetSums, keep_class_weights, squared_error, summarise
+from trajpool.evaluate.samples import SUBSETS, SampleErrors, split_class_counts, stratified_indices, vehicle_ids
 
 log = logging.getLogger(__name__)
 
@@ -58,10 +65,13 @@ def batches(indices: np.ndarray, batch_size: int):
 @torch.no_grad()
 def accumulate(model: torch.nn.Module, assembler: Callable, indices: np.ndarray, *, batch_size: int = 512,
                device: torch.device | str = "cpu", amp: bool = False,
-               loss_fn: Callable | None = None) -> tuple[SubsetSums, float, int]:
+               loss_fn: Callable | None = None,
+               sample_errors: list[np.ndarray] | None = None) -> tuple[SubsetSums, float, int]:
     """One pass over ``indices`` in order: metric sums, and Σ of ``loss_fn(model, batch)`` × batch size.
 
     ``loss_fn`` (optional) computes the training loss (``modes="true"``) for validation.
+    ``sample_errors`` (optional): a list that receives each batch's (B, 25) float32 squared errors of the
+    point prediction, NaN where masked, in the order of ``indices`` (for the bootstrap).
     """
     from trajpool.models.losses import nll_xy
 
@@ -81,6 +91,9 @@ def accumulate(model: torch.nn.Module, assembler: Callable, indices: np.ndarray,
             sums.add(point_xy=pred.point_xy.float(), modes_xy=pred.mean_xy.float(),
                      nll=nll_xy(pred, batch).float(), fut_xy=batch.fut_xy.float(), fut_mask=batch.fut_mask,
                      cls=batch.cls, lat=batch.lat, lon=batch.lon, lat_pred=lat_pred, lon_pred=lon_pred)
+            if sample_errors is not None:
+                sq = squared_error(pred.point_xy.float(), batch.fut_xy.float(), batch.fut_mask)
+                sample_errors.append(torch.where(batch.fut_mask, sq, torch.nan).cpu().numpy().astype(np.float32))
             if loss is not None:
                 loss_sum += float(loss) * len(chunk)
             n += len(chunk)
@@ -101,23 +114,61 @@ def _float(pred):
 
 def evaluate_model(model: torch.nn.Module, dataset, split: str = "test", horizon: str = "deo", *,
                    stride: int = 1, batch_size: int = 512, device: torch.device | str = "cpu",
-                   amp: bool = False, feature_config=None) -> dict[str, Any]:
-    """Metrics of ``model`` on every ``stride``-th sample of ``split`` (issue 5's JSON object)."""
+                   amp: bool = False, feature_config=None, bootstrap: int = 1000, ci_seed: int = 0,
+                   return_errors: bool = False) -> dict[str, Any] | tuple[dict[str, Any], SampleErrors]:
+    """Metrics of ``model`` on ``split`` (keep samples thinned by ``stride``): the result object, and with
+    ``return_errors`` also its ``SampleErrors`` (for paired comparisons, seeds and tables)."""
     from trajpool.data.batch import BatchAssembler
 
     if horizon not in HORIZONS:
         raise ValueError(f"unknown horizon {horizon!r}; valid: {', '.join(HORIZONS)}")
+    if bootstrap < 0:
+        raise ValueError(f"bootstrap must be ≥ 0 resamples, got {bootstrap}")
     fc = feature_config if feature_config is not None else feature_config_for(model)
-    indices = dataset.split_indices(split, stride)
-    log.info("evaluating %s on %d %s samples (stride %d)", getattr(model, "name", "model"), len(indices),
-             split, stride)
+    indices, keep_weight = stratified_indices(dataset, split, stride)
+    log.info("evaluating %s on %d %s samples (stride %d on keep samples, keep weight %.3g)",
+             getattr(model, "name", "model"), len(indices), split, stride, keep_weight)
     model = model.to(device)
+    parts: list[np.ndarray] = []
     sums, _, _ = accumulate(model, BatchAssembler(dataset, fc), indices, batch_size=batch_size,
-                            device=device, amp=amp)
+                            device=device, amp=amp, sample_errors=parts)
+    errors = SampleErrors(indices, np.asarray(dataset.samples["cls"])[indices], vehicle_ids(dataset, indices),
+                          np.concatenate(parts) if parts else np.zeros((0, 25), np.float32), keep_weight,
+                          split_class_counts(dataset, split))
     out = {"model": str(getattr(model, "name", type(model).__name__)), "horizon": horizon, "split": split,
-           "stride": int(stride)}
-    out.update(summarise(sums, horizon))
+           "stride": int(stride), "keep_weight": keep_weight}
+    out.update(summarise(sums, horizon, class_weights=keep_class_weights(keep_weight)))
+    add_sample_counts(out, errors)
+    add_intervals(out, errors, bootstrap, ci_seed)
     out["maneuvers"] = bool(getattr(model, "maneuvers", False))
     out["representation"] = model.representation
     out["neighbourhood"] = model.neighbourhood
-    return out
+    out["versions"] = all_versions()
+    return (out, errors) if return_errors else out
+
+
+def add_sample_counts(result: dict[str, Any], errors: SampleErrors) -> None:
+    """Per subset ``n_split`` (samples of the subset in the split) and ``vehicles`` (distinct, evaluated)."""
+    for i, name in enumerate(SUBSETS):
+        entry = result["subsets"][name]
+        entry["n_split"] = int(errors.n_split.sum() if name == "overall" else errors.n_split[i - 1])
+        entry["vehicles"] = errors.vehicles(name)
+
+
+def add_intervals(result: dict[str, Any], errors: SampleErrors, n_boot: int, seed: int) -> None:
+    """Per subset ``rmse_ci`` (vehicle bootstrap of the keep-weighted RMSE) and the method in ``bootstrap``."""
+    from trajpool.evaluate.bootstrap import LEVEL, interval_json, rmse_cis
+
+    cis = rmse_cis(errors, result["horizon"], n_boot, seed)
+    for name in SUBSETS:
+        entry = result["subsets"][name]
+        entry["rmse_ci"] = interval_json(cis[name], entry["rmse"])
+    result["bootstrap"] = {"resamples": int(n_boot), "seed": int(seed), "level": LEVEL, "unit": "vehicle",
+                           "interval": "percentile"}
+
+
+def all_versions() -> dict[str, dict[str, int]]:
+    """What shaped this result (``trajpool.versions``), recorded in every result object."""
+    from trajpool.versions import all_versions as versions
+
+    return versions()

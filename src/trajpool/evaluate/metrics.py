@@ -15,11 +15,19 @@ A horizon (or subset) without any valid sample is ``nan`` here and ``null`` in J
 
 Streaming form: ``SubsetSums`` holds float64 per-step sums and counts per evaluation class, so a whole
 split is evaluated batch by batch in constant memory and shards can be added (or all-reduced).
+
+Stratified evaluation (``evaluate --stride K`` thins only the keep samples) reweights per class:
+``summarise(sums, class_weights=w)`` multiplies every sum of class c by ``w[c]`` before the ratios,
+so "overall" (RMSE, NLL, ADE/FDE, minADE/minFDE and the maneuver accuracy) estimates the whole split.
+A single class's metrics are ratios within the class and do not change. Sample counts ``n`` and the
+``confusion`` counts stay the raw counts of the evaluated samples (integers); ``confusion["weighted"]``
+holds the reweighted (estimated whole-split) counts the accuracy is computed from.
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -47,19 +55,20 @@ def per_step_mean(values: np.ndarray, counts: np.ndarray) -> np.ndarray:
 
 
 def _by_horizon(per_step: np.ndarray, horizon: str) -> np.ndarray:
-    """(25,) per-step values (nan = no sample) → (5,) per second, under the horizon convention."""
+    """(…, 25) per-step values (nan = no sample) → (…, 5) per second, under the horizon convention.
+
+    Vectorised over leading axes so the bootstrap converts all resamples at once.
+    """
     if horizon not in HORIZONS:
         raise ValueError(f"unknown horizon {horizon!r}; valid: {', '.join(HORIZONS)}")
     per_step = np.asarray(per_step, dtype=np.float64)
     if horizon == "deo":
-        return per_step[STEPS_PER_SECOND - 1::STEPS_PER_SECOND][:NUM_SECONDS]
-    buckets = per_step[: NUM_SECONDS * STEPS_PER_SECOND].reshape(NUM_SECONDS, STEPS_PER_SECOND)
-    out = np.full(NUM_SECONDS, np.nan)
-    for k in range(NUM_SECONDS):  # 5 buckets, not a sample loop
-        valid = buckets[k][~np.isnan(buckets[k])]
-        if valid.size:
-            out[k] = valid.mean()
-    return out
+        return per_step[..., STEPS_PER_SECOND - 1::STEPS_PER_SECOND][..., :NUM_SECONDS]
+    buckets = per_step[..., : NUM_SECONDS * STEPS_PER_SECOND].reshape(
+        *per_step.shape[:-1], NUM_SECONDS, STEPS_PER_SECOND)
+    with warnings.catch_warnings():  # an all-nan bucket (no sample) is nan, as documented
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmean(buckets, axis=-1)
 
 
 def rmse_from_sums(sq_sum: np.ndarray, count: np.ndarray, horizon: str = "deo") -> np.ndarray:
@@ -115,6 +124,13 @@ def confusion_matrix(true: torch.Tensor, pred: torch.Tensor, n: int = 3) -> np.n
     return torch.bincount(flat, minlength=n * n).view(n, n).numpy().astype(np.int64)
 
 
+def class_confusion(cls: torch.Tensor, true: torch.Tensor, pred: torch.Tensor, n: int = 3) -> np.ndarray:
+    """(B,) evaluation class, true and predicted ids → (4, n, n) int64 confusion counts per class."""
+    ncls = len(CLASS_NAMES)
+    flat = ((cls.long() * n + true.long()) * n + pred.long()).cpu()
+    return torch.bincount(flat, minlength=ncls * n * n).view(ncls, n, n).numpy().astype(np.int64)
+
+
 def _zeros(*shape: int) -> np.ndarray:
     return np.zeros(shape, dtype=np.float64)
 
@@ -132,8 +148,9 @@ class SubsetSums:
     fde_sum: np.ndarray = field(default_factory=lambda: _zeros(len(CLASS_NAMES)))
     min_ade_sum: np.ndarray = field(default_factory=lambda: _zeros(len(CLASS_NAMES)))
     min_fde_sum: np.ndarray = field(default_factory=lambda: _zeros(len(CLASS_NAMES)))
-    lat_confusion: np.ndarray = field(default_factory=lambda: np.zeros((3, 3), np.int64))
-    lon_confusion: np.ndarray = field(default_factory=lambda: np.zeros((3, 3), np.int64))
+    # (class, true, predicted) counts: per evaluation class so that a stratified split can be reweighted
+    lat_confusion: np.ndarray = field(default_factory=lambda: np.zeros((len(CLASS_NAMES), 3, 3), np.int64))
+    lon_confusion: np.ndarray = field(default_factory=lambda: np.zeros((len(CLASS_NAMES), 3, 3), np.int64))
     has_maneuvers: bool = False
 
     def add(self, *, point_xy: torch.Tensor, modes_xy: torch.Tensor, nll: torch.Tensor,
@@ -160,8 +177,8 @@ class SubsetSums:
         self.n_valid += (onehot.T @ v).numpy()
         if lat_pred is not None and lon_pred is not None and lat is not None and lon is not None:
             self.has_maneuvers = True
-            self.lat_confusion += confusion_matrix(lat, lat_pred)
-            self.lon_confusion += confusion_matrix(lon, lon_pred)
+            self.lat_confusion += class_confusion(cls, lat, lat_pred)
+            self.lon_confusion += class_confusion(cls, lon, lon_pred)
 
     def merge(self, other: "SubsetSums") -> "SubsetSums":
         """The sums of two shards (e.g. two ranks); returns a new object."""
@@ -175,14 +192,35 @@ class SubsetSums:
         return ("sq_sum", "nll_sum", "step_count", "n", "n_valid", "ade_sum", "fde_sum", "min_ade_sum",
                 "min_fde_sum", "lat_confusion", "lon_confusion")
 
-    def subset(self, rows: list[int]) -> dict:
-        """Summary over the classes ``rows``: {"n", "rmse", "nll", "ade", …} as numpy / floats (nan = none)."""
-        pick = lambda a: a[rows].sum(0)  # noqa: E731
+    def subset(self, rows: list[int], weights: np.ndarray | None = None) -> dict:
+        """Summary over the classes ``rows``: {"n", "rmse", "nll", "ade", …} as numpy / floats (nan = none).
+
+        ``weights`` (4,) per class multiply every sum (stratified evaluation); ``n`` stays the raw count.
+        """
+        w = class_weight_vector(weights)[rows]
+        pick = lambda a: np.tensordot(w, a[rows], axes=1)  # noqa: E731
         n_valid = float(pick(self.n_valid))
         mean = lambda s: float(pick(s) / n_valid) if n_valid > 0 else math.nan  # noqa: E731
-        return {"n": int(pick(self.n)), "sq_sum": pick(self.sq_sum), "nll_sum": pick(self.nll_sum),
+        return {"n": int(self.n[rows].sum()), "sq_sum": pick(self.sq_sum), "nll_sum": pick(self.nll_sum),
                 "count": pick(self.step_count), "ade": mean(self.ade_sum), "fde": mean(self.fde_sum),
                 "min_ade": mean(self.min_ade_sum), "min_fde": mean(self.min_fde_sum)}
+
+
+def class_weight_vector(weights: np.ndarray | None) -> np.ndarray:
+    """(4,) float64 per-class weights; ones when ``None`` (an unstratified evaluation)."""
+    if weights is None:
+        return np.ones(len(CLASS_NAMES))
+    w = np.asarray(weights, dtype=np.float64)
+    if w.shape != (len(CLASS_NAMES),) or not np.all(np.isfinite(w)) or np.any(w < 0):
+        raise ValueError(f"class weights must be {len(CLASS_NAMES)} finite values ≥ 0, got {weights!r}")
+    return w
+
+
+def keep_class_weights(keep_weight: float) -> np.ndarray:
+    """The (4,) class weights of a stratified evaluation: ``keep_weight`` for keep, 1 for the others."""
+    w = np.ones(len(CLASS_NAMES))
+    w[CLASS_NAMES.index("keep")] = float(keep_weight)
+    return w
 
 
 def finite_or_none(x: float) -> float | None:
@@ -191,13 +229,17 @@ def finite_or_none(x: float) -> float | None:
     return x if math.isfinite(x) else None
 
 
-def summarise(sums: SubsetSums, horizon: str = "deo") -> dict:
-    """The JSON-ready metrics object of issue 5 (``subsets``, ``maneuver_accuracy``, confusions)."""
+def summarise(sums: SubsetSums, horizon: str = "deo", class_weights: np.ndarray | None = None) -> dict:
+    """The JSON-ready metrics object of issue 5 (``subsets``, ``maneuver_accuracy``, confusions).
+
+    ``class_weights`` (4,): see the module docstring (stratified evaluation); ``None`` = all ones.
+    """
+    w = class_weight_vector(class_weights)
     groups = {"overall": list(range(len(CLASS_NAMES)))}
     groups.update({name: [i] for i, name in enumerate(CLASS_NAMES)})
     subsets = {}
     for name, rows in groups.items():
-        s = sums.subset(rows)
+        s = sums.subset(rows, w)
         empty = s["n"] == 0
         subsets[name] = {
             "n": s["n"],
@@ -207,11 +249,11 @@ def summarise(sums: SubsetSums, horizon: str = "deo") -> dict:
         }
     out: dict = {"subsets": subsets, "maneuver_accuracy": None, "confusion": None}
     if sums.has_maneuvers:
-        acc = {}
-        for key, mat in (("lat", sums.lat_confusion), ("lon", sums.lon_confusion)):
-            total = mat.sum()
-            acc[key] = finite_or_none(np.trace(mat) / total) if total else None
-        out["maneuver_accuracy"] = acc
-        out["confusion"] = {"lat": sums.lat_confusion.tolist(), "lon": sums.lon_confusion.tolist(),
-                            "rows": "true", "columns": "predicted"}
+        weighted = {key: np.tensordot(w, mat, axes=1) for key, mat in
+                    (("lat", sums.lat_confusion), ("lon", sums.lon_confusion))}
+        out["maneuver_accuracy"] = {key: finite_or_none(np.trace(mat) / mat.sum()) if mat.sum() > 0 else None
+                                    for key, mat in weighted.items()}
+        out["confusion"] = {"lat": sums.lat_confusion.sum(0).tolist(), "lon": sums.lon_confusion.sum(0).tolist(),
+                            "rows": "true", "columns": "predicted",
+                            "weighted": {key: mat.tolist() for key, mat in weighted.items()}}
     return out

@@ -1,0 +1,163 @@
+"""Which samples an evaluation scores, and the per-sample errors it keeps for the bootstrap.
+
+Stratified evaluation (issue 13 §4): ``evaluate --stride K`` thins only the *keep* samples (frames
+t ≡ 0 mod K, the rule of ``Dataset.split_indices(split, K)``); every merge, left and right sample of the
+split is evaluated, because those classes are rare and their rows are the point of the tables. The
+keep samples that are evaluated stand for all keep samples of the split: each carries the weight
+(keep samples in the split) / (keep samples evaluated) ≈ K in "overall".
+
+``SampleErrors`` is what the uncertainty estimates need and nothing more: per evaluated sample its
+index, class, vehicle and squared error per future step, plus the keep weight. A vehicle is
+(recording, vehicle) — its samples overlap in time, so they are resampled together.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from trajpool.constants import CLASS_NAMES, FUT_LEN
+
+KEEP = CLASS_NAMES.index("keep")
+SUBSETS = ("overall",) + CLASS_NAMES  # the order of the result's "subsets"
+FORMAT = "trajpool-sample-errors"
+FORMAT_VERSION = 1
+
+
+def split_class_counts(dataset, split: str) -> np.ndarray:
+    """(4,) int64 samples of each evaluation class in ``split`` (before any thinning)."""
+    cls = np.asarray(dataset.samples["cls"])[dataset.split_indices(split)]
+    return np.bincount(cls.astype(np.int64), minlength=len(CLASS_NAMES)).astype(np.int64)
+
+
+def stratified_indices(dataset, split: str, stride: int = 1) -> tuple[np.ndarray, float]:
+    """(ascending int64 sample indices, keep weight) of a stratified evaluation of ``split``.
+
+    Keep samples are thinned to frames t ≡ 0 mod ``stride``; merge, left and right samples are all kept.
+    The keep weight is (keep samples in the split) / (keep samples evaluated); 1.0 when nothing is
+    thinned, and 1.0 (with the keep class simply absent) when no keep sample survives the thinning.
+    """
+    if stride < 1:
+        raise ValueError(f"stride must be ≥ 1, got {stride}")
+    indices = dataset.split_indices(split)
+    if stride == 1:
+        return indices, 1.0
+    cls = np.asarray(dataset.samples["cls"])[indices]
+    frame = np.asarray(dataset.sample_keys(indices)["frame"]).astype(np.int64)
+    is_keep = cls == KEEP
+    chosen = ~is_keep | (frame % stride == 0)
+    kept = int((is_keep & chosen).sum())
+    weight = float(is_keep.sum()) / kept if kept else 1.0
+    return indices[chosen], weight
+
+
+def vehicle_ids(dataset, indices: np.ndarray) -> np.ndarray:
+    """(n,) int64 id of each sample's vehicle, (recording << 32) + vehicle: stable across evaluations."""
+    keys = dataset.sample_keys(np.asarray(indices, dtype=np.int64))
+    rec = np.asarray(keys["recording"]).astype(np.int64)
+    veh = np.asarray(keys["vehicle"]).astype(np.int64)
+    return (rec << 32) + (veh & 0xFFFFFFFF)
+
+
+def _zeros_int() -> np.ndarray:
+    return np.zeros(len(CLASS_NAMES), np.int64)
+
+
+@dataclass
+class SampleErrors:
+    """Per-sample squared errors of one evaluation, enough for cluster bootstraps and paired tests.
+
+    ``index`` (n,) int64 sample indices into the dataset (ascending), ``cls`` (n,) int8 evaluation
+    class, ``group`` (n,) int64 vehicle id (``vehicle_ids``), ``sq_err`` (n, 25) float32 ‖ŷ − y‖² in m²
+    per future step with NaN where the step is masked, ``keep_weight`` the stratification weight of
+    keep samples in "overall", ``n_split`` (4,) samples per class in the split.
+    """
+
+    index: np.ndarray
+    cls: np.ndarray
+    group: np.ndarray
+    sq_err: np.ndarray
+    keep_weight: float = 1.0
+    n_split: np.ndarray = field(default_factory=_zeros_int)
+
+    def __post_init__(self) -> None:
+        self.index = np.asarray(self.index, dtype=np.int64)
+        self.cls = np.asarray(self.cls, dtype=np.int8)
+        self.group = np.asarray(self.group, dtype=np.int64)
+        self.sq_err = np.asarray(self.sq_err, dtype=np.float32).reshape(len(self.index), FUT_LEN)
+        self.keep_weight = float(self.keep_weight)
+        self.n_split = np.asarray(self.n_split, dtype=np.int64).reshape(len(CLASS_NAMES))
+        n = len(self.index)
+        if not (len(self.cls) == len(self.group) == n):
+            raise ValueError(f"SampleErrors: index, cls and group lengths differ "
+                             f"({n}, {len(self.cls)}, {len(self.group)})")
+        if not (np.isfinite(self.keep_weight) and self.keep_weight > 0):
+            raise ValueError(f"SampleErrors: keep weight must be finite and > 0, got {self.keep_weight}")
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def rows(self, subset: str) -> np.ndarray:
+        """(n,) bool: the samples of ``subset`` ("overall" or a class name)."""
+        if subset == "overall":
+            return np.ones(len(self), dtype=bool)
+        if subset not in CLASS_NAMES:
+            raise ValueError(f"unknown subset {subset!r}; valid: {', '.join(SUBSETS)}")
+        return self.cls == CLASS_NAMES.index(subset)
+
+    def weights(self, subset: str) -> np.ndarray:
+        """(n,) float64 sample weights: the keep weight for keep samples in "overall", else 1."""
+        w = np.ones(len(self))
+        if subset == "overall":
+            w[self.cls == KEEP] = self.keep_weight
+        return w
+
+    def vehicles(self, subset: str = "overall") -> int:
+        """Distinct vehicles with at least one sample in ``subset``."""
+        return int(len(np.unique(self.group[self.rows(subset)])))
+
+    def same_samples(self, other: "SampleErrors") -> bool:
+        """True when both were evaluated on the same samples (indices, classes, vehicles, keep weight)."""
+        return (np.array_equal(self.index, other.index) and np.array_equal(self.cls, other.cls)
+                and np.array_equal(self.group, other.group) and self.keep_weight == other.keep_weight)
+
+    def sorted(self) -> "SampleErrors":
+        """The same errors ordered by sample index (a no-op for ``evaluate_model``'s output)."""
+        if len(self) < 2 or np.all(self.index[1:] >= self.index[:-1]):
+            return self
+        order = np.argsort(self.index, kind="stable")
+        return SampleErrors(self.index[order], self.cls[order], self.group[order], self.sq_err[order],
+                            self.keep_weight, self.n_split)
+
+    def save(self, path: str | Path) -> Path:
+        """Write a compressed ``.npz`` (plain arrays, no pickles), atomically; returns the path."""
+        from trajpool.io import atomic_path
+
+        path = Path(path)
+        with atomic_path(path) as tmp, open(tmp, "wb") as f:
+            np.savez_compressed(f, format=np.array(FORMAT), format_version=np.array(FORMAT_VERSION),
+                                index=self.index, cls=self.cls, group=self.group, sq_err=self.sq_err,
+                                keep_weight=np.array(self.keep_weight), n_split=self.n_split)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> "SampleErrors":
+        """Read what ``save`` wrote (``allow_pickle=False``); a clear error for any other file."""
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files}
+        except Exception as exc:  # noqa: BLE001 - any unreadable file is the user's to fix
+            raise ValueError(f"{path}: unreadable sample-errors file ({type(exc).__name__}: {exc})") from None
+        if "format" not in arrays or str(arrays["format"]) != FORMAT:
+            raise ValueError(f"{path}: not a trajpool sample-errors file")
+        if int(arrays["format_version"]) > FORMAT_VERSION:
+            raise ValueError(f"{path}: sample-errors format {int(arrays['format_version'])} is newer than "
+                             f"this trajpool understands")
+        try:
+            return cls(arrays["index"], arrays["cls"], arrays["group"], arrays["sq_err"],
+                       float(arrays["keep_weight"]), arrays["n_split"])
+        except KeyError as exc:
+            raise ValueError(f"{path}: sample-errors file lacks {exc}") from None
