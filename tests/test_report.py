@@ -59,14 +59,24 @@ def fake_benchmark(root: Path) -> Path:
     return root
 
 
-def test_rmse_table_marks_best_and_empty_subset():
+def test_rmse_table_bold_only_for_separated_intervals_and_empty_subset():
     evals = {"a": evaluation("a", 1.0), "b": evaluation("b", 0.5, merge_n=0)}
     header, rows = rmse_table(evals, "overall")
     assert header[:3] == ["model", "n", "1 s"]
-    assert rows[1][6] == f"**{0.5 * 4.4:.2f}**" and rows[0][6] == f"{4.4:.2f}"
+    # no intervals in these evaluations: a lower number alone is not bold
+    assert rows[1][6] == f"{0.5 * 4.4:.2f}" and rows[0][6] == f"{4.4:.2f}"
     _, merge_rows = rmse_table(evals, "merge")
     assert merge_rows[1][1] == "0" and merge_rows[1][2] == "–"  # empty subset: a dash, not a zero
-    assert merge_rows[0][2] == f"**{1.4 * 0.5:.2f}**"  # the only finite value is the best
+    assert merge_rows[0][2] == f"{1.4 * 0.5:.2f}"  # a single value is not "best" of anything
+    # with intervals: b's [2.0, 2.4] lies below a's [4.0, 4.8] at 5 s → bold; at 1 s they overlap → plain
+    for ev, lo5, hi5 in ((evals["a"], 4.0, 4.8), (evals["b"], 2.0, 2.4)):
+        ev["subsets"]["overall"]["rmse_ci"] = [[0.0, 1.0]] * 4 + [[lo5, hi5]]
+    _, rows = rmse_table(evals, "overall")
+    assert rows[1][6] == f"**{0.5 * 4.4:.2f}** ± 0.20" and rows[0][6] == f"{4.4:.2f} ± 0.40"
+    assert rows[1][2] == f"{0.5 * 0.5:.2f} ± 0.50" and not rows[0][2].startswith("**")
+    evals["a"]["subsets"]["overall"]["rmse_ci"] = None  # one model without an interval: nothing tested
+    _, rows = rmse_table(evals, "overall")
+    assert not rows[1][6].startswith("**")
 
 
 def test_subset_stats_and_confusion_lookup():

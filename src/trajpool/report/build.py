@@ -166,25 +166,53 @@ def _fmt(v: Any, digits: int = 2) -> str:
 
 
 def rmse_table(evals: dict[str, dict[str, Any]], subset: str) -> tuple[list[str], list[list[str]]]:
-    """Rows per model: n, RMSE 1–5 s (m), ADE, FDE, NLL at 5 s; the best RMSE per column in bold."""
+    """Rows per model: n, RMSE 1–5 s (m, "± half-width" of its 95 % vehicle-bootstrap interval where the
+    evaluation has one), ADE, FDE, NLL at 5 s.
+
+    A best RMSE is bold only where the evaluations *show* it is best: every model of the column has an
+    interval and the lowest one's lies entirely below all the others (non-overlapping 95 % intervals, a
+    conservative test; the benchmark's tables use the sharper paired test). Without intervals, nothing
+    is bold: a lower number alone is no evidence.
+    """
     header = ["model", "n", "1 s", "2 s", "3 s", "4 s", "5 s", "ADE", "FDE", "NLL 5 s"]
-    rows, values = [], []
+    rows, values, intervals = [], [], []
     for label, ev in evals.items():
         entry = ev["subsets"].get(subset) or {}
         n, rmse = F.subset_stats(ev, subset)
         nll = entry.get("nll") or [None] * 5
+        ci = _intervals(entry.get("rmse_ci"), len(rmse))
         values.append(rmse)
-        rows.append([label, str(n)] + [_fmt(v) for v in rmse] + [
+        intervals.append(ci)
+        rows.append([label, str(n)] + [_fmt(v) + (f" ± {(c[1] - c[0]) / 2:.2f}" if np.isfinite(v) and c else "")
+                                       for v, c in zip(rmse, ci)] + [
             _fmt(entry.get("ade") if n else None), _fmt(entry.get("fde") if n else None),
             _fmt(nll[-1] if n and nll else None)])
-    if values:
-        arr = np.array(values)
-        for k in range(arr.shape[1]):
-            col = arr[:, k]
-            if np.isfinite(col).any() and len(rows) > 1:
-                best = int(np.nanargmin(col))
-                rows[best][2 + k] = f"**{rows[best][2 + k]}**"
+    for k in range(len(values[0]) if values else 0):
+        best = _separated_best([v[k] for v in values], [c[k] for c in intervals])
+        if best is not None:
+            rows[best][2 + k] = f"**{_fmt(values[best][k])}**" + rows[best][2 + k][len(_fmt(values[best][k])):]
     return header, rows
+
+
+def _intervals(raw: Any, n: int) -> list[tuple[float, float] | None]:
+    """An evaluation's ``rmse_ci`` as (low, high) per horizon; None where absent or malformed."""
+    out: list[tuple[float, float] | None] = [None] * n
+    if isinstance(raw, list):
+        for k, c in enumerate(raw[:n]):
+            if isinstance(c, (list, tuple)) and len(c) == 2 and all(isinstance(x, (int, float)) for x in c):
+                out[k] = (float(c[0]), float(c[1]))
+    return out
+
+
+def _separated_best(values: list[float], intervals: list[tuple[float, float] | None]) -> int | None:
+    """The model whose interval lies below every other model's (all with a value need an interval)."""
+    present = [i for i, v in enumerate(values) if np.isfinite(v)]
+    if len(present) < 2 or any(intervals[i] is None for i in present):
+        return None
+    best = min(present, key=lambda i: values[i])
+    if all(intervals[best][1] < intervals[i][0] for i in present if i != best):
+        return best
+    return None
 
 
 def write_report(root: str | Path, out: str | Path | None = None, data: str | Path | None = None,
@@ -223,6 +251,12 @@ def write_report(root: str | Path, out: str | Path | None = None, data: str | Pa
         for h in (3, 5):
             emit(F.rmse_bars(evals, h), f"rmse_bars_{h}s", f"RMSE (m) at {h} s per maneuver class")
         page.heading("Tables")
+        page.paragraph("RMSE (m) ± the half-width of its 95 % bootstrap interval over vehicles, where the "
+                       "evaluation has one. Bold only where the lowest interval lies below every other: a lower "
+                       "number alone is not shown as better.", cls="note")
+        for label, ev in evals.items():
+            for warning in ev.get("warnings") or []:
+                page.paragraph(f"{label}: {warning}", cls="note")
         for subset in F.SUBSETS:
             header, rows = rmse_table(evals, subset)
             page.heading(f"{subset}", level=3)

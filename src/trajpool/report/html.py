@@ -48,11 +48,10 @@ def data_uri(png: bytes) -> str:
 
 
 def table_html(header: Sequence[str], rows: Sequence[Sequence[object]], caption: str | None = None) -> str:
-    """An HTML table; cell text wrapped in ``**…**`` is set in bold (the benchmark's best values)."""
+    """An HTML table; text wrapped in ``**…**`` is set in bold (the benchmark's significantly best values),
+    also inside a cell such as ``**1.23** ± 0.05``."""
     def cell(v: object, tag: str) -> str:
-        text = str(v)
-        m = re.fullmatch(r"\*\*(.*)\*\*", text.strip())
-        inner = f"<b>{esc(m.group(1))}</b>" if m else esc(text)
+        inner = re.sub(r"\*\*(.+?)\*\*", r"<b>\1</b>", esc(str(v)))
         return f"<{tag}>{inner}</{tag}>"
 
     parts = ["<table>"]
