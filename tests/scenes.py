@@ -185,3 +185,45 @@ def events_scene() -> SceneBuilder:
     s.lane_change(9, [7, 6, 5, 4], [40, 80, 120], y0=8100.0, speed=40.0)  # merge, merge, then a plain left
     s.lane_change(10, [3, 4], [90], y0=9100.0, speed=40.0)
     return s
+
+
+T_CAUSAL = 60  # the prediction time the causality scene is designed around
+
+
+def causality_scene() -> SceneBuilder:
+    """Around t = ``T_CAUSAL``: an ego (10, lane 3) that changes to lane 2 with the lane id switching
+    at frame 62 (x ramps over 52…72, so it is already turning at t), neighbours ahead and behind in
+    the three lanes, one (12) changing 4 → 3 at 66, a vehicle (13) standing still until frame 64 and
+    then pulling away diagonally, a creeping one (14, 1 ft/s, below the standing threshold), one
+    that leaves right after t (18) and a late entrant without a full history at t (17)."""
+    s = SceneBuilder()
+    y_ego = 1000.0
+    at = lambda dy, speed: y_ego + dy - speed * (T_CAUSAL - 1) / 10.0  # y at frame 1 for Δy at t
+    s.lane_change(10, [3, 2], [62], y0=at(0.0, 30.0), speed=30.0)
+    s.straight(11, 2, y_ego + 30.0, 35.0, at_frame=T_CAUSAL)
+    s.lane_change(12, [4, 3], [66], y0=at(-40.0, 33.0), speed=33.0)
+    fr = np.arange(1, 151)
+    go = np.clip((fr - 64) / 10.0, 0.0, None)  # s since it started moving
+    speed = np.where(go > 0, np.hypot(8.0 * go, 2.0), 0.0)  # 8 ft/s² along y, 2 ft/s to the right
+    s.add(13, fr, lane_centre(4) + 2.0 * go, y_ego + 20.0 + 4.0 * go ** 2, speed, np.where(fr > 64, 8.0, 0.0), 4)
+    s.straight(14, 2, y_ego - 20.0, 1.0, at_frame=T_CAUSAL)
+    s.straight(15, 3, y_ego + 60.0, 30.0, at_frame=T_CAUSAL)
+    s.straight(16, 3, y_ego - 50.0, 36.0, at_frame=T_CAUSAL)
+    s.straight(17, 4, y_ego - 10.0, 30.0, f0=35, at_frame=T_CAUSAL)
+    s.straight(18, 2, y_ego + 70.0, 30.0, f1=T_CAUSAL + 3, at_frame=T_CAUSAL)
+    return s
+
+
+def perturb_after(cols: dict[str, np.ndarray], t: int, seed: int = 0) -> dict[str, np.ndarray]:
+    """NGSIM columns with every row after frame ``t`` changed (x, y, speed, accel, lane), within the
+    valid ranges so cleaning keeps them; some y moved 3000 ft back (below every earlier position)."""
+    rng = np.random.default_rng(seed)
+    out = {c: v.copy() for c, v in cols.items()}
+    late = np.flatnonzero(cols["Frame_ID"] > t)
+    n = len(late)
+    out["Local_X"][late] += rng.normal(0.0, 3.0, n)
+    out["Local_Y"][late] += rng.normal(0.0, 20.0, n) - 3000.0 * (rng.random(n) < 0.2)
+    out["v_Vel"][late] = np.abs(out["v_Vel"][late] + rng.normal(0.0, 5.0, n))
+    out["v_Acc"][late] += rng.normal(0.0, 3.0, n)
+    out["Lane_ID"][late] = rng.integers(1, 9, n)
+    return out
