@@ -132,6 +132,12 @@ def test_as_track_table_errors_and_speed_estimate():
     t = as_track_table({"vehicle": np.array([1, 1, 1]), "frame": np.array([0, 1, 2]), "x": np.zeros(3),
                         "y": np.array([0.0, 2.0, 4.0]), "lane": np.ones(3)})
     assert t.speed == pytest.approx([20.0, 20.0, 20.0])
+    # causal: each row's speed from the displacement to the row before (a track's first row: to the next)
+    y = np.array([0.0, 1.0, 3.0, 6.0, 10.0])
+    full = as_track_table({"vehicle": np.ones(5), "frame": np.arange(5), "x": np.zeros(5), "y": y, "lane": np.ones(5)})
+    assert full.speed == pytest.approx([10.0, 10.0, 20.0, 30.0, 40.0])
+    cut = as_track_table({"vehicle": np.ones(3), "frame": np.arange(3), "x": np.zeros(3), "y": y[:3], "lane": np.ones(3)})
+    np.testing.assert_array_equal(cut.speed, full.speed[:3])  # the rows after frame 2 change nothing before
 
 
 def test_outputs_json_and_parquet(tmp_path):
