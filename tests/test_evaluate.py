@@ -95,24 +95,60 @@ def test_subsets_partition_the_split_and_json_shape(dataset: Path) -> None:
 
 
 def test_evaluate_command_cv_and_run(dataset: Path, tmp_path: Path, capsys) -> None:
-    assert cli_main(["evaluate", "cv", "--data", str(dataset), "--json", "--stride", "2"]) == 0
+    from trajpool.evaluate.samples import SampleErrors
+
+    assert cli_main(["evaluate", "cv", "--data", str(dataset), "--json", "--stride", "2", "--bootstrap", "50",
+                     "--ci-seed", "3", "--errors", str(tmp_path / "cv.npz")]) == 0
     res = json.loads(capsys.readouterr().out)
-    assert res["model"] == "cv" and res["stride"] == 2
+    assert res["model"] == "cv" and res["stride"] == 2 and res["keep_weight"] > 1.5
+    assert res["bootstrap"]["resamples"] == 50 and res["bootstrap"]["seed"] == 3
+    assert res["training"] is None and res["warnings"] == [] and "versions" in res
+    errors = SampleErrors.load(tmp_path / "cv.npz")
+    assert len(errors) == res["subsets"]["overall"]["n"] and errors.keep_weight == res["keep_weight"]
+    assert res["errors_file"] == str(tmp_path / "cv.npz")
+    assert cli_main(["evaluate", "cv", "--data", str(dataset), "--stride", "2", "--bootstrap", "50"]) == 0
+    text = capsys.readouterr().out
+    assert "stride 2 on keep samples" in text and "RMSE 95 % interval" in text and "warning" not in text
     rc = cli_main(["train", "--data", str(dataset), "--model", "polar_vr", "--out", str(tmp_path / "run"),
                    "--max-steps", "3", "--stride", "5", "batch_size=32", "threads=1",
                    "model_args.enc_dim=16", "model_args.dec_dim=16"])
     assert rc == 0
     capsys.readouterr()
     assert cli_main(["evaluate", str(tmp_path / "run"), "--data", str(dataset), "--json", "--split", "val",
-                     "--out", str(tmp_path / "res.json")]) == 0
+                     "--out", str(tmp_path / "res.json"), "--bootstrap", "0"]) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["model"] == "polar_vr" and set(res["maneuver_accuracy"]) == {"lat", "lon"}
     assert np.asarray(res["confusion"]["lat"]).sum() == res["subsets"]["overall"]["n"]
     assert json.loads((tmp_path / "res.json").read_text())["subsets"] == res["subsets"]
+    # 3 steps of an 8-epoch recipe: still in the MSE phase, so the maneuver heads never trained
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert res["training"]["phase"] == "mse" and res["training"]["stop_reason"] == summary["stop_reason"]
+    assert res["training"]["nll_phase_ran"] in (False, None)
+    assert len(res["warnings"]) == 1 and "NLL training phase of this run never ran" in res["warnings"][0]
+    assert cli_main(["evaluate", str(tmp_path / "run"), "--data", str(dataset), "--split", "val",
+                     "--bootstrap", "0"]) == 0
+    assert capsys.readouterr().out.startswith("warning: the NLL training phase of this run never ran")
     # errors are one line, exit code 2
     assert cli_main(["evaluate", str(tmp_path / "nothing"), "--data", str(dataset)]) == 2
     assert cli_main(["evaluate", "sgan", "--data", str(dataset)]) == 2  # trainable: needs a run
     assert "must be trained first" in capsys.readouterr().err
+
+
+def test_training_warnings_rules() -> None:
+    from trajpool.commands.evaluate import training_warnings
+    from trajpool.models import create_model
+
+    class Learnt:
+        trainable, maneuvers = True, True
+
+    ran = {"phase": "nll", "nll_phase_ran": True, "stop_reason": "epochs"}
+    assert training_warnings(Learnt(), ran) == []
+    assert training_warnings(Learnt(), {**ran, "nll_phase_ran": False, "stop_reason": "max_steps"})[0].startswith(
+        "the NLL training phase of this run never ran (stopped: max_steps): its maneuver recognition")
+    assert training_warnings(Learnt(), {"phase": "mse", "nll_phase_ran": None, "stop_reason": None})  # older run
+    assert training_warnings(Learnt(), {"phase": "nll", "nll_phase_ran": None, "stop_reason": None}) == []
+    assert training_warnings(create_model("cv"), {"phase": "mse", "nll_phase_ran": False}) == []  # nothing learnt
+    assert training_warnings(Learnt(), None) == []
 
 
 class ClassOffset(torch.nn.Module):

@@ -1,4 +1,9 @@
-"""``trajpool evaluate``: metrics of a trained run (or of ``cv``) on a split of a prepared dataset."""
+"""``trajpool evaluate``: metrics of a trained run (or of ``cv``) on a split of a prepared dataset.
+
+Besides the metrics, the result says how far the run trained (``"training"``: the checkpoint's phase,
+whether the NLL phase ever ran, why training stopped) and warns when a model whose maneuver heads or
+predicted uncertainty are learnt in the NLL phase is scored without that phase ever having run.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +11,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from trajpool.errors import TrajpoolError
 
@@ -20,14 +25,29 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="deo: error at exactly 1, 2, …, 5 s (default); bucket: the seed paper's "
                              "mean of the five per-step RMSEs inside each second")
     parser.add_argument("--json", action="store_true", help="print the result as one JSON object")
-    parser.add_argument("--stride", type=int, default=1, metavar="K", help="every K-th frame of the split")
+    parser.add_argument("--stride", type=int, default=1, metavar="K",
+                        help="evaluate the keep samples at every K-th frame only (every merge, left and right "
+                             "sample is always evaluated; \"overall\" reweights the keep samples)")
+    parser.add_argument("--bootstrap", type=int, default=1000, metavar="N",
+                        help="vehicle-bootstrap resamples for the 95 %% RMSE intervals (0: no intervals)")
+    parser.add_argument("--ci-seed", type=int, default=0, metavar="S", help="seed of the bootstrap resamples")
+    parser.add_argument("--errors", metavar="FILE",
+                        help="also write the per-sample squared errors (.npz) for paired comparisons")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--batch-size", type=int, default=512)
     parser.add_argument("--out", metavar="FILE", help="also write the JSON object to FILE")
 
 
-def load_target(target: str) -> tuple[Any, dict[str, Any] | None, str]:
-    """(model, stored feature config or None, description) for a run folder, checkpoint or model name."""
+class Target(NamedTuple):
+    model: Any
+    feature_config: dict[str, Any] | None  # stored with the run, None for a baseline
+    source: str  # checkpoint path or model name
+    training: dict[str, Any] | None  # ``training_info`` of a run, None for a baseline
+
+
+def load_target(target: str) -> Target:
+    """The model, its stored feature config, a description and its training record for a run folder,
+    checkpoint or untrained model name."""
     from trajpool.models import MODELS, create_model
     from trajpool.models.checkpoint import model_from_state
     from trajpool.train.checkpoint import find_checkpoint, load_checkpoint
@@ -38,7 +58,7 @@ def load_target(target: str) -> tuple[Any, dict[str, Any] | None, str]:
         if getattr(model, "trainable", True):
             raise TrajpoolError(f"model {target!r} must be trained first: trajpool train --model {target} …; "
                                 f"then evaluate the run folder")
-        return model, None, target
+        return Target(model, None, target, None)
     from trajpool.errors import CheckpointError
     from trajpool.runtime_checks import check_checkpoint_features
 
@@ -49,15 +69,51 @@ def load_target(target: str) -> tuple[Any, dict[str, Any] | None, str]:
     except CheckpointError as exc:
         raise CheckpointError(f"{ckpt_path}: {exc}") from None
     check_checkpoint_features(model, state.get("feature_config"), ckpt_path)
-    return model, state.get("feature_config"), str(ckpt_path)
+    return Target(model, state.get("feature_config"), str(ckpt_path), training_info(state, ckpt_path.parent))
+
+
+def training_info(state: dict[str, Any], run_dir: Path) -> dict[str, Any]:
+    """``{"phase", "nll_phase_ran", "stop_reason"}`` from the checkpoint and the run's ``summary.json``
+    (each null where not recorded: older runs, a bare model file)."""
+    summary: dict[str, Any] = {}
+    try:
+        obj = json.loads((run_dir / "summary.json").read_text())
+        summary = obj if isinstance(obj, dict) else {}
+    except (OSError, ValueError):
+        pass
+    ran = summary.get("nll_phase_ran")
+    phase = state.get("phase")
+    return {"phase": phase if isinstance(phase, str) else None,
+            "nll_phase_ran": ran if isinstance(ran, bool) else None,
+            "stop_reason": summary.get("stop_reason")}
+
+
+def training_warnings(model: Any, training: dict[str, Any] | None) -> list[str]:
+    """A warning when the model learns maneuvers or its uncertainty in the NLL phase and that phase never
+    ran (``nll_phase_ran`` false, or unrecorded and the checkpoint is from the MSE phase)."""
+    if training is None or not getattr(model, "trainable", True):
+        return []
+    ran = training.get("nll_phase_ran")
+    never = ran is False or (ran is None and training.get("phase") == "mse")
+    if not never:
+        return []
+    what = "maneuver recognition and predicted uncertainty" if getattr(model, "maneuvers", False) \
+        else "predicted uncertainty"
+    stop = training.get("stop_reason")
+    return [f"the NLL training phase of this run never ran{f' (stopped: {stop})' if stop else ''}: its {what} "
+            "were never trained, so its NLL, maneuver accuracy and mode choice are not meaningful; train it "
+            "longer (at least one NLL epoch)"]
 
 
 def render(result: dict[str, Any]) -> str:
     """A compact human-readable view of the result object."""
     fmt = lambda v: "—" if v is None else f"{v:.2f}"  # noqa: E731
-    lines = [f"model {result['model']} · split {result['split']} · horizon {result['horizon']} "
-             f"· stride {result['stride']}",
-             f"{'subset':<8} {'n':>8}  RMSE (m) 1 2 3 4 5 s{'':<8} NLL (nats) 1–5 s{'':<14} ADE   FDE   minADE minFDE"]
+    stride = f"stride {result['stride']}"
+    if result.get("keep_weight", 1.0) != 1.0:
+        stride += f" on keep samples (their weight in overall {result['keep_weight']:.2f})"
+    lines = [f"warning: {w}" for w in result.get("warnings") or []]
+    lines += [f"model {result['model']} · split {result['split']} · horizon {result['horizon']} · {stride}",
+              f"{'subset':<8} {'n':>8}  RMSE (m) 1 2 3 4 5 s{'':<8} NLL (nats) 1–5 s{'':<14} ADE   FDE   minADE minFDE"]
     for name, s in result["subsets"].items():
         if s["n"] == 0:
             lines.append(f"{name:<8} {'n = 0':>8}  —")
@@ -65,6 +121,16 @@ def render(result: dict[str, Any]) -> str:
         lines.append(f"{name:<8} {s['n']:>8}  " + " ".join(f"{fmt(v):>5}" for v in s["rmse"]) + "   "
                      + " ".join(f"{fmt(v):>5}" for v in s["nll"]) + "   "
                      + " ".join(f"{fmt(s[k]):>5}" for k in ("ade", "fde", "min_ade", "min_fde")))
+    boot = result.get("bootstrap") or {}
+    if boot.get("resamples"):
+        lines.append(f"RMSE 95 % interval (± half-width; {boot['resamples']} vehicle resamples, seed {boot['seed']}):")
+        for name, s in result["subsets"].items():
+            if s["n"] == 0:
+                continue
+            half = [None if c is None else (c[1] - c[0]) / 2 for c in s.get("rmse_ci") or []]
+            split = f" of {s['n_split']}" if s.get("n_split") not in (None, s["n"]) else ""
+            lines.append(f"{name:<8} " + " ".join(f"±{fmt(h):>5}" for h in half)
+                         + f"   {s['n']}{split} samples, {s.get('vehicles', '—')} vehicles")
     acc = result.get("maneuver_accuracy")
     if acc:
         lines.append(f"maneuver accuracy: lateral {fmt(acc['lat'])}, longitudinal {fmt(acc['lon'])}")
@@ -78,13 +144,21 @@ def run(args: argparse.Namespace) -> int:
 
     if args.stride < 1:
         raise TrajpoolError("--stride must be ≥ 1")
-    model, stored, source = load_target(args.target)
+    if args.bootstrap < 0:
+        raise TrajpoolError("--bootstrap must be ≥ 0 resamples")
+    target = load_target(args.target)
     dataset = open_dataset(args.data)
-    result = evaluate_model(model, dataset, args.split, args.horizon, stride=args.stride,
-                            batch_size=args.batch_size, device=args.device,
-                            feature_config=feature_config_for(model, stored))
-    result["checkpoint"] = source
+    result, errors = evaluate_model(target.model, dataset, args.split, args.horizon, stride=args.stride,
+                                    batch_size=args.batch_size, device=args.device,
+                                    feature_config=feature_config_for(target.model, target.feature_config),
+                                    bootstrap=args.bootstrap, ci_seed=args.ci_seed, return_errors=True)
+    result["checkpoint"] = target.source
     result["data"] = str(args.data)
+    result["training"] = target.training
+    result["warnings"] = training_warnings(target.model, target.training)
+    if args.errors:
+        errors.save(args.errors)
+        result["errors_file"] = str(args.errors)
     if args.out:
         write_json_atomic(args.out, result)
     print(json.dumps(result, allow_nan=False) if args.json else render(result), file=sys.stdout)
