@@ -10,7 +10,8 @@ from trajpool.models import MODELS, create_model
 from trajpool.models.losses import maneuver_loss, mse_loss, nll_loss, nll_xy
 from trajpool.models.normalization import feature_stats
 
-TRAINABLE = [n for n in MODELS.names() if n != "cv"]
+KINEMATIC = ("cv", "cv_raw")  # constant-velocity baselines: nothing to train, no maneuver heads
+TRAINABLE = [n for n in MODELS.names() if n not in KINEMATIC]
 MAX_POOLS = ["sgan", "polar", "polar_vr"]
 
 
@@ -34,14 +35,14 @@ def _setup(name: str, b: int = 8, seed: int = 0, **kw):
 
 
 def test_registry_lists_the_paper_models_and_attributes():
-    assert MODELS.names() == sorted(["slstm", "csp", "sgan", "polar", "polar_vr", "vlstm", "cv"])
+    assert MODELS.names() == sorted(["slstm", "csp", "sgan", "polar", "polar_vr", "vlstm", "cv", "cv_raw"])
     for name in MODELS.names():
         m = create_model(name)
         assert m.name == name and isinstance(m.config, dict)
         assert m.representation in ("cartesian", "polar", "polar_vr")
         assert m.output_dim == (3 if m.representation == "polar_vr" else 2)
         assert m.neighbourhood == ("grid" if name in ("slstm", "csp") else "distance")
-        assert m.trainable == (name != "cv")
+        assert m.trainable == (name not in KINEMATIC)
     assert create_model("csp", neighbourhood="distance").neighbourhood == "distance"
 
 
@@ -56,7 +57,7 @@ def test_create_model_ignores_none_and_rejects_unknown_arguments():
 
 @pytest.mark.parametrize("name", MODELS.names())
 def test_config_rebuilds_the_same_architecture(name):
-    m = create_model(name, maneuvers=True) if name != "cv" else create_model(name)
+    m = create_model(name, maneuvers=True) if name not in KINEMATIC else create_model(name)
     again = create_model(name, **m.config)
     assert {k: v.shape for k, v in m.state_dict().items()} == {k: v.shape for k, v in again.state_dict().items()}
 
@@ -206,7 +207,7 @@ def test_grid_poolings_react_to_a_neighbour_changing_cell(name):
 
 @pytest.mark.parametrize("name", MODELS.names())
 def test_no_neighbours_at_all_and_all_padding_give_the_same_finite_output(name):
-    model, batch = _setup(name, maneuvers=True) if name != "cv" else _setup(name)
+    model, batch = _setup(name, maneuvers=True) if name not in KINEMATIC else _setup(name)
     model.eval()
     empty = replace(batch, nbr_hist=batch.nbr_hist[:, :0], nbr_mask=batch.nbr_mask[:, :0],
                     nbr_cell=batch.nbr_cell[:, :0], nbr_xy=batch.nbr_xy[:, :0])
@@ -291,7 +292,7 @@ def test_models_run_on_batches_from_the_real_assembler(name):
     from trajpool.data.store import Dataset
 
     ds = Dataset.from_tracks(scenes.to_table(scenes.neighbour_scene().columns()))
-    model = create_model(name, maneuvers=True) if name != "cv" else create_model(name)
+    model = create_model(name, maneuvers=True) if name not in KINEMATIC else create_model(name)
     fc = FeatureConfig(representation=model.representation, neighbourhood=model.neighbourhood)
     batch = BatchAssembler(ds, fc)(torch.arange(min(ds.num_samples, 32)))
     if model.trainable:

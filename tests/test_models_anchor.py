@@ -40,3 +40,20 @@ def test_paper_parameterisation_ignores_the_history_velocity():
         model.out.bias.zero_()
     pred = model(random_batch(4, "polar", "distance", seed=1))
     torch.testing.assert_close(pred.mean[..., 0], torch.zeros_like(pred.mean[..., 0]))
+
+
+def test_anchor_uses_the_filtered_velocity_of_cv_not_the_two_point_rule():
+    """On a noisy straight history the anchor is ``cv``'s (Kalman) extrapolation, metres away at 5 s
+    from what the last two raw points say."""
+    from dataclasses import replace
+
+    model = create_model("csp", anchor="cv")
+    batch = random_batch(8, "cartesian", "grid", seed=5)
+    tau = (torch.arange(16) - 15) * 0.2
+    noise = torch.randn(8, 16, 2, generator=torch.Generator().manual_seed(0)) * 0.05
+    batch = replace(batch, hist_xy=torch.stack((0.3 * tau, 25.0 * tau), -1).expand(8, -1, -1) + noise)
+    offset = model.output_offset(batch)  # (B, 25, 2) m
+    torch.testing.assert_close(offset, create_model("cv")(batch).mean[:, 0])
+    raw = create_model("cv_raw")(batch).mean[:, 0]
+    assert (offset[:, -1] - raw[:, -1]).norm(dim=-1).mean() > 0.5
+    assert "cv_weights" not in model.state_dict()  # old checkpoints still load strictly

@@ -12,8 +12,8 @@ with a fixed per-channel scale (default ``DEFAULT_OUTPUT_SCALE``), so the last l
 numbers although positions reach ~150 m at 5 s; the offset π/2 on φ is "straight ahead".
 
 ``anchor="cv"`` (beyond the paper) replaces the fixed offset by the constant-velocity extrapolation of
-the ego's history, expressed in the model's output space ((x, y), (r, φ), or (r, φ, Vr = 0)): the
-network then learns the correction to a kinematic guess instead of the whole trajectory, which is
+the ego's history (the ``cv`` baseline's noise-filtered estimate, ``baselines.DEFAULT_METHOD``), expressed
+in the model's output space ((x, y), (r, φ), or (r, φ, Vr = 0)): the network then learns the correction to a kinematic guess instead of the whole trajectory, which is
 what lets a CPU budget of a few thousand steps beat the constant-velocity baseline. ``"none"``
 (default) is the paper's parameterisation.
 """
@@ -30,7 +30,7 @@ from torch import nn
 from trajpool.constants import FUT_LEN, LAT_NAMES, LON_NAMES, MODEL_DT, NUM_MODES
 from trajpool.data.batch_types import Batch
 from trajpool.features import cart_to_polar, input_dim, output_dim
-from trajpool.models.baselines import constant_velocity_xy
+from trajpool.models.baselines import DEFAULT_METHOD, constant_velocity_xy, cv_weights
 from trajpool.models.lstm import lstm_constant_input, lstm_constant_input_inference, lstm_last_hidden
 from trajpool.models import distributions as dist
 from trajpool.models.normalization import check_stats
@@ -87,6 +87,7 @@ class TrajectoryModel(nn.Module):
         self.register_buffer("out_offset", torch.tensor(DEFAULT_OUTPUT_OFFSET[representation]))
         self.register_buffer("mode_onehots", _all_mode_onehots(), persistent=False)
         self.register_buffer("fut_t", torch.arange(1, FUT_LEN + 1, dtype=torch.float32) * MODEL_DT, persistent=False)
+        self.register_buffer("cv_weights", cv_weights(DEFAULT_METHOD), persistent=False)  # anchor="cv"
 
         self.embed = nn.Linear(self.input_dim, embed_dim)
         self.encoder = nn.LSTM(embed_dim, enc_dim, batch_first=True)
@@ -150,7 +151,7 @@ class TrajectoryModel(nn.Module):
         """(B, 25, D) or (D,): what the scaled network output is added to (see ``anchor``)."""
         if self.anchor == "none":
             return self.out_offset
-        cv_xy = constant_velocity_xy(batch.hist_xy, self.fut_t)  # (B, 25, 2) m
+        cv_xy = constant_velocity_xy(batch.hist_xy, self.fut_t, self.cv_weights)  # (B, 25, 2) m
         if self.representation == "cartesian":
             return cv_xy
         off = cart_to_polar(cv_xy, batch.ego_heading.view(-1, 1))  # (B, 25, 2) (r, φ)

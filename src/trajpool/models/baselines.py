@@ -1,30 +1,150 @@
-"""Constant velocity (kinematic, no learning): the floor every learned model must beat."""
+"""Constant velocity (kinematic, no learning): the floor every learned model must beat.
+
+The velocity is estimated against position noise (SPEC §5): a difference of the last two raw
+positions, 0.2 s apart, turns 5 cm of noise into ~0.35 m/s of velocity noise and metres of error at
+5 s. Every estimate here is a fixed linear filter of the 16 history points (the Kalman gains do not
+depend on the data), so it is precomputed once as weights (2 [position at t, velocity], 16 points,
+2 axes) and applied to a batch as one multiply-and-sum: batched, float32 even under autocast, and as
+cheap as the two-point rule (it runs in every training step of a model with ``anchor="cv"``).
+
+Methods (``create_model("cv", method=...)``; ``cv_raw`` is the two-point rule):
+- ``"kalman"``: a constant-velocity Kalman filter per axis over the whole 3 s history, started
+  from the first two points; continuous white-noise acceleration of spectral density
+  ``KALMAN_ACCEL_PSD`` (lateral, longitudinal) m²/s³ and measurement noise ``KALMAN_MEAS_STD`` m.
+- ``"lsq"``: a least-squares line through the last ``LSQ_POINTS`` points (1 s); predicts from the
+  fitted position at t plus the fitted velocity (the best linear unbiased estimate under white
+  noise; the last raw point plus the fitted slope is worse: its variance at 5 s is 43.9 σ² against
+  43.4 σ², at 1 s 3.86 σ² against 3.38 σ²).
+- ``"two_point"``: (p(t) − p(t − 0.2 s)) / 0.2 s, the model ``cv_raw``.
+
+Both filtered estimates are exact on noise-free constant velocity and invariant to translating the
+history (position weights sum to 1, velocity weights to 0).
+
+Measured (RMSE at 1 2 3 4 5 s, metres; the sample sets of ``evaluate_model``):
+
+                                  kalman (default)           lsq (1 s)                  two_point (cv_raw)
+  straight, constant speed,       0.15 0.22 0.31 0.39 0.48   0.15 0.23 0.32 0.41 0.50   0.57 1.06 1.57 2.07 2.57
+  5 cm noise (test fixture)
+  simulated US-101, 15 min,       0.48 1.34 2.55 4.08 5.91   0.54 1.45 2.71 4.30 6.17   0.32 1.07 2.19 3.63 5.37
+  noise-free (test split, /2)
+    same + 5 cm noise             0.50 1.35 2.57 4.10 5.93   0.56 1.47 2.73 4.32 6.19   0.64 1.50 2.68 4.17 5.94
+    same + 15 cm noise            0.64 1.49 2.70 4.24 6.07   0.70 1.60 2.87 4.45 6.33   1.70 3.33 5.13 7.13 9.33
+    its 297 left changes, 5 cm    1.53 4.28 8.28 13.6 20.1   1.71 4.61 8.76 14.2 20.9   1.16 3.65 7.43 12.4 18.7
+  tests/scenes.py maneuver scene  0.70 1.84 3.46 5.61 8.37   0.71 1.93 3.64 5.87 8.70   0.47 1.51 3.07 5.13 7.76
+  (lane changes, braking), exact
+    same + 5 cm noise             0.72 1.85 3.48 5.62 8.39   0.73 1.94 3.66 5.89 8.71   0.73 1.85 3.45 5.54 8.19
+
+The Kalman filter is the default: it beats the line fit on every case (it weights the latest points
+most and still uses the whole history) and meets the noisy-fixture target with room. Against the
+two-point rule it ties at 5 cm of noise on the simulation (5.93 / 5.94 m at 5 s) and wins clearly at
+15 cm (6.07 / 9.33 m); the price of any filtering is lag when the speed or the lane changes, so on
+noise-free tracks (SUMO's simulation, the exact scene) the two-point rule is the strongest CV (5.37
+against 5.91 m at 5 s) and ``cv_raw`` is the fairer floor there. The process noise trades the two
+(only the ratio q / σ² shapes the weights): longitudinal 0.5, 1.0, 2.0 m²/s³ give 5.73, 5.62, 5.53 m
+on the noise-free simulation but 0.61, 0.75, 0.92 m on the fixture.
+"""
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
-from trajpool.constants import FUT_LEN, MODEL_DT
+from trajpool.constants import FUT_LEN, HIST_LEN, MODEL_DT
 from trajpool.data.batch_types import Batch
 from trajpool.models.normalization import check_stats
 from trajpool.models.prediction import Prediction
 
+CV_METHODS = ("kalman", "lsq", "two_point")
+ROBUST_METHODS = ("kalman", "lsq")  # what ``cv`` accepts
+DEFAULT_METHOD = "kalman"  # chosen by the measurements above; also ``anchor="cv"``'s estimate
+LSQ_POINTS = 6  # the last second at 5 Hz
+KALMAN_MEAS_STD = 0.1  # m, position noise per axis
+KALMAN_ACCEL_PSD = (0.04, 0.2)  # m²/s³, (lateral x, longitudinal y)
 
-def constant_velocity_xy(hist_xy: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-    """(B, 16, 2) history (Cartesian m) → (B, T, 2) positions at times ``t`` (T,) s, extrapolating the
-    velocity between the last two history points (0.2 s apart)."""
-    last = hist_xy[:, -1, :]  # (B, 2)
-    vel = (last - hist_xy[:, -2, :]) / MODEL_DT  # (B, 2) m/s
-    return last.unsqueeze(1) + vel.unsqueeze(1) * t.to(hist_xy.dtype).view(1, -1, 1)
+
+def lsq_weights(n_hist: int = HIST_LEN, points: int = LSQ_POINTS, dt: float = MODEL_DT) -> np.ndarray:
+    """(2, n_hist) weights of the least-squares line through the last ``points`` points: row 0 the
+    fitted position at t (the last point), row 1 the fitted velocity."""
+    if not 2 <= points <= n_hist:
+        raise ValueError(f"a line fit needs 2 … {n_hist} points, got {points}")
+    tau = (np.arange(points) - (points - 1)) * dt  # (points,) s, 0 at t
+    centred = tau - tau.mean()
+    slope = centred / (centred ** 2).sum()  # velocity weights
+    w = np.zeros((2, n_hist))
+    w[1, -points:] = slope
+    w[0, -points:] = 1.0 / points - tau.mean() * slope  # intercept at τ = 0: mean − τ̄ · slope
+    return w
+
+
+def two_point_weights(n_hist: int = HIST_LEN, dt: float = MODEL_DT) -> np.ndarray:
+    """(2, n_hist): the last point and the difference of the last two over ``dt``."""
+    w = np.zeros((2, n_hist))
+    w[0, -1] = 1.0
+    w[1, -1], w[1, -2] = 1.0 / dt, -1.0 / dt
+    return w
+
+
+def kalman_weights(n_hist: int = HIST_LEN, dt: float = MODEL_DT, meas_std: float = KALMAN_MEAS_STD,
+                   accel_psd: float = KALMAN_ACCEL_PSD[1]) -> np.ndarray:
+    """(2, n_hist) weights of the filtered [position, velocity] at the last point of a constant-velocity
+    Kalman filter (one axis) started from the first two points. The state estimate is a linear function
+    of the measurements, x̂_k = A_k z, so the recursion is run on A (2, n) instead of on data."""
+    f = np.array([[1.0, dt], [0.0, 1.0]])
+    q = accel_psd * np.array([[dt ** 3 / 3, dt ** 2 / 2], [dt ** 2 / 2, dt]])
+    r = meas_std ** 2
+    a = np.zeros((2, n_hist))  # start: p = z1, v = (z1 − z0)/dt, with their covariance
+    a[0, 1], a[1, 1], a[1, 0] = 1.0, 1.0 / dt, -1.0 / dt
+    p = np.array([[r, r / dt], [r / dt, 2 * r / dt ** 2]])
+    for k in range(2, n_hist):
+        a, p = f @ a, f @ p @ f.T + q  # predict
+        gain = p[:, 0] / (p[0, 0] + r)  # (2,) H = [1, 0]
+        innovation = -a[0].copy()
+        innovation[k] += 1.0  # z_k − H x̂
+        a = a + np.outer(gain, innovation)
+        p = p - np.outer(gain, p[0])
+    return a
+
+
+@lru_cache(maxsize=None)
+def _weights(method: str) -> np.ndarray:
+    if method == "lsq":
+        per_axis = [lsq_weights()] * 2
+    elif method == "kalman":
+        per_axis = [kalman_weights(meas_std=KALMAN_MEAS_STD, accel_psd=q) for q in KALMAN_ACCEL_PSD]
+    elif method == "two_point":
+        per_axis = [two_point_weights()] * 2
+    else:
+        raise ValueError(f"unknown constant-velocity method {method!r}; valid: {', '.join(CV_METHODS)}")
+    return np.stack(per_axis, axis=-1)  # (2, 16, 2)
+
+
+def cv_weights(method: str = DEFAULT_METHOD) -> torch.Tensor:
+    """(2 [position at t, velocity], 16 history points, 2 axes) float32 weights of ``method``."""
+    return torch.from_numpy(_weights(method)).float()
+
+
+def constant_velocity_state(hist_xy: torch.Tensor, weights: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, 16, 2) history (Cartesian m) → estimated position at t and velocity, (B, 2) m and m/s.
+    Multiply-and-sum rather than a matmul so that autocast never runs it in bf16 (positions reach 90 m)."""
+    est = (hist_xy.unsqueeze(1) * weights.to(hist_xy.dtype).unsqueeze(0)).sum(dim=2)  # (B, 2, 2)
+    return est[:, 0], est[:, 1]
+
+
+def constant_velocity_xy(hist_xy: torch.Tensor, t: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
+    """(B, 16, 2) history (Cartesian m) → (B, T, 2) positions at times ``t`` (T,) s after the last
+    point: estimated position + estimated velocity · t (``weights`` from ``cv_weights``, default method)."""
+    pos, vel = constant_velocity_state(hist_xy, cv_weights() if weights is None else weights.to(hist_xy.device))
+    return pos.unsqueeze(1) + vel.unsqueeze(1) * t.to(hist_xy.dtype).view(1, -1, 1)
 
 
 class ConstantVelocity(nn.Module):
-    """Extrapolates the velocity between the last two points of ``batch.hist_xy`` (Cartesian metres,
-    0.2 s apart) over the 25 future steps. To make its NLL defined it outputs an axis-aligned Gaussian
-    with σ(t) = sigma0 + sigma_rate · t per axis (m, m/s; t in s): fixed, not fitted. No parameters."""
+    """Extrapolates the ``method``'s velocity estimate from ``batch.hist_xy`` (Cartesian metres) over the
+    25 future steps. To make its NLL defined it outputs an axis-aligned Gaussian with
+    σ(t) = sigma0 + sigma_rate · t per axis (m, m/s; t in s): fixed, not fitted. No parameters."""
 
     trainable = False
     maneuvers = False
@@ -32,12 +152,13 @@ class ConstantVelocity(nn.Module):
     output_dim = 2
     input_dim = 2
 
-    def __init__(self, name: str = "cv", neighbourhood: str = "distance",
+    def __init__(self, name: str = "cv", neighbourhood: str = "distance", method: str = DEFAULT_METHOD,
                  sigma0: list[float] | tuple[float, float] = (0.1, 0.2),
                  sigma_rate: list[float] | tuple[float, float] = (0.25, 1.0)) -> None:
         super().__init__()
         self.name = name
         self.neighbourhood = neighbourhood
+        self.method = method
         self.config: dict[str, Any] = {}
         t = torch.arange(1, FUT_LEN + 1, dtype=torch.float32) * MODEL_DT  # (25,) s
         sigma = torch.tensor(sigma0).view(1, 2) + torch.tensor(sigma_rate).view(1, 2) * t.view(-1, 1)
@@ -47,6 +168,7 @@ class ConstantVelocity(nn.Module):
         self.register_buffer("sigma", sigma)  # (25, 2) m
         self.register_buffer("in_mean", torch.zeros(2))
         self.register_buffer("in_std", torch.ones(2))
+        self.register_buffer("cv_weights", cv_weights(method), persistent=False)  # derived from ``method``
 
     def set_normalization(self, mean: torch.Tensor, std: torch.Tensor) -> None:
         """Accepted for interface uniformity; CV does not use it."""
@@ -57,7 +179,7 @@ class ConstantVelocity(nn.Module):
     def forward(self, batch: Batch, modes: str = "true") -> Prediction:
         if modes not in ("true", "all"):
             raise ValueError(f"modes must be one of ('true', 'all'), got {modes!r}")
-        mean = constant_velocity_xy(batch.hist_xy, self.t)  # (B, 25, 2)
+        mean = constant_velocity_xy(batch.hist_xy, self.t, self.cv_weights)  # (B, 25, 2)
         b = mean.shape[0]
         tril = torch.diag_embed(self.sigma).to(mean.dtype).expand(b, -1, -1, -1)  # (B, 25, 2, 2)
         return Prediction("cartesian", mean.unsqueeze(1), tril.unsqueeze(1), mean.new_zeros(b, 1))

@@ -12,7 +12,7 @@ from typing import Any
 from torch import nn
 
 from trajpool.models.backbone import TrajectoryModel
-from trajpool.models.baselines import ConstantVelocity
+from trajpool.models.baselines import DEFAULT_METHOD, ROBUST_METHODS, ConstantVelocity
 from trajpool.models.registry import MODELS
 
 COMMON = {"neighbourhood": "distance", "maneuvers": False, "angle_encoding": "raw", "embed_dim": 32,
@@ -77,14 +77,30 @@ def vlstm(**kwargs: Any) -> nn.Module:
     return _build("vlstm", "none", "cartesian", {}, kwargs)
 
 
-@MODELS.register("cv")
-def cv(**kwargs: Any) -> nn.Module:
-    """Constant velocity, no parameters (``trainable = False``)."""
-    allowed = {"neighbourhood": "distance", "sigma0": (0.1, 0.2), "sigma_rate": (0.25, 1.0)}
+def _kinematic(name: str, kwargs: dict[str, Any], **fixed: Any) -> ConstantVelocity:
+    """A constant-velocity baseline with the arguments ``kwargs`` (checked) over its defaults."""
+    allowed = {"neighbourhood": "distance", "sigma0": (0.1, 0.2), "sigma_rate": (0.25, 1.0),
+               **({} if "method" in fixed else {"method": DEFAULT_METHOD})}
     unknown = sorted(set(kwargs) - set(allowed))
     if unknown:
-        raise ValueError(f"unknown argument(s) {', '.join(unknown)} for model 'cv'; valid: {', '.join(sorted(allowed))}")
+        raise ValueError(f"unknown argument(s) {', '.join(unknown)} for model {name!r}; valid: {', '.join(sorted(allowed))}")
     args = {**allowed, **kwargs}
-    model = ConstantVelocity(name="cv", **args)
+    if "method" in args and args["method"] not in ROBUST_METHODS:
+        raise ValueError(f"unknown method {args['method']!r} for model {name!r}; valid: {', '.join(ROBUST_METHODS)}"
+                         " (the two-point rule is the model 'cv_raw')")
+    model = ConstantVelocity(name=name, **args, **fixed)
     model.config = {k: _plain(v) for k, v in args.items()}
     return model
+
+
+@MODELS.register("cv")
+def cv(**kwargs: Any) -> nn.Module:
+    """Constant velocity filtered against position noise (``method`` "kalman" or "lsq"), no parameters."""
+    return _kinematic("cv", kwargs)
+
+
+@MODELS.register("cv_raw")
+def cv_raw(**kwargs: Any) -> nn.Module:
+    """Constant velocity of the last two raw history points (0.2 s apart): what ``cv`` was before it
+    filtered the velocity, kept to show what position noise does to it."""
+    return _kinematic("cv_raw", kwargs, method="two_point")

@@ -1,0 +1,152 @@
+"""Constant-velocity baselines: a velocity filtered against position noise (``cv``) and the two-point
+rule (``cv_raw``), checked on hand-computed histories and through the real pipeline on noisy tracks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from scenes import SceneBuilder, to_table
+from trajpool.constants import FT
+from trajpool.models import baselines as B
+from trajpool.models import create_model
+
+T = torch.arange(1, 26, dtype=torch.float32) * 0.2  # (25,) s, the future steps
+TAU = (torch.arange(16, dtype=torch.float32) - 15) * 0.2  # (16,) s, the history, 0 at t
+METHODS = ("kalman", "lsq", "two_point")
+
+
+def straight_histories(b: int = 7, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(B, 16, 2) noise-free constant-velocity histories in every direction, their position at t and velocity."""
+    g = torch.Generator().manual_seed(seed)
+    angle = torch.rand(b, generator=g) * 2 * torch.pi
+    speed = torch.rand(b, generator=g) * 35.0
+    vel = torch.stack((speed * torch.cos(angle), speed * torch.sin(angle)), -1)  # (B, 2) m/s
+    pos = torch.randn(b, 2, generator=g) * 3.0
+    return pos[:, None] + vel[:, None] * TAU[None, :, None], pos, vel
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_noise_free_constant_velocity_is_extrapolated_exactly(method):
+    hist, pos, vel = straight_histories()
+    got = B.constant_velocity_xy(hist, T, B.cv_weights(method))
+    torch.testing.assert_close(got, pos[:, None] + vel[:, None] * T[None, :, None], atol=2e-4, rtol=1e-5)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_translating_the_history_translates_the_prediction(method):
+    hist, _, _ = straight_histories(seed=1)
+    hist = hist + torch.randn(hist.shape, generator=torch.Generator().manual_seed(2)) * 0.3  # any history
+    shift = torch.tensor([4.0, -60.0])
+    w = B.cv_weights(method)
+    pos, vel = B.constant_velocity_state(hist, w)
+    pos2, vel2 = B.constant_velocity_state(hist + shift, w)
+    torch.testing.assert_close(vel2, vel, atol=1e-4, rtol=0)  # the velocity does not see the origin
+    torch.testing.assert_close(pos2, pos + shift, atol=1e-4, rtol=0)
+
+
+def test_least_squares_line_over_the_last_second_by_hand():
+    """y at τ = −1.0 … 0 s: 0 2 2 6 6 7 m (the ten earlier points are ignored). τ̄ = −0.5, ȳ = 23/6,
+    Σ(τ−τ̄)² = 0.7, Σ(τ−τ̄)(y−ȳ) = 5.1 → slope 51/7 m/s, fitted y at t = 23/6 + 0.5 · 51/7 = 157/21 m
+    (not the last raw point, 7 m)."""
+    hist = torch.zeros(1, 16, 2)
+    hist[0, :10, 1] = 100.0  # outside the window
+    hist[0, 10:, 1] = torch.tensor([0.0, 2.0, 2.0, 6.0, 6.0, 7.0])
+    pos, vel = B.constant_velocity_state(hist, B.cv_weights("lsq"))
+    assert vel[0].tolist() == pytest.approx([0.0, 51 / 7], abs=1e-5)
+    assert pos[0].tolist() == pytest.approx([0.0, 157 / 21], abs=1e-5)
+    pred = create_model("cv", method="lsq")(_batch(hist)).mean[0, 0]  # (25, 2)
+    assert pred[4, 1].item() == pytest.approx(157 / 21 + 51 / 7, abs=1e-4)  # at 1 s: 310/21 m
+    # the two-point rule on the same history: 7 m + (7 − 6) / 0.2 s · 1 s
+    assert create_model("cv_raw")(_batch(hist)).mean[0, 0, 4, 1].item() == pytest.approx(12.0, abs=1e-5)
+
+
+def test_kalman_filter_limits():
+    """No process noise → the least-squares line through all 16 points (a filter started from two
+    points is the recursive least-squares fit); huge process noise (measurements trusted completely)
+    → the position at t is the last point."""
+    np.testing.assert_allclose(B.kalman_weights(accel_psd=0.0), B.lsq_weights(points=16), atol=1e-9)
+    np.testing.assert_allclose(B.kalman_weights(accel_psd=1e12)[0], np.eye(16)[15], atol=1e-6)
+    w = B.kalman_weights()
+    assert np.argmax(w[0]) == 15 and w[0, 15] < 1  # mostly, not only, the last point
+    var_5s = lambda w: float(((w[0] + 5.0 * w[1]) ** 2).sum())  # noise variance at 5 s, in σ²
+    assert var_5s(B._weights("kalman")[..., 0]) < var_5s(B.two_point_weights()) / 5
+
+
+def test_bf16_autocast_keeps_the_estimate_in_float32():
+    hist, pos, vel = straight_histories(seed=3)
+    hist = hist + torch.tensor([0.0, 80.0])  # positions of ~90 m: bf16 would lose ~0.3 m
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        got = B.constant_velocity_xy(hist, T, B.cv_weights())
+    assert got.dtype == torch.float32
+    torch.testing.assert_close(got, pos[:, None] + torch.tensor([0.0, 80.0]) + vel[:, None] * T[None, :, None],
+                               atol=5e-4, rtol=1e-5)
+
+
+def test_registry_methods_and_checkpoint_round_trip():
+    from trajpool.models.checkpoint import model_from_state, model_state
+
+    assert create_model("cv").method == B.DEFAULT_METHOD == "kalman"
+    assert create_model("cv_raw").method == "two_point" and not create_model("cv_raw").trainable
+    assert model_from_state(model_state(create_model("cv", method="lsq"))).method == "lsq"
+    assert "cv_weights" not in create_model("cv").state_dict()  # derived from the config, not stored
+    with pytest.raises(ValueError, match="cv_raw"):
+        create_model("cv", method="two_point")
+    with pytest.raises(ValueError, match="unknown argument.*method"):
+        create_model("cv_raw", method="lsq")
+
+
+# --- through the pipeline: NGSIM columns → clean → Dataset → evaluate_model ------------------------------
+
+def noisy_straight_dataset(sigma: float = 0.05, vehicles: int = 20, seed: int = 0):
+    """Straight constant-speed tracks (30–90 ft/s, slight lateral drift) with ``sigma`` m of Gaussian
+    position noise per axis, made as the readers' columns are and prepared as ``prepare`` does."""
+    from trajpool.data.cleaning import clean
+    from trajpool.data.store import Dataset
+
+    rng = np.random.default_rng(seed)
+    s = SceneBuilder()
+    for i in range(vehicles):
+        s.straight(i + 1, 1 + i % 5, y_at=300.0 * i, speed=float(rng.uniform(30, 90)), f0=1, f1=200,
+                   vx=float(rng.uniform(-0.5, 0.5)))
+    cols = s.columns()
+    for c in ("Local_X", "Local_Y"):
+        cols[c] = cols[c] + rng.normal(0.0, sigma / FT, len(cols[c]))
+    table, _ = clean(to_table(cols))
+    return Dataset.from_tracks(table)
+
+
+@pytest.fixture(scope="module")
+def noisy_dataset():
+    return noisy_straight_dataset()
+
+
+def test_filtered_velocity_meets_the_noisy_track_target(noisy_dataset):
+    from trajpool.evaluate.evaluate import evaluate_model
+
+    out = {}
+    for label, name, kw in (("kalman", "cv", {}), ("lsq", "cv", {"method": "lsq"}), ("raw", "cv_raw", {})):
+        res = evaluate_model(create_model(name, **kw), noisy_dataset, split="test")["subsets"]["overall"]
+        assert res["n"] > 500
+        out[label] = res["rmse"]
+    assert out["kalman"][4] <= 0.6 and out["lsq"][4] <= 0.6  # the issue's target (measured 0.44 / 0.45)
+    assert out["raw"][4] >= 2.0  # 5 cm of noise → ~0.35 m/s of velocity noise (measured 2.44)
+    assert all(a < b for a, b in zip(out["kalman"], out["raw"]))
+
+
+def test_noise_free_straight_tracks_give_zero_error_through_the_pipeline():
+    from trajpool.evaluate.evaluate import evaluate_model
+
+    ds = noisy_straight_dataset(sigma=0.0, vehicles=10)
+    for name in ("cv", "cv_raw"):
+        rmse = evaluate_model(create_model(name), ds, split="train")["subsets"]["overall"]["rmse"]
+        assert max(rmse) < 2e-3, (name, rmse)  # float32 positions of a few hundred metres
+
+
+def _batch(hist_xy: torch.Tensor):
+    from dataclasses import replace
+
+    from trajpool.data.synthetic import random_batch
+
+    return replace(random_batch(len(hist_xy), "cartesian", seed=0), hist_xy=hist_xy)
