@@ -13,9 +13,10 @@ numbers although positions reach ~150 m at 5 s; the offset π/2 on φ is "straig
 
 ``anchor="cv"`` (beyond the paper) replaces the fixed offset by the constant-velocity extrapolation of
 the ego's history (the ``cv`` baseline's noise-filtered estimate, ``baselines.DEFAULT_METHOD``), expressed
-in the model's output space ((x, y), (r, φ), or (r, φ, Vr = 0)): the network then learns the correction to a kinematic guess instead of the whole trajectory, which is
-what lets a CPU budget of a few thousand steps beat the constant-velocity baseline. ``"none"``
-(default) is the paper's parameterisation.
+in the model's output space ((x, y), (r, φ), or (r, φ, Vr = 0)): the network then learns the
+correction to a kinematic guess instead of the whole trajectory, which is what lets a CPU budget of a
+few thousand steps beat the constant-velocity baseline. ``"none"`` (default) is the paper's
+parameterisation.
 """
 
 from __future__ import annotations
