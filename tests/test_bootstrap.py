@@ -9,9 +9,8 @@ import numpy as np
 import pytest
 
 from trajpool.evaluate import metrics as M
-from trajpool.evaluate.bootstrap import paired_difference_ci, resample_counts, rmse_ci, rmse_cis
+from trajpool.evaluate.bootstrap import combine_seeds, paired_difference_ci, resample_counts, rmse_ci, rmse_cis
 from trajpool.evaluate.samples import SampleErrors
-from trajpool.evaluate.seeds import combine_seeds
 
 SUBSETS = ("overall", "keep", "merge", "left", "right")
 
