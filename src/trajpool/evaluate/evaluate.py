@@ -10,7 +10,9 @@ module): the point prediction is the mean of the most probable mode, the NLL the
 
 Stratified (``stride`` K > 1): only keep samples are thinned (``samples.stratified_indices``); each
 subset's ``n`` is the number evaluated, ``n_split`` the number in the split, and "overall" weights the
-keep samples by ``keep_weight`` so that it estimates the whole split. ``rmse_ci`` is a 95 % vehicle
+keep samples by ``keep_weight`` so that it estimates the whole split (every metric of it, and the
+maneuver accuracy; ``confusion`` keeps the raw counts of the evaluated samples, ``confusion["weighted"]``
+the reweighted ones). ``rmse_ci`` is a 95 % vehicle
 (cluster) bootstrap interval (``bootstrap.py``), seeded by ``ci_seed``; ``bootstrap=0`` gives nulls.
 """
 
