@@ -7,6 +7,12 @@ chunks (bounded memory at NGSIM scale), filtered exactly, reduced to one vehicle
 written as CSR arrays. Within a sample the entries are ordered *grid only*, *both*, *distance only*
 (each by cell, then Δy), so each neighbourhood is one contiguous range:
 grid = [offsets[s], grid_end[s]), distance = [dist_start[s], offsets[s+1]).
+
+Causality (SPEC §4): who is a neighbour of a sample at t, its cell and its order depend on the rows
+at frame t only (positions and lanes at t; a candidate needs its 30 frames of history, which lie
+before t). The sort key's offsets (the table's min y and span) come from all rows, but they only
+shift the key: vehicles of one frame keep their order by y, except two whose y agree to ~1e-8 m,
+which may tie differently (then the row order decides).
 """
 
 from __future__ import annotations

@@ -398,7 +398,8 @@ def rebuild_command(meta: dict[str, Any], path: str | Path | None) -> str:
     from a dataset's ``meta.json``: its recorded inputs and options, and each config field that
     differs from the default. ``prepare`` replaces an existing dataset folder (atomically)."""
     inputs = [str(i["path"]) for i in meta.get("inputs", []) if isinstance(i, dict) and "path" in i]
-    words = ["trajpool", "prepare", *(inputs or ["<INPUT FILES>"]), "--out", str(path) if path else "<DATASET>"]
+    words = ["trajpool", "prepare", *(inputs or ["<INPUT FILES>"]), "--out",
+             str(Path(path).absolute()) if path else "<DATASET>"]
     options = meta.get("options") or {}
     for key in ("format", "location"):
         if options.get(key):
@@ -416,8 +417,8 @@ def require_current(dataset: Dataset) -> None:
         return
     where = dataset.path or "(in memory)"
     raise TrajpoolError(f"dataset {where} was made by other data versions "
-                        f"({describe_stale(dataset.meta.get('versions'), DATA_VERSIONS)}); its labels, headings or "
-                        f"layout differ from what this trajpool makes. Rebuild it with:\n  {dataset.rebuild_command()}")
+                        f"({describe_stale(dataset.meta.get('versions'), DATA_VERSIONS)}): its rows, labels, headings or "
+                        f"layout are not what this trajpool makes. Rebuild it with:\n  {dataset.rebuild_command()}")
 
 
 def _jsonable(obj: Any) -> Any:
