@@ -434,7 +434,8 @@ def test_stale_dataset_is_refused_with_the_one_command_that_rebuilds_it(tmp_path
         require_current(stale)
     msg = str(err.value)
     assert "heading 1 → 2" in msg and "labels 1 → 2" in msg and str(out) in msg
-    command = msg.splitlines()[-1].strip()
+    assert "\n" not in msg  # the CLI prints errors in one line
+    command = msg.split("rebuild it with: ")[1]
     assert command == stale.rebuild_command()
     words = shlex.split(command)
     assert words[:3] == ["trajpool", "prepare", str(other.resolve())]

@@ -418,7 +418,7 @@ def require_current(dataset: Dataset) -> None:
     where = dataset.path or "(in memory)"
     raise TrajpoolError(f"dataset {where} was made by other data versions "
                         f"({describe_stale(dataset.meta.get('versions'), DATA_VERSIONS)}): its rows, labels, headings or "
-                        f"layout are not what this trajpool makes. Rebuild it with:\n  {dataset.rebuild_command()}")
+                        f"layout are not what this trajpool makes; rebuild it with: {dataset.rebuild_command()}")
 
 
 def _jsonable(obj: Any) -> Any:
