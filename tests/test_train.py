@@ -33,9 +33,13 @@ def tiny(dataset: Path, out: Path, **kw) -> TrainConfig:
     return replace(base, **kw)
 
 
-def epochs(run: Path) -> list[dict]:
-    return [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()
-            if json.loads(line)["event"] == "epoch"]
+def records(run: Path) -> list[dict]:
+    return [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+
+
+def epochs(run: Path, partial: bool = False) -> list[dict]:
+    """The run's epoch records: the full epochs, or (``partial``) the validations of early stops."""
+    return [r for r in records(run) if r["event"] == "epoch" and r["partial"] == partial]
 
 
 def weights(path: Path) -> dict[str, torch.Tensor]:
@@ -51,14 +55,16 @@ def test_resume_after_interruption_equals_uninterrupted(dataset: Path, tmp_path:
     part = train(tiny(dataset, tmp_path / "part", max_steps=17))  # stops inside epoch 1
     state = torch.load(part / "last.pt", weights_only=True)
     assert state["step"] == 17 and state["epoch"] == 0 and state["epoch_pos"] == 17 and not state["done"]
-    assert epochs(part) == []
+    assert epochs(part) == [] and [r["step"] for r in epochs(part, partial=True)] == [17]  # validated at the stop
     # resume (through the CLI) with no step limit: it must finish exactly like the uninterrupted run
     assert cli_main(["train", "--resume", str(part)]) == 0
     a, b = epochs(full), epochs(part)
     assert [strip_times(r) for r in a] == [strip_times(r) for r in b]
     assert len(a) == 2 and [r["phase"] for r in a] == ["mse", "nll"]
-    for k, v in weights(full / "last.pt").items():
-        assert torch.equal(v, weights(part / "last.pt")[k]), k
+    assert [r["event"] for r in records(part) if r["event"] != "step"] == ["epoch"] * 3  # the stop line was redone
+    for name in ("last.pt", "best.pt"):  # best.pt: the NLL epoch's in both
+        for k, v in weights(full / name).items():
+            assert torch.equal(v, weights(part / name)[k]), (name, k)
     summary = json.loads((part / "summary.json").read_text())
     assert summary["finished"] and summary["stop_reason"] == "epochs"
 
@@ -186,3 +192,99 @@ def test_default_threads_are_the_process_share_of_the_cores(monkeypatch):
         monkeypatch.setattr(loop.os, "cpu_count", lambda c=cores: c)
         assert loop.default_threads(cpu, procs) == want, (cores, procs)
     assert loop.default_threads(torch.device("cuda"), 1) == torch.get_num_threads()
+
+
+def steps_per_epoch(dataset: Path, tmp_path: Path) -> int:
+    run = train(tiny(dataset, tmp_path / "probe", mse_epochs=1, nll_epochs=0, max_steps=1))
+    return json.loads((run / "summary.json").read_text())["steps_per_epoch"]
+
+
+def test_max_steps_inside_the_nll_epoch_validates_and_keeps_the_nll_model(dataset: Path, tmp_path: Path) -> None:
+    """The issue's scenario at toy size: --max-steps ends the run inside its NLL epoch. best.pt must be
+    the model where it stopped (an NLL checkpoint always replaces the MSE phase's), validated there."""
+    spe = steps_per_epoch(dataset, tmp_path)
+    stop = spe + spe // 2
+    run = train(tiny(dataset, tmp_path / "run", max_steps=stop))
+    best = torch.load(run / "best.pt", weights_only=True)
+    assert best["phase"] == "nll" and best["step"] == stop and best["best"]["partial"]
+    for k, v in weights(run / "last.pt").items():
+        assert torch.equal(v, best["model"]["state_dict"][k]), k
+    (full,), (part,) = epochs(run), epochs(run, partial=True)
+    assert full["phase"] == "mse" and full["best"]  # epoch 1's best.pt, replaced by ...
+    assert (part["phase"], part["epoch"], part["step"], part["epoch_pos"], part["best"]) == \
+        ("nll", 2, stop, spe // 2, True)
+    assert np.isfinite(part["val_loss"]) and part["val_n"] > 0 and all(np.isfinite(part["val_rmse"]))
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["stop_reason"] == "max_steps" and not summary["finished"]
+    assert summary["phases_run"] == ["mse", "nll"] and summary["nll_phase_ran"] is True
+    assert summary["best_checkpoint"] == {"phase": "nll", "epoch": 2, "step": stop, "partial": True,
+                                          "val_loss": part["val_loss"]}
+    assert summary["best_epoch"] == 2 and summary["best_val_loss"] == part["val_loss"]
+    # a larger budget resumes where it stopped and ends with the NLL epoch's end as best.pt
+    train(tiny(dataset, tmp_path / "run", max_steps=None), resume=run)
+    after = json.loads((run / "summary.json").read_text())
+    assert after["finished"] and after["steps"] == 2 * spe and after["best_checkpoint"]["phase"] == "nll"
+
+
+def test_a_run_stopped_in_the_mse_phase_says_its_nll_phase_never_ran(dataset: Path, tmp_path: Path) -> None:
+    spe = steps_per_epoch(dataset, tmp_path)
+    for name, stop in (("inside", spe // 2), ("at_the_end", spe)):  # at the end: handed over, no NLL step
+        run = train(tiny(dataset, tmp_path / name, max_steps=stop))
+        summary = json.loads((run / "summary.json").read_text())
+        assert summary["phases_run"] == ["mse"] and summary["nll_phase_ran"] is False, name
+        assert summary["stop_reason"] == "max_steps" and summary["best_checkpoint"]["phase"] == "mse"
+        best = torch.load(run / "best.pt", weights_only=True)
+        assert best["phase"] == "mse" and best["step"] == stop, name  # the phase the model was trained in
+        assert torch.load(run / "last.pt", weights_only=True)["phase"] == ("mse" if stop < spe else "nll")
+        assert len(epochs(run, partial=True)) == (1 if stop < spe else 0)
+
+
+def test_take_best_chooses_within_the_final_phase() -> None:
+    from trajpool.train.loop import NO_BEST, take_best
+
+    s = {"step": 0, "best": dict(NO_BEST)}
+    seq = [("mse", 5.0, False, True), ("mse", 6.0, False, False), ("mse", 4.0, True, True),
+           ("nll", 9.0, False, True),  # a worse number, but the first NLL checkpoint: always taken
+           ("nll", float("nan"), False, False), ("nll", 8.5, True, True), ("nll", 8.5, False, False)]
+    for step, (phase, loss, partial, want) in enumerate(seq, 1):
+        s["step"] = step
+        assert take_best(s, phase, loss, step, partial) is want, (step, phase, loss)
+    assert s["best"] == {"phase": "nll", "epoch": 6, "step": 6, "partial": True, "val_loss": 8.5}
+    s = {"step": 3, "best": dict(NO_BEST)}
+    assert take_best(s, "nll", float("nan"), 1, False) and s["best"]["val_loss"] == float("inf")
+    assert take_best(s, "nll", 1e9, 2, False)  # any finite loss beats a non-finite one
+
+
+def test_a_checkpoint_from_before_best_was_recorded_resumes_with_its_phase_best() -> None:
+    from trajpool.train.loop import NO_BEST, _resumed_best
+
+    assert _resumed_best({"phase": "nll", "best_epoch": 6, "best_metric": 2.5}) == \
+        {"phase": "nll", "epoch": 6, "step": None, "partial": False, "val_loss": 2.5}
+    assert _resumed_best({"phase": "nll", "best_epoch": 5, "best_metric": float("inf")}) == NO_BEST  # handed over
+
+
+def test_phases_run_from_the_loop_position() -> None:
+    from trajpool.train.loop import phases_run
+
+    at = lambda step, phase, phase_epoch, pos: {"step": step, "phase": phase, "phase_epoch": phase_epoch,
+                                                "epoch_pos": pos}
+    assert phases_run(at(0, "mse", 0, 0), 10) == []
+    assert phases_run(at(25, "mse", 2, 5), 10) == ["mse"]
+    assert phases_run(at(30, "nll", 0, 0), 10) == ["mse"]  # handed over, no NLL step yet
+    assert phases_run(at(33, "nll", 0, 3), 10) == ["mse", "nll"]
+    assert phases_run(at(50, "nll", 2, 0), 10) == ["mse", "nll"]
+    assert phases_run(at(20, "nll", 2, 0), 10) == ["nll"]  # an NLL-only recipe
+
+
+def test_runs_record_code_and_dataset_versions(dataset: Path, tmp_path: Path) -> None:
+    from trajpool.data.store import open_dataset
+    from trajpool.versions import CODE_VERSIONS
+
+    data_versions = open_dataset(dataset).meta.get("versions")
+    assert data_versions  # a dataset written now records them
+    run = train(tiny(dataset, tmp_path / "run", mse_epochs=1, nll_epochs=0))
+    for obj in (json.loads((run / "config.json").read_text()), json.loads((run / "summary.json").read_text()),
+                torch.load(run / "best.pt", weights_only=True), torch.load(run / "last.pt", weights_only=True)):
+        assert obj["versions"] == CODE_VERSIONS and obj["dataset_versions"] == data_versions
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["phases_run"] == ["mse"] and summary["nll_phase_ran"] is False and summary["finished"]

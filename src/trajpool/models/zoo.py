@@ -83,7 +83,8 @@ def _kinematic(name: str, kwargs: dict[str, Any], **fixed: Any) -> ConstantVeloc
                **({} if "method" in fixed else {"method": DEFAULT_METHOD})}
     unknown = sorted(set(kwargs) - set(allowed))
     if unknown:
-        raise ValueError(f"unknown argument(s) {', '.join(unknown)} for model {name!r}; valid: {', '.join(sorted(allowed))}")
+        raise ValueError(f"unknown argument(s) {', '.join(unknown)} for model {name!r}; "
+                         f"valid: {', '.join(sorted(allowed))}")
     args = {**allowed, **kwargs}
     if "method" in args and args["method"] not in ROBUST_METHODS:
         raise ValueError(f"unknown method {args['method']!r} for model {name!r}; valid: {', '.join(ROBUST_METHODS)}"

@@ -2,8 +2,11 @@
 
 A run checkpoint holds the model (``trajpool.models.checkpoint.model_state``: name, config,
 normalisation, weights), the optimizer, the scheduler (None: the recipe has none), the loop position
-(epoch, phase, step, steps done in the epoch), early-stopping state, the resolved train and feature
-configs, and the torch / numpy / python RNG states as tensors and lists (no pickled objects).
+(epoch, phase, step, steps done in the epoch), early-stopping state, what ``best.pt`` holds
+(``"best"``: phase, epoch, step, partial, validation loss), the resolved train and feature configs, the
+code and dataset versions (``"versions"``, ``"dataset_versions"``), and the torch / numpy / python RNG
+states as tensors and lists (no pickled objects). In ``best.pt``, ``"phase"`` is the phase its model
+was trained in (the loop position may already have moved on to the next phase).
 """
 
 from __future__ import annotations

@@ -2,11 +2,16 @@
 
 Recipe (SPEC §6): Adam, phase "mse" (masked MSE of the position outputs, the true maneuvers fed to the
 decoder) for ``mse_epochs``, then phase "nll" (masked NLL of the full target + maneuver cross-entropy)
-for ``nll_epochs``. Every epoch ends with a validation pass (phase loss, RMSE and NLL at 1–5 s).
-Early stopping works per phase: after ``patience`` epochs without a better validation loss the MSE
-phase hands over to the NLL phase, the NLL phase ends the run. ``best.pt`` is the best validation loss
-of the latest phase reached (the comparison restarts when the loss changes from MSE to NLL), ``last.pt``
-is the state after the latest step taken, for ``--resume``.
+for ``nll_epochs``. Every epoch ends with a validation pass (phase loss, RMSE and NLL at 1–5 s), and
+so does a stop by ``max_steps`` inside an epoch (a ``"partial"`` epoch record; it leaves the early-stopping
+state alone, so a resumed run takes the same steps). Early stopping works per phase: after ``patience``
+epochs without a better validation loss the MSE phase hands over to the NLL phase, the NLL phase ends
+the run. ``best.pt`` is the validated checkpoint with the lowest loss among those of the latest phase
+that produced one (``take_best``: the first NLL checkpoint always replaces an MSE one, whose maneuver
+heads and σ never trained), with its ``"phase"``; ``summary.json`` says which phases ran
+(``phases_run``, ``nll_phase_ran``). ``last.pt`` is the state after the latest step taken, for
+``--resume``. The run records the code versions (``trajpool.versions``) and its dataset's versions in
+``config.json``, ``summary.json`` and every checkpoint (those the run started with, on a resume).
 
 Determinism: the epoch's sample order is a permutation drawn from ``numpy.random.default_rng([seed,
 epoch])`` (no state to carry), the model is initialised after ``torch.manual_seed(seed)``, and
@@ -82,6 +87,53 @@ def end_of_epoch(s: dict[str, Any], val_loss: float, cfg: TrainConfig) -> bool:
             s["done"] = True
             s["stop_reason"] = "patience" if s["phase_epoch"] < phase_len else "epochs"
     return improved
+
+
+NO_BEST: dict[str, Any] = {"phase": None, "epoch": None, "step": None, "partial": False, "val_loss": math.inf}
+
+
+def take_best(s: dict[str, Any], phase: str, val_loss: float, epoch: int, partial: bool) -> bool:
+    """Whether the checkpoint just validated (trained in ``phase``) becomes ``best.pt``; if so it is
+    recorded in ``s["best"]``. The first checkpoint of a later phase always does (an MSE loss and an NLL
+    loss are not comparable, and only the NLL phase trains the maneuver heads and σ); a later one of the
+    same phase does when its validation loss is lower (a non-finite loss counts as +inf)."""
+    loss = val_loss if math.isfinite(val_loss) else math.inf
+    if s["best"]["phase"] == phase and not loss < s["best"]["val_loss"]:
+        return False
+    s["best"] = {"phase": phase, "epoch": epoch, "step": s["step"], "partial": partial, "val_loss": loss}
+    return True
+
+
+def phases_run(s: dict[str, Any], steps_per_epoch: int) -> list[str]:
+    """The phases in which at least one training step was taken, from the loop position alone (every
+    NLL step lies in the current phase's full epochs plus the current one's first ``epoch_pos``)."""
+    nll_steps = s["phase_epoch"] * steps_per_epoch + s["epoch_pos"] if s["phase"] == "nll" else 0
+    return [p for p, n in (("mse", s["step"] - nll_steps), ("nll", nll_steps)) if n > 0]
+
+
+def _resumed_best(ckpt: dict[str, Any]) -> dict[str, Any]:
+    """``s["best"]`` of a checkpoint written before it was recorded: the phase's best validation loss
+    (reset at each phase change), when there is one."""
+    if ckpt.get("best_epoch") is None or not math.isfinite(float(ckpt.get("best_metric", math.inf))):
+        return dict(NO_BEST)
+    return {"phase": ckpt.get("phase"), "epoch": ckpt["best_epoch"], "step": None, "partial": False,
+            "val_loss": float(ckpt["best_metric"])}
+
+
+def run_versions(ckpt: dict[str, Any] | None, dataset) -> dict[str, Any]:
+    """``{"versions", "dataset_versions"}`` the run records: the code's and its dataset's now, or on a
+    resume those the run started with (None when it predates versioning), so that a run shaped by two
+    versions never reads as current."""
+    from trajpool import versions
+
+    now = {"versions": versions.all_versions()["code"], "dataset_versions": dataset.meta.get("versions")}
+    if ckpt is None:
+        return now
+    started = {k: ckpt.get(k) for k in now}
+    if started != now:
+        log.warning("resuming a run started with versions %s (now %s): it keeps recording the ones it started with",
+                    started, now)
+    return started
 
 
 def prefetched(fn, items: Iterable, enabled: bool) -> Iterator:
@@ -273,15 +325,19 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
                          "phase_epoch": 0, "best_metric": math.inf, "best_epoch": None, "bad_epochs": 0,
                          "done": False, "stop_reason": None,
                          "epoch_loss_sum": 0.0, "epoch_loss_n": 0,  # running train loss of the epoch
-                         "train_s": 0.0, "samples_seen": 0}  # wall time in training steps, samples stepped
+                         "train_s": 0.0, "samples_seen": 0,  # wall time in training steps, samples stepped
+                         "best": dict(NO_BEST)}  # what best.pt holds (take_best)
     if ckpt is not None:
         optimizer.load_state_dict(ckpt["optimizer"])
         s.update({k: ckpt[k] for k in s if k in ckpt})
+        if "best" not in ckpt:
+            s["best"] = _resumed_best(ckpt)
         set_rng_state(ckpt["rng"], device)
         log.info("resuming %s at epoch %d, step %d (%d of %d steps into the epoch)", out, s["epoch"], s["step"],
                  s["epoch_pos"], steps_per_epoch)
 
     metrics_path = out / "metrics.jsonl"
+    recorded = run_versions(ckpt, dataset)  # versions and dataset_versions, in every file the run writes
     if info.is_main:
         from trajpool.runtime_checks import check_output_dir, checkpoint_bytes
 
@@ -298,7 +354,7 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
         resolved = asdict(cfg)
         write_text_atomic(out / "config.toml", to_toml(resolved))
         write_json_atomic(out / "config.json", {"train": resolved, "feature": asdict(fc), "world_size": info.world,
-                                                "model": raw_model.config})
+                                                "model": raw_model.config, **recorded})
         log.info("training %s (%s, %s, maneuvers=%s) on %d samples, %d steps/epoch of %d, %s",
                  raw_model.name, raw_model.representation, raw_model.neighbourhood, raw_model.maneuvers,
                  len(train_idx), steps_per_epoch, global_batch, device)
@@ -307,7 +363,7 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
         metrics_bytes = metrics_path.stat().st_size if metrics_path.exists() else 0  # resume truncates to it
         return {"model": model_state(raw_model), "optimizer": optimizer.state_dict(), "scheduler": None,
                 **s, "config": asdict(cfg), "feature_config": asdict(fc), "world_size": info.world,
-                "rng": rng_state(device), "metrics_bytes": metrics_bytes, **extra}
+                "rng": rng_state(device), "metrics_bytes": metrics_bytes, **recorded, **extra}
 
     def validate() -> dict[str, Any]:
         sums, loss_sum, n = accumulate(
@@ -319,6 +375,34 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
         summary = summarise(sums)["subsets"]["overall"]
         return {"val_loss": float(tot[0] / tot[1]) if tot[1] else math.nan, "val_rmse": summary["rmse"],
                 "val_nll": summary["nll"], "val_n": int(tot[1])}
+
+    def validate_and_checkpoint(phase: str, epoch: int, start: int, train_loss: float, train_time: float,
+                                partial: bool) -> None:
+        """Validate where training stands: at the end of an epoch (then early stopping and the phase change,
+        ``end_of_epoch``), or inside one where an early stop left it (``partial``: the loop state is kept
+        as it is, for ``--resume``). Writes ``best.pt`` when ``take_best`` chooses this checkpoint, with
+        the phase it was trained in, and the epoch record."""
+        steps_done = s["epoch_pos"] - start
+        t1 = time.perf_counter()
+        val = validate()
+        val_time = time.perf_counter() - t1
+        best = take_best(s, phase, val["val_loss"], epoch + 1, partial)
+        if not partial:
+            end_of_epoch(s, val["val_loss"], cfg)
+        rate = steps_done * global_batch / max(train_time, 1e-9)
+        record = {"event": "epoch", "epoch": epoch + 1, "phase": phase, "step": s["step"], "partial": partial,
+                  **({"epoch_pos": s["epoch_pos"]} if partial else {}),
+                  "train_loss": _clean(train_loss), **{k: _clean(v) for k, v in val.items()},
+                  "best": best, "epoch_train_s": train_time, "val_s": val_time, "train_samples_per_s": rate}
+        if info.is_main:
+            if best:
+                save_checkpoint(out / "best.pt", state(phase=phase))  # the loop may have moved to "nll"
+            _append_jsonl(metrics_path, record)
+            log.info("epoch %d (%s)%s: train loss %.4g, val loss %.4g, val RMSE %s m, %.1f s, %.0f samples/s%s",
+                     epoch + 1, phase, f", stopped at step {s['step']} ({s['epoch_pos']} of {steps_per_epoch})"
+                     if partial else "", train_loss, val["val_loss"],
+                     " ".join("—" if v is None else f"{v:.2f}" for v in val["val_rmse"]), train_time, rate,
+                     " (best)" if best else "")
 
     # -- loop ----------------------------------------------------------------------------------------
     stop = False
@@ -370,34 +454,18 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
         s["train_s"] += train_time
         s["samples_seen"] += (s["epoch_pos"] - start) * global_batch
         train_loss = D.all_reduce_mean(loss_sum / max(loss_n, 1), info)
-        if stop:  # interrupted mid-epoch by max_steps: keep the position for --resume
+        if stop:  # an early stop inside the epoch (max_steps): validated and checkpointed where it stands
             s["stop_reason"] = "max_steps"
+            rng = rng_state(device)  # as before the validation: a resumed run continues exactly
+            validate_and_checkpoint(phase, epoch, start, train_loss, train_time, partial=True)
             if info.is_main:
-                save_checkpoint(out / "last.pt", state())
-                if not (out / "best.pt").exists():  # lets a smoke run be evaluated
-                    save_checkpoint(out / "best.pt", state())
+                save_checkpoint(out / "last.pt", state(rng=rng))
                 _append_jsonl(metrics_path, {"event": "stop", "reason": "max_steps", "epoch": epoch + 1,
                                              "phase": phase, "step": s["step"], "train_loss": _clean(train_loss)})
             break
 
         # -- end of epoch: validation, best checkpoint, early stopping, phase change --------------------
-        t1 = time.perf_counter()
-        val = validate()
-        val_time = time.perf_counter() - t1
-        rate = (steps_per_epoch - start) * global_batch / max(train_time, 1e-9)
-        improved = end_of_epoch(s, val["val_loss"], cfg)
-        record = {"event": "epoch", "epoch": epoch + 1, "phase": phase, "step": s["step"],
-                  "train_loss": _clean(train_loss), **{k: _clean(v) for k, v in val.items()},
-                  "best": bool(improved), "epoch_train_s": train_time, "val_s": val_time,
-                  "train_samples_per_s": rate}
-        if info.is_main:
-            if improved:
-                save_checkpoint(out / "best.pt", state())
-            _append_jsonl(metrics_path, record)
-            log.info("epoch %d (%s): train loss %.4g, val loss %.4g, val RMSE %s m, %.1f s, %.0f samples/s%s",
-                     epoch + 1, phase, train_loss, val["val_loss"],
-                     " ".join("—" if v is None else f"{v:.2f}" for v in val["val_rmse"]), train_time, rate,
-                     " (best)" if improved else "")
+        validate_and_checkpoint(phase, epoch, start, train_loss, train_time, partial=False)
         if cfg.max_steps and s["step"] >= cfg.max_steps and not s["done"]:
             stop = True
             s["stop_reason"] = "max_steps"
@@ -405,12 +473,16 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
             save_checkpoint(out / "last.pt", state())
 
     if info.is_main:
-        epochs_done = [r for r in _read_jsonl(metrics_path) if r.get("event") == "epoch"]
+        epochs_done = [r for r in _read_jsonl(metrics_path) if r.get("event") == "epoch" and not r.get("partial")]
         epoch_times = [r["epoch_train_s"] for r in epochs_done]
+        ran = phases_run(s, steps_per_epoch)
         write_json_atomic(out / "summary.json", {
             "model": raw_model.name, "finished": bool(s["done"]), "stop_reason": s["stop_reason"],
-            "epochs": s["epoch"], "steps": s["step"], "best_epoch": s["best_epoch"],
-            "best_val_loss": _clean(float(s["best_metric"])), "world_size": info.world, "device": str(device),
+            "epochs": s["epoch"], "steps": s["step"], "best_epoch": s["best"]["epoch"],
+            "best_val_loss": _clean(float(s["best"]["val_loss"])),
+            "best_checkpoint": {k: _clean(v) for k, v in s["best"].items()},
+            "phases_run": ran, "nll_phase_ran": "nll" in ran, **recorded,
+            "world_size": info.world, "device": str(device),
             "train_samples": int(len(train_idx)), "stride": cfg.stride,
             "train_samples_per_s": _clean(s["samples_seen"] / s["train_s"]) if s["train_s"] > 0 else None,
             "train_s": s["train_s"], "samples_seen": s["samples_seen"],
