@@ -165,6 +165,8 @@ def test_auto_rule_uses_acceleration_only_where_the_column_is_usable():
     nan = t.accel.copy()
     nan[5] = np.nan
     assert lab.usable_acceleration(nan, t.recording, 3).tolist() == [False, False, False]  # no rows: unusable
+    # a reader that derived its accel from speeds says so: not the paper's recorded column
+    assert lab.resolve_lon_rules("auto", t.accel, t.recording, 2, recorded=[False, True]) == ["speed", "speed"]
     idx = lab.track_index(t.recording, t.vehicle, t.frame)
     lon, acc = lab.longitudinal_by_rule(["acceleration", "speed"], t.speed, t.accel, t.recording, idx, 0.2)
     np.testing.assert_array_equal(acc[:100], lab.acceleration_labels(t.accel, idx)[1][:100])

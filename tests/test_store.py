@@ -455,3 +455,15 @@ def test_stale_dataset_is_refused_with_the_one_command_that_rebuilds_it(tmp_path
         require_current(open_dataset(out))
     assert main(["inspect", str(out)]) == 0
     assert "STALE" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("layout, rule", [("deo", "speed"), ("toolbox", "acceleration")])
+def test_auto_lon_rule_of_deo_files_follows_whether_they_carry_v_acc(tmp_path, layout, rule):
+    """The Deo layout has no v_Acc (its accel is a difference of speeds): auto takes the speed rule."""
+    from trajpool.data.readers.deo_mat import write_deo_mat
+
+    src = Dataset.from_tracks(scenes.to_table(scenes.maneuver_scene().columns()))
+    write_deo_mat(src, tmp_path / "mat", layout=layout)
+    ds = open_dataset(store.prepare([tmp_path / "mat"], tmp_path / "ds"))
+    assert ds.recordings[0].extra["accel_recorded"] == (layout == "toolbox")
+    assert ds.lon_rule()["used"] == rule and ds.lon_rule()["requested"] == "auto"

@@ -9,6 +9,7 @@ starts a new track, so no label or event ever looks across a gap.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
@@ -176,29 +177,35 @@ def _lon_codes(acc: np.ndarray, threshold: float) -> np.ndarray:
     return lon
 
 
-def usable_acceleration(accel: np.ndarray, recording: np.ndarray, n_recordings: int) -> np.ndarray:
+def usable_acceleration(accel: np.ndarray, recording: np.ndarray, n_recordings: int,
+                        recorded: Sequence[bool] | None = None) -> np.ndarray:
     """(R,) bool: is recording r's acceleration column usable for the paper's rule?
 
-    Usable = every value finite and at least one value non-zero. A reader writes zeros where its
-    format has no acceleration (a dict without ``accel``, Deo files read by ``predict``), so an
-    all-zero column means "not recorded" and would label every sample *constant*. A recording
-    without rows counts as not usable.
+    Usable = every value finite and at least one value non-zero, and not marked as derived by its
+    reader (``recorded[r]`` False: e.g. a Deo-layout file, whose accel is a difference of speeds).
+    Where a format has no acceleration the track table holds zeros (a dict without ``accel`` given
+    to ``predict``), so an all-zero column means "not recorded" and would label every sample
+    *constant*. A recording without rows counts as not usable.
     """
     rec = recording.astype(np.int64)
     size = max(n_recordings, int(rec.max()) + 1 if len(rec) else 0)
     finite = np.bincount(rec, weights=~np.isfinite(accel), minlength=size) == 0
     nonzero = np.bincount(rec, weights=np.isfinite(accel) & (accel != 0), minlength=size) > 0
-    return finite & nonzero
+    usable = finite & nonzero
+    if recorded is not None:
+        usable[: len(recorded)] &= np.asarray(recorded, dtype=bool)
+    return usable
 
 
-def resolve_lon_rules(rule: str, accel: np.ndarray, recording: np.ndarray, n_recordings: int) -> list[str]:
+def resolve_lon_rules(rule: str, accel: np.ndarray, recording: np.ndarray, n_recordings: int,
+                      recorded: Sequence[bool] | None = None) -> list[str]:
     """The rule used per recording: ``rule`` itself, or for "auto" "acceleration" where the
     recording's acceleration column is usable (``usable_acceleration``), else "speed"."""
     if rule not in LON_RULES:
         raise ValueError(f"unknown lon_rule {rule!r}; valid: {', '.join(LON_RULES)}")
     if rule != "auto":
         return [rule] * n_recordings
-    usable = usable_acceleration(accel, recording, n_recordings)[:n_recordings]
+    usable = usable_acceleration(accel, recording, n_recordings, recorded)[:n_recordings]
     return ["acceleration" if u else "speed" for u in usable]
 
 

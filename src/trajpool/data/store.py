@@ -203,7 +203,8 @@ def build_arrays(table: TrackTable, config: PrepareConfig | None = None,
     rows, with_future = _resolve_samples(table, idx, samples)
     heading = causal_heading(table.x, table.y, idx, config.heading_window, config.heading_min_speed)
     lat_all, from_lane = lab.lateral_labels(table.lane, idx, config.lat_label)
-    lon_rules = lab.resolve_lon_rules(config.lon_rule, table.accel, table.recording, len(table.recordings))
+    recorded = [r.extra.get("accel_recorded", True) is not False for r in table.recordings]
+    lon_rules = lab.resolve_lon_rules(config.lon_rule, table.accel, table.recording, len(table.recordings), recorded)
     lon_all, acc_all = lab.longitudinal_by_rule(lon_rules, table.speed, table.accel, table.recording, idx,
                                                 config.lon_threshold)
     cls_all = lab.evaluation_class(lat_all, from_lane, table.recording, table.recordings)

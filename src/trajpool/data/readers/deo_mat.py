@@ -20,7 +20,8 @@ Reading builds the track table from ``tracks`` (the full tracks) and takes, per 
   row uses that row and the one before only, since speed is a model input at t (SPEC §4; a
   track's first row takes the forward difference to its second, a row that precedes every
   sample's t); accel: ``v_Acc`` of the ``traj`` row when present, else (central) differences of
-  speed — accel only feeds the labels, which may look ahead;
+  speed — accel only feeds the labels, which may look ahead; ``extra["accel_recorded"]`` says
+  whether the file had ``v_Acc`` (the toolbox layout), which ``lon_rule="auto"`` needs;
 - length/width/class: not in the format: ``DEFAULT_LENGTH_FT`` × ``DEFAULT_WIDTH_FT`` (15 ft × 6 ft),
   class 2 (auto), recorded in ``RecordingInfo.extra["defaults"]``.
 Dataset ids 1–6 are Deo's order (us101 0750, 0805, 0820, i80 1600, 1700, 1715) → names, locations and
@@ -340,6 +341,9 @@ def _build(loaded: list[dict[str, Any]], location: str | None) -> TrackTable:
         sel = (traj[:, 0] == d) & (tsplit >= 0)
         v_ids, first = np.unique(traj[sel, 1].astype(np.int64), return_index=True)
         extra = {"format": "deo_mat", "layout": "/".join(sorted(layouts)), "dataset_id": d,
+                 # only the toolbox layout carries v_Acc; otherwise accel is a difference of speeds,
+                 # and lon_rule=auto labels with the speed rule (data/labels.py)
+                 "accel_recorded": bool(np.any(toolbox[traj[:, 0] == d])),
                  "files": [f["path"].name for f in loaded],
                  "defaults": {"length_ft": DEFAULT_LENGTH_FT, "width_ft": DEFAULT_WIDTH_FT,
                               "vclass": DEFAULT_VCLASS,
