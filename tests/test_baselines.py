@@ -130,8 +130,8 @@ def test_filtered_velocity_meets_the_noisy_track_target(noisy_dataset):
         res = evaluate_model(create_model(name, **kw), noisy_dataset, split="test")["subsets"]["overall"]
         assert res["n"] > 500
         out[label] = res["rmse"]
-    assert out["kalman"][4] <= 0.6 and out["lsq"][4] <= 0.6  # the target (measured 0.44 / 0.45)
-    assert out["raw"][4] >= 2.0  # 5 cm of noise → ~0.35 m/s of velocity noise (measured 2.44)
+    assert out["kalman"][4] <= 0.6 and out["lsq"][4] <= 0.6  # the target (measured 0.46 / 0.45)
+    assert out["raw"][4] >= 2.0  # 5 cm of noise → ~0.35 m/s of velocity noise (measured 2.64)
     assert all(a < b for a, b in zip(out["kalman"], out["raw"]))
 
 
