@@ -19,7 +19,7 @@ ATOL = 1e-5
 
 def _model(name: str, maneuvers: bool | None = None) -> torch.nn.Module:
     torch.manual_seed(0)
-    model = create_model(name, maneuvers=maneuvers) if name != "cv" else create_model(name)
+    model = create_model(name, maneuvers=maneuvers) if name not in ("cv", "cv_raw") else create_model(name)
     if getattr(model, "trainable", True):
         f = model.input_dim
         model.set_normalization(torch.linspace(-1.0, 1.0, f), torch.linspace(2.0, 5.0, f))
@@ -36,20 +36,20 @@ def _close(a, b) -> float:
 
 @pytest.mark.parametrize("name", MODELS.names())
 def test_wrapper_equals_model_on_a_real_batch(name):
-    model = _model(name, maneuvers=True if name != "cv" else None)
+    model = _model(name, maneuvers=True if name not in ("cv", "cv_raw") else None)
     batch = random_batch(6, representation=model.representation, neighbourhood=model.neighbourhood, seed=3)
     with torch.no_grad():
         pred = model(batch, modes="all")
         got = ExportWrapper(model)(*_inputs(batch))
     assert got[0].shape == pred.mean.shape and got[2].shape == pred.log_weights.shape
     assert _close(got, (pred.mean, pred.scale_tril, pred.log_weights)) < ATOL
-    if name != "cv":
+    if name not in ("cv", "cv_raw"):
         assert got[2].shape[1] == 9  # every maneuver combination
 
 
 @pytest.mark.parametrize("name", MODELS.names())
 def test_torchscript_matches_pytorch(name, tmp_path):
-    model = _model(name, maneuvers=True if name != "cv" else None)
+    model = _model(name, maneuvers=True if name not in ("cv", "cv_raw") else None)
     path = export_model(model, "torchscript", tmp_path / f"{name}.pt")
     loaded = torch.jit.load(str(path))
     wrapper = ExportWrapper(model)

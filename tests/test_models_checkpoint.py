@@ -15,7 +15,7 @@ from trajpool.models.normalization import feature_stats
 
 @pytest.mark.parametrize("name", MODELS.names())
 def test_round_trip_restores_outputs_config_and_normalisation(tmp_path, name):
-    kw = {"maneuvers": True} if name != "cv" else {}
+    kw = {"maneuvers": True} if name not in ("cv", "cv_raw") else {}
     model = create_model(name, **kw)
     batch = random_batch(4, model.representation, model.neighbourhood, seed=2)
     if model.trainable:
