@@ -138,7 +138,7 @@ def render(result: dict[str, Any]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from trajpool.data.store import open_dataset
+    from trajpool.data.store import open_dataset, require_current
     from trajpool.evaluate.evaluate import evaluate_model, feature_config_for
     from trajpool.io import write_json_atomic
 
@@ -148,6 +148,7 @@ def run(args: argparse.Namespace) -> int:
         raise TrajpoolError("--bootstrap must be ≥ 0 resamples")
     target = load_target(args.target)
     dataset = open_dataset(args.data)
+    require_current(dataset)
     result, errors = evaluate_model(target.model, dataset, args.split, args.horizon, stride=args.stride,
                                     batch_size=args.batch_size, device=args.device,
                                     feature_config=feature_config_for(target.model, target.feature_config),

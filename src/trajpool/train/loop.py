@@ -249,7 +249,7 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
     summary.json). ``resume``: a run folder whose ``last.pt`` is continued (its saved config is used,
     except ``max_steps``, which is taken from ``config``)."""
     from trajpool.data.batch import BatchAssembler
-    from trajpool.data.store import open_dataset
+    from trajpool.data.store import open_dataset, require_current
     from trajpool.models.checkpoint import model_from_state, model_state
     from trajpool.models.normalization import feature_stats
 
@@ -289,6 +289,7 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
 
     # -- data ----------------------------------------------------------------------------------------
     dataset = open_dataset(cfg.data)
+    require_current(dataset)  # labels or inputs of older code never train a model that looks current
     train_idx = dataset.split_indices("train", cfg.stride)
     if cfg.min_future_s > 0:
         fut_frames = np.asarray(dataset.samples["fut_frames"])[train_idx]
