@@ -124,10 +124,10 @@ def test_split_epochs_keeps_ratio_with_one_nll_epoch() -> None:
 
 
 def test_shipped_configs_match_benchmark_variants() -> None:
-    from trajpool.commands.benchmark import VARIANTS
+    from trajpool.benchmark import BASELINE_VARIANTS, VARIANTS
 
     files = sorted(p.stem for p in (REPO / "configs").glob("*.toml"))
-    assert files == sorted(v for v in VARIANTS if v != "cv")
+    assert files == sorted(v for v in VARIANTS if v not in BASELINE_VARIANTS)
     for name in files:
         cfg = load_train_config(str(REPO / "configs" / f"{name}.toml"))
         model, maneuvers = VARIANTS[name]

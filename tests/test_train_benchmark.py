@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
+
 from train_data import make_dataset
 from trajpool.cli import main as cli_main
 
@@ -36,3 +38,105 @@ def test_benchmark_writes_tables_and_reuses_runs(tmp_path: Path, capsys) -> None
     assert (out / "runs" / "slstm" / "last.pt").stat().st_mtime == mtime
     # a different budget into the same folder is refused in one line
     assert cli_main(args[:-3] + ["batch_size=16"]) == 2
+
+
+def _tiny(data: Path, out: Path, *extra: str) -> list[str]:
+    return ["benchmark", "--data", str(data), "--out", str(out), "--epochs", "1", "--max-steps", "3",
+            "--stride", "5", "--eval-stride", "4", "--threads", "1", "--bootstrap", "50", *extra,
+            "batch_size=32", "model_args.enc_dim=16", "model_args.dec_dim=16"]
+
+
+def test_benchmark_seeds_cross_scene_and_stale_runs(tmp_path: Path, capsys) -> None:
+    from trajpool.evaluate.bootstrap import SampleErrors
+
+    data = make_dataset(tmp_path / "ds")
+    other = make_dataset(tmp_path / "unseen", seed=3)
+    out = tmp_path / "bench"
+    args = _tiny(data, out, "--models", "sgan,cv,cv_raw", "--seeds", "0,1", "--test-data", str(other))
+    assert cli_main(args) == 0
+    for seed in (0, 1):  # one run and one evaluation per seed
+        assert (out / "runs" / "sgan" / f"seed{seed}" / "best.pt").exists()
+        per = json.loads((out / "results" / "per_seed" / "sgan" / f"seed{seed}.json").read_text())
+        assert per["stride"] == 4 and per["versions"]["code"]["models"] >= 1
+    res = json.loads((out / "results" / "sgan.json").read_text())
+    assert res["seeds"] == [0, 1]
+    overall = res["subsets"]["overall"]
+    per_rmse = [json.loads((out / "results" / "per_seed" / "sgan" / f"seed{s}.json").read_text())
+                ["subsets"]["overall"]["rmse"] for s in (0, 1)]
+    for k in range(5):  # the mean over seeds, its sample sd, and an interval
+        assert abs(overall["rmse"][k] - (per_rmse[0][k] + per_rmse[1][k]) / 2) < 1e-9
+        assert abs(overall["rmse_std"][k] - abs(per_rmse[0][k] - per_rmse[1][k]) / 2 ** 0.5) < 1e-9
+        lo, hi = overall["rmse_ci"][k]
+        assert lo <= hi
+    # every lane-change sample is evaluated, keep samples thinned by the test stride
+    errors = SampleErrors.load(out / "results" / "per_seed" / "sgan" / "seed0.errors.npz")
+    from trajpool.data.store import open_dataset
+
+    ds = open_dataset(data)
+    test = ds.split_indices("test")
+    cls = np.asarray(ds.samples["cls"])[test]
+    assert set(test[cls != 0]) <= set(errors.index.tolist())
+    cv = json.loads((out / "results" / "cv.json").read_text())
+    assert "seeds" not in cv or cv["seeds"] in ([], None)  # the baselines are evaluated once
+    assert (out / "results" / "cv_raw.json").exists()
+    # the cross-scene dataset: laid out like the main folder, with the ratio to CV
+    cross = out / "cross" / "unseen"
+    for name in ("table1", "table2", "table3"):
+        assert (cross / f"{name}.md").exists() and (cross / f"{name}.json").exists()
+    cres = json.loads((cross / "results" / "sgan.json").read_text())
+    assert cres["data"] == str(other) and cres["seeds"] == [0, 1]
+    ratio = json.loads((cross / "ratio_to_cv.json").read_text())
+    ccv = json.loads((cross / "results" / "cv.json").read_text())
+    assert abs(ratio["sgan"]["overall"][4] - cres["subsets"]["overall"]["rmse"][4] / ccv["subsets"]["overall"]["rmse"][4]) < 1e-9
+    assert ratio["cv"]["overall"] == [1.0] * 5
+    text = capsys.readouterr().out
+    assert "Cross-scene: unseen" in text
+    # a run made by other code versions is refused with the command that removes it, never reused
+    cfg_path = out / "runs" / "sgan" / "seed1" / "config.json"
+    cfg = json.loads(cfg_path.read_text())
+    cfg["versions"] = {**cfg["versions"], "models": cfg["versions"]["models"] - 1}
+    cfg_path.write_text(json.dumps(cfg))
+    assert cli_main(args) == 2
+    err = capsys.readouterr().err
+    assert "other versions" in err and "rm -r" in err and "seed1" in err
+
+
+def test_benchmark_refuses_a_stale_dataset(tmp_path: Path, capsys) -> None:
+    data = make_dataset(tmp_path / "ds")
+    meta = json.loads((data / "meta.json").read_text())
+    meta["versions"] = {**meta["versions"], "labels": 1}
+    (data / "meta.json").write_text(json.dumps(meta))
+    assert cli_main(_tiny(data, tmp_path / "bench", "--models", "cv")) == 2
+    err = capsys.readouterr().err
+    assert "trajpool prepare" in err and "labels 1 → " in err
+    assert not (tmp_path / "bench" / "results" / "cv.json").exists()
+
+
+def test_demo_retrains_a_stale_run(tmp_path: Path) -> None:
+    """The demo owns its folders: a run made by other versions is trained again (on_stale="rebuild")."""
+    from trajpool.benchmark import BenchmarkSpec, run_benchmark
+
+    data = make_dataset(tmp_path / "ds")
+    spec = BenchmarkSpec(data=str(data), out=str(tmp_path / "bench"), variants=("vlstm",), epochs=1, max_steps=2,
+                         stride=5, eval_stride=4, threads=1, bootstrap=20, on_stale="rebuild",
+                         overrides=("batch_size=32", "model_args.enc_dim=16", "model_args.dec_dim=16"))
+    run_benchmark(spec)
+    cfg_path = tmp_path / "bench" / "runs" / "vlstm" / "config.json"
+    cfg = json.loads(cfg_path.read_text())
+    cfg["versions"] = {**cfg["versions"], "training": 0}
+    cfg_path.write_text(json.dumps(cfg))
+    run_benchmark(spec)
+    assert json.loads(cfg_path.read_text())["versions"]["training"] != 0  # retrained by the current code
+
+
+def test_train_and_evaluate_refuse_a_stale_dataset(tmp_path: Path, capsys) -> None:
+    data = make_dataset(tmp_path / "ds")
+    meta = json.loads((data / "meta.json").read_text())
+    meta["versions"] = {**meta["versions"], "heading": 1}
+    (data / "meta.json").write_text(json.dumps(meta))
+    run = tmp_path / "run"
+    assert cli_main(["train", "--data", str(data), "--model", "vlstm", "--max-steps", "1", "--out", str(run)]) == 2
+    assert cli_main(["evaluate", "cv", "--data", str(data)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("trajpool prepare") == 2 and "heading 1 → " in err
+    assert not (run / "last.pt").exists()

@@ -27,10 +27,10 @@ from typing import Any, Mapping
 import numpy as np
 
 DISPLAY = {"slstm": "S-LSTM", "csp": "CSP", "sgan": "S-GAN", "polar": "Polar", "polar_vr": "Polar-Vr",
-           "vlstm": "V-LSTM", "cv": "CV"}
+           "vlstm": "V-LSTM", "cv": "CV", "cv_raw": "CV (2-point)"}
 LATEX_DISPLAY = {"Polar-Vr": r"Polar-\(V_r\)"}
 FIVE = ("slstm", "csp", "sgan", "polar", "polar_vr")  # the paper's five methods (with maneuver recognition)
-BASELINES = ("vlstm", "cv")  # beyond the paper, appended to Tables II and III when present
+BASELINES = ("vlstm", "cv", "cv_raw")  # beyond the paper, appended to Tables II and III when present
 HORIZON_ROWS = (1, 2, 3, 4, 5)
 DASH = "—"
 

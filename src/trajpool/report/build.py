@@ -41,12 +41,17 @@ class RunResult:
     config: dict[str, Any] | None = None
 
 
+# a benchmark's per-seed evaluations (combined in results/<variant>.json) and its cross-scene folders
+# (other datasets: never mixed into the in-distribution figures)
+SKIPPED_FOLDERS = ("per_seed", "cross")
+
+
 def _walk(root: Path, depth: int = 0):
     yield root
     if depth >= MAX_DEPTH:
         return
     for child in sorted(root.iterdir()):
-        if child.is_dir() and not child.name.startswith("."):
+        if child.is_dir() and not child.name.startswith(".") and child.name not in SKIPPED_FOLDERS:
             yield from _walk(child, depth + 1)
 
 
