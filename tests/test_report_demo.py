@@ -8,19 +8,27 @@ from pathlib import Path
 from trajpool.commands import demo
 
 
-def test_benchmark_argv_uses_the_budget_flags_the_benchmark_offers():
-    argv = demo.benchmark_argv(Path("d"), Path("b"), demo.QUICK)
-    assert argv[:5] == ["benchmark", "--data", "d", "--out", "b"]
-    n_over = 1 + len(demo.MODEL_OVERRIDES)
-    assert argv[-n_over:] == [f"val_stride={demo.QUICK.val_stride}", *demo.MODEL_OVERRIDES]
-    flags = dict(zip(argv[5:-n_over:2], argv[6:-n_over:2]))
-    assert flags["--epochs"] == str(demo.QUICK.epochs) and flags["--stride"] == str(demo.QUICK.stride)
-    assert flags["--max-steps"] == str(demo.QUICK.max_steps) and flags["--seed"] == str(demo.SEED)
+def test_benchmark_spec_carries_the_budget():
+    spec = demo.benchmark_spec(Path("d"), Path("b"), demo.QUICK)
+    assert (spec.data, spec.out) == ("d", "b")
+    assert spec.epochs == demo.QUICK.epochs and spec.stride == demo.QUICK.stride
+    assert spec.max_steps == demo.QUICK.max_steps and spec.seeds == demo.QUICK.train_seeds
+    assert spec.eval_stride == demo.QUICK.eval_stride and spec.bootstrap == demo.QUICK.bootstrap
+    assert spec.overrides == (f"val_stride={demo.QUICK.val_stride}", *demo.MODEL_OVERRIDES)
+    assert spec.on_stale == "rebuild" and not spec.seed_dirs  # one seed: runs/<variant>/ as before
+    bench = demo.benchmark_spec(Path("d"), Path("b"), demo.BENCHMARK)
+    assert bench.seed_dirs and len(bench.seeds) == 3  # the built-in benchmark: a run per seed
+
+
+def test_the_builtin_benchmark_and_quick_flags_exclude_each_other(capsys):
+    import pytest
+
     from trajpool.cli import build_parser
 
-    args = build_parser("benchmark").parse_args(argv)  # the real parser accepts every flag
-    assert args.epochs == demo.QUICK.epochs and args.overrides == [f"val_stride={demo.QUICK.val_stride}",
-                                                                 "model_args.anchor=cv"]
+    args = build_parser("demo").parse_args(["demo", "--benchmark"])
+    assert args.benchmark and not args.quick
+    with pytest.raises(SystemExit):
+        build_parser("demo").parse_args(["demo", "--benchmark", "--quick"])
 
 
 def test_headline_prefers_table2_else_builds_an_overall_table(tmp_path):
@@ -35,10 +43,23 @@ def test_headline_prefers_table2_else_builds_an_overall_table(tmp_path):
     assert "| cv | 3 | 1.00 | 2.00 | 3.00 | 4.00 | 5.50 |" in text
 
 
-def test_prepare_is_reused_when_the_dataset_exists(tmp_path, caplog):
-    data = tmp_path / "data"
-    data.mkdir()
-    (data / "meta.json").write_text("{}")
+def test_prepare_is_reused_only_when_current(tmp_path, caplog):
+    from train_data import make_dataset
+
+    data = make_dataset(tmp_path / "data", per_lane=3, frames=120)
     with caplog.at_level("INFO", logger="trajpool.demo"):
         assert demo._prepare([tmp_path / "missing.txt"], data) == data  # no read of the (missing) input
     assert "reusing dataset" in caplog.text
+    meta = json.loads((data / "meta.json").read_text())
+    meta["versions"] = {**meta["versions"], "heading": 1}  # made by an older heading rule
+    (data / "meta.json").write_text(json.dumps(meta))
+    caplog.clear()
+    from trajpool.errors import InputError
+
+    with caplog.at_level("INFO", logger="trajpool.demo"):
+        try:  # rebuilt, so the missing input is read (and refused): never silently reused
+            demo._prepare([tmp_path / "missing.txt"], data)
+            raise AssertionError("a stale dataset was reused")
+        except InputError as exc:
+            assert "missing.txt" in str(exc)
+    assert "other versions (heading)" in caplog.text

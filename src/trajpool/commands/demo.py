@@ -1,9 +1,10 @@
 """``trajpool demo [--quick] [--out DIR]``: from nothing to results on the built-in simulated data.
 
-simulate both scenes (SUMO) → prepare one dataset → benchmark (every paper variant + baselines, same
-budget) → report. Each stage is skipped when its output already exists for the same settings, so a
-re-run (or a run after an interruption) only does what is missing; the benchmark itself reuses
-finished runs. Folders are named by their settings, so ``--quick`` and the full demo never mix.
+simulate the scenes (SUMO) → prepare one dataset → benchmark (every paper variant + baselines, same
+budget, ``trajpool.benchmark.run_benchmark``) → report. ``--benchmark`` is the built-in benchmark:
+more scene minutes and three training seeds, for tables with enough lane changes and a spread. Each stage is skipped when its output already exists for the same settings and was made by the
+current code and data versions (``trajpool.versions``; anything older is rebuilt), so a re-run (or a
+run after an interruption) only does what is missing; the benchmark itself reuses finished runs. Folders are named by their settings, so ``--quick`` and the full demo never mix.
 """
 
 from __future__ import annotations
@@ -11,8 +12,9 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 log = logging.getLogger("trajpool.demo")
@@ -27,14 +29,28 @@ class Budget:
     max_steps: int  # optimizer steps per model at most (the epochs below normally end first)
     stride: int  # every k-th frame a training (and validation) sample
     epochs: int  # split MSE : NLL as the recipe (2 → 1 + 1, 3 → 2 + 1)
-    eval_stride: int  # every k-th frame a test sample
+    eval_stride: int  # every k-th frame a *keep* test sample (every lane-change sample is evaluated)
     val_stride: int  # every k-th frame a validation sample (validation runs once per epoch)
+    scenes: tuple[tuple[str, int], ...] = tuple((s, SEED) for s in SCENES)  # (scene, simulation seed)
+    train_seeds: tuple[int, ...] = (SEED,)  # one run per variant and seed
+    bootstrap: int = 1000  # resamples of the intervals and paired tests
+    split: str = "vehicle"  # the dataset's split method (``PrepareConfig.split``)
 
 
 # Sized for a 2-core laptop CPU so that the epochs end before ``max_steps`` (the NLL epoch, which
 # trains the maneuver heads, must run): quick ≈ 2 × 70 steps per model, full ≈ 2 × 360 (≈ 25 min in all).
-QUICK = Budget(minutes=2.0, max_steps=200, stride=25, epochs=2, eval_stride=40, val_stride=60)
+QUICK = Budget(minutes=2.0, max_steps=200, stride=25, epochs=2, eval_stride=40, val_stride=60, bootstrap=200)
 FULL = Budget(minutes=10.0, max_steps=1000, stride=25, epochs=2, eval_stride=20, val_stride=40)
+# The built-in benchmark (``trajpool demo --benchmark``): four 15-minute scenes (US-101 and I-80, each
+# with simulation seeds 7 and 8) and the random-vehicle split (72/10/18 of the vehicles, no vehicle in
+# two splits: the paper's protocol without its leak), so that the test split holds over 100 distinct
+# vehicles with a left, a right and a merge change each (measured: 105 / 173 / 165). Deo's split by
+# vehicle id puts the recordings' last vehicles in test, whose tracks the recording end cuts short: on
+# three of these scenes it held 44 left-change vehicles. Three training seeds per variant give the
+# spread; each model trains 2 epochs of ~550 steps (about 80 minutes in all on a 2-core laptop CPU).
+BENCHMARK = Budget(minutes=15.0, max_steps=1200, stride=50, epochs=2, eval_stride=50, val_stride=100,
+                   scenes=tuple((s, seed) for seed in (7, 8) for s in SCENES), train_seeds=(0, 1, 2),
+                   split="random_vehicle")
 
 # The demo's models predict a correction to the constant-velocity extrapolation (``anchor=cv``, an
 # option beyond the paper): at a CPU budget of minutes per model the paper's parameterisation does not
@@ -44,10 +60,14 @@ MODEL_OVERRIDES = ("model_args.anchor=cv",)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--quick", action="store_true",
-                        help=f"a few minutes: {QUICK.minutes:g} simulated min per scene, {QUICK.epochs} short epochs "
-                             f"per model (default: {FULL.minutes:g} min per scene, {FULL.epochs} epochs, ~25 min)")
-    parser.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
+    mode = parser.add_mutually_exclusive_group()
+    mode.add_argument("--quick", action="store_true",
+                      help=f"a few minutes: {QUICK.minutes:g} simulated min per scene, {QUICK.epochs} short epochs "
+                           f"per model (default: {FULL.minutes:g} min per scene, {FULL.epochs} epochs, ~25 min)")
+    mode.add_argument("--benchmark", action="store_true",
+                      help=f"the built-in benchmark: {len(BENCHMARK.scenes)} scenes of {BENCHMARK.minutes:g} min, "
+                           f"training seeds {','.join(map(str, BENCHMARK.train_seeds))} (hours on a laptop CPU)")
+    parser.add_argument("--out", default=None, help="output folder (default out/demo; out/benchmark with --benchmark)")
     parser.add_argument("--max-steps", type=int, default=None, help="override the optimizer steps per model")
     parser.add_argument("--minutes", type=float, default=None, help="override the simulated minutes per scene")
 
@@ -57,8 +77,8 @@ def _simulate(budget: Budget, sim_dir: Path) -> list[Path]:
     from trajpool.sim.simulate import output_stem, simulate
 
     files = []
-    for scene in SCENES:
-        stem = output_stem(scene, SEED)
+    for scene, seed in budget.scenes:
+        stem = output_stem(scene, seed)
         path, sidecar = sim_dir / f"{stem}.txt", sim_dir / f"{stem}.json"
         if path.exists() and sidecar.exists():
             meta = json.loads(sidecar.read_text())
@@ -66,36 +86,41 @@ def _simulate(budget: Budget, sim_dir: Path) -> list[Path]:
                 log.info("demo: reusing %s", path)
                 files.append(path)
                 continue
-        log.info("demo: simulating %s for %g min (seed %d)", scene, budget.minutes, SEED)
-        files.append(simulate(scene, sim_dir, minutes=budget.minutes, seed=SEED).path)
+        log.info("demo: simulating %s for %g min (seed %d)", scene, budget.minutes, seed)
+        files.append(simulate(scene, sim_dir, minutes=budget.minutes, seed=seed).path)
     return files
 
 
-def _prepare(files: list[Path], data_dir: Path) -> Path:
-    from trajpool.data.store import prepare
+def _prepare(files: list[Path], data_dir: Path, split: str = "vehicle") -> Path:
+    """The dataset of ``files``: reused when it was made by the current data versions with the same
+    split, else rebuilt."""
+    from trajpool.data.store import PrepareConfig, open_dataset, prepare
+    from trajpool.errors import InputError
 
     if (data_dir / "meta.json").exists():
-        log.info("demo: reusing dataset %s", data_dir)
-        return data_dir
+        try:
+            ds = open_dataset(data_dir)
+            stale = ds.stale_versions() + ([f"split {ds.config.split}"] if ds.config.split != split else [])
+        except InputError as exc:  # an older format or a damaged folder: the demo owns it, rebuild
+            stale = [str(exc)]
+        if not stale:
+            log.info("demo: reusing dataset %s", data_dir)
+            return data_dir
+        log.info("demo: dataset %s was made by other versions (%s); preparing it again", data_dir, ", ".join(stale))
     log.info("demo: preparing %s", data_dir)
-    return prepare(files, data_dir)
+    return prepare(files, data_dir, config=PrepareConfig(split=split))
 
 
-def benchmark_argv(data: Path, out: Path, budget: Budget) -> list[str]:
-    """``trajpool benchmark`` arguments: the budget flags its parser offers (it owns their meaning)."""
-    from trajpool.commands import benchmark
+def benchmark_spec(data: Path, out: Path, budget: Budget):
+    """The benchmark of the demo's budget; the demo owns its folders, so stale runs are retrained."""
+    from trajpool.benchmark import BenchmarkSpec
 
-    parser = argparse.ArgumentParser()
-    benchmark.configure(parser)
-    known = {s for a in parser._actions for s in a.option_strings}
-    argv = ["benchmark", "--data", str(data), "--out", str(out)]
-    for flag, value in (("--max-steps", budget.max_steps), ("--stride", budget.stride), ("--epochs", budget.epochs),
-                        ("--eval-stride", budget.eval_stride), ("--seed", SEED)):
-        if flag in known:
-            argv += [flag, str(value)]
-    argv.append(f"val_stride={budget.val_stride}")  # a TrainConfig override, passed to every model
-    argv.extend(MODEL_OVERRIDES)
-    return argv
+    seeds = budget.train_seeds
+    return BenchmarkSpec(data=str(data), out=str(out), seeds=seeds, seed_dirs=len(seeds) > 1,
+                         epochs=budget.epochs, max_steps=budget.max_steps, stride=budget.stride,
+                         eval_stride=budget.eval_stride, bootstrap=budget.bootstrap,
+                         overrides=(f"val_stride={budget.val_stride}", *MODEL_OVERRIDES), on_stale="rebuild",
+                         command="trajpool demo " + " ".join(sys.argv[2:]) if len(sys.argv) > 1 else "(python API)")
 
 
 def headline(bench: Path) -> str:
@@ -135,26 +160,23 @@ def screenshot(html: Path, png: Path) -> Path | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from trajpool.cli import main as cli_main
-    from trajpool.errors import TrajpoolError
+    from trajpool.benchmark import run_benchmark
     from trajpool.report.build import write_report
 
-    base = QUICK if args.quick else FULL
-    budget = Budget(minutes=args.minutes or base.minutes, max_steps=args.max_steps or base.max_steps,
-                    stride=base.stride, epochs=base.epochs, eval_stride=base.eval_stride, val_stride=base.val_stride)
-    out = Path(args.out)
+    base = QUICK if args.quick else BENCHMARK if args.benchmark else FULL
+    budget = replace(base, minutes=args.minutes or base.minutes, max_steps=args.max_steps or base.max_steps)
+    out = Path(args.out or ("out/benchmark" if args.benchmark else "out/demo"))
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    tag = f"{budget.minutes:g}min"
-    files = _simulate(budget, out / f"sim-{tag}")
-    data = _prepare(files, out / f"data-{tag}")
+    tag = f"{budget.minutes:g}min" + (f"x{len(budget.scenes)}" if len(budget.scenes) != len(SCENES) else "")
+    files = _simulate(budget, out / f"sim-{budget.minutes:g}min")
+    data = _prepare(files, out / f"data-{tag}", budget.split)
     overrides = "".join("-" + o.rsplit(".", 1)[-1].replace("=", "-") for o in MODEL_OVERRIDES)  # -anchor-cv
-    bench = out / f"bench-{tag}-s{budget.stride}e{budget.epochs}m{budget.max_steps}{overrides}"
-    argv = benchmark_argv(data, bench, budget)
-    log.info("demo: trajpool %s", " ".join(argv))
-    rc = cli_main(argv)
-    if rc != 0:
-        raise TrajpoolError(f"benchmark failed (exit code {rc}); re-run the demo to continue where it stopped")
+    seeds = f"-seeds{len(budget.train_seeds)}" if len(budget.train_seeds) > 1 else ""
+    bench = out / f"bench-{tag}-s{budget.stride}e{budget.epochs}m{budget.max_steps}{overrides}{seeds}"
+    spec = benchmark_spec(data, bench, budget)
+    log.info("demo: benchmark into %s", bench)
+    run_benchmark(spec)
     report = write_report(bench, out / "report", data=data)
     (out / "demo.json").write_text(json.dumps({"budget": asdict(budget), "data": str(data), "benchmark": str(bench),
                                                "report": str(report), "seconds": time.perf_counter() - t0},
