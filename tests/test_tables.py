@@ -104,7 +104,7 @@ def test_table2_and_3_groups_and_empty_class() -> None:
     merge = t3.groups[0]
     assert merge.n == 0 and merge.header == "merge (n = 0)" and merge.best(0) == set()
     md = T.to_markdown(t3)
-    assert "merge (n = 0): S-LSTM" in md
+    assert "merge: S-LSTM" in md and "merge (n = 0)" in md.split("| Prediction")[0]  # counts once, above
     row = md.splitlines()[4].strip("|").split("|")
     assert [c.strip() for c in row[1:7]] == ["—"] * 6  # never zeros
     assert "0.00" not in md

@@ -241,9 +241,10 @@ def _tex_cell(g: Group, c: int, r: int, best: set[int]) -> str:
 
 
 def to_markdown(t: Table) -> str:
-    head = [t.row_label] + [f"{g.header}: {c}" for g in t.groups for c in g.columns]
-    lines = [f"**{t.title}.** {t.caption}", "", "| " + " | ".join(head) + " |",
-             "|" + "|".join(["---"] + ["---:"] * (len(head) - 1)) + "|"]
+    head = [t.row_label] + [f"{g.label}: {c}" for g in t.groups for c in g.columns]
+    counts = "; ".join(g.header for g in t.groups if g.n is not None)  # once, not in every column's header
+    lines = [f"**{t.title}.** {t.caption}", "", *([f"Samples: {counts}.", ""] if counts else []),
+             "| " + " | ".join(head) + " |", "|" + "|".join(["---"] + ["---:"] * (len(head) - 1)) + "|"]
     for r, h in enumerate(HORIZON_ROWS):
         cells = [str(h)]
         for g in t.groups:
