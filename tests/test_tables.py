@@ -79,13 +79,18 @@ def significant_setup() -> tuple[dict, dict]:
     return {k: result_of(e) for k, e in errs.items()}, errs
 
 
+def _row(md: str, horizon: int) -> str:
+    """The Markdown line of ``horizon`` s (found by its first cell, not by position)."""
+    return next(line for line in md.splitlines() if line.startswith(f"| {horizon} |"))
+
+
 def test_table1_layout_and_no_bold_without_errors() -> None:
     t = T.table1(results())
     assert [g.label for g in t.groups] == ["S-LSTM", "CSP", "S-GAN"]
     assert all(g.columns == ["w/", "w/o"] for g in t.groups)
     assert t.groups[2].values[1] == [None] * 5  # sgan_nomaneuver not run → missing, not 0
     md = T.to_markdown(t)
-    first = md.splitlines()[4]
+    first = _row(md, 1)
     assert first.startswith("| 1 |")
     cells = [c.strip() for c in first.strip("|").split("|")]
     # lower values (S-LSTM w/o 0.20, CSP w/ 0.51) are not bold: nothing was tested
@@ -105,7 +110,7 @@ def test_table2_and_3_groups_and_empty_class() -> None:
     assert merge.n == 0 and merge.header == "merge (n = 0)" and merge.best(0) == set()
     md = T.to_markdown(t3)
     assert "merge: S-LSTM" in md and "merge (n = 0)" in md.split("| Prediction")[0]  # counts once, above
-    row = md.splitlines()[4].strip("|").split("|")
+    row = _row(md, 1).strip("|").split("|")
     assert [c.strip() for c in row[1:7]] == ["—"] * 6  # never zeros
     assert "0.00" not in md
     tex = T.to_latex(t3)
@@ -122,7 +127,7 @@ def test_bold_only_for_a_significant_winner() -> None:
     assert all(overall.best(r) == {pvr} for r in range(5))
     md = T.to_markdown(t2)
     assert "Bold: lowest in its group and significantly below" in md
-    row = [c.strip() for c in md.splitlines()[4].strip("|").split("|")]
+    row = [c.strip() for c in _row(md, 1).strip("|").split("|")]
     assert row[1 + pvr].startswith("**") and sum(c.startswith("**") for c in row) == 2  # overall and keep
     # "± half-width" of each result's own interval
     lo, hi = res["polar_vr"]["subsets"]["overall"]["rmse_ci"][0]
