@@ -8,22 +8,28 @@ keep samples that are evaluated stand for all keep samples of the split: each ca
 
 ``SampleErrors`` is what the uncertainty estimates need and nothing more: per evaluated sample its
 index, class, vehicle and squared error per future step, plus the keep weight. A vehicle is
-(recording, vehicle) — its samples overlap in time, so they are resampled together.
+(recording, vehicle) — its samples overlap in time, so they are resampled together. For a model with
+maneuver recognition it also keeps each sample's lateral / longitudinal probabilities and true labels
+(issue 14 §3: ``maneuvers.maneuver_metrics``); these are optional, so files written before them (and
+files of models without the heads) load with them absent. Their arrays are only ever added to the
+``.npz``, which older readers ignore, so the format version stays 1.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from trajpool.constants import CLASS_NAMES, FUT_LEN
+from trajpool.constants import CLASS_NAMES, FUT_LEN, LAT_NAMES, LON_NAMES
 
 KEEP = CLASS_NAMES.index("keep")
 SUBSETS = ("overall",) + CLASS_NAMES  # the order of the result's "subsets"
 FORMAT = "trajpool-sample-errors"
 FORMAT_VERSION = 1
+MANEUVER_FIELDS = ("lat", "lon", "lat_prob", "lon_prob")  # optional: all four or none
 
 
 def split_class_counts(dataset, split: str) -> np.ndarray:
@@ -72,7 +78,9 @@ class SampleErrors:
     ``index`` (n,) int64 sample indices into the dataset (ascending), ``cls`` (n,) int8 evaluation
     class, ``group`` (n,) int64 vehicle id (``vehicle_ids``), ``sq_err`` (n, 25) float32 ‖ŷ − y‖² in m²
     per future step with NaN where the step is masked, ``keep_weight`` the stratification weight of
-    keep samples in "overall", ``n_split`` (4,) samples per class in the split.
+    keep samples in "overall", ``n_split`` (4,) samples per class in the split. Optional, for models
+    with maneuver recognition (all four or none): ``lat`` / ``lon`` (n,) int8 true labels,
+    ``lat_prob`` / ``lon_prob`` (n, 3) float32 softmax probabilities of the heads.
     """
 
     index: np.ndarray
@@ -81,6 +89,10 @@ class SampleErrors:
     sq_err: np.ndarray
     keep_weight: float = 1.0
     n_split: np.ndarray = field(default_factory=_zeros_int)
+    lat: np.ndarray | None = None
+    lon: np.ndarray | None = None
+    lat_prob: np.ndarray | None = None
+    lon_prob: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.index = np.asarray(self.index, dtype=np.int64)
@@ -95,6 +107,30 @@ class SampleErrors:
                              f"({n}, {len(self.cls)}, {len(self.group)})")
         if not (np.isfinite(self.keep_weight) and self.keep_weight > 0):
             raise ValueError(f"SampleErrors: keep weight must be finite and > 0, got {self.keep_weight}")
+        self._check_maneuvers()
+
+    def _check_maneuvers(self) -> None:
+        """Coerce the optional maneuver arrays; ``ValueError`` unless all four or none, of matching shape."""
+        present = [getattr(self, k) is not None for k in MANEUVER_FIELDS]
+        if not any(present):
+            return
+        if not all(present):
+            missing = [k for k, p in zip(MANEUVER_FIELDS, present) if not p]
+            raise ValueError(f"SampleErrors: maneuver fields come together; missing {', '.join(missing)}")
+        n = len(self.index)
+        for key, names in (("lat", LAT_NAMES), ("lon", LON_NAMES)):
+            labels = np.asarray(getattr(self, key), dtype=np.int8).reshape(-1)
+            prob = np.asarray(getattr(self, f"{key}_prob"), dtype=np.float32)
+            if len(labels) != n or prob.shape != (n, len(names)):
+                raise ValueError(f"SampleErrors: {key} must be ({n},) and {key}_prob ({n}, {len(names)}), got "
+                                 f"{labels.shape} and {prob.shape}")
+            setattr(self, key, labels)
+            setattr(self, f"{key}_prob", prob)
+
+    @property
+    def has_maneuvers(self) -> bool:
+        """True when the maneuver heads' probabilities and the true labels are held."""
+        return self.lat_prob is not None
 
     def __len__(self) -> int:
         return len(self.index)
@@ -129,7 +165,13 @@ class SampleErrors:
             return self
         order = np.argsort(self.index, kind="stable")
         return SampleErrors(self.index[order], self.cls[order], self.group[order], self.sq_err[order],
-                            self.keep_weight, self.n_split)
+                            self.keep_weight, self.n_split, **self._maneuver_arrays(order))
+
+    def _maneuver_arrays(self, order: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """The optional maneuver fields that are present (reordered by ``order``): {} without them."""
+        if not self.has_maneuvers:
+            return {}
+        return {k: getattr(self, k) if order is None else getattr(self, k)[order] for k in MANEUVER_FIELDS}
 
     def save(self, path: str | Path) -> Path:
         """Write a compressed ``.npz`` (plain arrays, no pickles), atomically; returns the path."""
@@ -139,7 +181,8 @@ class SampleErrors:
         with atomic_path(path) as tmp, open(tmp, "wb") as f:
             np.savez_compressed(f, format=np.array(FORMAT), format_version=np.array(FORMAT_VERSION),
                                 index=self.index, cls=self.cls, group=self.group, sq_err=self.sq_err,
-                                keep_weight=np.array(self.keep_weight), n_split=self.n_split)
+                                keep_weight=np.array(self.keep_weight), n_split=self.n_split,
+                                **self._maneuver_arrays())
         return path
 
     @classmethod
@@ -156,8 +199,11 @@ class SampleErrors:
         if int(arrays["format_version"]) > FORMAT_VERSION:
             raise ValueError(f"{path}: sample-errors format {int(arrays['format_version'])} is newer than "
                              f"this trajpool understands")
+        optional: dict[str, Any] = {k: arrays[k] for k in MANEUVER_FIELDS if k in arrays}
         try:
             return cls(arrays["index"], arrays["cls"], arrays["group"], arrays["sq_err"],
-                       float(arrays["keep_weight"]), arrays["n_split"])
+                       float(arrays["keep_weight"]), arrays["n_split"], **optional)
         except KeyError as exc:
             raise ValueError(f"{path}: sample-errors file lacks {exc}") from None
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from None
