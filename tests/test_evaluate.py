@@ -119,6 +119,7 @@ def test_evaluate_command_cv_and_run(dataset: Path, tmp_path: Path, capsys) -> N
     res = json.loads(capsys.readouterr().out)
     assert res["model"] == "polar_vr" and set(res["maneuver_accuracy"]) == {"lat", "lon"}
     assert np.asarray(res["confusion"]["lat"]).sum() == res["subsets"]["overall"]["n"]
+    assert set(res["maneuver_metrics"]["lat"]["auroc"]) == {"keep", "left", "right"}
     assert json.loads((tmp_path / "res.json").read_text())["subsets"] == res["subsets"]
     # 3 steps of an 8-epoch recipe: still in the MSE phase, so the maneuver heads never trained
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
@@ -127,7 +128,11 @@ def test_evaluate_command_cv_and_run(dataset: Path, tmp_path: Path, capsys) -> N
     assert len(res["warnings"]) == 1 and "NLL training phase of this run never ran" in res["warnings"][0]
     assert cli_main(["evaluate", str(tmp_path / "run"), "--data", str(dataset), "--split", "val",
                      "--bootstrap", "0"]) == 0
-    assert capsys.readouterr().out.startswith("warning: the NLL training phase of this run never ran")
+    text = capsys.readouterr().out
+    assert text.startswith("warning: the NLL training phase of this run never ran")
+    lateral = next(line for line in text.splitlines() if line.startswith("lateral "))
+    assert "recall keep" in lateral and " right " in lateral and "AUROC keep" in lateral and "ECE" in lateral
+    assert any(line.startswith("longitudinal recall constant") for line in text.splitlines())
     # errors are one line, exit code 2
     assert cli_main(["evaluate", str(tmp_path / "nothing"), "--data", str(dataset)]) == 2
     assert cli_main(["evaluate", "sgan", "--data", str(dataset)]) == 2  # trainable: needs a run
@@ -241,3 +246,73 @@ def test_sample_errors_match_the_result_and_intervals(dataset: Path) -> None:
     b = np.array(bucket["subsets"]["overall"]["rmse"])
     bci = np.array(bucket["subsets"]["overall"]["rmse_ci"])
     assert ((bci[:, 0] <= b) & (b <= bci[:, 1])).all() and not np.allclose(bci, ci[:, :])
+
+
+class NoisyHeads(torch.nn.Module):
+    """Maneuver recognition stand-in: logits leaning to the true maneuver plus a deterministic per-sample
+    perturbation (so classes overlap), 9 modes (mode = lat·3 + lon), the truth shifted by 1 m per mode."""
+
+    representation = "cartesian"
+    neighbourhood = "grid"
+    maneuvers = True
+    name = "noisy_heads"
+
+    def forward(self, batch, modes: str = "all") -> Prediction:
+        b = len(batch.fut_xy)
+        wiggle = batch.fut_xy.nan_to_num()[:, :, 1].sum(1)  # differs per sample
+        noise = torch.stack([torch.sin(wiggle * k) for k in (1.7, 2.9, 4.3)], 1) * 1.5
+        lat_logits = torch.nn.functional.one_hot(batch.lat, 3).float() + noise
+        lon_logits = torch.nn.functional.one_hot(batch.lon, 3).float() + noise.flip(1)
+        log_w = (torch.log_softmax(lat_logits, 1)[:, :, None] + torch.log_softmax(lon_logits, 1)[:, None]).reshape(b, 9)
+        mean = batch.fut_xy.unsqueeze(1).repeat(1, 9, 1, 1)
+        mean[..., 0] += torch.arange(9, dtype=mean.dtype).view(1, 9, 1)
+        return Prediction("cartesian", mean, torch.diag_embed(torch.ones_like(mean)), log_w, lat_logits, lon_logits)
+
+
+def test_maneuver_metrics_end_to_end_layout_weights_and_strict_json(dataset: Path) -> None:
+    from trajpool.data.store import open_dataset
+    from trajpool.evaluate.maneuvers import auroc, maneuver_metrics
+    from trajpool.models import create_model
+
+    ds = open_dataset(dataset)
+    res, err = evaluate_model(NoisyHeads(), ds, "train", stride=5, bootstrap=0, return_errors=True)
+    assert res["keep_weight"] > 1.5
+    mm = res["maneuver_metrics"]
+    layout = {"lat": ("keep", "left", "right"), "lon": ("constant", "slowing", "speeding")}
+    assert set(mm) == set(layout)
+    for head, names in layout.items():
+        assert set(mm[head]) == {"precision", "recall", "auroc", "ece"}
+        for key in ("precision", "recall", "auroc"):
+            assert tuple(mm[head][key]) == names
+        assert isinstance(mm[head]["ece"], float) and 0 <= mm[head]["ece"] <= 1
+    text = json.dumps(res, allow_nan=False)  # strict JSON: no NaN anywhere
+    assert json.loads(text)["maneuver_metrics"] == mm
+    # the per-sample fields: true labels of the dataset, the heads' softmax, in the order of the samples
+    np.testing.assert_array_equal(err.lat, np.asarray(ds.samples["lat"])[err.index])
+    np.testing.assert_array_equal(err.lon, np.asarray(ds.samples["lon"])[err.index])
+    np.testing.assert_allclose(err.lat_prob.sum(1), 1.0, rtol=1e-5)
+    assert mm == maneuver_metrics(err)
+    # precision / recall are those of the decision behind the point prediction: the keep-weighted confusion
+    for head in layout:
+        conf = np.asarray(res["confusion"]["weighted"][head])
+        for c, name in enumerate(layout[head]):
+            assert mm[head]["recall"][name] == pytest.approx(conf[c, c] / conf[c].sum())
+            assert mm[head]["precision"][name] == pytest.approx(conf[c, c] / conf[:, c].sum())
+    # weighted like "overall": keep samples count keep_weight times
+    w = np.where(err.cls == 0, res["keep_weight"], 1.0)
+    assert mm["lat"]["auroc"]["left"] == pytest.approx(auroc(err.lat_prob[:, 1], err.lat == 1, w))
+    assert mm["lat"]["auroc"]["left"] != pytest.approx(auroc(err.lat_prob[:, 1], err.lat == 1))
+    assert 0.5 < mm["lat"]["auroc"]["keep"] < 1.0  # leaning to the truth, not separating it
+    # a class absent from the evaluated samples: AUROC and recall null, still strict JSON
+    test_res = evaluate_model(NoisyHeads(), ds, "test", bootstrap=0)
+    present = set(np.asarray(ds.samples["lat"])[ds.split_indices("test")].tolist())
+    for c, name in enumerate(layout["lat"]):
+        assert (test_res["maneuver_metrics"]["lat"]["auroc"][name] is None) == (c not in present or len(present) == 1)
+        assert (test_res["maneuver_metrics"]["lat"]["recall"][name] is None) == (c not in present)
+    json.dumps(test_res, allow_nan=False)
+    # a real model with the maneuver module (untrained, small), and none for a model without it
+    small = create_model("csp", maneuvers=True, embed_dim=8, enc_dim=16, dyn_dim=8, dec_dim=16)
+    real = evaluate_model(small, ds, "test", stride=5, bootstrap=0)
+    assert set(real["maneuver_metrics"]) == {"lat", "lon"} and real["maneuver_accuracy"] is not None
+    json.dumps(real, allow_nan=False)
+    assert evaluate_model(create_model("cv"), ds, "test", bootstrap=0)["maneuver_metrics"] is None

@@ -134,7 +134,26 @@ def render(result: dict[str, Any]) -> str:
     acc = result.get("maneuver_accuracy")
     if acc:
         lines.append(f"maneuver accuracy: lateral {fmt(acc['lat'])}, longitudinal {fmt(acc['lon'])}")
+    lines += maneuver_lines(result.get("maneuver_metrics"))
     return "\n".join(lines)
+
+
+def maneuver_lines(metrics: dict[str, Any] | None) -> list[str]:
+    """One line per maneuver head: recall of each class (at the point prediction's decision), its
+    one-vs-rest AUROC and the head's ECE — what accuracy hides when nearly every sample is keep."""
+    if not isinstance(metrics, dict):
+        return []
+    fmt = lambda v: "—" if v is None else f"{v:.2f}"  # noqa: E731
+    lines = []
+    for key, title in (("lat", "lateral"), ("lon", "longitudinal")):
+        head = metrics.get(key)
+        if not isinstance(head, dict):
+            continue
+        recall, area = head.get("recall") or {}, head.get("auroc") or {}
+        lines.append(f"{title:<12} recall " + " ".join(f"{k} {fmt(v)}" for k, v in recall.items())
+                     + " · AUROC " + " ".join(f"{k} {fmt(v)}" for k, v in area.items())
+                     + f" · ECE {fmt(head.get('ece'))}")
+    return lines
 
 
 def run(args: argparse.Namespace) -> int:

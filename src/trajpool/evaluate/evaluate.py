@@ -3,7 +3,10 @@
 ``evaluate_model`` returns the JSON object of issue 5, extended by issue 13 (fields are only ever added):
 ``{"model", "horizon", "split", "stride", "keep_weight", "subsets": {"overall"|"keep"|"merge"|"left"|"right":
 {"n", "rmse": [5], "nll": [5], "ade", "fde", "min_ade", "min_fde", "n_split", "vehicles",
-"rmse_ci": [[low, high] | null × 5]}}, "maneuver_accuracy", "confusion", "bootstrap", "versions", …}``.
+"rmse_ci": [[low, high] | null × 5]}}, "maneuver_accuracy", "confusion", "maneuver_metrics", "bootstrap",
+"versions", …}``. ``maneuver_metrics`` (issue 14 §3, null without the maneuver module):
+``{"lat"|"lon": {"precision"|"recall"|"auroc": {class name: v | null}, "ece": v | null}}``, defined in
+``maneuvers.py``, on the same keep-weighted samples as "overall".
 All models are decoded with ``modes="all"`` (9 maneuver combinations when the model has the maneuver
 module): the point prediction is the mean of the most probable mode, the NLL the full mixture
 (``models.losses.nll_xy``: Cartesian metres, Jacobian for polar outputs), minADE/minFDE over the modes.
@@ -26,6 +29,7 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
+from trajpool.evaluate.maneuvers import maneuver_metrics
 from trajpool.evaluate.metrics import HORIZONS, SubsetSums, keep_class_weights, squared_error, summarise
 from trajpool.evaluate.samples import SUBSETS, SampleErrors, split_class_counts, stratified_indices, vehicle_ids
 
@@ -68,12 +72,15 @@ def batches(indices: np.ndarray, batch_size: int):
 def accumulate(model: torch.nn.Module, assembler: Callable, indices: np.ndarray, *, batch_size: int = 512,
                device: torch.device | str = "cpu", amp: bool = False,
                loss_fn: Callable | None = None,
-               sample_errors: list[np.ndarray] | None = None) -> tuple[SubsetSums, float, int]:
+               sample_errors: list[np.ndarray] | None = None,
+               maneuver_probs: list[np.ndarray] | None = None) -> tuple[SubsetSums, float, int]:
     """One pass over ``indices`` in order: metric sums, and Σ of ``loss_fn(model, batch)`` × batch size.
 
     ``loss_fn`` (optional) computes the training loss (``modes="true"``) for validation.
     ``sample_errors`` (optional): a list that receives each batch's (B, 25) float32 squared errors of the
     point prediction, NaN where masked, in the order of ``indices`` (for the bootstrap).
+    ``maneuver_probs`` (optional): a list that receives, for a model with maneuver heads, each batch's
+    (B, 8) float32 rows of ``maneuver_rows`` (split them with ``maneuver_fields``); nothing otherwise.
     """
     from trajpool.models.losses import nll_xy
 
@@ -96,12 +103,32 @@ def accumulate(model: torch.nn.Module, assembler: Callable, indices: np.ndarray,
             if sample_errors is not None:
                 sq = squared_error(pred.point_xy.float(), batch.fut_xy.float(), batch.fut_mask)
                 sample_errors.append(torch.where(batch.fut_mask, sq, torch.nan).cpu().numpy().astype(np.float32))
+            if maneuver_probs is not None and lat_pred is not None and lon_pred is not None:
+                maneuver_probs.append(maneuver_rows(pred, batch))
             if loss is not None:
                 loss_sum += float(loss) * len(chunk)
             n += len(chunk)
     finally:
         model.train(was_training)
     return sums, loss_sum, n
+
+
+def maneuver_rows(pred, batch) -> np.ndarray:
+    """(B, 8) float32 [P(lat) (3), P(lon) (3), true lat, true lon] of a batch, in one device transfer
+    (labels 0–2 are exact in float32), so collecting them costs evaluation nothing measurable."""
+    rows = torch.cat((torch.softmax(pred.lat_logits.float(), -1), torch.softmax(pred.lon_logits.float(), -1),
+                      batch.lat.view(-1, 1).float(), batch.lon.view(-1, 1).float()), dim=1)
+    return rows.cpu().numpy().astype(np.float32, copy=False)
+
+
+def maneuver_fields(parts: list[np.ndarray], n: int) -> dict[str, np.ndarray]:
+    """The optional ``SampleErrors`` fields (lat, lon, lat_prob, lon_prob) from ``maneuver_rows`` batches
+    covering all ``n`` samples; {} when the model has no maneuver heads (or nothing was evaluated)."""
+    rows = np.concatenate(parts) if parts else np.zeros((0, 8), np.float32)
+    if len(rows) == 0 or len(rows) != n:
+        return {}
+    return {"lat_prob": rows[:, 0:3], "lon_prob": rows[:, 3:6],
+            "lat": rows[:, 6].astype(np.int8), "lon": rows[:, 7].astype(np.int8)}
 
 
 def _float(pred):
@@ -132,14 +159,16 @@ def evaluate_model(model: torch.nn.Module, dataset, split: str = "test", horizon
              getattr(model, "name", "model"), len(indices), split, stride, keep_weight)
     model = model.to(device)
     parts: list[np.ndarray] = []
+    probs: list[np.ndarray] = []
     sums, _, _ = accumulate(model, BatchAssembler(dataset, fc), indices, batch_size=batch_size,
-                            device=device, amp=amp, sample_errors=parts)
+                            device=device, amp=amp, sample_errors=parts, maneuver_probs=probs)
     errors = SampleErrors(indices, np.asarray(dataset.samples["cls"])[indices], vehicle_ids(dataset, indices),
                           np.concatenate(parts) if parts else np.zeros((0, 25), np.float32), keep_weight,
-                          split_class_counts(dataset, split))
+                          split_class_counts(dataset, split), **maneuver_fields(probs, len(indices)))
     out = {"model": str(getattr(model, "name", type(model).__name__)), "horizon": horizon, "split": split,
            "stride": int(stride), "keep_weight": keep_weight}
     out.update(summarise(sums, horizon, class_weights=keep_class_weights(keep_weight)))
+    out["maneuver_metrics"] = maneuver_metrics(errors)
     add_sample_counts(out, errors)
     add_intervals(out, errors, bootstrap, ci_seed)
     out["maneuvers"] = bool(getattr(model, "maneuvers", False))
