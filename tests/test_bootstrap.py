@@ -180,6 +180,32 @@ def test_combine_seeds_on_hand_made_results() -> None:
     assert r0["subsets"]["overall"]["rmse"] == [1.0, 2.0, 3.0, 4.0, 5.0]  # the inputs are not modified
 
 
+def _metrics(recall_left: float | None, ece: float) -> dict:
+    head = lambda names: {"precision": {n: 0.5 for n in names}, "recall": {n: 0.5 for n in names},  # noqa: E731
+                          "auroc": {n: 0.75 for n in names}, "ece": ece}
+    out = {"lat": head(("keep", "left", "right")), "lon": head(("constant", "slowing", "speeding"))}
+    out["lat"]["recall"]["left"] = recall_left
+    out["lat"]["auroc"]["right"] = 0.6 + ece
+    return out
+
+
+def test_combine_seeds_averages_maneuver_metrics() -> None:
+    e0, e1 = correlated(30), _scaled(correlated(30), 2.0)
+    r0, r1 = _result(e0, [1.0] * 5, 0), _result(e1, [2.0] * 5, 1)
+    r0["maneuver_metrics"], r1["maneuver_metrics"] = _metrics(0.2, 0.1), _metrics(None, 0.3)
+    out = combine_seeds([r0, r1], [e0, e1], [0, 1], n_boot=0)
+    mm = out["maneuver_metrics"]
+    assert mm["lat"]["ece"] == pytest.approx(0.2) and mm["lon"]["ece"] == pytest.approx(0.2)
+    assert mm["lat"]["auroc"]["right"] == pytest.approx(0.8) and mm["lon"]["recall"]["slowing"] == 0.5
+    assert mm["lat"]["recall"]["left"] is None  # undefined for one seed: undefined for the mean
+    assert list(mm["lon"]["auroc"]) == ["constant", "slowing", "speeding"]
+    json.dumps(out, allow_nan=False)
+    r1["maneuver_metrics"] = None  # a seed without the maneuver module (or an older result)
+    assert combine_seeds([r0, r1], [e0, e1], [0, 1], n_boot=0)["maneuver_metrics"] is None
+    del r0["maneuver_metrics"], r1["maneuver_metrics"]  # results written before the field: layout unchanged
+    assert "maneuver_metrics" not in combine_seeds([r0, r1], [e0, e1], [0, 1], n_boot=0)
+
+
 def test_combine_one_seed_and_refusals() -> None:
     e = correlated(20)
     r = _result(e, [1.0] * 5, 0)

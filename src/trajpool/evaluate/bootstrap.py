@@ -251,7 +251,8 @@ def combine_seeds(results: list[dict[str, Any]], errors: list[SampleErrors], see
 
     Each subset: ``rmse`` (and nll, ade, fde, min_ade, min_fde) the mean over seeds, ``rmse_std`` [5] the
     sample std over seeds, ``rmse_ci`` the vehicle-bootstrap interval of the seed-mean RMSE. Also
-    ``maneuver_accuracy`` and ``confusion`` are means over seeds (so confusion entries may be fractional).
+    ``maneuver_accuracy``, ``confusion`` and ``maneuver_metrics`` (each precision, recall, AUROC and ECE)
+    are means over seeds (so confusion entries may be fractional; a metric null for any seed stays null).
     ``per_seed`` keeps each seed's RMSE per subset (and its training record). One seed: that result
     unchanged, plus ``"seeds"``. ``ValueError`` when the seeds were not evaluated on the same samples.
     """
@@ -270,6 +271,8 @@ def combine_seeds(results: list[dict[str, Any]], errors: list[SampleErrors], see
         entry["rmse_ci"] = interval_json(rmse_ci(errors, name, horizon, n_boot, ci_seed), entry["rmse"])
     out["maneuver_accuracy"] = _mean_dicts([r.get("maneuver_accuracy") for r in results])
     out["confusion"] = _mean_confusion([r.get("confusion") for r in results])
+    if any("maneuver_metrics" in r for r in results):  # results written before it keep their layout
+        out["maneuver_metrics"] = _mean_nested([r.get("maneuver_metrics") for r in results])
     out["bootstrap"] = {**(out.get("bootstrap") or {}), "resamples": int(n_boot), "seed": int(ci_seed),
                         "statistic": "mean over seeds of the RMSE"}
     out["per_seed"] = [{"seed": int(s), "rmse": {name: r["subsets"][name]["rmse"] for name in SUBSETS},
@@ -283,6 +286,16 @@ def _mean_dicts(values: list[dict[str, Any] | None]) -> dict[str, Any] | None:
     if any(v is None for v in values):
         return None
     return {k: _mean([v.get(k) for v in values]) for k in values[0]}
+
+
+def _mean_nested(values: list[Any]) -> Any:
+    """Nested dicts of numbers (``maneuver_metrics``) averaged leaf by leaf over seeds, keys from the
+    first; None where any seed has None (or lacks the key)."""
+    if any(v is None for v in values):
+        return None
+    if all(isinstance(v, dict) for v in values):
+        return {k: _mean_nested([v.get(k) for v in values]) for k in values[0]}
+    return _mean(values)
 
 
 def _mean_confusion(values: list[dict[str, Any] | None]) -> dict[str, Any] | None:
