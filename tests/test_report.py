@@ -39,6 +39,13 @@ def evaluation(model: str, scale: float, maneuvers: bool = True, merge_n: int = 
         out["maneuver_accuracy"] = {"lat": 0.9, "lon": 0.7}
         out["confusion"] = {"lat": [[80, 3, 2], [2, 6, 0], [1, 0, 6]], "lon": [[50, 5, 5], [6, 14, 0], [4, 0, 16]],
                             "rows": "true", "columns": "predicted"}
+        out["maneuver_metrics"] = {
+            "lat": {"precision": {"keep": 0.96, "left": 0.67, "right": 0.75},
+                    "recall": {"keep": 0.94, "left": 0.75, "right": 0.86},
+                    "auroc": {"keep": 0.91, "left": 0.88, "right": None}, "ece": 0.042},
+            "lon": {"precision": {"constant": 0.83, "slowing": 0.74, "speeding": 0.76},
+                    "recall": {"constant": 0.83, "slowing": 0.7, "speeding": 0.8},
+                    "auroc": {"constant": 0.8, "slowing": 0.9, "speeding": 0.85}, "ece": 0.1}}
     return out
 
 
@@ -183,6 +190,8 @@ def test_discover_and_write_report(tmp_path):
     assert html.count("data:image/png;base64,") == len(pngs)
     assert not re.search(r"""(src|href)=["'](https?:|//)""", html)  # nothing external
     assert html.count("<table>") >= 5 + 1 + 1  # five subsets, maneuver accuracy, the benchmark table
+    assert html.count("maneuver recognition per class") == 2  # beside each model's confusion matrices
+    assert html.index("confusion matrices (rows true") < html.index("csp: maneuver recognition per class")
 
 
 def test_discover_joins_benchmark_results_to_runs(tmp_path):
@@ -203,6 +212,28 @@ def test_discover_joins_benchmark_results_to_runs(tmp_path):
     assert by_label["csp"].metrics and by_label["csp"].evaluation["model"] == "csp"
     assert by_label["cv"].evaluation["model"] == "cv" and not by_label["cv"].metrics
     assert [t.name for t in tables] == ["table1.md"]
+
+
+def test_maneuver_metric_rows_and_older_results(tmp_path):
+    from trajpool.report.build import MANEUVER_METRICS_HEADER, maneuver_metric_rows
+
+    rows = maneuver_metric_rows(evaluation("csp", 1.0))
+    assert len(rows) == 6 and all(len(r) == len(MANEUVER_METRICS_HEADER) for r in rows)
+    assert rows[0] == ["lateral", "keep", "0.96", "0.94", "0.91", "0.042"]
+    assert rows[2] == ["", "right", "0.75", "0.86", "–", ""]  # a null AUROC is a dash, ECE once per head
+    assert rows[3][:2] == ["longitudinal", "constant"] and rows[3][-1] == "0.100"
+    assert maneuver_metric_rows(evaluation("cv", 1.0, maneuvers=False)) == []
+    assert maneuver_metric_rows({"maneuver_metrics": {"lat": {"recall": {"keep": "x"}, "ece": [1]}}}) == \
+        [["lateral", "keep", "–", "–", "–", "–"]]  # malformed: dashes, no crash
+    # an older evaluation JSON (no maneuver_metrics) still gives its confusion figure, without the table
+    root = fake_benchmark(tmp_path / "bench")
+    old = json.loads((root / "csp" / "evaluation.json").read_text())
+    del old["maneuver_metrics"]
+    (root / "csp" / "evaluation.json").write_text(json.dumps(old))
+    html = write_report(root, tmp_path / "rep", scenes=False).read_text()
+    assert (tmp_path / "rep" / "figures" / "confusion_csp.png").exists()
+    assert html.count("maneuver recognition per class") == 1  # polar_vr only
+    assert "AUROC" in html
 
 
 def test_report_rejects_empty_folder(tmp_path):

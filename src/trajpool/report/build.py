@@ -170,6 +170,40 @@ def _fmt(v: Any, digits: int = 2) -> str:
     return f"{float(v):.{digits}f}"
 
 
+MANEUVER_METRICS_HEADER = ["head", "class", "precision", "recall", "AUROC", "ECE"]
+MANEUVER_METRICS_NOTE = ("Per class: precision and recall at the maneuver of the point prediction (the argmax "
+                         "of each head), one-vs-rest AUROC of the predicted probability (0.5: no better than "
+                         "chance), and per head the expected calibration error of the top label (10 bins). "
+                         "Keep samples are weighted as in \"overall\".")
+
+
+def _number(v: Any) -> float | None:
+    """A finite number from a JSON value, else None (a malformed or older file shows a dash)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        return None
+    return float(v)
+
+
+def maneuver_metric_rows(evaluation: dict[str, Any]) -> list[list[str]]:
+    """Rows of ``MANEUVER_METRICS_HEADER`` from an evaluation's ``maneuver_metrics`` (one per head and
+    class, the head's ECE on its first row); [] when it has none (no maneuver module, older JSON)."""
+    metrics = evaluation.get("maneuver_metrics")
+    if not isinstance(metrics, dict):
+        return []
+    rows: list[list[str]] = []
+    for key, title in (("lat", "lateral"), ("lon", "longitudinal")):
+        head = metrics.get(key)
+        if not isinstance(head, dict):
+            continue
+        parts = {k: head.get(k) if isinstance(head.get(k), dict) else {} for k in ("precision", "recall", "auroc")}
+        names = list(dict.fromkeys(name for part in parts.values() for name in part))
+        for i, name in enumerate(names):
+            rows.append([title if i == 0 else "", name]
+                        + [_fmt(_number(parts[k].get(name)), 2) for k in ("precision", "recall", "auroc")]
+                        + [_fmt(_number(head.get("ece")), 3) if i == 0 else ""])
+    return rows
+
+
 def rmse_table(evals: dict[str, dict[str, Any]], subset: str) -> tuple[list[str], list[list[str]]]:
     """Rows per model: n, RMSE 1–5 s (m, "± half-width" of its 95 % vehicle-bootstrap interval where the
     evaluation has one), ADE, FDE, NLL at 5 s.
@@ -266,19 +300,27 @@ def write_report(root: str | Path, out: str | Path | None = None, data: str | Pa
             header, rows = rmse_table(evals, subset)
             page.heading(f"{subset}", level=3)
             page.table(header, rows)
-        conf = [(label, F.confusion_matrices(ev)) for label, ev in evals.items()]
-        conf = [(label, m) for label, m in conf if m]
+        conf = {label: F.confusion_matrices(ev) for label, ev in evals.items()}
+        conf = {label: m for label, m in conf.items() if m}
+        metric_rows = {label: maneuver_metric_rows(ev) for label, ev in evals.items()}
+        metric_rows = {label: rows for label, rows in metric_rows.items() if rows}
         acc_rows = [[label, _fmt((ev.get("maneuver_accuracy") or {}).get("lat"), 3),
                      _fmt((ev.get("maneuver_accuracy") or {}).get("lon"), 3)]
                     for label, ev in evals.items() if isinstance(ev.get("maneuver_accuracy"), dict)]
-        if acc_rows or conf:
+        if acc_rows or conf or metric_rows:
             page.heading("Maneuver recognition")
             if acc_rows:
                 page.table(["model", "lateral accuracy", "longitudinal accuracy"], acc_rows)
-            for label, matrices in conf:
-                safe = "".join(ch if ch.isalnum() else "_" for ch in label)
-                emit(F.confusion_figure(label, matrices), f"confusion_{safe}",
-                     f"{label}: maneuver confusion matrices (rows true, columns predicted)")
+            if metric_rows:
+                page.paragraph(MANEUVER_METRICS_NOTE, cls="note")
+            for label in evals:
+                if label in conf:
+                    safe = "".join(ch if ch.isalnum() else "_" for ch in label)
+                    emit(F.confusion_figure(label, conf[label]), f"confusion_{safe}",
+                         f"{label}: maneuver confusion matrices (rows true, columns predicted)")
+                if label in metric_rows:
+                    page.table(MANEUVER_METRICS_HEADER, metric_rows[label],
+                               caption=f"{label}: maneuver recognition per class")
 
     if table_files:
         page.heading("Benchmark tables")
