@@ -36,6 +36,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Sequence
 
+import numpy as np
+
 from trajpool.errors import TrajpoolError
 from trajpool.versions import CODE_VERSIONS, all_versions, describe_stale, stale_keys
 
@@ -186,6 +188,8 @@ def _reusable(result_path: Path, errors_path: Path, ckpt: Path | None, settings:
     res = json.loads(result_path.read_text())
     if any(res.get(k) != v for k, v in settings.items()) or not _same_bootstrap(res, spec):
         return None
+    if "maneuver_metrics" not in res:  # made before the maneuver metrics existed: evaluate again (seconds)
+        return None
     if ckpt is not None and ckpt.stat().st_mtime > result_path.stat().st_mtime:
         return None
     return res, SampleErrors.load(errors_path)
@@ -296,8 +300,53 @@ def ratio_markdown(ratios: dict[str, dict[str, list[float | None]]], title: str)
     return "\n".join(lines) + "\n"
 
 
-def tabulate(results: dict[str, dict], errors: dict[str, list], out: Path, title: str) -> tuple[list, dict]:
-    """Tables I–III and the ratio to CV of one evaluated dataset, written into ``out``."""
+def pairwise(results: dict[str, dict], errors: dict[str, list], n_boot: int, seed: int,
+             horizons: tuple[int, ...] = (3, 5)) -> list[dict[str, Any]]:
+    """Every pair of the paper's five methods (and vlstm / cv / cv_raw when run), per subset and horizon:
+    RMSE(a) − RMSE(b) with its 95 % paired vehicle-bootstrap interval on the same test samples."""
+    from itertools import combinations
+
+    from trajpool.evaluate.bootstrap import paired_difference_ci
+    from trajpool.evaluate.tables import BASELINES, FIVE
+
+    names = [v for v in (*FIVE, *BASELINES) if v in errors]
+    rows = []
+    for subset in results[names[0]]["subsets"] if names else ():
+        for a, b in combinations(names, 2):
+            ci = paired_difference_ci(errors[a], errors[b], subset, n_boot=n_boot, seed=seed)
+            for h in horizons:
+                ra, rb = results[a]["subsets"][subset]["rmse"][h - 1], results[b]["subsets"][subset]["rmse"][h - 1]
+                lo, hi = (float(v) for v in ci[h - 1])
+                if ra is None or rb is None or not (np.isfinite(lo) and np.isfinite(hi)):
+                    continue
+                rows.append({"subset": subset, "horizon_s": h, "a": a, "b": b, "difference_m": ra - rb,
+                             "ci": [lo, hi], "verdict": "a better" if hi < 0 else "b better" if lo > 0 else "tie"})
+    return rows
+
+
+def pairwise_markdown(rows: list[dict[str, Any]], horizon: int = 5) -> str:
+    """The significant pairs per subset at ``horizon`` s, then how many pairs were ties."""
+    from trajpool.evaluate.tables import DISPLAY
+
+    lines = [f"**Paired comparisons at {horizon} s** (RMSE difference, 95 % paired vehicle-bootstrap interval; "
+             "only pairs whose interval excludes zero are listed).", ""]
+    for subset in dict.fromkeys(r["subset"] for r in rows):
+        sel = [r for r in rows if r["subset"] == subset and r["horizon_s"] == horizon]
+        sig = [r for r in sel if r["verdict"] != "tie"]
+        parts = []
+        for r in sorted(sig, key=lambda r: -abs(r["difference_m"])):
+            win, lose = (r["a"], r["b"]) if r["verdict"] == "a better" else (r["b"], r["a"])
+            d = abs(r["difference_m"])
+            lo, hi = sorted(abs(v) for v in r["ci"])
+            parts.append(f"{DISPLAY.get(win, win)} < {DISPLAY.get(lose, lose)} by {d:.2f} [{lo:.2f}, {hi:.2f}]")
+        lines.append(f"- *{subset}*: " + ("; ".join(parts) if parts else "no significant difference")
+                     + f" ({len(sel) - len(sig)} of {len(sel)} pairs tie).")
+    return "\n".join(lines) + "\n"
+
+
+def tabulate(results: dict[str, dict], errors: dict[str, list], out: Path, title: str, bootstrap: int = 1000,
+             ci_seed: int = 0) -> tuple[list, dict]:
+    """Tables I–III, the ratio to CV and the paired comparisons of one evaluated dataset, into ``out``."""
     from trajpool.evaluate.tables import paper_tables, write_tables
     from trajpool.io import write_json_atomic, write_text_atomic
 
@@ -307,6 +356,10 @@ def tabulate(results: dict[str, dict], errors: dict[str, list], out: Path, title
     if ratios:
         write_json_atomic(out / "ratio_to_cv.json", ratios)
         write_text_atomic(out / "ratio_to_cv.md", ratio_markdown(ratios, title))
+    if bootstrap > 0:
+        pairs = pairwise(results, errors, bootstrap, ci_seed)
+        write_json_atomic(out / "pairs.json", pairs)
+        write_text_atomic(out / "pairs.md", pairwise_markdown(pairs, 3) + "\n" + pairwise_markdown(pairs, 5))
     return tables, ratios
 
 
@@ -371,9 +424,10 @@ def run_benchmark(spec: BenchmarkSpec) -> dict[str, Any]:
         log.info("%s: done in %.0f s (RMSE 1–5 s: %s m)", variant, time.perf_counter() - t0,
                  " ".join(_fmt(v) for v in results[variant]["subsets"]["overall"]["rmse"]))
 
-    tables, ratios = tabulate(results, errors, out, "In distribution (test split).")
+    tables, ratios = tabulate(results, errors, out, "In distribution (test split).", spec.bootstrap, spec.ci_seed)
     cross_tables = {name: tabulate(cross[name], cross_errors[name], out / "cross" / name,
-                                   f"Cross-scene ({name}, not trained on).") for name in test_sets}
+                                   f"Cross-scene ({name}, not trained on).", spec.bootstrap, spec.ci_seed)
+                    for name in test_sets}
     history = out / "commands.txt"  # every call that trained or evaluated into DIR, in order
     with history.open("a") as f:
         f.write(f"{started}  {spec.command}\n")
@@ -471,5 +525,7 @@ def readme_markdown(report: dict[str, Any], dataset, tables, history: Sequence[s
               + "; code " + json.dumps(report["versions"]), ""]
     body = [to_markdown(t) for t in tables]
     ratio = ratio_markdown(report["ratio_to_cv"], "In distribution (test split).")
+    pairs = Path(report["spec"]["out"]) / "pairs.md"
+    ratio += ("\n" + pairs.read_text()) if pairs.exists() else ""
     return "\n".join(header) + "\n" + "\n".join(body) + ("\n" + ratio if ratio else "") + \
         "\n## All variants (overall test set)\n\n" + details_markdown(report["results"], report["speed"])
