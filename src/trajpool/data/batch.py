@@ -6,6 +6,10 @@ has its history at n−30 … n. Each batch is therefore one gather from a packe
 (x, y relative to a per-recording origin, speed, heading; float32), no per-sample Python and no
 search. Features (SPEC §4) are then computed on whole tensors with ``trajpool.features``, for the
 real neighbours only, and scattered into the padded (B, K) layout.
+
+Training batches may be augmented (beyond the paper; ``TrainingBatches``, evaluation never is):
+left–right mirroring and Gaussian position noise act on the gathered positions and headings before
+any feature is computed, so r, φ and Vr follow them consistently (``Augment``).
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ from typing import Literal
 import numpy as np
 import torch
 
-from trajpool.constants import DOWNSAMPLE, FUT_FRAMES, HIST_FRAMES
+from trajpool.constants import DOWNSAMPLE, FUT_FRAMES, GRID_ROWS, HIST_FRAMES
 from trajpool.data.batch_types import Batch
 from trajpool.errors import TrajpoolError
 from trajpool.features import REPRESENTATIONS, input_dim
@@ -24,6 +28,8 @@ from trajpool.features import REPRESENTATIONS, input_dim
 HIST_OFFSETS = np.arange(-HIST_FRAMES, 1, DOWNSAMPLE, dtype=np.int64)  # (16,) −30 … 0
 FUT_OFFSETS = np.arange(DOWNSAMPLE, FUT_FRAMES + 1, DOWNSAMPLE, dtype=np.int64)  # (25,) 2 … 50
 _TOL = 1e-6
+LAT_MIRROR = np.array([0, 2, 1], dtype=np.int64)  # keep, left, right → keep, right, left
+CLS_MIRROR = np.array([0, 3, 3, 2], dtype=np.int64)  # keep, merge, left, right → keep, right, right, left
 
 
 @dataclass(frozen=True)
@@ -55,8 +61,27 @@ class FeatureConfig:
         return input_dim(self.representation, self.angle_encoding)
 
 
+@dataclass(frozen=True)
+class Augment:
+    """One batch's training augmentation, per sample (beyond the paper; drawn by ``TrainingBatches``).
+
+    ``mirror`` (B,) bool: the sample is mirrored left–right about the ego's track: every lateral
+    coordinate x → −x (ego and neighbours, history and future), every heading θ → π − θ (so φ → π − φ,
+    Vr unchanged), the grid's left and right lane columns swap, and so do the left and right labels
+    (lat left ↔ right; cls merge/left → right, right → left). ``ego_noise`` (B, 15, 2) and
+    ``nbr_noise`` (E, 16, 2): metres added to the ego's history t−30 … t−2 and to the neighbour
+    histories t−30 … t, E being the batch's neighbour entries of the prepared range in order (before a
+    narrower distance neighbourhood drops some). The ego's point at t is the origin O and stays exact,
+    so the targets, relative to O, are untouched.
+    """
+
+    mirror: np.ndarray | None = None
+    ego_noise: np.ndarray | None = None
+    nbr_noise: np.ndarray | None = None
+
+
 class BatchAssembler:
-    """``assembler(indices) -> Batch`` for a ``Dataset`` (see ``store.py``) and a ``FeatureConfig``."""
+    """``assembler(indices[, augment]) -> Batch`` for a ``Dataset`` (see ``store.py``) and a ``FeatureConfig``."""
 
     def __init__(self, dataset, feature_config: FeatureConfig | None = None) -> None:
         fc = feature_config or FeatureConfig()
@@ -98,8 +123,13 @@ class BatchAssembler:
     def __len__(self) -> int:
         return int(len(self._rows))
 
-    def __call__(self, indices) -> Batch:
-        """Batch of samples ``indices`` (B,) (array, list or tensor of int).
+    def neighbour_counts(self, indices: np.ndarray) -> np.ndarray:
+        """(B,) neighbour entries of each sample in the prepared range (what ``Augment.nbr_noise`` covers)."""
+        idx = np.asarray(indices, dtype=np.int64)
+        return (self._hi[idx] - self._lo[idx]).astype(np.int64)
+
+    def __call__(self, indices, augment: Augment | None = None) -> Batch:
+        """Batch of samples ``indices`` (B,) (array, list or tensor of int), ``augment``ed if given.
 
         Features are computed only for real neighbours (packed, ``ne`` entries) and then scattered
         into the (B, K) padding, so a batch costs its neighbours, not its largest neighbourhood.
@@ -120,10 +150,12 @@ class BatchAssembler:
         epos = np.repeat(lo - first, cnt) + ar
         nrow = self._nbr_row[epos].astype(np.int64)
         ncell = self._nbr_cell[epos].astype(np.int64)
+        nbr_noise = augment.nbr_noise if augment is not None else None
         if self._narrow:  # narrower distance neighbourhood than prepared: judged at t
             d = np.take(self._pack, nrow, axis=0)[:, :2] - np.take(self._pack, rows[owner], axis=0)[:, :2]
             keep = (np.abs(d[:, 0]) <= self.config.d_lat + _TOL) & (np.abs(d[:, 1]) <= self.config.d_lon + _TOL)
             owner, flat, nrow, ncell = owner[keep], flat[keep], nrow[keep], ncell[keep]
+            nbr_noise = nbr_noise[keep] if nbr_noise is not None else None
             ne = len(nrow)
         fmask = FUT_OFFSETS <= self._fut_frames[idx][:, None]  # (B, 25)
         ego_rows = np.concatenate((rows[:, None] + HIST_OFFSETS,
@@ -132,10 +164,17 @@ class BatchAssembler:
         g = np.take(self._pack, gather, axis=0)  # (B·41 + ne·16, 4) x, y, speed, heading (~10x faster than pack[gather])
         ge = g[: b * 41].reshape(b, 41, 4)
         gn = g[b * 41:].reshape(ne, 16, 4)
+        mirror = augment.mirror if augment is not None else None
+        if mirror is not None:  # θ → π − θ before anything reads a heading (g is this call's own copy)
+            ge[..., 3] = np.where(mirror[:, None], mirror_heading(ge[..., 3]), ge[..., 3])
+            gn[..., 3] = np.where(mirror[owner][:, None], mirror_heading(gn[..., 3]), gn[..., 3])
+            ncell = np.where(mirror[owner], mirror_cell(ncell), ncell)
         origin = ge[:, 15, :2]  # (B, 2) the ego at t
         v0, h0 = ge[:, 15, 2], ge[:, 15, 3]
         ego_xy = ge[..., :2] - origin[:, None]  # (B, 41, 2) history then future, relative to O
         n_xy = gn[..., :2] - origin[owner][:, None]  # (ne, 16, 2)
+        if augment is not None:
+            _augment_positions(ego_xy, n_xy, owner, mirror, augment.ego_noise, nbr_noise)
         hist_xy = ego_xy[:, :16]
         fut_xy = ego_xy[:, 16:] * fmask[..., None]
         rep = self.config.representation
@@ -161,14 +200,16 @@ class BatchAssembler:
         cell[flat] = ncell
         t = lambda a: torch.from_numpy(np.ascontiguousarray(a))
         lab = self._labels
+        lat, cls = lab["lat"][idx].astype(np.int64), lab["cls"][idx].astype(np.int64)
+        if mirror is not None:
+            lat, cls = np.where(mirror, LAT_MIRROR[lat], lat), np.where(mirror, CLS_MIRROR[cls], cls)
         return Batch(
             representation=rep, hist=t(hist), nbr_hist=torch.from_numpy(nbr_hist),
             nbr_mask=torch.from_numpy(mask.reshape(b, k)),
             nbr_cell=torch.from_numpy(cell.reshape(b, k)), fut=t(fut), fut_mask=torch.from_numpy(fmask),
             hist_xy=t(hist_xy), fut_xy=t(fut_xy), nbr_xy=torch.from_numpy(nbr_xy), ego_speed=t(v0), ego_heading=t(h0),
-            lat=torch.from_numpy(lab["lat"][idx].astype(np.int64)),
-            lon=torch.from_numpy(lab["lon"][idx].astype(np.int64)),
-            cls=torch.from_numpy(lab["cls"][idx].astype(np.int64)),
+            lat=torch.from_numpy(lat), lon=torch.from_numpy(lab["lon"][idx].astype(np.int64)),
+            cls=torch.from_numpy(cls),
             index=torch.from_numpy(idx.copy()))
 
     def _features(self, xy: np.ndarray, speed: np.ndarray, heading: np.ndarray, v0: np.ndarray,
@@ -197,6 +238,88 @@ class BatchAssembler:
             return f
         phi = f[..., 1:2]
         return np.concatenate((f[..., :1], np.sin(phi), np.cos(phi), f[..., 2:]), axis=-1)
+
+
+class TrainingBatches:
+    """``batches((epoch, pos, global_indices)) -> Batch``: this process's share of training step
+    ``pos`` of ``epoch``, augmented (beyond the paper; both off by default, and then it is exactly
+    ``assembler(share)``).
+
+    ``mirror``: the probability that a sample is mirrored left–right (``Augment``): driving is
+    left–right symmetric up to the side of the median and the ramps (which the mirror swaps too), and
+    mirroring turns left changes into right ones and back, so the rarer direction gets the examples
+    of the more common one. ``noise``: σ (m) of Gaussian
+    noise per axis and per history point of the ego and its neighbours (NGSIM's positions are noisy,
+    the simulator's exact), so a model trained on simulated traffic does not rely on exact positions.
+
+    The draws are a pure function of (seed, epoch, pos) (``numpy.random.default_rng([seed, epoch,
+    pos])``), so a resumed run augments exactly as an uninterrupted one. They are made for the whole
+    global batch and each DDP rank takes its share (``rank``/``world``, the slicing of
+    ``train.distributed.rank_slice``): a sample's augmentation depends on its place in the global
+    batch only, not on the number of processes.
+    """
+
+    def __init__(self, assembler: BatchAssembler, *, mirror: float = 0.0, noise: float = 0.0, seed: int = 0,
+                 rank: int = 0, world: int = 1) -> None:
+        self.assembler, self.mirror, self.noise, self.seed = assembler, float(mirror), float(noise), int(seed)
+        self.rank, self.world = int(rank), int(world)
+
+    @property
+    def augments(self) -> bool:
+        return self.mirror > 0 or self.noise > 0
+
+    def __call__(self, step: tuple[int, int, np.ndarray]) -> Batch:
+        epoch, pos, global_idx = step
+        global_idx = np.asarray(global_idx, dtype=np.int64)
+        per = len(global_idx) // self.world
+        lo, hi = self.rank * per, (self.rank + 1) * per
+        if not self.augments:
+            return self.assembler(global_idx[lo:hi])
+        return self.assembler(global_idx[lo:hi], self.draw(global_idx, epoch, pos, lo, hi))
+
+    def draw(self, global_idx: np.ndarray, epoch: int, pos: int, lo: int = 0, hi: int | None = None) -> Augment:
+        """The augmentation of samples ``lo:hi`` of the global batch ``global_idx`` at (epoch, pos)."""
+        hi = len(global_idx) if hi is None else hi
+        rng = np.random.default_rng([self.seed, epoch, pos])
+        n = len(global_idx)
+        mirror = rng.random(n)[lo:hi] < self.mirror if self.mirror > 0 else None
+        if not self.noise > 0:
+            return Augment(mirror=mirror)
+        cnt = self.assembler.neighbour_counts(global_idx)
+        first = np.concatenate(([0], np.cumsum(cnt)))
+        sigma = np.float32(self.noise)
+        ego = rng.standard_normal((n, 15, 2), dtype=np.float32)[lo:hi] * sigma
+        nbr = rng.standard_normal((int(first[-1]), 16, 2), dtype=np.float32)[first[lo]:first[hi]] * sigma
+        return Augment(mirror=mirror, ego_noise=ego, nbr_noise=nbr)
+
+
+def _augment_positions(ego_xy: np.ndarray, n_xy: np.ndarray, owner: np.ndarray, mirror: np.ndarray | None,
+                       ego_noise: np.ndarray | None, nbr_noise: np.ndarray | None) -> None:
+    """In place on the positions relative to O: x → −x for mirrored samples (ego history and future,
+    neighbours), then the history noise (not on the ego at t, the origin; not on the future)."""
+    if mirror is not None:
+        sign = np.where(mirror, np.float32(-1), np.float32(1))
+        ego_xy[..., 0] *= sign[:, None]
+        n_xy[..., 0] *= sign[owner][:, None]
+    if ego_noise is not None:
+        ego_xy[:, :15] += ego_noise
+    if nbr_noise is not None:
+        n_xy += nbr_noise
+
+
+def mirror_heading(heading: np.ndarray) -> np.ndarray:
+    """θ → π − θ (φ's axes: atan2(Δy, Δx), π/2 straight ahead), float32: the heading of the left–right
+    mirrored motion. π is float32's π (what atan2 gives a float32 angle), so the range stays
+    [−π, π] as stored, and mirroring twice gives the heading back (a float64 π would send π to −π)."""
+    pi = float(np.float32(np.pi))
+    h = pi - heading.astype(np.float64)
+    return np.where(h > pi, h - 2 * pi, h).astype(np.float32)
+
+
+def mirror_cell(cell: np.ndarray) -> np.ndarray:
+    """Grid cell col·13 + row → (2 − col)·13 + row (left and right lane columns swap); −1 stays −1."""
+    cell = np.asarray(cell, dtype=np.int64)
+    return np.where(cell >= 0, (2 - cell // GRID_ROWS) * GRID_ROWS + cell % GRID_ROWS, cell)
 
 
 def recording_origins(rec: np.ndarray, frame: np.ndarray, x: np.ndarray, y: np.ndarray,
