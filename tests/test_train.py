@@ -288,3 +288,61 @@ def test_runs_record_code_and_dataset_versions(dataset: Path, tmp_path: Path) ->
         assert obj["versions"] == CODE_VERSIONS and obj["dataset_versions"] == data_versions
     summary = json.loads((run / "summary.json").read_text())
     assert summary["phases_run"] == ["mse"] and summary["nll_phase_ran"] is False and summary["finished"]
+
+
+OPTIONS = {"augment_mirror": 0.5, "augment_noise": 0.05, "maneuver_loss": "weighted", "oversample_lane_changes": 3.0}
+
+
+def test_resume_with_every_option_on_equals_uninterrupted(dataset: Path, tmp_path: Path) -> None:
+    """Mirroring, noise, the weighted maneuver loss and the oversampler draw from (seed, epoch, step):
+    a resumed run takes exactly the steps of an uninterrupted one, and the options do change the run."""
+    full = train(tiny(dataset, tmp_path / "full", **OPTIONS))
+    part = train(tiny(dataset, tmp_path / "part", max_steps=17, **OPTIONS))
+    train(tiny(dataset, tmp_path / "part", max_steps=None), resume=part)
+    a, b = epochs(full), epochs(part)
+    assert len(a) == 2 and [strip_times(r) for r in a] == [strip_times(r) for r in b]
+    for name in ("last.pt", "best.pt"):
+        for k, v in weights(full / name).items():
+            assert torch.equal(v, weights(part / name)[k]), (name, k)
+    plain = train(tiny(dataset, tmp_path / "plain", max_steps=17))
+    assert epochs(part, partial=True)[0]["train_loss"] != epochs(plain, partial=True)[0]["train_loss"]
+    # the class weights are recorded where the run is: config.json and every checkpoint
+    saved = json.loads((full / "config.json").read_text())
+    assert saved["train"]["maneuver_loss"] == "weighted" and saved["train"]["augment_mirror"] == 0.5
+    cw = saved["class_weights"]
+    assert set(cw) == {"lat", "lon"} and len(cw["lat"]) == 3 and cw["lat"][1] > cw["lat"][0]
+    for name in ("last.pt", "best.pt"):
+        assert torch.load(full / name, weights_only=True)["class_weights"] == cw
+    assert json.loads((plain / "config.json").read_text())["class_weights"] is None
+
+
+def test_class_weights_are_inverse_frequencies_of_the_mirrored_training_labels() -> None:
+    from trajpool.train.loop import maneuver_class_weights
+
+    lat = np.array([0] * 80 + [1] * 15 + [2] * 5)
+    lon = np.array([0] * 50 + [1] * 25 + [2] * 25)
+    assert maneuver_class_weights(TrainConfig(), lat, lon) is None
+    cw = maneuver_class_weights(TrainConfig(maneuver_loss="weighted"), lat, lon)
+    assert cw["lat"] == pytest.approx([100 / 240, 100 / 45, 100 / 15])
+    assert cw["lon"] == pytest.approx([100 / 150, 100 / 75, 100 / 75])
+    assert np.dot([80, 15, 5], cw["lat"]) == pytest.approx(100)  # mean weight over the training samples: 1
+    half = maneuver_class_weights(TrainConfig(maneuver_loss="weighted", augment_mirror=0.5), lat, lon)
+    assert half["lat"] == pytest.approx([100 / 240, 100 / 30, 100 / 30])  # 10 left and 10 right seen on average
+
+
+def test_new_options_default_off_and_are_validated() -> None:
+    cfg = TrainConfig()
+    assert (cfg.augment_mirror, cfg.augment_noise, cfg.maneuver_loss, cfg.focal_gamma,
+            cfg.oversample_lane_changes) == (0.0, 0.0, "ce", 2.0, 1.0)
+    for name in sorted((REPO / "configs").glob("*.toml")):  # the paper's recipe as published
+        shipped = load_train_config(str(name))
+        assert all(getattr(shipped, k) == getattr(cfg, k) for k in (*OPTIONS, "focal_gamma")), name
+    got = load_train_config(None, ["augment_mirror=0.5", "augment_noise=0.3", "maneuver_loss=focal", "focal_gamma=1",
+                                   "oversample_lane_changes=4"])
+    assert (got.augment_mirror, got.augment_noise, got.maneuver_loss, got.focal_gamma,
+            got.oversample_lane_changes) == (0.5, 0.3, "focal", 1.0, 4.0)
+    for bad, match in (("augment_mirror=1.5", "augment_mirror"), ("augment_noise=-1", "augment_noise"),
+                       ("maneuver_loss=hinge", "maneuver_loss"), ("focal_gamma=-1", "focal_gamma"),
+                       ("oversample_lane_changes=0", "oversample_lane_changes")):
+        with pytest.raises(ValueError, match=match):
+            load_train_config(None, [bad])

@@ -47,6 +47,25 @@ class TrainConfig:
     norm_samples: int = 4096  # training samples used for the input normalisation statistics
     prefetch: bool = True  # assemble the next batch in a background thread while the model trains
 
+    # --- generalisation and class imbalance (beyond the paper; all off by default) ------------
+    augment_mirror: float = 0.0  # probability that a training sample is mirrored left–right: x → −x
+    # for ego and neighbours (histories, targets), headings θ → π − θ (so φ → π − φ, Vr unchanged),
+    # the grid's left and right lane columns and the left/right labels swap (data/batch.py
+    # TrainingBatches; drawn from (seed, epoch, step)); 0 = off, the paper
+    augment_noise: float = 0.0  # σ (m) of Gaussian noise added per axis to every history point of the
+    # ego (but its point at t, the origin) and of its neighbours in training batches, before the
+    # features (r, φ, Vr) are computed; targets untouched (NGSIM's positions are noisy, the
+    # simulator's exact); 0 = off, the paper
+    maneuver_loss: Literal["ce", "weighted", "focal"] = "ce"  # the maneuver heads' loss (models/losses.py):
+    # "ce" the paper's cross-entropy; "weighted" with inverse-frequency class weights of the training
+    # split (lateral counts after the expected mirroring; recorded as class_weights in config.json and
+    # in every checkpoint); "focal" −(1 − p_t)^γ log p_t
+    focal_gamma: float = 2.0  # γ of maneuver_loss = "focal" (0 = plain cross-entropy)
+    oversample_lane_changes: float = 1.0  # lane-change training samples (lateral label left/right) are
+    # drawn this many times as often as keep samples in each epoch's order (same steps per epoch), every
+    # loss reweighted by the inverse sampling rate so that its expectation (and the mixture's calibration)
+    # is the unweighted one (train/loop.py oversampled_order); 1 = off, the paper (each sample once an epoch)
+
     # --- validation, checkpoints, early stopping -----------------------------------------------
     patience: int = 3  # epochs without val-loss improvement before leaving the phase (0 = never)
     eval_batch_size: int = 512  # samples per validation batch
@@ -78,6 +97,11 @@ class TrainConfig:
             (self.norm_samples >= 1, "norm_samples must be ≥ 1"),
             (self.checkpoint_every >= 0, "checkpoint_every must be ≥ 0"),
             (0 <= self.min_future_s <= 5, "min_future_s must be within [0, 5] s"),
+            (0 <= self.augment_mirror <= 1, "augment_mirror is a probability, within [0, 1]"),
+            (self.augment_noise >= 0, "augment_noise (σ in m) must be ≥ 0"),
+            (self.maneuver_loss in ("ce", "weighted", "focal"), "maneuver_loss must be ce, weighted or focal"),
+            (self.focal_gamma >= 0, "focal_gamma must be ≥ 0"),
+            (self.oversample_lane_changes > 0, "oversample_lane_changes must be > 0"),
         ]
         for ok, message in checks:
             if not ok:

@@ -17,6 +17,13 @@ Determinism: the epoch's sample order is a permutation drawn from ``numpy.random
 epoch])`` (no state to carry), the model is initialised after ``torch.manual_seed(seed)``, and
 ``last.pt`` stores the torch/numpy/python RNG states, so a resumed run takes exactly the steps an
 uninterrupted one would have taken.
+
+Options beyond the paper (``TrainConfig``, all off by default): the augmentation of the training
+batches (``data.batch.TrainingBatches``: left–right mirroring, position noise; its draws a pure
+function of (seed, epoch, step of the epoch)), a weighted or focal maneuver loss (``LossOptions``,
+class weights from ``maneuver_class_weights``), and a sampler that over-draws lane changes
+(``oversampled_order``, still a pure function of (seed, epoch)) with the losses reweighted by
+``oversampling_weights``.
 """
 
 from __future__ import annotations
@@ -29,7 +36,7 @@ import random
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, Iterable, Iterator
 
@@ -37,6 +44,7 @@ import numpy as np
 import torch
 
 from trajpool.constants import RAW_RATE_HZ
+from trajpool.data.labels import LAT_KEEP
 from trajpool.errors import TrajpoolError
 from trajpool.evaluate.evaluate import accumulate, autocast, feature_config_for
 from trajpool.evaluate.metrics import finite_or_none, summarise
@@ -55,14 +63,118 @@ def epoch_order(indices: np.ndarray, seed: int, epoch: int) -> np.ndarray:
     return np.random.default_rng([seed, epoch]).permutation(indices)
 
 
-def phase_loss(model: torch.nn.Module, batch, phase: str, maneuver_weight: float) -> torch.Tensor:
-    """MSE phase: masked MSE of mode 0's positions; NLL phase: masked NLL + weighted maneuver CE."""
+def oversampling_rates(lane_change: np.ndarray, factor: float) -> np.ndarray:
+    """(N,) probability p of each training sample per draw: ∝ ``factor`` for a lane change, 1 for a keep."""
+    rate = np.where(lane_change, float(factor), 1.0)
+    return rate / rate.sum()
+
+
+def systematic_draw(p: np.ndarray, u: float) -> np.ndarray:
+    """``len(p)`` draws from the distribution ``p`` by systematic resampling with offset ``u`` ∈ [0, 1):
+    the positions (u + j) / N, j < N, in the cumulative distribution (ascending). Sample i is drawn
+    ⌊N·p_i⌋ or ⌈N·p_i⌉ times, N·p_i on average over u: unbiased like N independent draws, with far
+    less spread (every lane change is drawn about ``factor`` times, not 0 or 7 times)."""
+    n = len(p)
+    cum = np.cumsum(p)
+    cum[-1] = 1.0  # (u + j) / N < 1: never past the last sample
+    return np.searchsorted(cum, (u + np.arange(n)) / n, side="right")
+
+
+def oversampled_order(indices: np.ndarray, lane_change: np.ndarray, factor: float, seed: int,
+                      epoch: int) -> np.ndarray:
+    """The epoch's training indices with the lane changes (``lane_change`` (N,) bool) drawn ``factor``
+    times as often as keep samples: N systematic draws, shuffled. Like ``epoch_order`` a pure function
+    of (seed, epoch), identical on every rank, and as long (the same steps per epoch)."""
+    rng = np.random.default_rng([seed, epoch])
+    block = np.argsort(~lane_change, kind="stable")  # lane changes first: their total is N·P(change) ± 1
+    drawn = block[systematic_draw(oversampling_rates(lane_change[block], factor), float(rng.random()))]
+    return rng.permutation(indices[drawn])
+
+
+def training_order(indices: np.ndarray, lane_change: np.ndarray, cfg: TrainConfig, epoch: int) -> np.ndarray:
+    """The epoch's order: ``epoch_order`` (the recipe) or, with ``oversample_lane_changes``, ``oversampled_order``."""
+    if cfg.oversample_lane_changes == 1:
+        return epoch_order(indices, cfg.seed, epoch)
+    return oversampled_order(indices, lane_change, cfg.oversample_lane_changes, cfg.seed, epoch)
+
+
+def oversampling_weights(lane_change: np.ndarray, factor: float) -> tuple[float, float]:
+    """(keep, lane change) loss weights 1 / (N·p) of the oversampler: sample i is drawn N·p_i times on
+    average, so over the draws E[Σ w·f] = Σ_samples f for every per-sample quantity f (a loss, its
+    count of valid steps), and the reweighted losses have the unweighted ones' expectation."""
+    n, n_change = len(lane_change), int(np.count_nonzero(lane_change))
+    z = factor * n_change + (n - n_change)
+    return z / n, z / (n * factor)
+
+
+def maneuver_class_weights(cfg: TrainConfig, lat: np.ndarray, lon: np.ndarray) -> dict[str, list[float]] | None:
+    """Inverse-frequency class weights of the training labels for ``maneuver_loss = "weighted"`` (None
+    otherwise): {"lat": [keep, left, right], "lon": [constant, slowing, speeding]}, each with mean 1
+    over the training samples. The lateral counts are those the model sees: mirroring with
+    probability p moves a share p of the left changes to right and back."""
+    from trajpool.models.losses import inverse_frequency_weights
+
+    if cfg.maneuver_loss != "weighted":
+        return None
+    lat_n = np.bincount(np.asarray(lat, np.int64), minlength=3)[:3].astype(np.float64)
+    lat_n = (1 - cfg.augment_mirror) * lat_n + cfg.augment_mirror * lat_n[[0, 2, 1]]
+    lon_n = np.bincount(np.asarray(lon, np.int64), minlength=3)[:3]
+    return {"lat": inverse_frequency_weights(lat_n), "lon": inverse_frequency_weights(lon_n)}
+
+
+def run_class_weights(cfg: TrainConfig, ckpt: dict[str, Any] | None, dataset,
+                      train_idx: np.ndarray) -> dict[str, list[float]] | None:
+    """The run's ``maneuver_class_weights``: computed once from the training labels, and on a resume
+    those the checkpoint recorded (the run keeps the weights it started with)."""
+    if ckpt is not None and ckpt.get("class_weights") is not None:
+        return ckpt["class_weights"]
+    lab = dataset.labels
+    return maneuver_class_weights(cfg, np.asarray(lab["lat"])[train_idx], np.asarray(lab["lon"])[train_idx])
+
+
+@dataclass(frozen=True)
+class LossOptions:
+    """What ``phase_loss`` adds up besides the recipe's terms: the maneuver loss's kind, γ and class
+    weights, and the oversampler's per-sample weights (training batches only: validation batches are
+    not resampled). The defaults are the recipe's loss."""
+
+    maneuver_weight: float = 1.0
+    maneuver_loss: str = "ce"
+    focal_gamma: float = 2.0
+    class_weights: tuple[tuple[float, ...], tuple[float, ...]] | None = None  # (lat, lon), "weighted"
+    sample_weights: tuple[float, float] | None = None  # (keep, lane change), ``oversampling_weights``
+
+    def weight(self, lat: torch.Tensor) -> torch.Tensor | None:
+        """(B,) per-sample loss weights of a batch with lateral labels ``lat``; None without oversampling."""
+        if self.sample_weights is None:
+            return None
+        keep, change = self.sample_weights
+        return torch.full(lat.shape, keep, device=lat.device).masked_fill_(lat != LAT_KEEP, change)
+
+
+def loss_options(cfg: TrainConfig, class_weights: dict[str, list[float]] | None,
+                 lane_change: np.ndarray) -> LossOptions:
+    """The training batches' ``LossOptions`` (validation: the same with ``sample_weights=None``)."""
+    over = cfg.oversample_lane_changes
+    return LossOptions(
+        maneuver_weight=cfg.maneuver_weight, maneuver_loss=cfg.maneuver_loss, focal_gamma=cfg.focal_gamma,
+        class_weights=(tuple(class_weights["lat"]), tuple(class_weights["lon"])) if class_weights else None,
+        sample_weights=oversampling_weights(lane_change, over) if over != 1 else None)
+
+
+def phase_loss(model: torch.nn.Module, batch, phase: str, options: LossOptions | float) -> torch.Tensor:
+    """MSE phase: masked MSE of mode 0's positions; NLL phase: masked NLL + weighted maneuver loss.
+    ``options``: ``LossOptions``, or just the maneuver weight (the recipe's loss otherwise)."""
     from trajpool.models import losses
 
+    opt = options if isinstance(options, LossOptions) else LossOptions(maneuver_weight=float(options))
     pred = model(batch, modes="true")
+    weight = opt.weight(batch.lat)
     if phase == "mse":
-        return losses.mse_loss(pred, batch)
-    return losses.nll_loss(pred, batch) + maneuver_weight * losses.maneuver_loss(pred, batch)
+        return losses.mse_loss(pred, batch, weight)
+    maneuver = losses.maneuver_loss(pred, batch, weight, kind=opt.maneuver_loss, class_weights=opt.class_weights,
+                                    gamma=opt.focal_gamma)
+    return losses.nll_loss(pred, batch, weight) + opt.maneuver_weight * maneuver
 
 
 def end_of_epoch(s: dict[str, Any], val_loss: float, cfg: TrainConfig) -> bool:
@@ -248,7 +360,7 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
     """Train one model; returns the run folder (config.toml/json, metrics.jsonl, best.pt, last.pt,
     summary.json). ``resume``: a run folder whose ``last.pt`` is continued (its saved config is used,
     except ``max_steps``, which is taken from ``config``)."""
-    from trajpool.data.batch import BatchAssembler
+    from trajpool.data.batch import BatchAssembler, TrainingBatches
     from trajpool.data.store import open_dataset, require_current
     from trajpool.models.checkpoint import model_from_state, model_state
     from trajpool.models.normalization import feature_stats
@@ -295,6 +407,10 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
         fut_frames = np.asarray(dataset.samples["fut_frames"])[train_idx]
         train_idx = train_idx[fut_frames >= round(cfg.min_future_s * RAW_RATE_HZ)]
     val_idx = dataset.split_indices("val", cfg.val_stride or cfg.stride)
+    lane_change = np.asarray(dataset.labels["lat"])[train_idx] != LAT_KEEP  # oversample_lane_changes draws these
+    class_weights = run_class_weights(cfg, ckpt, dataset, train_idx)  # maneuver_loss="weighted"; else None
+    train_losses = loss_options(cfg, class_weights, lane_change)
+    val_losses = replace(train_losses, sample_weights=None)  # validation batches are not resampled
     global_batch = cfg.batch_size * info.world
     steps_per_epoch = len(train_idx) // global_batch  # the incomplete last global batch is dropped
     if steps_per_epoch == 0:
@@ -311,6 +427,8 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
                             f"`trajpool evaluate {cfg.model} --data …`")
     fc = feature_config_for(model, _feature_dict(cfg))
     assembler = BatchAssembler(dataset, fc)
+    batches = TrainingBatches(assembler, mirror=cfg.augment_mirror, noise=cfg.augment_noise, seed=cfg.seed,
+                              rank=info.rank, world=info.world)  # this rank's share, augmented when asked
     if ckpt is None:  # normalisation statistics from training samples only
         pick = np.random.default_rng([cfg.seed, 2**31]).permutation(len(train_idx))[:cfg.norm_samples]
         model.set_normalization(*feature_stats(assembler(np.sort(train_idx[pick]))))
@@ -355,7 +473,8 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
         resolved = asdict(cfg)
         write_text_atomic(out / "config.toml", to_toml(resolved))
         write_json_atomic(out / "config.json", {"train": resolved, "feature": asdict(fc), "world_size": info.world,
-                                                "model": raw_model.config, **recorded})
+                                                "model": raw_model.config, "class_weights": class_weights,
+                                                **recorded})
         log.info("training %s (%s, %s, maneuvers=%s) on %d samples, %d steps/epoch of %d, %s",
                  raw_model.name, raw_model.representation, raw_model.neighbourhood, raw_model.maneuvers,
                  len(train_idx), steps_per_epoch, global_batch, device)
@@ -364,12 +483,13 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
         metrics_bytes = metrics_path.stat().st_size if metrics_path.exists() else 0  # resume truncates to it
         return {"model": model_state(raw_model), "optimizer": optimizer.state_dict(), "scheduler": None,
                 **s, "config": asdict(cfg), "feature_config": asdict(fc), "world_size": info.world,
-                "rng": rng_state(device), "metrics_bytes": metrics_bytes, **recorded, **extra}
+                "rng": rng_state(device), "metrics_bytes": metrics_bytes, "class_weights": class_weights,
+                **recorded, **extra}
 
     def validate() -> dict[str, Any]:
         sums, loss_sum, n = accumulate(
             raw_model, assembler, D.shard(val_idx, info), batch_size=cfg.eval_batch_size, device=device,
-            amp=cfg.amp, loss_fn=lambda m, b: phase_loss(m, b, s["phase"], cfg.maneuver_weight))
+            amp=cfg.amp, loss_fn=lambda m, b: phase_loss(m, b, s["phase"], val_losses))
         for name in sums.array_names():
             setattr(sums, name, D.all_reduce_sum(getattr(sums, name), info))
         tot = D.all_reduce_sum(np.array([loss_sum, n], np.float64), info)
@@ -409,18 +529,18 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
     stop = False
     while not s["done"] and not stop:
         phase, epoch, start = s["phase"], s["epoch"], s["epoch_pos"]
-        order = epoch_order(train_idx, cfg.seed, epoch)
+        order = training_order(train_idx, lane_change, cfg, epoch)
         steps = range(start, steps_per_epoch)
-        chunks = (D.rank_slice(order[p * global_batch:(p + 1) * global_batch], info) for p in steps)
+        chunks = ((epoch, p, order[p * global_batch:(p + 1) * global_batch]) for p in steps)  # `batches` slices
         progress = _Progress(steps_per_epoch, start, f"{raw_model.name} e{epoch + 1} {phase}", cfg.log_every,
                              info.is_main)
         model.train()
         t0 = time.perf_counter()
         loss_sum, loss_n = (s["epoch_loss_sum"], s["epoch_loss_n"]) if start else (0.0, 0)
-        for pos, batch in zip(steps, prefetched(assembler, chunks, cfg.prefetch)):
+        for pos, batch in zip(steps, prefetched(batches, chunks, cfg.prefetch)):
             batch = batch.to(device, non_blocking=True)
             with autocast(device, cfg.amp):
-                loss = phase_loss(model, batch, phase, cfg.maneuver_weight)
+                loss = phase_loss(model, batch, phase, train_losses)
                 # every parameter takes part (the maneuver heads in the MSE phase, a pooling with no
                 # neighbour in the batch): DDP's reducer waits for all of them. Adds exactly 0 to the loss
                 # and gradients; done in one process too so that both step Adam's state identically.
