@@ -467,3 +467,14 @@ def test_auto_lon_rule_of_deo_files_follows_whether_they_carry_v_acc(tmp_path, l
     ds = open_dataset(store.prepare([tmp_path / "mat"], tmp_path / "ds"))
     assert ds.recordings[0].extra["accel_recorded"] == (layout == "toolbox")
     assert ds.lon_rule()["used"] == rule and ds.lon_rule()["requested"] == "auto"
+
+
+def test_test_split_puts_every_sample_in_test(table, tmp_path):
+    """``split=test``: a dataset only evaluated on (a cross-scene set) has no train or val sample."""
+    from trajpool.data.store import PrepareConfig, open_dataset, write_dataset
+
+    ds = open_dataset(write_dataset(table, tmp_path / "ds", PrepareConfig(split="test")))
+    assert ds.num_samples > 0
+    assert len(ds.split_indices("test")) == ds.num_samples
+    assert len(ds.split_indices("train")) == len(ds.split_indices("val")) == 0
+    assert not ds.meta["leaky"]

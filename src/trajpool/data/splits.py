@@ -9,6 +9,8 @@
 - ``highd``: the split of the most quoted highD results (PiP's port of Deo's preprocessing, see
   ``readers.highd.highd_split``): per recording-direction, the vehicle ids *sorted*, the ones up to the
   id at position round(0.7·n) train, up to round(0.8·n) val, the rest test.
+- ``test``: every sample in test: a dataset that is only evaluated on, never trained on (the
+  cross-scene sets of ``trajpool benchmark --test-data``).
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 SPLIT_NAMES = ("train", "val", "test")
-SPLIT_METHODS = ("vehicle", "random_vehicle", "random_sample", "highd")
+SPLIT_METHODS = ("vehicle", "random_vehicle", "random_sample", "highd", "test")
 RANDOM_FRACTIONS = (0.72, 0.10, 0.18)
 
 
@@ -66,6 +68,8 @@ def assign_splits(sample_recording: np.ndarray, sample_vehicle: np.ndarray, meth
         codes[veh <= ul2] = 1
         codes[veh <= ul1] = 0
         return codes, False
+    if method == "test":
+        return np.full(n, 2, dtype=np.int8), False
     rng = np.random.default_rng(seed)
     if method == "random_vehicle":
         if n == 0:

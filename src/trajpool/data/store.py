@@ -67,7 +67,7 @@ class PrepareConfig:
     lon_rule: Literal["auto", "acceleration", "speed"] = "auto"
     d_lat: float = 5.49  # m, distance neighbourhood |Δx| (1.5 lane widths of 12 ft)
     d_lon: float = 27.432  # m, distance neighbourhood |Δy| (90 ft, the grid's half-length)
-    split: Literal["vehicle", "random_vehicle", "random_sample", "highd"] = "vehicle"  # highd: PiP's highD split
+    split: Literal["vehicle", "random_vehicle", "random_sample", "highd", "test"] = "vehicle"  # highd: PiP's; test: all
     split_seed: int = 0
     heading_window: int = 10  # frames back: the heading at t is the direction of the displacement t−10 → t
     heading_min_speed: float = 0.5  # m/s; slower than this the heading is held from the last moving frame
