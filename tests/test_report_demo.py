@@ -63,3 +63,36 @@ def test_prepare_is_reused_only_when_current(tmp_path, caplog):
         except InputError as exc:
             assert "missing.txt" in str(exc)
     assert "other versions (heading)" in caplog.text
+
+
+def test_cross_scene_sets_are_prepared_all_test_and_passed_to_the_benchmark(tmp_path, monkeypatch):
+    """Each cross-scene set: simulated with its own demand and lane-change model, all its samples test."""
+    from dataclasses import replace
+
+    from train_data import make_tracks
+    from trajpool.data.store import open_dataset
+
+    calls = []
+
+    def fake_simulate_scene(scene, seed, minutes, sim_dir, demand_scale=1.0, lc_model="sl2015"):
+        calls.append((scene, seed, minutes, demand_scale, lc_model))
+        return tmp_path / f"{scene}-{seed}.txt"
+
+    def fake_prepare(paths, out, config=None, **kw):
+        from trajpool.data.store import write_dataset
+
+        return write_dataset(make_tracks(per_lane=3, frames=120), out, config)
+
+    import trajpool.data.store as store
+
+    monkeypatch.setattr(demo, "_simulate_scene", fake_simulate_scene)
+    monkeypatch.setattr(store, "prepare", fake_prepare)
+    budget = replace(demo.QUICK, cross_scenes=(("us101", 21, 1.3, "lc2013"),), cross_minutes=3.0)
+    sets = demo._cross_sets(budget, tmp_path)
+    assert calls == [("us101", 21, 3.0, 1.3, "lc2013")]
+    assert [p.name for p in sets] == ["cross-us101-s21-d1.3-lc2013"]
+    ds = open_dataset(sets[0])
+    assert ds.config.split == "test" and len(ds.split_indices("test")) == ds.num_samples
+    spec = demo.benchmark_spec(Path("d"), Path("b"), budget, tuple(sets))
+    assert spec.test_data == (str(sets[0]),)
+    assert demo.BENCHMARK.cross_scenes and all(lc == "lc2013" for *_, lc in demo.BENCHMARK.cross_scenes)

@@ -35,6 +35,9 @@ class Budget:
     train_seeds: tuple[int, ...] = (SEED,)  # one run per variant and seed
     bootstrap: int = 1000  # resamples of the intervals and paired tests
     split: str = "vehicle"  # the dataset's split method (``PrepareConfig.split``)
+    # cross-scene sets, evaluated but never trained on: (scene, seed, demand scale, lane-change model)
+    cross_scenes: tuple[tuple[str, int, float, str], ...] = ()
+    cross_minutes: float = 10.0
 
 
 # Sized for a 2-core laptop CPU so that the epochs end before ``max_steps`` (the NLL epoch, which
@@ -50,7 +53,11 @@ FULL = Budget(minutes=10.0, max_steps=1000, stride=25, epochs=2, eval_stride=20,
 # spread; each model trains 2 epochs of ~550 steps (about 80 minutes in all on a 2-core laptop CPU).
 BENCHMARK = Budget(minutes=15.0, max_steps=1200, stride=50, epochs=2, eval_stride=50, val_stride=100,
                    scenes=tuple((s, seed) for seed in (7, 8) for s in SCENES), train_seeds=(0, 1, 2),
-                   split="random_vehicle")
+                   split="random_vehicle",
+                   cross_scenes=(("us101", 21, 1.3, "lc2013"), ("i80", 22, 0.7, "lc2013")))
+# The cross-scene sets differ from every training scene in seed, demand (US-101 at 1.3× its flows:
+# stop-and-go; I-80 at 0.7×: free flow) and lane-change model (LC2013, lane-centred, against SL2015's
+# sub-lane motion in training); all their samples are test samples (``split=test``).
 
 # The demo's models predict a correction to the constant-velocity extrapolation (``anchor=cv``, an
 # option beyond the paper): at a CPU budget of minutes per model the paper's parameterisation does not
@@ -72,23 +79,35 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--minutes", type=float, default=None, help="override the simulated minutes per scene")
 
 
-def _simulate(budget: Budget, sim_dir: Path) -> list[Path]:
-    """The NGSIM text file of each scene, simulated unless a file with the same options exists."""
+def _simulate_scene(scene: str, seed: int, minutes: float, sim_dir: Path, demand_scale: float = 1.0,
+                    lc_model: str = "sl2015") -> Path:
+    """The NGSIM text file of one scene, simulated unless a file with the same options exists."""
     from trajpool.sim.simulate import output_stem, simulate
 
-    files = []
-    for scene, seed in budget.scenes:
-        stem = output_stem(scene, seed)
-        path, sidecar = sim_dir / f"{stem}.txt", sim_dir / f"{stem}.json"
-        if path.exists() and sidecar.exists():
-            meta = json.loads(sidecar.read_text())
-            if float(meta.get("options", {}).get("minutes", -1)) == budget.minutes:
-                log.info("demo: reusing %s", path)
-                files.append(path)
-                continue
-        log.info("demo: simulating %s for %g min (seed %d)", scene, budget.minutes, seed)
-        files.append(simulate(scene, sim_dir, minutes=budget.minutes, seed=seed).path)
-    return files
+    stem = output_stem(scene, seed)
+    path, sidecar = sim_dir / f"{stem}.txt", sim_dir / f"{stem}.json"
+    if path.exists() and sidecar.exists():
+        opts = json.loads(sidecar.read_text()).get("options", {})
+        if (float(opts.get("minutes", -1)), float(opts.get("demand_scale", 1.0)), opts.get("lc_model", "sl2015")) \
+                == (minutes, demand_scale, lc_model):
+            log.info("demo: reusing %s", path)
+            return path
+    log.info("demo: simulating %s for %g min (seed %d, demand ×%g, %s)", scene, minutes, seed, demand_scale, lc_model)
+    return simulate(scene, sim_dir, minutes=minutes, seed=seed, demand_scale=demand_scale, lc_model=lc_model).path
+
+
+def _simulate(budget: Budget, sim_dir: Path) -> list[Path]:
+    """The NGSIM text file of each training scene of the budget."""
+    return [_simulate_scene(scene, seed, budget.minutes, sim_dir) for scene, seed in budget.scenes]
+
+
+def _cross_sets(budget: Budget, out: Path) -> list[Path]:
+    """One prepared dataset (all samples test) per cross-scene set of the budget."""
+    sets = []
+    for scene, seed, demand, lc_model in budget.cross_scenes:
+        path = _simulate_scene(scene, seed, budget.cross_minutes, out / "cross-sim", demand, lc_model)
+        sets.append(_prepare([path], out / f"cross-{scene}-s{seed}-d{demand:g}-{lc_model}", split="test"))
+    return sets
 
 
 def _prepare(files: list[Path], data_dir: Path, split: str = "vehicle") -> Path:
@@ -111,7 +130,7 @@ def _prepare(files: list[Path], data_dir: Path, split: str = "vehicle") -> Path:
     return prepare(files, data_dir, config=PrepareConfig(split=split))
 
 
-def benchmark_spec(data: Path, out: Path, budget: Budget):
+def benchmark_spec(data: Path, out: Path, budget: Budget, test_data: tuple[Path, ...] = ()):
     """The benchmark of the demo's budget; the demo owns its folders, so stale runs are retrained."""
     from trajpool.benchmark import BenchmarkSpec
 
@@ -120,6 +139,7 @@ def benchmark_spec(data: Path, out: Path, budget: Budget):
                          epochs=budget.epochs, max_steps=budget.max_steps, stride=budget.stride,
                          eval_stride=budget.eval_stride, bootstrap=budget.bootstrap,
                          overrides=(f"val_stride={budget.val_stride}", *MODEL_OVERRIDES), on_stale="rebuild",
+                         test_data=tuple(str(p) for p in test_data),
                          command="trajpool demo " + " ".join(sys.argv[2:]) if len(sys.argv) > 1 else "(python API)")
 
 
@@ -171,10 +191,11 @@ def run(args: argparse.Namespace) -> int:
     tag = f"{budget.minutes:g}min" + (f"x{len(budget.scenes)}" if len(budget.scenes) != len(SCENES) else "")
     files = _simulate(budget, out / f"sim-{budget.minutes:g}min")
     data = _prepare(files, out / f"data-{tag}", budget.split)
+    cross = _cross_sets(budget, out)
     overrides = "".join("-" + o.rsplit(".", 1)[-1].replace("=", "-") for o in MODEL_OVERRIDES)  # -anchor-cv
     seeds = f"-seeds{len(budget.train_seeds)}" if len(budget.train_seeds) > 1 else ""
     bench = out / f"bench-{tag}-s{budget.stride}e{budget.epochs}m{budget.max_steps}{overrides}{seeds}"
-    spec = benchmark_spec(data, bench, budget)
+    spec = benchmark_spec(data, bench, budget, tuple(cross))
     log.info("demo: benchmark into %s", bench)
     run_benchmark(spec)
     report = write_report(bench, out / "report", data=data)
