@@ -22,35 +22,16 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import math
 import os
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from trajpool.constants import RAW_RATE_HZ
 from trajpool.data import labels as lab
+from trajpool.data.store import centred_heading
 
 log = logging.getLogger("heading_effect")
-
-
-def centred_heading(x: np.ndarray, y: np.ndarray, idx: lab.TrackIndex, half_window: int = 5,
-                    min_speed: float = 0.5) -> np.ndarray:
-    """The pre-version-2 rule: displacement t−k → t+k (clipped to the track); standing vehicles hold the
-    last moving heading, or take the next one (both look ahead)."""
-    n = len(x)
-    rows = np.arange(n, dtype=np.int64)
-    start, end = idx.row_start, idx.row_end
-    a = np.maximum(rows - half_window, start)
-    b = np.minimum(rows + half_window, end)
-    dx, dy = x[b] - x[a], y[b] - y[a]
-    moving = (np.hypot(dx, dy) > min_speed * np.maximum((b - a) / RAW_RATE_HZ, 1e-9)) & (b > a)
-    raw = np.arctan2(dy, dx)
-    last = np.maximum.accumulate(np.where(moving, rows, -1))
-    nxt = np.minimum.accumulate(np.where(moving, rows, n)[::-1])[::-1]
-    src = np.where(last >= start, last, np.where(nxt <= end, nxt, -1))
-    return np.where(src >= 0, raw[np.maximum(src, 0)], math.pi / 2).astype(np.float32)
 
 
 def leaky_copy(data: Path, out: Path) -> Path:
@@ -62,7 +43,7 @@ def leaky_copy(data: Path, out: Path) -> Path:
     ds = open_dataset(data)
     tr = ds.tracks
     idx = lab.track_index(np.asarray(tr["recording"]), np.asarray(tr["vehicle"]), np.asarray(tr["frame"]))
-    heading = centred_heading(np.asarray(tr["x"]), np.asarray(tr["y"]), idx)
+    heading = centred_heading(np.asarray(tr["x"]), np.asarray(tr["y"]), idx)  # the pre-version-2 rule
     causal = np.asarray(tr["heading"])
     diff = np.abs(np.angle(np.exp(1j * (heading.astype(np.float64) - causal))))
     tmp = out.with_name(out.name + ".tmp")

@@ -128,26 +128,9 @@ def test_rows_after_t_do_not_change_any_input_at_t(datasets, name):
         assert_inputs_equal(BatchAssembler(full, fc)(idx[i:i + 1]), BatchAssembler(pert, fc)(pidx[i:i + 1]))
 
 
-def centred_heading(x, y, idx, window=10, min_speed=0.5, rate_hz=10.0):
-    """The rule before heading version 2: the displacement t−5 → t+5, and a vehicle standing at its
-    track start takes the heading of its FIRST moving frame (both look ahead)."""
-    half = window // 2
-    n = len(x)
-    rows = np.arange(n, dtype=np.int64)
-    start, end = idx.row_start, idx.row_end
-    a, b = np.maximum(rows - half, start), np.minimum(rows + half, end)
-    dx, dy = x[b] - x[a], y[b] - y[a]
-    moving = (np.hypot(dx, dy) > min_speed * np.maximum((b - a) / rate_hz, 1e-9)) & (b > a)
-    raw = np.arctan2(dy, dx)
-    last = np.maximum.accumulate(np.where(moving, rows, -1))
-    nxt = np.minimum.accumulate(np.where(moving, rows, n)[::-1])[::-1]
-    src = np.where(last >= start, last, np.where(nxt <= end, nxt, -1))
-    return np.where(src >= 0, raw[np.maximum(src, 0)], math.pi / 2).astype(np.float32)
-
-
 @pytest.mark.parametrize("rep", ["polar", "polar_vr"])
 def test_the_old_centred_heading_fails_this_check(scene_pair, monkeypatch, rep):
-    monkeypatch.setattr(store, "causal_heading", centred_heading)
+    monkeypatch.setattr(store, "causal_heading", store.centred_heading)
     full, pert = dataset_of(scene_pair[0]), dataset_of(scene_pair[1])
     fc = FeatureConfig(rep, "distance")
     a, b = BatchAssembler(full, fc)(samples_at(full, T)[0]), BatchAssembler(pert, fc)(samples_at(pert, T)[0])

@@ -122,6 +122,25 @@ def causal_heading(x: np.ndarray, y: np.ndarray, idx: lab.TrackIndex, window: in
     return heading.astype(np.float32)
 
 
+def centred_heading(x: np.ndarray, y: np.ndarray, idx: lab.TrackIndex, window: int = 10,
+                    min_speed: float = 0.5, rate_hz: float = RAW_RATE_HZ) -> np.ndarray:
+    """The LEAKY rule of heading version 1, kept only to test and measure its leak (never used to
+    prepare): the displacement t − window/2 → t + window/2, and a vehicle standing at its track start
+    takes the heading of its first moving frame — both look ahead."""
+    half = window // 2
+    n = len(x)
+    rows = np.arange(n, dtype=np.int64)
+    start, end = idx.row_start, idx.row_end
+    a, b = np.maximum(rows - half, start), np.minimum(rows + half, end)
+    dx, dy = x[b] - x[a], y[b] - y[a]
+    moving = (np.hypot(dx, dy) > min_speed * np.maximum((b - a) / rate_hz, 1e-9)) & (b > a)
+    raw = np.arctan2(dy, dx)
+    last = np.maximum.accumulate(np.where(moving, rows, -1))
+    nxt = np.minimum.accumulate(np.where(moving, rows, n)[::-1])[::-1]
+    src = np.where(last >= start, last, np.where(nxt <= end, nxt, -1))
+    return np.where(src >= 0, raw[np.maximum(src, 0)], math.pi / 2).astype(np.float32)
+
+
 def _resolve_samples(table: TrackTable, idx: lab.TrackIndex, samples: Any) -> tuple[np.ndarray, bool]:
     """Rows of t for ``samples`` ("all", "history" or (vehicle, frame) / (recording, vehicle, frame) pairs)."""
     rows = np.arange(len(table), dtype=np.int64)
