@@ -27,20 +27,26 @@ def dataset(tmp_path_factory) -> Path:
     return make_dataset(tmp_path_factory.mktemp("eval") / "ds")
 
 
-class FixedPolar(torch.nn.Module):
-    """Predicts the true (r, φ) rotated by +0.1 rad at every step (a stand-in model)."""
+class StandIn(torch.nn.Module):
+    """A model without parameters or maneuvers whose one mode is ``mean`` with unit covariance."""
 
-    representation = "polar"
-    neighbourhood = "distance"
     maneuvers = False
-    name = "fixed_polar"
+
+    def one_mode(self, mean: torch.Tensor) -> Prediction:
+        mean = mean.unsqueeze(1)  # (B, 1, 25, 2)
+        return Prediction(self.representation, mean, torch.diag_embed(torch.ones_like(mean)),
+                          torch.zeros(len(mean), 1))
+
+
+class FixedPolar(StandIn):
+    """Predicts the true (r, φ) rotated by +0.1 rad at every step."""
+
+    representation, neighbourhood, name = "polar", "distance", "fixed_polar"
 
     def forward(self, batch, modes: str = "all") -> Prediction:
         r = batch.fut_xy.norm(dim=-1)
         phi = torch.atan2(batch.fut_xy[..., 1], batch.fut_xy[..., 0]) + 0.1
-        mean = torch.stack((r, phi), -1).unsqueeze(1)  # (B, 1, 25, 2)
-        tril = torch.diag_embed(torch.ones_like(mean))
-        return Prediction("polar", mean, tril, torch.zeros(len(r), 1))
+        return self.one_mode(torch.stack((r, phi), -1))
 
 
 def _batch(b: int = 3):
@@ -156,20 +162,16 @@ def test_training_warnings_rules() -> None:
     assert training_warnings(Learnt(), None) == []
 
 
-class ClassOffset(torch.nn.Module):
+class ClassOffset(StandIn):
     """Predicts the truth shifted sideways by 1, 2, 3, 4 m for keep, merge, left, right samples."""
 
-    representation = "cartesian"
-    neighbourhood = "grid"
-    maneuvers = False
-    name = "class_offset"
+    representation, neighbourhood, name = "cartesian", "grid", "class_offset"
 
     def forward(self, batch, modes: str = "all") -> Prediction:
         shift = (batch.cls.double() + 1).view(-1, 1).to(batch.fut_xy.dtype)
         mean = batch.fut_xy.clone()
         mean[..., 0] += shift
-        mean = mean.unsqueeze(1)
-        return Prediction("cartesian", mean, torch.diag_embed(torch.ones_like(mean)), torch.zeros(len(mean), 1))
+        return self.one_mode(mean)
 
 
 def test_stratified_stride_keeps_every_lane_change_and_reweights_overall(dataset: Path) -> None:
