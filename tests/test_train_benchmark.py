@@ -91,6 +91,15 @@ def test_benchmark_seeds_cross_scene_and_stale_runs(tmp_path: Path, capsys) -> N
     assert ratio["cv"]["overall"] == [1.0] * 5
     text = capsys.readouterr().out
     assert "Cross-scene: unseen" in text
+    # a run recorded under another *evaluation* version is still current (the metrics never shape weights)
+    cfg0 = out / "runs" / "sgan" / "seed0" / "config.json"
+    rec = json.loads(cfg0.read_text())
+    rec["versions"] = {**rec["versions"], "evaluation": rec["versions"]["evaluation"] + 1}
+    cfg0.write_text(json.dumps(rec))
+    mtime = (out / "runs" / "sgan" / "seed0" / "last.pt").stat().st_mtime
+    assert cli_main(args) == 0
+    assert (out / "runs" / "sgan" / "seed0" / "last.pt").stat().st_mtime == mtime
+    capsys.readouterr()
     # a run made by other code versions is refused with the command that removes it, never reused
     cfg_path = out / "runs" / "sgan" / "seed1" / "config.json"
     cfg = json.loads(cfg_path.read_text())

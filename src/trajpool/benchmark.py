@@ -39,7 +39,7 @@ from typing import Any, Literal, Sequence
 import numpy as np
 
 from trajpool.errors import TrajpoolError
-from trajpool.versions import CODE_VERSIONS, all_versions, describe_stale, stale_keys
+from trajpool.versions import RUN_VERSIONS, all_versions, describe_stale, stale_keys
 
 log = logging.getLogger(__name__)
 
@@ -127,8 +127,8 @@ def stale_run(run: Path, dataset_versions: dict[str, Any] | None) -> str | None:
     """Why the run in ``run`` was made by other code or data versions than now (None: current)."""
     saved = json.loads((run / "config.json").read_text())
     reasons = []
-    if stale_keys(saved.get("versions"), CODE_VERSIONS):
-        reasons.append("code " + describe_stale(saved.get("versions"), CODE_VERSIONS))
+    if stale_keys(saved.get("versions"), RUN_VERSIONS):
+        reasons.append("code " + describe_stale(saved.get("versions"), RUN_VERSIONS))
     if dataset_versions is not None and saved.get("dataset_versions") != dataset_versions:
         reasons.append("dataset versions differ")
     return "; ".join(reasons) or None
@@ -188,8 +188,6 @@ def _reusable(result_path: Path, errors_path: Path, ckpt: Path | None, settings:
     res = json.loads(result_path.read_text())
     if any(res.get(k) != v for k, v in settings.items()) or not _same_bootstrap(res, spec):
         return None
-    if "maneuver_metrics" not in res:  # made before the maneuver metrics existed: evaluate again (seconds)
-        return None
     if ckpt is not None and ckpt.stat().st_mtime > result_path.stat().st_mtime:
         return None
     return res, SampleErrors.load(errors_path)
@@ -204,19 +202,19 @@ def evaluate_or_reuse(spec: BenchmarkSpec, dataset, variant: str, model_source: 
     from trajpool.io import write_json_atomic
     from trajpool.models import create_model
     from trajpool.models.checkpoint import model_from_state
-    from trajpool.train.checkpoint import find_checkpoint, load_checkpoint
+    from trajpool.train.checkpoint import find_checkpoint, load_checkpoint, training_record
 
-    if model_source is None:
-        model, stored, ckpt = create_model(VARIANTS[variant][0]), None, None
-    else:
-        ckpt = find_checkpoint(model_source)
-        state = load_checkpoint(ckpt)
-        model, stored = model_from_state(state["model"]), state.get("feature_config")
+    ckpt = find_checkpoint(model_source) if model_source is not None else None
     settings = _eval_settings(spec, dataset)
     previous = _reusable(result_path, errors_path, ckpt, settings, spec)
-    if previous is not None:
+    if previous is not None:  # before loading anything: a reused evaluation costs two file reads
         log.info("%s: reusing the evaluation %s", variant, result_path)
         return previous
+    if ckpt is None:
+        model, stored, state = create_model(VARIANTS[variant][0]), None, None
+    else:
+        state = load_checkpoint(ckpt)
+        model, stored = model_from_state(state["model"]), state.get("feature_config")
     t0 = time.perf_counter()
     # evaluation assembles its batches inline (no prefetch thread): every core for the model
     torch.set_num_threads(spec.threads or os.cpu_count() or 1)
@@ -225,19 +223,11 @@ def evaluate_or_reuse(spec: BenchmarkSpec, dataset, variant: str, model_source: 
                                  ci_seed=spec.ci_seed, return_errors=True)
     res.update(variant=variant, checkpoint=str(ckpt) if ckpt else None, eval_s=time.perf_counter() - t0,
                **settings)
-    if model_source is not None:
-        res["training"] = _training_info(model_source)
+    if state is not None:
+        res["training"] = training_record(state, model_source)
     errors.save(errors_path)
     write_json_atomic(result_path, res)  # after the errors: a result file implies its errors exist
     return res, errors
-
-
-def _training_info(run: Path) -> dict[str, Any]:
-    """What the run's summary says about how it stopped (the evaluation carries it into the tables)."""
-    summary = json.loads((run / "summary.json").read_text()) if (run / "summary.json").exists() else {}
-    info = {k: summary.get(k) for k in ("stop_reason", "epochs", "steps", "best_epoch", "nll_phase_ran")}
-    info["seed"] = json.loads((run / "config.json").read_text())["train"].get("seed")
-    return info
 
 
 def train_variant(spec: BenchmarkSpec, variant: str, dataset_versions: dict[str, Any] | None) -> dict[int, Path]:
@@ -344,8 +334,18 @@ def pairwise_markdown(rows: list[dict[str, Any]], horizon: int = 5) -> str:
     return "\n".join(lines) + "\n"
 
 
+@dataclass
+class Tabulated:
+    """What ``tabulate`` wrote for one evaluated dataset, for the benchmark's README."""
+
+    tables: list
+    ratios: dict[str, dict[str, list[float | None]]]
+    ratio_md: str  # "" without cv
+    pairs_md: str  # "" without bootstrap
+
+
 def tabulate(results: dict[str, dict], errors: dict[str, list], out: Path, title: str, bootstrap: int = 1000,
-             ci_seed: int = 0) -> tuple[list, dict]:
+             ci_seed: int = 0) -> Tabulated:
     """Tables I–III, the ratio to CV and the paired comparisons of one evaluated dataset, into ``out``."""
     from trajpool.evaluate.tables import paper_tables, write_tables
     from trajpool.io import write_json_atomic, write_text_atomic
@@ -353,14 +353,17 @@ def tabulate(results: dict[str, dict], errors: dict[str, list], out: Path, title
     tables = paper_tables(results, errors)
     write_tables(tables, out)
     ratios = ratio_to_cv(results)
+    ratio_md = ratio_markdown(ratios, title)
     if ratios:
         write_json_atomic(out / "ratio_to_cv.json", ratios)
-        write_text_atomic(out / "ratio_to_cv.md", ratio_markdown(ratios, title))
+        write_text_atomic(out / "ratio_to_cv.md", ratio_md)
+    pairs_md = ""
     if bootstrap > 0:
         pairs = pairwise(results, errors, bootstrap, ci_seed)
+        pairs_md = pairwise_markdown(pairs, 3) + "\n" + pairwise_markdown(pairs, 5)
         write_json_atomic(out / "pairs.json", pairs)
-        write_text_atomic(out / "pairs.md", pairwise_markdown(pairs, 3) + "\n" + pairwise_markdown(pairs, 5))
-    return tables, ratios
+        write_text_atomic(out / "pairs.md", pairs_md)
+    return Tabulated(tables, ratios, ratio_md, pairs_md)
 
 
 # --- the stage ---------------------------------------------------------------------------------------
@@ -424,7 +427,7 @@ def run_benchmark(spec: BenchmarkSpec) -> dict[str, Any]:
         log.info("%s: done in %.0f s (RMSE 1–5 s: %s m)", variant, time.perf_counter() - t0,
                  " ".join(_fmt(v) for v in results[variant]["subsets"]["overall"]["rmse"]))
 
-    tables, ratios = tabulate(results, errors, out, "In distribution (test split).", spec.bootstrap, spec.ci_seed)
+    main = tabulate(results, errors, out, "In distribution (test split).", spec.bootstrap, spec.ci_seed)
     cross_tables = {name: tabulate(cross[name], cross_errors[name], out / "cross" / name,
                                    f"Cross-scene ({name}, not trained on).", spec.bootstrap, spec.ci_seed)
                     for name in test_sets}
@@ -435,14 +438,14 @@ def run_benchmark(spec: BenchmarkSpec) -> dict[str, Any]:
               "versions": all_versions(), "dataset_versions": dataset_versions, "machine": machine(),
               "data": str(spec.data), "epochs": spec.epochs, "max_steps": spec.max_steps, "stride": spec.stride,
               "eval_stride": spec.eval_stride, "seed": spec.seeds[0], "seeds": list(spec.seeds),
-              "speed": speed, "results": results, "ratio_to_cv": ratios,
-              "cross": {name: {"data": str(path), "results": cross[name], "ratio_to_cv": cross_tables[name][1]}
+              "speed": speed, "results": results, "ratio_to_cv": main.ratios,
+              "cross": {name: {"data": str(path), "results": cross[name], "ratio_to_cv": cross_tables[name].ratios}
                         for name, path in zip(test_sets, spec.test_data)},
               "started": started, "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-    text = readme_markdown(report, dataset, tables, history.read_text().splitlines())
-    for name, (ctables, cratios) in cross_tables.items():
-        text += f"\n## Cross-scene: {name} (not trained on; `cross/{name}/`)\n\n" + ratio_markdown(
-            cratios, f"Cross-scene ({name}).") + "\n" + "\n".join(to_markdown(t) for t in ctables)
+    text = readme_markdown(report, dataset, main, history.read_text().splitlines())
+    for name, tab in cross_tables.items():
+        text += f"\n## Cross-scene: {name} (not trained on; `cross/{name}/`)\n\n" + tab.ratio_md + "\n" + \
+            "\n".join(to_markdown(t) for t in tab.tables)
     write_text_atomic(out / "tables.md", text)
     write_text_atomic(out / "README.md", text)
     write_json_atomic(out / "benchmark.json", report)
@@ -490,7 +493,7 @@ def _training_records(result: dict[str, Any]) -> list[dict[str, Any]]:
     return [t for t in records if isinstance(t, dict)]
 
 
-def readme_markdown(report: dict[str, Any], dataset, tables, history: Sequence[str]) -> str:
+def readme_markdown(report: dict[str, Any], dataset, main: Tabulated, history: Sequence[str]) -> str:
     """The benchmark folder's README: how the numbers were made, the tables, the full metrics."""
     from trajpool.evaluate.tables import to_markdown
 
@@ -523,9 +526,7 @@ def readme_markdown(report: dict[str, Any], dataset, tables, history: Sequence[s
               "maneuver mode; Tables II–III use the variants with maneuver recognition. — = no samples / not run.", "",
               "Versions: " + ", ".join(f"{k} {v}" for k, v in report["machine"].items())
               + "; code " + json.dumps(report["versions"]), ""]
-    body = [to_markdown(t) for t in tables]
-    ratio = ratio_markdown(report["ratio_to_cv"], "In distribution (test split).")
-    pairs = Path(report["spec"]["out"]) / "pairs.md"
-    ratio += ("\n" + pairs.read_text()) if pairs.exists() else ""
+    body = [to_markdown(t) for t in main.tables]
+    ratio = main.ratio_md + ("\n" + main.pairs_md if main.pairs_md else "")
     return "\n".join(header) + "\n" + "\n".join(body) + ("\n" + ratio if ratio else "") + \
         "\n## All variants (overall test set)\n\n" + details_markdown(report["results"], report["speed"])

@@ -23,6 +23,9 @@ from typing import Any, Mapping
 
 DATA_VERSIONS: dict[str, int] = {"format": 1, "cleaning": 2, "labels": 2, "heading": 2}
 CODE_VERSIONS: dict[str, int] = {"features": 2, "models": 2, "training": 2, "evaluation": 2}
+# what shapes a trained run's weights (``evaluation`` shapes only the results computed from them, so a
+# change of the metrics re-evaluates runs but never retrains them)
+RUN_VERSIONS: dict[str, int] = {k: CODE_VERSIONS[k] for k in ("features", "models", "training")}
 
 
 def all_versions() -> dict[str, dict[str, int]]:

@@ -42,7 +42,7 @@ class Target(NamedTuple):
     model: Any
     feature_config: dict[str, Any] | None  # stored with the run, None for a baseline
     source: str  # checkpoint path or model name
-    training: dict[str, Any] | None  # ``training_info`` of a run, None for a baseline
+    training: dict[str, Any] | None  # ``train.checkpoint.training_record`` of a run, None for a baseline
 
 
 def load_target(target: str) -> Target:
@@ -50,7 +50,7 @@ def load_target(target: str) -> Target:
     checkpoint or untrained model name."""
     from trajpool.models import MODELS, create_model
     from trajpool.models.checkpoint import model_from_state
-    from trajpool.train.checkpoint import find_checkpoint, load_checkpoint
+    from trajpool.train.checkpoint import find_checkpoint, load_checkpoint, training_record
 
     path = Path(target)
     if not path.exists() and target in MODELS:
@@ -69,23 +69,7 @@ def load_target(target: str) -> Target:
     except CheckpointError as exc:
         raise CheckpointError(f"{ckpt_path}: {exc}") from None
     check_checkpoint_features(model, state.get("feature_config"), ckpt_path)
-    return Target(model, state.get("feature_config"), str(ckpt_path), training_info(state, ckpt_path.parent))
-
-
-def training_info(state: dict[str, Any], run_dir: Path) -> dict[str, Any]:
-    """``{"phase", "nll_phase_ran", "stop_reason"}`` from the checkpoint and the run's ``summary.json``
-    (each null where not recorded: older runs, a bare model file)."""
-    summary: dict[str, Any] = {}
-    try:
-        obj = json.loads((run_dir / "summary.json").read_text())
-        summary = obj if isinstance(obj, dict) else {}
-    except (OSError, ValueError):
-        pass
-    ran = summary.get("nll_phase_ran")
-    phase = state.get("phase")
-    return {"phase": phase if isinstance(phase, str) else None,
-            "nll_phase_ran": ran if isinstance(ran, bool) else None,
-            "stop_reason": summary.get("stop_reason")}
+    return Target(model, state.get("feature_config"), str(ckpt_path), training_record(state, ckpt_path.parent))
 
 
 def training_warnings(model: Any, training: dict[str, Any] | None) -> list[str]:

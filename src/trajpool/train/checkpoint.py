@@ -91,3 +91,25 @@ def find_checkpoint(path: str | Path, name: str = "best.pt") -> Path:
     if not path.exists():
         raise CheckpointError(f"{path}: no such run folder or checkpoint")
     return path
+
+
+def training_record(state: dict[str, Any], run_dir: Path) -> dict[str, Any]:
+    """How far the run behind a checkpoint trained: ``{"phase", "nll_phase_ran", "stop_reason", "epochs",
+    "steps", "best_epoch", "seed"}`` from the checkpoint state and the run's ``summary.json`` (each null
+    where not recorded: older runs, a bare model file). Evaluations carry it, so a score never hides a
+    run whose NLL phase never ran."""
+    import json
+
+    summary: dict[str, Any] = {}
+    try:
+        obj = json.loads((Path(run_dir) / "summary.json").read_text())
+        summary = obj if isinstance(obj, dict) else {}
+    except (OSError, ValueError):
+        pass
+    ran = summary.get("nll_phase_ran")
+    phase = state.get("phase")
+    config = state.get("config") if isinstance(state.get("config"), dict) else {}
+    return {"phase": phase if isinstance(phase, str) else None,
+            "nll_phase_ran": ran if isinstance(ran, bool) else None,
+            **{k: summary.get(k) for k in ("stop_reason", "epochs", "steps", "best_epoch")},
+            "seed": config.get("seed")}
