@@ -358,7 +358,7 @@ class Dataset:
             return 0
         rec = np.asarray(self.tracks["recording"])[start]
         veh = np.asarray(self.tracks["vehicle"])[start]
-        return int(len(np.unique(_vehicle_keys(rec, veh))))
+        return int(len(np.unique(vehicle_keys(rec, veh))))
 
     def events(self) -> dict[str, dict[str, int]]:
         """Per split, the number of distinct vehicles (recording, vehicle) with at least one sample of
@@ -368,7 +368,7 @@ class Dataset:
         rows = np.asarray(s["row"])
         cls_ = np.asarray(s["cls"], dtype=np.int64)
         sel = cls_ != lab.CLS_KEEP
-        key = _vehicle_keys(np.asarray(self.tracks["recording"])[rows[sel]],
+        key = vehicle_keys(np.asarray(self.tracks["recording"])[rows[sel]],
                             np.asarray(self.tracks["vehicle"])[rows[sel]])
         group = np.asarray(s["split"], dtype=np.int64)[sel] * 4 + cls_[sel]  # (split, class)
         order = np.lexsort((key, group))
@@ -397,13 +397,11 @@ class Dataset:
         return rebuild_command(self.meta, self.path)
 
 
-def _vehicle_keys(recording: np.ndarray, vehicle: np.ndarray) -> np.ndarray:
-    """One int64 per (recording, vehicle) pair."""
-    veh = np.asarray(vehicle).astype(np.int64)
-    if len(veh) == 0:
-        return veh
-    lo = int(veh.min())
-    return np.asarray(recording).astype(np.int64) * (int(veh.max()) - lo + 1) + (veh - lo)
+def vehicle_keys(recording: np.ndarray, vehicle: np.ndarray) -> np.ndarray:
+    """One int64 per (recording, vehicle) pair, (recording << 32) + vehicle: the same for a vehicle in
+    any subset of samples (evaluations pair and bootstrap by it)."""
+    rec = np.asarray(recording).astype(np.int64)
+    return (rec << 32) + (np.asarray(vehicle).astype(np.int64) & 0xFFFFFFFF)
 
 
 def _lon_rule_meta(requested: str | None, rules: Sequence[str], recordings: Sequence[RecordingInfo]) -> dict[str, Any]:

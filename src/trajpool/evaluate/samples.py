@@ -60,11 +60,11 @@ def stratified_indices(dataset, split: str, stride: int = 1) -> tuple[np.ndarray
 
 
 def vehicle_ids(dataset, indices: np.ndarray) -> np.ndarray:
-    """(n,) int64 id of each sample's vehicle, (recording << 32) + vehicle: stable across evaluations."""
+    """(n,) int64 id of each sample's vehicle (``store.vehicle_keys``): stable across evaluations."""
+    from trajpool.data.store import vehicle_keys
+
     keys = dataset.sample_keys(np.asarray(indices, dtype=np.int64))
-    rec = np.asarray(keys["recording"]).astype(np.int64)
-    veh = np.asarray(keys["vehicle"]).astype(np.int64)
-    return (rec << 32) + (veh & 0xFFFFFFFF)
+    return vehicle_keys(keys["recording"], keys["vehicle"])
 
 
 def _zeros_int() -> np.ndarray:
