@@ -15,11 +15,6 @@ from trajpool.errors import TrajpoolError
 DX16, DY16 = -12 * FT, 30 * FT  # vehicle 16 at T_EGO relative to the ego (left lane, 30 ft ahead)
 
 
-@pytest.fixture(scope="module")
-def ds():
-    return Dataset.from_tracks(scenes.to_table(scenes.neighbour_scene().columns()))
-
-
 def sample_of(ds, vid, frame):
     k = ds.sample_keys()
     return int(np.flatnonzero((k["vehicle"] == vid) & (k["frame"] == frame))[0])
@@ -198,3 +193,25 @@ def test_numpy_polar_matches_features_cart_to_polar():
     heading = rng.uniform(-np.pi, np.pi, 200).astype(np.float32)
     ref = cart_to_polar(torch.from_numpy(xy), heading=torch.from_numpy(heading)).numpy()
     np.testing.assert_allclose(polar_np(xy, heading), ref, atol=1e-6)
+
+
+def test_moving_frame_removes_the_ego_speed_from_the_inputs_only(ds):
+    """frame="moving": the ego at constant 30 ft/s has an all-zero history; neighbour 16 (35 ft/s)
+    shows its 5 ft/s relative to the ego: Δy(τ) = 30 + 5·τ ft; lateral positions, hist_xy, the targets
+    and the neighbour positions at t (the pooling's input) are those of the fixed frame."""
+    s = sample_of(ds, 10, scenes.T_EGO)
+    fixed = BatchAssembler(ds, FeatureConfig("cartesian", "grid"))([s])
+    moving = BatchAssembler(ds, FeatureConfig("cartesian", "grid", frame="moving"))([s])
+    tau = np.arange(-15, 1) * 0.2
+    np.testing.assert_allclose(moving.hist[0].numpy(), 0.0, atol=1e-4)
+    k = slot(moving, 16)
+    np.testing.assert_allclose(moving.nbr_hist[0, k, :, 1].numpy(), (30 + 5 * tau) * FT, atol=1e-4)
+    np.testing.assert_allclose(moving.nbr_hist[0, k, :, 0].numpy(), fixed.nbr_hist[0, k, :, 0].numpy())
+    torch.testing.assert_close(moving.nbr_hist[:, :, -1], fixed.nbr_hist[:, :, -1])
+    for name in ("hist_xy", "fut", "fut_xy", "nbr_xy", "nbr_mask", "nbr_cell", "ego_speed", "lat", "lon"):
+        assert torch.equal(getattr(moving, name), getattr(fixed, name)), name
+    assert not torch.equal(moving.hist, fixed.hist)
+    with pytest.raises(ValueError, match="frame='moving' is for Cartesian"):
+        FeatureConfig("polar_vr", frame="moving")
+    with pytest.raises(ValueError, match="frame"):
+        FeatureConfig(frame="rotating")

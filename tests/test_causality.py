@@ -24,7 +24,7 @@ from trajpool.data.batch import BatchAssembler, FeatureConfig
 from trajpool.data.batch_types import Batch
 from trajpool.data.cleaning import clean
 from trajpool.data.readers import read_tracks
-from trajpool.data.readers.ngsim_text import write_ngsim_text
+from trajpool.data.writers import write_ngsim_text
 from trajpool.data.store import Dataset, open_dataset, prepare
 from trajpool.evaluate.evaluate import feature_config_for
 from trajpool.features import REPRESENTATIONS
@@ -49,8 +49,9 @@ def model_feature_configs() -> dict[str, FeatureConfig]:
 
 OPTION_CONFIGS = [FeatureConfig(rep, nbh, enc, vr) for rep, nbh, enc, vr in itertools.product(
     REPRESENTATIONS, ("grid", "distance"), ("raw", "sincos"), ("paper", "range_rate"))]
+OPTION_CONFIGS += [FeatureConfig("cartesian", nbh, frame="moving") for nbh in ("grid", "distance")]
 ALL_CONFIGS = {**{f"model-{k}": v for k, v in model_feature_configs().items()},
-               **{f"{c.representation}-{c.neighbourhood}-{c.angle_encoding}-{c.vr}": c for c in OPTION_CONFIGS}}
+               **{f"{c.representation}-{c.neighbourhood}-{c.angle_encoding}-{c.vr}-{c.frame}": c for c in OPTION_CONFIGS}}
 
 
 def dataset_of(cols: dict[str, np.ndarray]) -> Dataset:

@@ -57,3 +57,27 @@ def test_anchor_uses_the_filtered_velocity_of_cv_not_the_two_point_rule():
     raw = create_model("cv_raw")(batch).mean[:, 0]
     assert (offset[:, -1] - raw[:, -1]).norm(dim=-1).mean() > 0.5
     assert "cv_weights" not in model.state_dict()  # old checkpoints still load strictly
+
+
+@pytest.mark.parametrize("name", ["csp", "polar_vr"])
+def test_speed_anchor_extrapolates_the_recorded_speed_along_the_heading(name):
+    """anchor="speed": a zero output layer predicts v(t)·τ·(cos θ, sin θ) (hand-computed), whatever the
+    history's positions say."""
+    from dataclasses import replace
+    import math
+
+    model = create_model(name, anchor="speed", maneuvers=True)
+    with torch.no_grad():
+        model.out.weight.zero_()
+        model.out.bias.zero_()
+    batch = random_batch(3, model.representation, model.neighbourhood, seed=2)
+    batch = replace(batch, ego_speed=torch.tensor([0.0, 10.0, 25.0]),
+                    ego_heading=torch.tensor([math.pi / 2, math.pi / 2 + 0.1, math.pi / 2 - 0.05]))
+    tau = torch.arange(1, 26) * 0.2
+    for modes in ("true", "all"):
+        pred = model(batch, modes=modes)
+        for b, (v, h) in enumerate(((0.0, math.pi / 2), (10.0, math.pi / 2 + 0.1), (25.0, math.pi / 2 - 0.05))):
+            expected = torch.stack((v * tau * math.cos(h), v * tau * math.sin(h)), -1)
+            for m in range(pred.num_modes):
+                torch.testing.assert_close(pred.mean_xy[b, m], expected, atol=2e-3, rtol=1e-4)
+    assert create_model(name, anchor="speed").config["anchor"] == "speed"

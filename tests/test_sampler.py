@@ -132,3 +132,20 @@ def test_phase_loss_default_options_are_the_recipe_bit_for_bit():
     assert torch.allclose(phase_loss(model, batch, "nll", opt), phase_loss(model, batch, "nll", both), rtol=1e-6)
     assert (lat != 0).any() and (lat == 0).any()
     assert not torch.allclose(phase_loss(model, batch, "nll", opt), phase_loss(model, batch, "nll", LossOptions()))
+
+
+def test_maneuvers_in_mse_adds_the_heads_cross_entropy_to_the_mse_phase():
+    import torch.nn.functional as F
+
+    from trajpool.models import create_model, losses
+
+    torch.manual_seed(0)
+    model = create_model("vlstm", maneuvers=True, enc_dim=16, dec_dim=16)
+    batch = random_batch(16, "cartesian", seed=1)
+    opt = LossOptions(maneuver_weight=0.5, maneuvers_in_mse=True)
+    pred = model(batch, modes="true")
+    ce = F.cross_entropy(pred.lat_logits, batch.lat) + F.cross_entropy(pred.lon_logits, batch.lon)
+    expected = losses.mse_loss(pred, batch) + 0.5 * ce
+    torch.testing.assert_close(phase_loss(model, batch, "mse", opt), expected)
+    assert torch.equal(phase_loss(model, batch, "nll", opt), phase_loss(model, batch, "nll", 0.5))  # NLL as before
+    assert loss_options(TrainConfig(maneuvers_in_mse=True), None, np.zeros(4, bool)).maneuvers_in_mse

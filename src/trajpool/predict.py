@@ -24,7 +24,7 @@ from trajpool.errors import CheckpointError, InputError
 
 log = logging.getLogger(__name__)
 
-FEATURE_KEYS = ("representation", "neighbourhood", "angle_encoding", "vr", "d_lat", "d_lon")
+FEATURE_KEYS = ("representation", "neighbourhood", "angle_encoding", "vr", "d_lat", "d_lon", "frame")
 TRAJPOOL_REQUIRED = ("vehicle", "frame", "x", "y", "lane")
 DEFAULTS = {"recording": 0, "accel": 0.0, "length": 4.5, "width": 1.8, "vclass": 2}
 

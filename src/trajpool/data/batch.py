@@ -20,7 +20,7 @@ from typing import Literal
 import numpy as np
 import torch
 
-from trajpool.constants import DOWNSAMPLE, FUT_FRAMES, GRID_ROWS, HIST_FRAMES
+from trajpool.constants import DOWNSAMPLE, FUT_FRAMES, GRID_ROWS, HIST_FRAMES, RAW_RATE_HZ
 from trajpool.data.batch_types import Batch
 from trajpool.errors import TrajpoolError
 from trajpool.features import REPRESENTATIONS, input_dim
@@ -28,6 +28,8 @@ from trajpool.features import REPRESENTATIONS, input_dim
 HIST_OFFSETS = np.arange(-HIST_FRAMES, 1, DOWNSAMPLE, dtype=np.int64)  # (16,) −30 … 0
 FUT_OFFSETS = np.arange(DOWNSAMPLE, FUT_FRAMES + 1, DOWNSAMPLE, dtype=np.int64)  # (25,) 2 … 50
 _TOL = 1e-6
+FRAMES = ("fixed", "moving")
+HIST_TIMES = (HIST_OFFSETS / RAW_RATE_HZ).astype(np.float32)  # (16,) s, −3.0 … 0
 LAT_MIRROR = np.array([0, 2, 1], dtype=np.int64)  # keep, left, right → keep, right, left
 CLS_MIRROR = np.array([0, 3, 3, 2], dtype=np.int64)  # keep, merge, left, right → keep, right, right, left
 
@@ -40,6 +42,11 @@ class FeatureConfig:
     d_lat/d_lon may only narrow what the dataset was prepared with). ``vr``: "paper"
     (Vr = (speed_i − ego speed at t)·cos(θ_i − φ_i)) or "range_rate" ((v⃗_i − v⃗_0(t))·r̂).
     ``angle_encoding="sincos"`` replaces φ by (sin φ, cos φ) in the inputs (never in ``fut``).
+    ``frame`` (Cartesian inputs only; beyond the paper): "fixed" gives history positions relative to
+    the ego at t (the paper); "moving" gives them in a frame that moves along the road (+y) with the
+    ego's longitudinal speed at t, y_j − v_y(t)·(t_j − t), for ego and neighbours alike, so that
+    constant-speed driving looks the same at every speed and a neighbour's history shows its motion
+    relative to the ego (lateral positions, the targets ``fut`` and ``hist_xy`` are unchanged).
     """
 
     representation: Literal["cartesian", "polar", "polar_vr"] = "cartesian"
@@ -48,13 +55,17 @@ class FeatureConfig:
     vr: Literal["paper", "range_rate"] = "paper"
     d_lat: float = 5.49
     d_lon: float = 27.432
+    frame: Literal["fixed", "moving"] = "fixed"
 
     def __post_init__(self) -> None:
         checks = {"representation": REPRESENTATIONS, "neighbourhood": ("grid", "distance"),
-                  "angle_encoding": ("raw", "sincos"), "vr": ("paper", "range_rate")}
+                  "angle_encoding": ("raw", "sincos"), "vr": ("paper", "range_rate"), "frame": FRAMES}
         for name, valid in checks.items():
             if getattr(self, name) not in valid:
                 raise ValueError(f"FeatureConfig.{name}={getattr(self, name)!r}; valid: {', '.join(valid)}")
+        if self.frame == "moving" and self.representation != "cartesian":
+            raise ValueError(f"FeatureConfig.frame='moving' is for Cartesian inputs; {self.representation} "
+                             "features are relative already (r, φ about the ego at t; Vr)")
 
     @property
     def input_dim(self) -> int:
@@ -178,7 +189,11 @@ class BatchAssembler:
         hist_xy = ego_xy[:, :16]
         fut_xy = ego_xy[:, 16:] * fmask[..., None]
         rep = self.config.representation
-        if rep == "cartesian":
+        if rep == "cartesian" and self.config.frame == "moving":
+            shift = np.zeros((b, 16, 2), dtype=np.float32)  # the frame's y at t_j: v_y(t)·(t_j − t)
+            shift[..., 1] = (v0 * np.sin(h0))[:, None] * HIST_TIMES
+            hist, fut, n_in = hist_xy - shift, fut_xy, n_xy - shift[owner]
+        elif rep == "cartesian":
             hist, fut, n_in = hist_xy, fut_xy, n_xy
         else:
             ego_f = self._features(ego_xy, ge[..., 2], ge[..., 3], v0[:, None], h0[:, None])  # (B, 41, C)

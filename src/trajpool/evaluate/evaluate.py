@@ -35,7 +35,7 @@ from trajpool.evaluate.samples import SUBSETS, SampleErrors, split_class_counts,
 
 log = logging.getLogger(__name__)
 
-FEATURE_KEYS = ("representation", "neighbourhood", "angle_encoding", "vr", "d_lat", "d_lon")
+FEATURE_KEYS = ("representation", "neighbourhood", "angle_encoding", "vr", "d_lat", "d_lon", "frame")
 
 
 def feature_config_for(model: torch.nn.Module, stored: dict[str, Any] | None = None):
@@ -46,7 +46,7 @@ def feature_config_for(model: torch.nn.Module, stored: dict[str, Any] | None = N
     valid = {f.name for f in fields(FeatureConfig)}
     kwargs: dict[str, Any] = {}
     cfg = getattr(model, "config", {}) or {}
-    for key in ("angle_encoding", "vr", "d_lat", "d_lon"):
+    for key in ("angle_encoding", "vr", "d_lat", "d_lon", "frame"):
         if key in cfg and key in valid:
             kwargs[key] = cfg[key]
     kwargs.update({k: v for k, v in (stored or {}).items() if k in valid})

@@ -15,8 +15,10 @@ numbers although positions reach ~150 m at 5 s; the offset π/2 on φ is "straig
 the ego's history (the ``cv`` baseline's noise-filtered estimate, ``baselines.DEFAULT_METHOD``), expressed
 in the model's output space ((x, y), (r, φ), or (r, φ, Vr = 0)): the network then learns the
 correction to a kinematic guess instead of the whole trajectory, which is what lets a CPU budget of a
-few thousand steps beat the constant-velocity baseline. ``"none"`` (default) is the paper's
-parameterisation.
+few thousand steps beat the constant-velocity baseline. ``anchor="speed"`` extrapolates the recorded
+speed at t along the (causal) heading at t instead: no filter lag when the speed changes, no
+position-difference noise (measured in the README's generalisation section). ``"none"`` (default) is
+the paper's parameterisation.
 """
 
 from __future__ import annotations
@@ -41,7 +43,7 @@ from trajpool.models.prediction import Prediction
 DEFAULT_OUTPUT_SCALE = {"cartesian": (1.0, 10.0), "polar": (10.0, 0.1), "polar_vr": (10.0, 0.1, 1.0)}
 DEFAULT_OUTPUT_OFFSET = {"cartesian": (0.0, 0.0), "polar": (0.0, math.pi / 2), "polar_vr": (0.0, math.pi / 2, 0.0)}
 NEIGHBOURHOODS = ("grid", "distance")
-ANCHORS = ("none", "cv")
+ANCHORS = ("none", "cv", "speed")
 MODE_SELECTIONS = ("true", "all")
 
 
@@ -152,7 +154,12 @@ class TrajectoryModel(nn.Module):
         """(B, 25, D) or (D,): what the scaled network output is added to (see ``anchor``)."""
         if self.anchor == "none":
             return self.out_offset
-        cv_xy = constant_velocity_xy(batch.hist_xy, self.fut_t, self.cv_weights)  # (B, 25, 2) m
+        if self.anchor == "speed":  # the recorded speed along the heading at t: no lag, no position noise
+            h = batch.ego_heading.view(-1, 1, 1)
+            direction = torch.cat((torch.cos(h), torch.sin(h)), dim=2)  # (B, 1, 2)
+            cv_xy = batch.ego_speed.view(-1, 1, 1) * self.fut_t.view(1, -1, 1) * direction  # (B, 25, 2) m
+        else:
+            cv_xy = constant_velocity_xy(batch.hist_xy, self.fut_t, self.cv_weights)  # (B, 25, 2) m
         if self.representation == "cartesian":
             return cv_xy
         off = cart_to_polar(cv_xy, batch.ego_heading.view(-1, 1))  # (B, 25, 2) (r, φ)

@@ -28,6 +28,9 @@ class TrainConfig:
     vr: Literal["paper", "range_rate"] = "paper"  # radial velocity definition for polar_vr (SPEC §4)
     d_lat: float = 5.49  # m, half width of the distance neighbourhood (1.5 lane widths)
     d_lon: float = 27.432  # m, half length of the distance neighbourhood (90 ft)
+    frame: Literal["fixed", "moving"] = "fixed"  # Cartesian input positions relative to the ego at t
+    # (the paper), or in a frame moving along the road with the ego's speed at t (beyond the paper;
+    # data/batch.py FeatureConfig)
 
     # --- optimisation (reference recipe) -------------------------------------------------------
     lr: float = 1e-3  # Adam learning rate
@@ -61,6 +64,8 @@ class TrainConfig:
     # split (lateral counts after the expected mirroring; recorded as class_weights in config.json and
     # in every checkpoint); "focal" −(1 − p_t)^γ log p_t
     focal_gamma: float = 2.0  # γ of maneuver_loss = "focal" (0 = plain cross-entropy)
+    maneuvers_in_mse: bool = False  # train the maneuver heads in the MSE phase too (the recipe trains
+    # them in the NLL phase only, so a short budget gives them one epoch); false = the paper
     oversample_lane_changes: float = 1.0  # lane-change training samples (lateral label left/right) are
     # drawn this many times as often as keep samples in each epoch's order (same steps per epoch), every
     # loss reweighted by the inverse sampling rate so that its expectation (and the mixture's calibration)

@@ -143,6 +143,7 @@ class LossOptions:
     focal_gamma: float = 2.0
     class_weights: tuple[tuple[float, ...], tuple[float, ...]] | None = None  # (lat, lon), "weighted"
     sample_weights: tuple[float, float] | None = None  # (keep, lane change), ``oversampling_weights``
+    maneuvers_in_mse: bool = False  # the maneuver loss in the MSE phase too (``TrainConfig``)
 
     def weight(self, lat: torch.Tensor) -> torch.Tensor | None:
         """(B,) per-sample loss weights of a batch with lateral labels ``lat``; None without oversampling."""
@@ -159,22 +160,25 @@ def loss_options(cfg: TrainConfig, class_weights: dict[str, list[float]] | None,
     return LossOptions(
         maneuver_weight=cfg.maneuver_weight, maneuver_loss=cfg.maneuver_loss, focal_gamma=cfg.focal_gamma,
         class_weights=(tuple(class_weights["lat"]), tuple(class_weights["lon"])) if class_weights else None,
-        sample_weights=oversampling_weights(lane_change, over) if over != 1 else None)
+        sample_weights=oversampling_weights(lane_change, over) if over != 1 else None,
+        maneuvers_in_mse=cfg.maneuvers_in_mse)
 
 
 def phase_loss(model: torch.nn.Module, batch, phase: str, options: LossOptions | float) -> torch.Tensor:
-    """MSE phase: masked MSE of mode 0's positions; NLL phase: masked NLL + weighted maneuver loss.
+    """MSE phase: masked MSE of mode 0's positions (+ the weighted maneuver loss with
+    ``maneuvers_in_mse``); NLL phase: masked NLL + weighted maneuver loss.
     ``options``: ``LossOptions``, or just the maneuver weight (the recipe's loss otherwise)."""
     from trajpool.models import losses
 
     opt = options if isinstance(options, LossOptions) else LossOptions(maneuver_weight=float(options))
     pred = model(batch, modes="true")
     weight = opt.weight(batch.lat)
-    if phase == "mse":
+    if phase == "mse" and not opt.maneuvers_in_mse:
         return losses.mse_loss(pred, batch, weight)
     maneuver = losses.maneuver_loss(pred, batch, weight, kind=opt.maneuver_loss, class_weights=opt.class_weights,
                                     gamma=opt.focal_gamma)
-    return losses.nll_loss(pred, batch, weight) + opt.maneuver_weight * maneuver
+    fit = losses.mse_loss(pred, batch, weight) if phase == "mse" else losses.nll_loss(pred, batch, weight)
+    return fit + opt.maneuver_weight * maneuver
 
 
 def end_of_epoch(s: dict[str, Any], val_loss: float, cfg: TrainConfig) -> bool:
@@ -289,7 +293,8 @@ def build_model(cfg: TrainConfig) -> torch.nn.Module:
 
 
 def _feature_dict(cfg: TrainConfig) -> dict[str, Any]:
-    return {"angle_encoding": cfg.angle_encoding, "vr": cfg.vr, "d_lat": cfg.d_lat, "d_lon": cfg.d_lon}
+    return {"angle_encoding": cfg.angle_encoding, "vr": cfg.vr, "d_lat": cfg.d_lat, "d_lon": cfg.d_lon,
+            "frame": cfg.frame}
 
 
 def _append_jsonl(path: Path, record: dict[str, Any]) -> None:
