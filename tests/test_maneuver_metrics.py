@@ -116,7 +116,7 @@ def test_layout_names_and_strict_json() -> None:
     out = MM.maneuver_metrics(_errors())
     assert set(out) == {"lat", "lon"}
     for head, names in (("lat", ["keep", "left", "right"]), ("lon", ["constant", "slowing", "speeding"])):
-        assert set(out[head]) == {"precision", "recall", "auroc", "ece"}
+        assert set(out[head]) == {"precision", "recall", "auroc", "ece", "balanced"}
         for key in ("precision", "recall", "auroc"):
             assert list(out[head][key]) == names
         assert isinstance(out[head]["ece"], float)
@@ -158,3 +158,23 @@ def test_sample_errors_round_trip_with_and_without_probabilities(tmp_path) -> No
     with pytest.raises(ValueError, match="lat_prob"):
         SampleErrors(e.index, e.cls, e.group, e.sq_err, lat=e.lat, lon=e.lon, lat_prob=e.lat_prob[:, :2],
                      lon_prob=e.lon_prob)
+
+
+def test_balanced_decision_divides_by_the_class_prior() -> None:
+    """8 keep, 1 left, 1 right; every probability favours keep, so the argmax never says left or right,
+    but p/π picks the lane changes whose probability beats their prior ratio (hand-computed)."""
+    true = np.array([0] * 8 + [1, 2])
+    prob = np.tile([0.9, 0.05, 0.05], (10, 1))
+    prob[8] = [0.7, 0.25, 0.05]  # left: p/π = 0.875, 2.5, 0.5 → left
+    prob[9] = [0.7, 0.05, 0.25]  # right → right
+    prob[0] = [0.6, 0.3, 0.1]  # a keep: 0.75, 3.0, 1.0 → left (a false alarm)
+    out = MM.head_metrics(prob, true, None, ["keep", "left", "right"])
+    assert out["recall"]["left"] == 0 and out["precision"]["left"] is None
+    assert out["balanced"]["recall"] == {"keep": pytest.approx(7 / 8), "left": 1.0, "right": 1.0}
+    assert out["balanced"]["precision"] == {"keep": 1.0, "left": 0.5, "right": 1.0}
+    # weights act as repetitions: the prior is the weighted class frequency
+    w = np.ones(10)
+    w[:8] = 2.0  # keep prior 16/18: left's prior 1/18 → same decisions here
+    rep = MM.head_metrics(np.concatenate([prob[:8], prob]), np.concatenate([true[:8], true]), None,
+                          ["keep", "left", "right"])
+    assert MM.head_metrics(prob, true, w, ["keep", "left", "right"])["balanced"] == rep["balanced"]

@@ -276,3 +276,27 @@ def test_report_renders_in_headless_chromium(tmp_path):
     assert "RMSE against horizon" in dom and "table_2" in dom
     assert shot.read_bytes().startswith(PNG_MAGIC) and shot.stat().st_size > 10_000
     shutil.copy(shot, tmp_path / "keep.png")
+
+
+def test_generalisation_side_by_side(tmp_path):
+    """A benchmark folder with results/ and cross/<set>/results/: per model the RMSE at 5 s on every set
+    and its ratio to CV (hand-computed from the fake evaluations: the RMSEs scale with ``scale``)."""
+    from trajpool.report.build import generalisation_table
+
+    root = tmp_path / "bench"
+    for folder, scales in ((root / "results", {"csp": 1.0, "polar_vr": 0.8, "cv": 1.25}),
+                           (root / "cross" / "heavy" / "results", {"csp": 2.2, "polar_vr": 1.6, "cv": 2.0})):
+        folder.mkdir(parents=True)
+        for model, scale in scales.items():
+            (folder / f"{model}.json").write_text(json.dumps(evaluation(model, scale, maneuvers=model != "cv")))
+    (root / "results" / "per_seed").mkdir()  # ignored, as the .npz files would be
+    header, rows, ratios = generalisation_table(root)
+    assert header[0] == "model" and header[1].startswith("in distribution") and header[3].startswith("heavy")
+    by_model = {r[0]: r for r in rows}
+    assert by_model["csp"][1] == "4.40" and by_model["csp"][2] == "0.80 / 0.80"
+    assert by_model["csp"][4] == "1.10 / 1.10"  # 2.2 / 2.0: worse than CV off the training scenes
+    assert ratios["heavy"]["polar_vr"] == pytest.approx(0.8) and ratios["in distribution"]["cv"] == 1.0
+    assert generalisation_table(tmp_path / "nothing") is None
+    html = write_report(root, tmp_path / "rep", scenes=False).read_text()
+    assert "off the training scenes" in html
+    assert (tmp_path / "rep" / "figures" / "generalisation_ratio_5s.png").exists()

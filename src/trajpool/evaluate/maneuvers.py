@@ -13,6 +13,11 @@ that always answers *keep*). Per head (lateral keep/left/right, longitudinal con
   sample of the class scores higher than a random sample of the others, ties counting ½ (the
   Mann–Whitney statistic with mid-ranks), computed exactly from the sorted scores, no sampling. Null
   for a class absent from the samples, or when every sample is of that class.
+- **balanced**: precision and recall at the prior-corrected decision argmax_k p_k / π_k, π being the
+  head's class frequencies in the evaluated samples (weighted): a calibrated head that never answers
+  *left* at the argmax still ranks lane changes (its AUROC), and this is the recall a user gets who
+  trades keep precision for lane-change recall. An analysis field only: the point prediction keeps
+  the argmax.
 - **ECE** (expected calibration error) of the top label: the confidence c = max_k p_k of each sample
   goes to bin ⌊10 c⌋ of 10 equal-width bins on [0, 1] (c = 1 in the last bin); ECE = Σ_b (W_b / W) ·
   |accuracy_b − mean confidence_b|, the top label being the decision above. 0 means that, bin by bin,
@@ -118,8 +123,13 @@ def head_metrics(prob: np.ndarray, true: np.ndarray, weights: np.ndarray | None,
     precision, recall = precision_recall(weighted_confusion(true, prob.argmax(1), weights, k))
     areas = np.array([auroc(prob[:, c], true == c, weights) for c in range(k)])
     ece = expected_calibration_error(prob, true, weights)
+    prior = np.bincount(true, weights=_weights(weights, len(true)), minlength=k)
+    with np.errstate(divide="ignore"):
+        corrected = np.where(prior > 0, prob / np.where(prior > 0, prior, 1.0), -np.inf)  # absent class: never
+    b_precision, b_recall = precision_recall(weighted_confusion(true, corrected.argmax(1), weights, k))
     return {"precision": _named(precision, names), "recall": _named(recall, names),
-            "auroc": _named(areas, names), "ece": float(ece) if math.isfinite(ece) else None}
+            "auroc": _named(areas, names), "ece": float(ece) if math.isfinite(ece) else None,
+            "balanced": {"precision": _named(b_precision, names), "recall": _named(b_recall, names)}}
 
 
 def maneuver_metrics(errors) -> dict[str, Any] | None:

@@ -322,6 +322,8 @@ def write_report(root: str | Path, out: str | Path | None = None, data: str | Pa
                     page.table(MANEUVER_METRICS_HEADER, metric_rows[label],
                                caption=f"{label}: maneuver recognition per class")
 
+    _generalisation(page, emit, root)
+
     if table_files:
         page.heading("Benchmark tables")
         for path in table_files:
@@ -357,6 +359,67 @@ def write_report(root: str | Path, out: str | Path | None = None, data: str | Pa
     write_text_atomic(html_path, page.render())
     log.debug("report written to %s (%d figures)", html_path, len(written))
     return html_path
+
+
+def _set_results(folder: Path) -> dict[str, dict[str, Any]]:
+    """{variant: evaluation} of one benchmark results folder (``results/<variant>.json``)."""
+    out: dict[str, dict[str, Any]] = {}
+    for path in sorted(folder.glob("*.json")):
+        obj = _load_json(path)
+        if is_evaluation(obj):
+            out[path.stem] = obj
+    return out
+
+
+def generalisation_table(root: str | Path) -> tuple[list[str], list[list[str]], dict[str, dict[str, float]]] | None:
+    """In distribution and cross-scene side by side, for a benchmark folder with ``cross/<set>/``
+    (``trajpool benchmark --test-data``): per model and data set the overall RMSE at 5 s (± the
+    half-width of its interval) and its ratio to CV at 3 s / 5 s. Returns (header, rows, {set:
+    {model: ratio at 5 s}}), or None for a folder without cross-scene sets."""
+    root = Path(root)
+    cross = root / "cross"
+    sets = [("in distribution", root / "results")]
+    if cross.is_dir():
+        sets += [(p.name, p / "results") for p in sorted(cross.iterdir()) if (p / "results").is_dir()]
+    if len(sets) < 2:
+        return None
+    results = {name: _set_results(folder) for name, folder in sets}
+    models = list(dict.fromkeys(m for per_set in results.values() for m in per_set))
+    header = ["model"] + [f"{name}: {col}" for name, _ in sets for col in ("RMSE 5 s (m)", "× CV 3 s / 5 s")]
+    rows, ratios = [], {name: {} for name, _ in sets}
+    for model in models:
+        row = [model]
+        for name, _ in sets:
+            ev, cv = results[name].get(model), results[name].get("cv")
+            if ev is None:
+                row += ["–", "–"]
+                continue
+            _, rmse = F.subset_stats(ev, "overall")
+            ci = _intervals((ev["subsets"].get("overall") or {}).get("rmse_ci"), len(rmse))
+            row.append(_fmt(rmse[-1]) + (f" ± {(ci[-1][1] - ci[-1][0]) / 2:.2f}" if ci and ci[-1] else ""))
+            if cv is None:
+                row.append("–")
+                continue
+            _, base = F.subset_stats(cv, "overall")
+            r3, r5 = rmse[2] / base[2], rmse[-1] / base[-1]
+            row.append(f"{_fmt(r3)} / {_fmt(r5)}")
+            if math.isfinite(r5):
+                ratios[name][model] = float(r5)
+        rows.append(row)
+    return header, rows, ratios
+
+
+def _generalisation(page: Page, emit, root: Path) -> None:
+    found = generalisation_table(root)
+    if found is None:
+        return
+    header, rows, ratios = found
+    page.heading("In distribution and off the training scenes")
+    page.paragraph("The same trained models on the test split of their own scenes and on each cross-scene "
+                   "set (other seeds, demand, lane-change model or location; never trained on). Below 1 × CV: "
+                   "better than constant velocity on that set.", cls="note")
+    page.table(header, rows)
+    emit(F.ratio_bars(ratios, 5), "generalisation_ratio_5s", "RMSE at 5 s relative to CV, per data set")
 
 
 def dataset_from_config(config: dict[str, Any] | None, base: Path) -> Path | None:

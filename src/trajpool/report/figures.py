@@ -126,6 +126,29 @@ def rmse_bars(evaluations: Mapping[str, Mapping[str, Any]], horizon_s: int,
     return fig
 
 
+def ratio_bars(ratios: Mapping[str, Mapping[str, float]], horizon_s: int) -> Figure:
+    """Grouped bars: RMSE relative to constant velocity at ``horizon_s`` (overall), one group per data
+    set (in distribution, then each cross-scene set), one bar per model; the line at 1 is CV."""
+    sets = list(ratios)
+    labels = list(dict.fromkeys(v for per_set in ratios.values() for v in per_set))
+    fig = new_figure(min(14.0, max(6.0, 1.5 * len(sets) + 0.3 * len(labels) * len(sets))), 3.8)
+    ax = fig.subplots()
+    width = 0.8 / max(1, len(labels))
+    x = np.arange(len(sets), dtype=float)
+    for j, label in enumerate(labels):
+        heights = np.array([ratios[s].get(label, np.nan) for s in sets], dtype=float)
+        pos = x + (j - (len(labels) - 1) / 2) * width
+        ax.bar(pos, np.where(np.isfinite(heights), heights, 0.0), width, label=label, color=colour(j, len(labels)))
+    ax.axhline(1.0, color="black", lw=0.8, ls="--")
+    ax.set_xticks(x, sets, fontsize=8)
+    ax.set_ylabel(f"RMSE at {horizon_s} s / CV")
+    ax.set_title(f"In distribution and off the training scenes: RMSE at {horizon_s} s relative to CV")
+    ax.grid(axis="y", alpha=0.3)
+    if labels:
+        fig.legend(loc="outside right center", fontsize=8)
+    return fig
+
+
 def _series(records: Iterable[Mapping[str, Any]], key: str) -> tuple[np.ndarray, np.ndarray, str]:
     """(x, y, x-label) of one metric over the records that have it (x = step, else epoch, else index)."""
     xs, ys = [], []
