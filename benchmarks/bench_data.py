@@ -126,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
             try:
                 from trajpool.data.cleaning import clean  # noqa: F401
                 from trajpool.data.readers import read_tracks  # noqa: F401
-                from trajpool.data.readers.ngsim_text import write_ngsim_text
+                from trajpool.data.writers import write_ngsim_text
                 from trajpool.data.store import prepare
             except ImportError as exc:
                 results["prepare_text"] = f"skipped: {exc}"

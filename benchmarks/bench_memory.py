@@ -88,7 +88,7 @@ def phase_generate(rows: int, path: Path) -> dict[str, Any]:
     sys.path.insert(0, str(HERE))
     from bench_data import _ngsim_columns, synthetic_table
 
-    from trajpool.data.readers.ngsim_text import write_ngsim_text
+    from trajpool.data.writers import write_ngsim_text
 
     with PeakSampler() as m:
         # bench_data's density: 1.5 M rows in 9000 frames (15 min); keep it by lengthening the recording

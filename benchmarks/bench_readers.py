@@ -20,7 +20,8 @@ import numpy as np
 
 from trajpool.data.cleaning import clean
 from trajpool.data.readers import read_tracks
-from trajpool.data.readers.ngsim_text import NGSIM_COLUMNS, write_ngsim_text
+from trajpool.data.readers.ngsim_text import NGSIM_COLUMNS
+from trajpool.data.writers import write_ngsim_text
 
 
 def synthetic_columns(rows: int, seed: int = 0) -> dict[str, np.ndarray]:

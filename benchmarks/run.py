@@ -90,7 +90,7 @@ def machine() -> dict[str, Any]:
 def synthetic_recording(path: Path, rows: int, seed: int) -> Path:
     """An NGSIM text file of ~``rows`` rows (``bench_data.synthetic_table``), written once and reused."""
     if not path.exists():
-        from trajpool.data.readers.ngsim_text import write_ngsim_text
+        from trajpool.data.writers import write_ngsim_text
 
         tmp = path.with_suffix(".tmp")
         # bench_data's density (1.5 M rows in 9000 frames); a smaller file is a shorter recording

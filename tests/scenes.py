@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from trajpool.constants import FT
-from trajpool.data.readers.ngsim_text import NGSIM_COLUMNS, write_ngsim_text
+from trajpool.data.readers.ngsim_text import NGSIM_COLUMNS
+from trajpool.data.writers import write_ngsim_text
 from trajpool.data.tracks import US101_LANE_ROLES, RecordingInfo, TrackTable
 
 LANE_FT = 12.0

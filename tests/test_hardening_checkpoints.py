@@ -117,7 +117,8 @@ def _commands(target: Path, data: Path, tmp: Path) -> dict[str, list[str]]:
         from train_data import make_tracks
 
         from trajpool.constants import FT
-        from trajpool.data.readers.ngsim_text import NGSIM_COLUMNS, write_ngsim_text
+        from trajpool.data.readers.ngsim_text import NGSIM_COLUMNS
+        from trajpool.data.writers import write_ngsim_text
 
         t = make_tracks(per_lane=2, frames=80)
         n = len(t)

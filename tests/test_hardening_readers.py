@@ -29,7 +29,8 @@ from hypothesis import strategies as st
 from trajpool.constants import FT
 from trajpool.data.cleaning import VALID_RANGES, clean
 from trajpool.data.readers import read_tracks
-from trajpool.data.readers.ngsim_text import NGSIM_COLUMNS, write_ngsim_text
+from trajpool.data.readers.ngsim_text import NGSIM_COLUMNS
+from trajpool.data.writers import write_ngsim_text
 from trajpool.data.tracks import TrackTable
 from trajpool.errors import InputError
 

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from trajpool.data.readers import highd
+from trajpool.data.splits import assign_splits, highd_split
 from trajpool.errors import InputError
 
 UPPER = (2.0, 5.75, 9.5, 13.25)
@@ -384,13 +385,13 @@ def test_highd_split_vehicle_scheme_matches_the_matlab_cut():
     # zero; Python's round would give 10), round(0.8·15) = 12 → 11 train, 1 val, 3 test
     vehicles = np.repeat(np.arange(101, 116), 3)  # several samples per vehicle
     recording = np.zeros(len(vehicles), dtype=np.int64)
-    split = highd.highd_split(recording, vehicles)
+    split = highd_split(recording, vehicles)
     per_vehicle = {int(v): int(s) for v, s in zip(vehicles, split)}
     assert [per_vehicle[v] for v in range(101, 116)] == [0] * 11 + [1] + [2] * 3
     # each recording (direction) is cut on its own; ids need not be contiguous
     rec2 = np.r_[recording, np.ones(10, np.int64)]
     veh2 = np.r_[vehicles, np.arange(10) * 7]
-    s2 = highd.highd_split(rec2, veh2)
+    s2 = highd_split(rec2, veh2)
     assert (s2[:len(vehicles)] == split).all()
     assert s2[len(vehicles):].tolist() == [0] * 7 + [1] + [2] * 2
 
@@ -400,10 +401,19 @@ def test_highd_split_recording_scheme_keeps_directions_together():
     recs = [RecordingInfo(name=f"highd-{n:02d}-dir{d}", source="", extra={"recording_id": n})
             for n in range(1, 11) for d in (1, 2)]
     recording = np.arange(20)
-    split = highd.highd_split(recording, np.zeros(20, np.int64), recs, scheme="recording")
+    split = highd_split(recording, np.zeros(20, np.int64), recs, scheme="recording")
     assert split.tolist() == [0] * 14 + [1] * 2 + [2] * 4
     with pytest.raises(ValueError, match="valid: vehicle, recording"):
-        highd.highd_split(recording, recording, scheme="random")
+        highd_split(recording, recording, scheme="random")
+
+
+def test_the_highd_split_method_is_highd_split_through_the_registry():
+    rec, veh = np.zeros(6, np.int64), np.array([5, 1, 4, 2, 6, 3])
+    pool = (np.zeros(10, np.int64), np.arange(1, 11))
+    codes, leaky = assign_splits(rec, veh, "highd", pool=pool)
+    assert np.array_equal(codes, highd_split(rec, veh, pool=pool)) and not leaky
+    with pytest.raises(ValueError, match="unknown split method 'nope'; valid: .*highd.*random_sample.*vehicle"):
+        assign_splits(rec, veh, "nope")
 
 
 def test_read_speed_on_a_larger_recording(tmp_path: Path):
@@ -422,9 +432,9 @@ def test_read_speed_on_a_larger_recording(tmp_path: Path):
 def test_highd_split_pool_uses_every_vehicle_of_the_direction():
     # samples only of vehicles 1..5, but the direction has vehicles 1..10: the cut is over all ten
     pool = (np.zeros(10, np.int64), np.arange(1, 11))
-    split = highd.highd_split(np.zeros(5, np.int64), np.arange(1, 6), pool=pool)
+    split = highd_split(np.zeros(5, np.int64), np.arange(1, 6), pool=pool)
     assert split.tolist() == [0] * 5
-    split = highd.highd_split(np.zeros(3, np.int64), np.array([7, 8, 9]), pool=pool)
+    split = highd_split(np.zeros(3, np.int64), np.array([7, 8, 9]), pool=pool)
     assert split.tolist() == [0, 1, 2]
 
 
@@ -506,7 +516,7 @@ def test_prepare_with_the_highd_split(tmp_path: Path):
     assert ds.config.split == "highd" and ds.summary()["split_method"] == "highd"
     keys = ds.sample_keys()
     tracks_rec, tracks_veh = np.asarray(ds.tracks["recording"]), np.asarray(ds.tracks["vehicle"])
-    expected = highd.highd_split(keys["recording"], keys["vehicle"], pool=(tracks_rec, tracks_veh))
+    expected = highd_split(keys["recording"], keys["vehicle"], pool=(tracks_rec, tracks_veh))
     assert np.array_equal(np.asarray(ds.samples["split"]), expected)
     # every vehicle in one split only
     pairs = {(r, v): s for r, v, s in zip(keys["recording"], keys["vehicle"], np.asarray(ds.samples["split"]))}

@@ -182,7 +182,7 @@ def test_refuses_incompatible_checkpoint_and_empty_selection(tmp_path):
 
 def test_cli_predict_reads_an_ngsim_file(tmp_path):
     from trajpool.cli import main
-    from trajpool.data.readers.ngsim_text import write_ngsim_text
+    from trajpool.data.writers import write_ngsim_text
 
     cols = scene_columns()
     n = len(cols["frame"])

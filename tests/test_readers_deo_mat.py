@@ -6,7 +6,7 @@ import scipy.io
 
 from trajpool.constants import FT
 from trajpool.data.readers import read_tracks
-from trajpool.data.readers.deo_mat import write_deo_mat
+from trajpool.data.writers import write_deo_mat
 from trajpool.data.tracks import RecordingInfo, TrackTable, lane_roles_for
 from trajpool.errors import InputError
 

@@ -9,8 +9,8 @@ import pytest
 
 from trajpool.constants import FT
 from trajpool.data.readers import READERS, read_tracks
-from trajpool.data.readers.ngsim_text import (NGSIM_COLUMNS, parse_ngsim_text, recording_from_name,
-                                             write_ngsim_text)
+from trajpool.data.readers.ngsim_text import NGSIM_COLUMNS, parse_ngsim_text, recording_from_name
+from trajpool.data.writers import write_ngsim_text
 from trajpool.errors import InputError
 
 

@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from trajpool.data.readers import READER_MODULES, READERS, detect_format, read_tracks
-from trajpool.data.readers.ngsim_text import NGSIM_COLUMNS, write_ngsim_text
+from trajpool.data.readers import READERS, detect_format, read_tracks
+from trajpool.data.readers.ngsim_text import NGSIM_COLUMNS
+from trajpool.data.writers import write_ngsim_text
 from trajpool.errors import InputError
 
 
@@ -18,9 +19,9 @@ def _cols(vehicles, frames):
 
 
 def test_registered_readers():
-    for name in ("ngsim_text", "ngsim_csv", "deo_mat"):
+    for name in ("ngsim_text", "ngsim_csv", "deo_mat", "highd"):
         assert name in READERS and READERS.get(name).name == name
-    assert {"deo_mat", "ngsim_csv", "ngsim_text"} <= set(READER_MODULES)
+    assert READERS.names() == ["deo_mat", "highd", "ngsim_csv", "ngsim_text"]  # registered once, in one place
 
 
 def test_missing_file_and_unknown_format(tmp_path):

@@ -188,7 +188,7 @@ def test_prepare_with_duplicate_row_and_gap(tmp_path):
     doubled = scenes.with_duplicate(cols, 4)
     assert len(doubled["Vehicle_ID"]) == len(cols["Vehicle_ID"]) + 1
     path = tmp_path / NGSIM_NAME
-    from trajpool.data.readers.ngsim_text import write_ngsim_text
+    from trajpool.data.writers import write_ngsim_text
     write_ngsim_text(path, doubled)
     ds = open_dataset(store.prepare([path], tmp_path / "ds"))
     ref = Dataset.from_tracks(scenes.to_table(cols))
@@ -389,7 +389,7 @@ def test_cli_prepare_lon_rule_and_inspect_shows_rule_versions_events(tmp_path, c
 
 
 def test_cli_prepare_strict_refuses_a_negative_speed(tmp_path, capsys):
-    from trajpool.data.readers.ngsim_text import write_ngsim_text
+    from trajpool.data.writers import write_ngsim_text
 
     cols = scenes.maneuver_scene().columns()
     i = int(np.flatnonzero((cols["Vehicle_ID"] == 4) & (cols["Frame_ID"] == 77))[0])
@@ -460,7 +460,7 @@ def test_stale_dataset_is_refused_with_the_one_command_that_rebuilds_it(tmp_path
 @pytest.mark.parametrize("layout, rule", [("deo", "speed"), ("toolbox", "acceleration")])
 def test_auto_lon_rule_of_deo_files_follows_whether_they_carry_v_acc(tmp_path, layout, rule):
     """The Deo layout has no v_Acc (its accel is a difference of speeds): auto takes the speed rule."""
-    from trajpool.data.readers.deo_mat import write_deo_mat
+    from trajpool.data.writers import write_deo_mat
 
     src = Dataset.from_tracks(scenes.to_table(scenes.maneuver_scene().columns()))
     write_deo_mat(src, tmp_path / "mat", layout=layout)

@@ -23,7 +23,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from trajpool.data.readers.deo_mat import write_deo_mat
+    from trajpool.data.writers import write_deo_mat
     from trajpool.data.store import open_dataset
 
     dataset = open_dataset(args.dataset)

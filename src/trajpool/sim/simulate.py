@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from trajpool import __version__
-from trajpool.data.readers.ngsim_text import write_ngsim_text
+from trajpool.data.writers import write_ngsim_text
 from trajpool.errors import TrajpoolError
 from trajpool.io import write_json_atomic
 from trajpool.sim.fcd import fcd_to_ngsim, lane_change_counts, sumo_lane_changes

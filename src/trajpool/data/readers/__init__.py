@@ -1,77 +1,41 @@
 """Raw-file readers: every source format becomes the one ``TrackTable`` of SPEC §2 (SI units).
 
-Each reader is a small object registered in ``READERS`` with
+Where things live:
 
-- ``name``: the format name (``--format`` of ``prepare``),
-- ``sniff(path) -> bool``: does the file's *content* (first bytes) look like this format,
-- ``read(path, location) -> TrackTable``: one file, SI units, unsorted is fine,
-- optional ``expand_dir(folder) -> list[Path]``: the files of a folder this reader reads,
-- optional ``read_many(paths, location) -> TrackTable``: read several files as one unit (Deo's
-  TrainSet/ValSet/TestSet.mat share recordings, so they are merged rather than concatenated).
+- ``base.py``: the ``Reader`` interface, the ``READERS`` registry, ``head_bytes``/``read_bytes``;
+- one module per format (``deo_mat``, ``highd``, ``ngsim_csv``, ``ngsim_text``), each defining its
+  reader class; ``_ngsim.py``: what the two NGSIM readers share (columns, periods, SI conversion);
+- this module: the registry's entries (one line per reader, below) and ``read_tracks`` /
+  ``iter_track_units`` (format detection, folders, sorting).
 
-A reader module registers itself on import; adding a format is one module plus one name in
-``READER_MODULES`` below. Readers never build samples (that is ``data/store.py``).
+Readers only read: writers (Deo ``.mat`` export, NGSIM text) are in ``trajpool.data.writers``, the
+split methods (the highD split included) in ``trajpool.data.splits``, samples in ``data/store.py``.
+Adding a format is one module plus one ``READERS.register`` line here.
 """
 
 from __future__ import annotations
 
-import gzip
-import importlib
 import logging
 from pathlib import Path
-from typing import Callable, Iterable, Iterator, Protocol, runtime_checkable
+from typing import Callable, Iterable, Iterator
 
 import numpy as np
 
+from trajpool.data.readers.base import GZIP_MAGIC, READERS, Reader, head_bytes, read_bytes
+from trajpool.data.readers.deo_mat import DeoMatReader
+from trajpool.data.readers.highd import HighDReader
+from trajpool.data.readers.ngsim_csv import NgsimCsvReader
+from trajpool.data.readers.ngsim_text import NgsimTextReader
 from trajpool.data.tracks import TrackTable
 from trajpool.errors import InputError
-from trajpool.registry import Registry
+
+# Formats are sniffed in name order; the sniffs are disjoint (MAT header, CSV header names, numbers).
+READERS.register("deo_mat", DeoMatReader())
+READERS.register("highd", HighDReader())
+READERS.register("ngsim_csv", NgsimCsvReader())
+READERS.register("ngsim_text", NgsimTextReader())
 
 log = logging.getLogger(__name__)
-
-GZIP_MAGIC = b"\x1f\x8b"
-
-
-@runtime_checkable
-class Reader(Protocol):
-    name: str
-
-    def sniff(self, path: Path) -> bool: ...
-
-    def read(self, path: Path, location: str | None) -> TrackTable: ...
-
-
-READERS: Registry[Reader] = Registry("reader")
-
-
-def head_bytes(path: Path, n: int = 4096) -> bytes:
-    """The first ``n`` bytes of the (decompressed, if gzip) content; b"" when unreadable."""
-    try:
-        with open(path, "rb") as f:
-            raw = f.read(n)
-            if raw.startswith(GZIP_MAGIC):
-                f.seek(0)
-                with gzip.open(f) as g:
-                    return g.read(n)
-            return raw
-    except (OSError, EOFError):
-        return b""
-
-
-def read_bytes(path: Path) -> bytes:
-    """The whole content, gunzipped when it starts with the gzip magic (not by file name)."""
-    try:
-        raw = Path(path).read_bytes()
-    except FileNotFoundError:
-        raise InputError(path, "file not found") from None
-    except OSError as exc:
-        raise InputError(path, f"cannot read: {exc.strerror or exc}") from None
-    if raw.startswith(GZIP_MAGIC):
-        try:
-            return gzip.decompress(raw)
-        except (OSError, EOFError) as exc:
-            raise InputError(path, f"corrupt or truncated gzip file ({exc})") from None
-    return raw
 
 
 def is_sorted(table: TrackTable) -> bool:
@@ -183,9 +147,5 @@ def read_tracks(paths: str | Path | Iterable[str | Path], fmt: str | None = None
     return table
 
 
-# Reader modules, imported for their registration side effect (each ends with READERS.register).
-# Formats are sniffed in name order; the sniffs are disjoint (MAT header, CSV header names, numbers).
-READER_MODULES: tuple[str, ...] = ("deo_mat", "highd", "ngsim_csv", "ngsim_text")
-
-for _module in READER_MODULES:
-    importlib.import_module(f"{__name__}.{_module}")
+__all__ = ["GZIP_MAGIC", "READERS", "Reader", "DeoMatReader", "HighDReader", "NgsimCsvReader", "NgsimTextReader",
+           "detect_format", "head_bytes", "is_sorted", "iter_track_units", "read_bytes", "read_tracks"]

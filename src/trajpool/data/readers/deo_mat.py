@@ -1,4 +1,4 @@
-"""Deo-format ``.mat`` files (``TrainSet.mat``, ``ValSet.mat``, ``TestSet.mat``), read and written.
+"""Deo-format ``.mat`` files (``TrainSet.mat``, ``ValSet.mat``, ``TestSet.mat``) → one TrackTable.
 
 The exchange format of Deo & Trivedi's CS-LSTM code (SPEC §2), all in FEET at 10 Hz:
 
@@ -30,9 +30,11 @@ lane roles. Each vehicle's split (the file whose ``traj`` holds its samples) is 
 iff lo ≤ v ≤ hi for one of s's inclusive ranges (Deo's split is 3 ranges per dataset).
 The three files of one set are read together (``read_many``) so a dataset id stays one recording.
 
-Files written by ``write_deo_mat`` also carry ``trajpool_meta`` (JSON: recording names, locations,
-lane roles) and ``trajpool_lane`` (per-track lanes), which the reference code ignores and which make
-the round trip exact. MATLAB v7.3 (HDF5) files need h5py (not a trajpool dependency).
+Files written by ``write_deo_mat`` (the export of a prepared dataset, in ``trajpool.data.writers``;
+it takes the layout constants from here) also carry ``trajpool_meta`` (JSON: recording names,
+locations, lane roles) and ``trajpool_lane`` (per-track lanes), which the reference code ignores and
+which make the round trip exact; reading them is here. MATLAB v7.3 (HDF5) files need h5py (not a
+trajpool dependency). ``DeoMatReader`` is registered as ``deo_mat`` in ``trajpool.data.readers``.
 """
 
 from __future__ import annotations
@@ -47,11 +49,10 @@ from typing import Any
 import numpy as np
 
 from trajpool.constants import FT, GRID_COLS, GRID_ROWS, RAW_RATE_HZ
-from trajpool.data.readers import READERS, head_bytes, read_bytes
-from trajpool.data.readers.ngsim_text import NGSIM_PERIODS
+from trajpool.data.readers._ngsim import NGSIM_PERIODS
+from trajpool.data.readers.base import head_bytes, read_bytes
 from trajpool.data.tracks import RecordingInfo, TrackTable, lane_roles_for, normalise_location
 from trajpool.errors import InputError
-from trajpool.io import atomic_path
 
 log = logging.getLogger(__name__)
 
@@ -369,98 +370,7 @@ def read_deo_mat(paths: Path | list[Path], location: str | None = None) -> Track
     return _build([_load(Path(p)) for p in paths], location)
 
 
-# ---- writing ------------------------------------------------------------------------------------
-
-def _deo_ids(names: list[str]) -> list[int]:
-    """Dataset id per recording: Deo's 1–6 when the names are the six NGSIM periods, else 1…n."""
-    known = {f"{loc}-{period}": i + 1 for i, (loc, period) in enumerate(NGSIM_PERIODS)}
-    ids = [known.get(n) for n in names]
-    if all(i is not None for i in ids) and len(set(ids)) == len(ids):
-        return [int(i) for i in ids]  # type: ignore[arg-type]
-    return list(range(1, len(names) + 1))
-
-
-def write_deo_mat(dataset: Any, out_dir: str | Path, layout: str = "deo", compress: bool = True) -> list[Path]:
-    """Write a prepared dataset as ``TrainSet.mat``, ``ValSet.mat``, ``TestSet.mat`` (feet, 10 Hz).
-
-    ``traj`` holds the split's samples with Deo's labels (lat 1 keep, 2 left, 3 right; lon in "deo"
-    1 normal, 2 braking; in "toolbox" 1 constant, 2 slowing, 3 speeding) and the dataset's grid
-    neighbours; ``tracks`` holds the tracks of the split's vehicles *and* of their grid neighbours
-    (so the reference loader finds every neighbour). ``compress``: zlib, as MATLAB's default -v7
-    files (about half the write time at NGSIM scale). Returns the paths written.
-    """
-    import scipy.io
-
-    if layout not in LAYOUT_COLUMNS:
-        raise InputError(layout, f"unknown layout {layout!r}; expected one of {', '.join(LAYOUT_COLUMNS)}")
-    out_dir = Path(out_dir)
-    tracks = {k: np.asarray(v) for k, v in dataset.tracks.items()}
-    recs = dataset.recordings
-    ids = np.asarray(_deo_ids([r.name for r in recs]), dtype=np.int64)
-    rec_json = [dict(r.to_json(), dataset_id=int(i)) for r, i in zip(recs, ids)]
-    for r in rec_json:
-        r.pop("extra", None)
-    meta = json.dumps({"trajpool": "deo_mat export", "layout": layout, "recordings": rec_json})
-    samples = dataset.samples
-    lo, hi = dataset.neighbour_range("grid")
-    lo, hi = np.asarray(lo, np.int64), np.asarray(hi, np.int64)
-    nb_row = np.asarray(dataset.neighbours["row"], np.int64)
-    nb_cell = np.asarray(dataset.neighbours["cell"], np.int64)
-    row = np.asarray(samples["row"], np.int64)
-    split = np.asarray(samples["split"], np.int64)
-    ds_of_row = ids[np.asarray(tracks["recording"], np.int64)]
-    veh_of_row = np.asarray(tracks["vehicle"], np.int64)
-    # rows grouped per (dataset, vehicle): the tracks cells
-    gorder = np.lexsort((tracks["frame"], veh_of_row, ds_of_row))
-    gkey = (ds_of_row[gorder] << 32) | veh_of_row[gorder]
-    gstart = np.flatnonzero(np.append(True, gkey[1:] != gkey[:-1]))
-    gend = np.append(gstart[1:], len(gorder))
-    n_ds, n_veh = int(ids.max(initial=0)), int(veh_of_row.max(initial=0))
-    written = []
-    for code, (split_name, file_name) in enumerate(SPLIT_FILES.items()):
-        sidx = np.flatnonzero(split == code)
-        counts = hi[sidx] - lo[sidx]
-        ent = np.repeat(lo[sidx], counts) + (np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts))
-        ent_sample = np.repeat(np.arange(len(sidx)), counts)
-        grid = np.zeros((len(sidx), NUM_GRID))
-        valid = nb_cell[ent] >= 0
-        grid[ent_sample[valid], nb_cell[ent][valid]] = veh_of_row[nb_row[ent][valid]]
-        r = row[sidx]
-        lat = np.asarray(samples["lat"], np.int64)[sidx] + 1
-        lon_tp = np.asarray(samples["lon"], np.int64)[sidx]
-        lon = lon_tp + 1 if layout == "toolbox" else np.where(lon_tp == 1, 2, 1)
-        head = [ds_of_row[r], veh_of_row[r], tracks["frame"][r], tracks["x"][r] / FT, tracks["y"][r] / FT,
-                tracks["lane"][r]]
-        if layout == "toolbox":
-            head += [tracks["accel"][r] / FT, tracks["speed"][r] / FT]
-        traj = np.column_stack([np.asarray(c, np.float64) for c in head + [lat, lon]] + [grid])
-        # vehicles whose tracks this file needs: its egos and their grid neighbours
-        need_rows = np.concatenate([r, nb_row[ent][valid]])
-        need = np.unique((ds_of_row[need_rows] << 32) | veh_of_row[need_rows])
-        pick = np.flatnonzero(np.isin(gkey[gstart], need))
-        cells = np.empty((n_ds, n_veh), dtype=object)
-        lanes = np.empty((n_ds, n_veh), dtype=object)
-        cells.fill(np.zeros((0, 0)))
-        lanes.fill(np.zeros((0, 0)))
-        for g in pick:  # one iteration per track
-            rr = gorder[gstart[g]:gend[g]]
-            d, v = int(ds_of_row[rr[0]]), int(veh_of_row[rr[0]])
-            parts = [tracks["frame"][rr], tracks["x"][rr] / FT, tracks["y"][rr] / FT]
-            if layout == "toolbox":
-                parts.append(tracks["speed"][rr] / FT)
-            cells[d - 1, v - 1] = np.vstack([np.asarray(p, np.float64) for p in parts])
-            lanes[d - 1, v - 1] = np.asarray(tracks["lane"][rr], np.float64)[None, :]
-        path = out_dir / file_name
-        with atomic_path(path) as tmp:
-            with open(tmp, "wb") as fh:
-                scipy.io.savemat(fh, {"traj": traj, "tracks": cells, "trajpool_lane": lanes,
-                                      "trajpool_meta": meta}, do_compression=compress)
-        log.info("wrote %s: %d samples, %d tracks (%s layout)", path, len(sidx), len(pick), layout)
-        written.append(path)
-    return written
-
-
-# ---- registry entry -----------------------------------------------------------------------------
+# ---- the reader (registered in trajpool.data.readers) ------------------------------------------
 
 @dataclass(frozen=True)
 class DeoMatReader:
@@ -478,5 +388,3 @@ class DeoMatReader:
     def expand_dir(self, folder: Path) -> list[Path]:
         return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() == ".mat" and self.sniff(p))
 
-
-READERS.register("deo_mat", DeoMatReader())

@@ -29,7 +29,8 @@ What the track table gets (SPEC §1–§3):
 - lane roles from the data (``lane_roles_from_data``): every lane mainline, except that the outermost
   lane is an on-ramp (off-ramp) only when the traffic in it shows one.
 
-``highd_split`` gives the split used by the most quoted highD results (see its docstring).
+``HighDReader`` is registered as ``highd`` in ``trajpool.data.readers``. The split used by the most
+quoted highD results (``split=highd``) is ``highd_split`` in ``trajpool.data.splits``.
 """
 
 from __future__ import annotations
@@ -546,7 +547,7 @@ def read_many(paths: list[Path], location: str | None = None) -> TrackTable:
 
 @dataclass(frozen=True)
 class HighDReader:
-    """The registry entry (see ``trajpool.data.readers``)."""
+    """The reader (registered in ``trajpool.data.readers``)."""
 
     name: str = READER_NAME
 
@@ -561,62 +562,3 @@ class HighDReader:
 
     def expand_dir(self, folder: Path) -> list[Path]:
         return expand_dir(folder)
-
-
-# ---------------------------------------------------------------- splits
-
-
-def _matlab_round(v: np.ndarray | float) -> np.ndarray:
-    return np.floor(np.asarray(v, dtype=np.float64) + 0.5).astype(np.int64)
-
-
-def _cut(ids: np.ndarray, values: np.ndarray) -> np.ndarray:
-    """0/1/2 for ``values`` by the 0.7/0.8 cut over the sorted unique ``ids`` (MATLAB index rule)."""
-    uniq = np.unique(ids)
-    if len(uniq) == 0:
-        return np.full(len(values), 2, dtype=np.int8)
-    u1 = uniq[max(int(_matlab_round(0.7 * len(uniq))), 1) - 1]
-    u2 = uniq[max(int(_matlab_round(0.8 * len(uniq))), 1) - 1]
-    return np.where(values <= u1, 0, np.where(values <= u2, 1, 2)).astype(np.int8)
-
-
-def highd_split(recording: np.ndarray, vehicle: np.ndarray, recordings: list[RecordingInfo] | None = None,
-                scheme: str = "vehicle", pool: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
-    """Split code per sample (0 train, 1 val, 2 test) by the split used for published highD results.
-
-    ``scheme="vehicle"`` (default): the highD port of Deo & Trivedi's preprocessing used by PiP
-    (Song et al., ECCV 2020, ``preprocess_highD.m``) and reused by later highD benchmarks: each
-    driving direction of each recording (120 "datasets" for the 60 recordings) is split by vehicle
-    id: with its ids sorted, u1 = the id at (1-based) position round(0.7·n) and u2 the id at
-    round(0.8·n); ids ≤ u1 train, ≤ u2 val, the rest test (MATLAB rounding, half away from zero).
-    The cut is over every vehicle of the direction (as PiP's, before samples are filtered): pass
-    ``pool`` = (recording, vehicle) of all table rows; by default the samples' own ids.
-    ``scheme="recording"``: whole highD recordings (both directions together, so no scene is shared
-    between splits) by recording number, the same cut over the sorted recording numbers: an option
-    for generalisation to unseen recordings, not the literature's protocol (needs ``recordings``).
-    ``recording`` (N,) indices into ``recordings``; ``vehicle`` (N,) vehicle ids.
-    """
-    recording = np.asarray(recording, dtype=np.int64)
-    vehicle = np.asarray(vehicle, dtype=np.int64)
-    out = np.zeros(len(vehicle), dtype=np.int8)
-    if scheme == "vehicle":
-        pool_rec, pool_veh = (recording, vehicle) if pool is None else (np.asarray(pool[0]), np.asarray(pool[1]))
-        for r in np.unique(recording):  # one iteration per recording-direction (≤ 120), not per sample
-            sel = recording == r
-            ids = pool_veh[pool_rec == r]
-            out[sel] = _cut(ids if len(ids) else vehicle[sel], vehicle[sel])
-        return out
-    if scheme == "recording":
-        if recordings is None:
-            raise ValueError("highd_split(scheme='recording') needs the recordings' metadata")
-        number = np.array([int(info.extra.get("recording_id", i)) for i, info in enumerate(recordings)],
-                          dtype=np.int64)
-        if len(recording) == 0:
-            return out
-        return _cut(number[np.unique(recording)], number[recording])
-    raise ValueError(f"unknown highD split scheme {scheme!r}; valid: vehicle, recording")
-
-
-from trajpool.data.readers import READERS  # noqa: E402  (the package imports this module at its end)
-
-READERS.register(READER_NAME, HighDReader())

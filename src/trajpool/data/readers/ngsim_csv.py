@@ -9,6 +9,9 @@ US-101 07:50/08:05 have no time gap but restart their frame numbers, so their ep
 ~15 min) and by gaps in ``Global_Time`` of more than ``GAP_MS`` (1 minute). Every location is kept;
 lane roles (and so the *merge* class) exist only for us-101 and i-80. A recording is named like the
 text files, ``us101-0750-0805``, from its local start/end time rounded to 5 minutes.
+
+NGSIM → SI and the metres-as-feet check are shared with the text reader (``_ngsim.py``);
+``NgsimCsvReader`` is registered as ``ngsim_csv`` in ``trajpool.data.readers``.
 """
 
 from __future__ import annotations
@@ -23,8 +26,8 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 
-from trajpool.data.readers import GZIP_MAGIC, READERS, head_bytes, read_bytes
-from trajpool.data.readers.ngsim_text import _NUMBER_RE, table_from_ngsim, warn_if_metres
+from trajpool.data.readers._ngsim import NUMBER_RE, table_from_ngsim, warn_if_metres
+from trajpool.data.readers.base import GZIP_MAGIC, head_bytes, read_bytes
 from trajpool.data.tracks import RecordingInfo, TrackTable, lane_roles_for, normalise_location
 from trajpool.errors import InputError
 
@@ -81,7 +84,7 @@ def _locate(path: Path, data: bytes, header: list[str], names: dict[str, str]) -
     line_of_row = np.flatnonzero(nonempty)[1:] + 1
     for name in NUMERIC:
         col = table.column(names[name]).combine_chunks()
-        ok = pc.fill_null(pc.match_substring_regex(col, _NUMBER_RE), True).to_numpy(zero_copy_only=False)
+        ok = pc.fill_null(pc.match_substring_regex(col, NUMBER_RE), True).to_numpy(zero_copy_only=False)
         where = np.flatnonzero(~ok)
         if len(where):
             k = int(where[0])
@@ -229,5 +232,3 @@ class NgsimCsvReader:
                        and p.name.lower().endswith((".csv", ".csv.gz")))
         return [p for p in files if self.sniff(p)]
 
-
-READERS.register("ngsim_csv", NgsimCsvReader())

@@ -1,7 +1,9 @@
 """NGSIM trajectory text files: 18 whitespace-separated numeric columns, feet, 10 Hz (SPEC §2).
 
-This module holds the format's column list, the writer (used by the simulator and by test
-fixtures) and the reader (``read_ngsim_text``, registered as ``ngsim_text``).
+This module holds the reader (``read_ngsim_text``; ``NgsimTextReader`` is registered as ``ngsim_text``
+in ``trajpool.data.readers``) and the name → recording/location rules. The column list
+(``NGSIM_COLUMNS``) and the periods are defined in ``_ngsim.py`` (shared with the CSV and Deo
+readers) and importable from here; the writer, ``write_ngsim_text``, is in ``trajpool.data.writers``.
 
 Reader: plain or gzip (by content), LF or CRLF, single blanks or runs of blanks/tabs. Recording
 name and location come from the file name (``recording_from_name``), a JSON sidecar
@@ -22,51 +24,15 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 
-from trajpool.constants import FT, LANE_ROLES
-from trajpool.data.readers import READERS, head_bytes, read_bytes
+from trajpool.constants import LANE_ROLES
+from trajpool.data.readers._ngsim import (NGSIM_COLUMNS, NGSIM_PERIODS, NUMBER_RE, table_from_ngsim,
+                                          warn_if_metres)
+from trajpool.data.readers.base import head_bytes, read_bytes
 from trajpool.data.tracks import RecordingInfo, TrackTable, lane_roles_for, normalise_location
 from trajpool.errors import InputError
-from trajpool.io import atomic_path
 
 log = logging.getLogger(__name__)
 
-NGSIM_COLUMNS: tuple[str, ...] = (
-    "Vehicle_ID", "Frame_ID", "Total_Frames", "Global_Time", "Local_X", "Local_Y", "Global_X",
-    "Global_Y", "v_Length", "v_Width", "v_Class", "v_Vel", "v_Acc", "Lane_ID", "Preceding",
-    "Following", "Space_Headway", "Time_Headway",
-)
-INTEGER_COLUMNS = frozenset({"Vehicle_ID", "Frame_ID", "Total_Frames", "Global_Time", "v_Class",
-                             "Lane_ID", "Preceding", "Following"})
-
-
-def write_ngsim_text(path: str | Path, columns: dict[str, np.ndarray]) -> None:
-    """Write the 18 NGSIM columns (NGSIM units: feet, ft/s, ft/s², ms) as a text file, atomically.
-
-    Integer columns are written as integers, the others rounded to 3 decimals (pyarrow's
-    columnar writer: ~0.5 M rows/s, where a per-row Python formatter is 10× slower).
-    """
-    missing = [c for c in NGSIM_COLUMNS if c not in columns]
-    if missing:
-        raise ValueError(f"write_ngsim_text: missing column(s) {missing}")
-    n = len(columns["Vehicle_ID"])
-    arrays = []
-    for name in NGSIM_COLUMNS:
-        col = np.asarray(columns[name])
-        if col.shape != (n,):
-            raise ValueError(f"write_ngsim_text: column {name} has shape {col.shape}, expected ({n},)")
-        if name in INTEGER_COLUMNS:
-            arrays.append(pa.array(np.rint(col).astype(np.int64)))
-        else:
-            arrays.append(pa.array(np.round(col.astype(np.float64), 3)))
-    table = pa.table(arrays, names=list(NGSIM_COLUMNS))
-    options = pacsv.WriteOptions(include_header=False, delimiter=" ", quoting_style="none")
-    with atomic_path(path) as tmp:
-        pacsv.write_csv(table, tmp, options)
-
-
-# ----------------------------------------------------------------------------------------------
-# Reader
-# ----------------------------------------------------------------------------------------------
 # The fast path is pyarrow's multi-threaded CSV parser with a single-space delimiter (what
 # write_ngsim_text and the simulator produce: ~1.6 CPU-s for 1.5 M rows). Files padded with
 # runs of blanks or tabs (the original NGSIM releases) fail it and take the whitespace-splitting
@@ -76,15 +42,9 @@ def write_ngsim_text(path: str | Path, columns: dict[str, np.ndarray]) -> None:
 NUM_COLUMNS = len(NGSIM_COLUMNS)
 _COL = {name: i for i, name in enumerate(NGSIM_COLUMNS)}
 
-# The six NGSIM periods (SPEC §2) in 24 h time → location. Deo's dataset ids 1–6 follow this order.
-NGSIM_PERIODS: tuple[tuple[str, str], ...] = (
-    ("us101", "0750-0805"), ("us101", "0805-0820"), ("us101", "0820-0835"),
-    ("i80", "1600-1615"), ("i80", "1700-1715"), ("i80", "1715-1730"),
-)
 _PERIOD_LOCATION = {period: loc for loc, period in NGSIM_PERIODS}
 _LOC_RE = re.compile(r"(?<![a-z0-9])(us[-_ ]?101|i[-_ ]?80)(?!\d)")
 _TIME_RE = re.compile(r"(?<!\d)(\d{4})\s*(am|pm)?\s*[-_]\s*(\d{4})\s*(am|pm)?(?!\d)")
-_NUMBER_RE = r"(?i)^[+-]?((\d+\.?\d*)|(\.\d+))(e[+-]?\d+)?$|^[+-]?(nan|inf|infinity)$"
 
 
 def _to24(hhmm: str, suffix: str | None) -> str:
@@ -290,7 +250,7 @@ def _read_whitespace(path: Path, data: bytes) -> tuple[np.ndarray, np.ndarray]:
     try:
         values = pc.cast(flat, pa.float64()).to_numpy(zero_copy_only=False)
     except pa.ArrowInvalid:
-        ok = pc.match_substring_regex(flat, _NUMBER_RE).to_numpy(zero_copy_only=False)
+        ok = pc.match_substring_regex(flat, NUMBER_RE).to_numpy(zero_copy_only=False)
         where = np.flatnonzero(~ok)
         if len(where) == 0:  # pragma: no cover - arrow and the regex disagree
             raise InputError(path, "a field is not a number") from None
@@ -333,53 +293,6 @@ def _check_integral(path: Path, data: bytes, columns: dict[str, np.ndarray]) -> 
                              line=int(numbers[bad[0]]), column=_COL[name] + 1)
 
 
-def warn_if_metres(path: Path, columns: dict[str, np.ndarray]) -> None:
-    """Warn when positions look like metres passed as feet (vehicles ~4.5 'ft' long, lanes ~3.7 'ft').
-
-    ``columns``: NGSIM-named columns in NGSIM units. Looks at every 7th row (cheap).
-    """
-    c = {k: columns[k][::7] for k in ("v_Length", "Local_X", "Local_Y", "Lane_ID", "Frame_ID")}
-    length = c["v_Length"]
-    length = length[np.isfinite(length) & (length > 0)]
-    reasons = []
-    if len(length) and np.median(length) < 8.0:
-        reasons.append(f"median v_Length {np.median(length):.1f} ft")
-    x, lane = c["Local_X"], c["Lane_ID"]
-    lanes = np.unique(lane[np.isfinite(lane) & (lane >= 1) & (lane <= 12)])
-    if len(lanes) >= 3:
-        centres = np.array([np.median(x[lane == k]) for k in lanes])  # ≤ 12 lanes: not a hot loop
-        spacing = np.median(np.diff(centres) / np.diff(lanes))
-        if 0 < spacing < 7.0:
-            reasons.append(f"lane spacing {spacing:.1f} ft")
-    y, frames = c["Local_Y"], c["Frame_ID"]
-    if len(y) > 2000 and np.ptp(frames) > 3000 and np.ptp(y[np.isfinite(y)]) < 800:
-        reasons.append(f"Local_Y range {np.ptp(y[np.isfinite(y)]):.0f} ft")
-    if reasons:
-        log.warning("%s: positions look like metres passed as feet (%s; NGSIM text is in feet: "
-                    "vehicles ~15 ft, lanes ~12 ft)", path, ", ".join(reasons))
-
-
-def table_from_ngsim(v: dict[str, np.ndarray], recording: int | np.ndarray = 0) -> dict[str, np.ndarray]:
-    """TrackTable columns (SI) from NGSIM-named columns (feet, ft/s, ft/s²)."""
-    lane = v["Lane_ID"]
-    vclass = v["v_Class"]
-    n = len(lane)
-    return {
-        "recording": np.broadcast_to(np.asarray(recording, np.int32), (n,)).copy(),
-        "vehicle": v["Vehicle_ID"].astype(np.int64),
-        "frame": v["Frame_ID"].astype(np.int64),
-        "x": v["Local_X"] * FT,
-        "y": v["Local_Y"] * FT,
-        "speed": v["v_Vel"] * FT,
-        "accel": v["v_Acc"] * FT,
-        # a non-finite lane becomes 0, which cleaning drops and counts as "bad lane"
-        "lane": np.where(np.isfinite(lane) & (np.abs(lane) < 30000), lane, 0).astype(np.int16),
-        "length": v["v_Length"] * FT,
-        "width": v["v_Width"] * FT,
-        "vclass": np.where(np.isfinite(vclass) & (np.abs(vclass) < 100), vclass, 0).astype(np.int8),
-    }
-
-
 def read_ngsim_text(path: str | Path, location: str | None = None) -> TrackTable:
     """One NGSIM trajectory text file (plain or gzip, LF or CRLF) → a one-recording TrackTable (SI)."""
     path = Path(path)
@@ -420,5 +333,3 @@ class NgsimTextReader:
                        and (p.name.lower().endswith((".txt", ".txt.gz"))))
         return [p for p in files if self.sniff(p)]
 
-
-READERS.register("ngsim_text", NgsimTextReader())
