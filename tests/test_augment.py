@@ -176,11 +176,6 @@ def test_a_mirror_mask_mirrors_exactly_the_masked_samples():
 
 # --- noise ---------------------------------------------------------------------------------------------
 
-@pytest.fixture(scope="module")
-def ds() -> Dataset:
-    return Dataset.from_tracks(scenes.to_table(scenes.neighbour_scene().columns()))
-
-
 def _fields(batch) -> dict[str, torch.Tensor]:
     return {k: v for k, v in vars(batch).items() if isinstance(v, torch.Tensor)}
 

@@ -9,13 +9,7 @@ from torch.distributions import MultivariateNormal
 from trajpool.models import distributions as dist
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Tiny tensors: one intra-op thread is faster and does not fight other processes for cores."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # conftest.py: one intra-op thread for tiny tensors
 
 
 def _rand_raw(n: int, p: int, seed: int) -> torch.Tensor:

@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 import torch
 
-from train_data import make_dataset
 from trajpool.cli import main as cli_main
 from trajpool.evaluate.evaluate import accumulate, evaluate_model
 from trajpool.evaluate.metrics import summarise
@@ -20,11 +19,6 @@ from trajpool.models.prediction import Prediction
 
 SUBSETS = ("overall", "keep", "merge", "left", "right")
 ENTRY_KEYS = {"n", "rmse", "nll", "ade", "fde", "min_ade", "min_fde", "n_split", "vehicles", "rmse_ci"}
-
-
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory) -> Path:
-    return make_dataset(tmp_path_factory.mktemp("eval") / "ds")
 
 
 class StandIn(torch.nn.Module):

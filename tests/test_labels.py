@@ -10,11 +10,6 @@ from trajpool.data.tracks import TrackTable
 
 
 @pytest.fixture(scope="module")
-def table():
-    return scenes.to_table(scenes.maneuver_scene().columns())
-
-
-@pytest.fixture(scope="module")
 def idx(table):
     return lab.track_index(table.recording, table.vehicle, table.frame)
 

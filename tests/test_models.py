@@ -15,13 +15,7 @@ TRAINABLE = [n for n in MODELS.names() if n not in KINEMATIC]
 MAX_POOLS = ["sgan", "polar", "polar_vr"]
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Tiny tensors: one intra-op thread is faster and does not fight other processes for cores."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")  # conftest.py: one intra-op thread for tiny tensors
 
 
 def _setup(name: str, b: int = 8, seed: int = 0, **kw):

@@ -18,11 +18,6 @@ from trajpool.errors import InputError, TrajpoolError
 NGSIM_NAME = "trajectories-0750am-0805am.txt"  # a US-101 period: lane roles from the file name
 
 
-@pytest.fixture(scope="module")
-def table():
-    return scenes.to_table(scenes.maneuver_scene().columns())
-
-
 @pytest.fixture()
 def written(tmp_path, table):
     return write_dataset(table, tmp_path / "ds", PrepareConfig())

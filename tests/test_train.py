@@ -21,11 +21,6 @@ REPO = Path(__file__).resolve().parents[1]
 TINY = {"embed_dim": 8, "enc_dim": 16, "dyn_dim": 8, "dec_dim": 16}
 
 
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory) -> Path:
-    return make_dataset(tmp_path_factory.mktemp("data") / "ds")
-
-
 def tiny(dataset: Path, out: Path, **kw) -> TrainConfig:
     base = TrainConfig(data=str(dataset), model="vlstm", maneuvers=True, model_args=dict(TINY), out=str(out),
                        batch_size=64, stride=3, val_stride=6, mse_epochs=1, nll_epochs=1, norm_samples=256,
