@@ -3,8 +3,9 @@
     .venv/bin/python benchmarks/bench_data.py [--rows 1500000] [--batch 128] [--out bench_data.json]
 
 A synthetic 15-minute, 5-lane recording (US-101-like density, lane changes, speed changes) is made
-in code. "prepare" is timed twice: the store stage alone (track table → dataset folder) and, when
-the NGSIM text reader and cleaning exist, the whole ``prepare`` from an NGSIM text file. Assembly
+in code (``trajpool.data.synthetic.synthetic_table``). "prepare" is timed twice: the store stage
+alone (track table → dataset folder) and, when the NGSIM text reader and cleaning exist, the whole
+``prepare`` from an NGSIM text file. Assembly
 is timed with ``torch.set_num_threads(1)`` for grid/cartesian, distance/polar and distance/polar_vr.
 Targets (issue 2, this 2-core machine): prepare ≥ 200,000 rows/s (brief: 500,000), assembly
 ≥ 50,000 samples/s (brief: 100,000).
@@ -28,37 +29,8 @@ import torch
 from trajpool.constants import FT
 from trajpool.data.batch import BatchAssembler, FeatureConfig
 from trajpool.data.store import PrepareConfig, open_dataset, write_dataset
-from trajpool.data.tracks import US101_LANE_ROLES, RecordingInfo, TrackTable
-
-LANE_W = 3.66
-
-
-def synthetic_table(n_rows: int = 1_500_000, seed: int = 0, n_frames: int = 9000) -> TrackTable:
-    """~n_rows rows: vehicles entering over ``n_frames`` at 10 Hz, 5 lanes, one lane change each for
-    a third of them, speeds 8–16 m/s with a gentle acceleration; vectorised."""
-    rng = np.random.default_rng(seed)
-    track_len = 700
-    n_veh = max(1, n_rows // track_len)
-    entry = np.sort(rng.integers(0, n_frames - track_len, n_veh))
-    lane0 = rng.integers(1, 6, n_veh)
-    v0 = rng.uniform(8, 16, n_veh)
-    acc = rng.uniform(-0.3, 0.3, n_veh)
-    change_at = np.where(rng.random(n_veh) < 0.33, rng.integers(50, track_len - 50, n_veh), track_len + 1)
-    dl = np.where(lane0 == 1, 1, np.where(lane0 == 5, -1, rng.choice([-1, 1], n_veh)))
-    veh = np.repeat(np.arange(1, n_veh + 1), track_len)
-    k = np.tile(np.arange(track_len), n_veh)
-    i = veh - 1
-    t = k / 10.0
-    speed = np.maximum(v0[i] + acc[i] * t, 1.0)
-    y = v0[i] * t + 0.5 * acc[i] * t**2 + rng.normal(0, 0.02, len(k))
-    lane = lane0[i] + np.where(k >= change_at[i], dl[i], 0)
-    frac = np.clip((k - change_at[i] + 20) / 40.0, 0, 1)
-    x = (lane0[i] - 0.5) * LANE_W + dl[i] * frac * LANE_W + rng.normal(0, 0.05, len(k))
-    n = len(k)
-    info = RecordingInfo(name="synthetic", source="synthetic", location="us101", lane_roles=dict(US101_LANE_ROLES))
-    return TrackTable(recording=np.zeros(n, np.int32), vehicle=veh, frame=entry[i] + k, x=x, y=y, speed=speed,
-                      accel=np.full(n, 0.0) + acc[i], lane=lane, length=np.full(n, 4.5), width=np.full(n, 1.8),
-                      vclass=np.full(n, 2), recordings=[info])
+from trajpool.data.synthetic import synthetic_table
+from trajpool.data.tracks import TrackTable
 
 
 def _ngsim_columns(table: TrackTable) -> dict[str, np.ndarray]:

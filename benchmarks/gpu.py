@@ -12,7 +12,7 @@ NLL + maneuver loss → backward → clipping → Adam; timed between ``torch.cu
 wait is the share of the whole step spent blocked on the next batch.
 
 Dataset: ``--data`` (a prepared dataset folder), else one built here of six 15-minute recordings
-(``bench_data.synthetic_table``, 1.5 M rows each, NGSIM-like density; ``--quick``: two of 200 k rows)
+(``trajpool.data.synthetic.synthetic_table``, 1.5 M rows each, NGSIM-like density; ``--quick``: two of 200 k rows)
 written with the store's ``write_dataset``. The epoch is ``trajpool.train.train`` with one MSE epoch
 at ``--epoch-batch`` (default 1024), prefetch on, AMP on, validation on every 50th val frame.
 Goal (issue 7): ≤ 60 s per epoch on one H100.
@@ -54,7 +54,7 @@ def device_info(device: torch.device) -> dict[str, Any]:
 
 def build_dataset(work: Path, recordings: int, rows: int) -> Path:
     """``recordings`` synthetic 15-minute recordings in one dataset (made once, reused)."""
-    from bench_data import synthetic_table
+    from trajpool.data.synthetic import synthetic_table
 
     from trajpool.data.store import PrepareConfig, write_dataset
     from trajpool.data.tracks import RecordingInfo, TrackTable

@@ -10,7 +10,7 @@ processes the CPU-time figure is the stable one.
 
 1. prepare: raw NGSIM text → dataset folder, rows/s and peak memory (VmHWM, each run in a fresh
    process). A 15-minute simulated scene (``data/sim15/us101-sim-s1.txt`` when present, else a
-   synthetic 1.5 M-row file from ``bench_data.synthetic_table``) and a full-NGSIM-size input of six
+   synthetic 1.5 M-row file from ``trajpool.data.synthetic.synthetic_table``) and a full-NGSIM-size input of six
    15-minute recordings (the sim15 files present, topped up with synthetic 1.5 M-row recordings).
 2. assembly: ``BatchAssembler`` samples/s on one core (``bench_data.bench_assembly``) for
    grid/cartesian, distance/polar, distance/polar_vr on the dataset prepared in 1.
@@ -46,7 +46,7 @@ sys.path.insert(0, str(HERE))
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from bench_data import _ngsim_columns, bench_assembly, synthetic_table  # noqa: E402
+from bench_data import _ngsim_columns, bench_assembly  # noqa: E402
 from bench_memory import PeakSampler  # noqa: E402
 
 log = logging.getLogger("benchmarks")
@@ -88,8 +88,9 @@ def machine() -> dict[str, Any]:
 # ---- 1. prepare ----------------------------------------------------------------------------------------
 
 def synthetic_recording(path: Path, rows: int, seed: int) -> Path:
-    """An NGSIM text file of ~``rows`` rows (``bench_data.synthetic_table``), written once and reused."""
+    """An NGSIM text file of ~``rows`` rows (``trajpool.data.synthetic.synthetic_table``), written once and reused."""
     if not path.exists():
+        from trajpool.data.synthetic import synthetic_table
         from trajpool.data.writers import write_ngsim_text
 
         tmp = path.with_suffix(".tmp")

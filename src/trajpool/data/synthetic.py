@@ -1,4 +1,5 @@
-"""Plausible random batches for tests and benchmarks (no dataset needed).
+"""Plausible random batches for tests and benchmarks (no dataset needed), and a large synthetic
+track table (``synthetic_table``, NGSIM-like density) for the data-layer benchmarks and memory tests.
 
 Highway-like kinematics in SI units: ego speeds 8–30 m/s with a lateral / longitudinal maneuver per
 sample (lane changes of one 3.66 m lane, accelerations that match the longitudinal label), future
@@ -8,10 +9,12 @@ distance neighbourhood, at constant speed. Features follow ``features`` and SPEC
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from trajpool.constants import FUT_LEN, GRID_CELL_LEN, GRID_COLS, GRID_HALF_LEN, GRID_ROWS, HIST_LEN, MODEL_DT
 from trajpool.data.batch_types import Batch
+from trajpool.data.tracks import US101_LANE_ROLES, RecordingInfo, TrackTable
 from trajpool.features import cart_to_polar
 
 LANE_WIDTH = 3.66  # m (12 ft)
@@ -136,4 +139,32 @@ def random_batch(batch_size: int, representation: str = "cartesian", neighbourho
                  lon=ego["lon"].long(), cls=cls.long(), index=torch.arange(b))
 
 
-__all__ = ["random_batch"]
+def synthetic_table(n_rows: int = 1_500_000, seed: int = 0, n_frames: int = 9000) -> TrackTable:
+    """~n_rows rows: vehicles entering over ``n_frames`` at 10 Hz, 5 lanes, one lane change each for
+    a third of them, speeds 8–16 m/s with a gentle acceleration; vectorised."""
+    rng = np.random.default_rng(seed)
+    track_len = 700
+    n_veh = max(1, n_rows // track_len)
+    entry = np.sort(rng.integers(0, n_frames - track_len, n_veh))
+    lane0 = rng.integers(1, 6, n_veh)
+    v0 = rng.uniform(8, 16, n_veh)
+    acc = rng.uniform(-0.3, 0.3, n_veh)
+    change_at = np.where(rng.random(n_veh) < 0.33, rng.integers(50, track_len - 50, n_veh), track_len + 1)
+    dl = np.where(lane0 == 1, 1, np.where(lane0 == 5, -1, rng.choice([-1, 1], n_veh)))
+    veh = np.repeat(np.arange(1, n_veh + 1), track_len)
+    k = np.tile(np.arange(track_len), n_veh)
+    i = veh - 1
+    t = k / 10.0
+    speed = np.maximum(v0[i] + acc[i] * t, 1.0)
+    y = v0[i] * t + 0.5 * acc[i] * t**2 + rng.normal(0, 0.02, len(k))
+    lane = lane0[i] + np.where(k >= change_at[i], dl[i], 0)
+    frac = np.clip((k - change_at[i] + 20) / 40.0, 0, 1)
+    x = (lane0[i] - 0.5) * LANE_WIDTH + dl[i] * frac * LANE_WIDTH + rng.normal(0, 0.05, len(k))
+    n = len(k)
+    info = RecordingInfo(name="synthetic", source="synthetic", location="us101", lane_roles=dict(US101_LANE_ROLES))
+    return TrackTable(recording=np.zeros(n, np.int32), vehicle=veh, frame=entry[i] + k, x=x, y=y, speed=speed,
+                      accel=np.full(n, 0.0) + acc[i], lane=lane, length=np.full(n, 4.5), width=np.full(n, 1.8),
+                      vclass=np.full(n, 2), recordings=[info])
+
+
+__all__ = ["random_batch", "synthetic_table"]
