@@ -14,8 +14,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from trajpool.data.readers import highd
+from reader_cases import CASES, SETTINGS, any_case, assert_clear_error, case_report, check_clean_is_sane, read_or_error
+from trajpool.data.readers import highd, read_tracks
 from trajpool.data.splits import assign_splits, highd_split
 from trajpool.errors import InputError
 
@@ -524,3 +527,148 @@ def test_prepare_with_the_highd_split(tmp_path: Path):
         sel = (keys["recording"] == r) & (keys["vehicle"] == v)
         assert set(np.asarray(ds.samples["split"])[sel].tolist()) == {s}
     assert main(["prepare", str(folder), "--out", str(tmp_path / "bad"), "split=nope"]) == 2
+
+
+# ---- hypothesis: highD recordings --------------------------------------------------------------------------
+# Property-based: valid files round-trip, corrupt ones read faithfully or fail with one clear InputError
+# (the contract and the shared generators: reader_cases.py).
+
+_report_cases = case_report("highd")
+
+
+def highd_vehicles(seed: int, n_veh: int) -> list[dict]:
+    """Vehicles at constant speed along their lane (both directions): exact under interpolation."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for vid in range(1, n_veh + 1):
+        n = int(rng.integers(3, 80))
+        f0 = int(rng.integers(1, 100))
+        frames = np.arange(f0, f0 + n)
+        speed = float(rng.uniform(5, 40))
+        direction = int(rng.integers(1, 3))
+        lane = int(rng.integers(3))
+        t = frames / RATE
+        front = 10 + speed * t if direction == 2 else 390 - speed * t
+        out.append(vehicle(vid, direction, frames, front, CENTRE[lane] + 0.1,
+                           length=float(rng.uniform(3.5, 15)), cls=str(rng.choice(["Car", "Truck"]))))
+        out[-1]["speed"] = speed
+        out[-1]["lane"] = lane + 1
+    return out
+
+
+@settings(max_examples=40, **SETTINGS)
+@given(seed=st.integers(0, 2**31), n_veh=st.integers(1, 5), gz=st.booleans())
+def test_highd_round_trip(tmp_path_factory, seed, n_veh, gz):
+    CASES["highd valid"] += 1
+    vehicles = highd_vehicles(seed, n_veh)
+    path = write_recording(tmp_path_factory.mktemp("highd") / "data", 7, vehicles, gz=gz)
+    table = read_tracks(path)
+    for v in vehicles:
+        sel = table.vehicle == v["id"]
+        src = v["frame"]
+        # 10 Hz frame k = source frame 2.5 k: every k with 2.5 k inside the source frames
+        ks = np.arange(np.ceil(src[0] / 2.5), np.floor(src[-1] / 2.5) + 1).astype(int)
+        np.testing.assert_array_equal(table.frame[sel], ks)
+        np.testing.assert_allclose(table.speed[sel], v["speed"], rtol=1e-5)
+        np.testing.assert_allclose(table.x[sel], CENTRE[v["lane"] - 1] + 0.1, atol=1e-5)
+        assert (table.lane[sel] == v["lane"]).all()
+        if sel.sum() > 1:
+            np.testing.assert_allclose(np.diff(table.y[sel]), v["speed"] / 10, rtol=1e-4)
+    check_clean_is_sane(table)
+
+
+HIGHD_CORRUPTIONS = ["text", "nonfinite", "huge", "drop_tail", "extra_field", "truncate_end", "duplicate",
+                     "unsorted", "one_row", "header_case", "missing_column", "empty", "crlf"]
+
+
+@settings(max_examples=250, **SETTINGS)
+@given(seed=st.integers(0, 2**31), kind=st.sampled_from(HIGHD_CORRUPTIONS), gz=st.booleans())
+def test_highd_corruptions(tmp_path_factory, seed, kind, gz):
+    CASES[f"highd {kind}"] += 1
+    rng = np.random.default_rng(seed)
+    vehicles = highd_vehicles(seed, int(rng.integers(1, 4)))
+    folder = tmp_path_factory.mktemp("badhighd") / "data"
+    path = write_recording(folder, 3, vehicles, gz=False)
+    good = read_tracks(path)
+    lines = path.read_text().splitlines()
+    header, body = lines[0].split(","), [ln.split(",") for ln in lines[1:]]
+    k = int(rng.integers(len(body)))
+    j = int(rng.integers(len(header)))
+    numeric = set(highd.TRACKS_COLUMNS)  # the columns the reader uses (lanes come from the markings)
+    expect, err_at = None, None
+    used = header[j] in numeric
+    if kind == "text":
+        body[k][j] = "abc"
+        err_at = (k + 2, j + 1) if used else None
+        expect = None if used else "good"
+    elif kind in ("nonfinite", "huge"):
+        body[k][j] = str(rng.choice(["nan", "inf", "-inf"])) if kind == "nonfinite" else str(rng.choice(["1e300", "-1e300"]))
+        if header[j] in ("frame", "id"):
+            err_at = (k + 2, j + 1) if kind == "nonfinite" else None
+            expect = None if kind == "nonfinite" else "any"
+        else:
+            expect = "sane"
+    elif kind == "drop_tail":
+        del body[k][-int(rng.integers(1, len(header))):]
+        err_at = (k + 2, None)
+    elif kind == "extra_field":
+        body[k].append("1.0")
+        err_at = (k + 2, None)
+    elif kind == "duplicate":
+        body.insert(k + 1, list(body[k]))
+        err_at = (None, None)  # highD has no duplicate rows: an error naming the row
+    elif kind == "unsorted":
+        body = [body[i] for i in rng.permutation(len(body))]
+        expect = "good"
+    elif kind == "one_row":
+        body = body[:1]
+        expect = "sane"
+    elif kind == "header_case":
+        header = [any_case(h, rng) for h in header]
+        expect = "good"
+    elif kind == "missing_column":
+        header, body = header[:j] + header[j + 1:], [r[:j] + r[j + 1:] for r in body]
+        err_at = (1, None) if used else None
+        expect = None if used else "good"
+    elif kind == "empty":
+        header, body = [], []
+        err_at = (None, None)
+    elif kind in ("crlf", "truncate_end"):
+        expect = "good"
+    text = "\r\n".join([",".join(header)] + [",".join(r) for r in body]) if kind == "crlf" else \
+        "\n".join([",".join(header)] + [",".join(r) for r in body])
+    text = text + ("\r\n" if kind == "crlf" else "\n") if header else ""
+    if kind == "truncate_end":
+        last = text.rstrip("\n").rfind("\n") + 1
+        cut = int(rng.integers(last + 1, len(text) - 1))
+        text = text[:cut]
+        n_fields = len(text[last:].split(","))
+        if n_fields == len(header):
+            expect = "any"  # cut inside laneId (the last field, a number): a different but valid file
+        else:
+            err_at, expect = (len(body) + 1, None), None
+    path.unlink()
+    if gz:
+        path = path.with_name(path.name + ".gz")
+        path.write_bytes(gzip.compress(text.encode()))
+        for other in folder.glob("03_*Meta.csv"):
+            other.with_name(other.name + ".gz").write_bytes(gzip.compress(other.read_bytes()))
+            other.unlink()
+    else:
+        path.write_text(text, newline="")
+    table, err = read_or_error(path, fmt="highd")
+    if err_at is not None:
+        assert table is None and err is not None, f"{kind}: a corrupt file was read without an error"
+        assert_clear_error(err, path, *err_at)
+        CASES["highd clear error"] += 1
+        return
+    if err is not None:
+        assert expect == "any", f"{kind}: unexpected error {err}"
+        assert_clear_error(err, path)
+        CASES["highd clear error"] += 1
+        return
+    if expect == "good":
+        for c in ("vehicle", "frame", "x", "y", "speed", "lane"):
+            np.testing.assert_allclose(getattr(table, c), getattr(good, c), rtol=1e-9, err_msg=c)
+    check_clean_is_sane(table)
+    CASES["highd read faithfully"] += 1

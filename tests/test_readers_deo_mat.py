@@ -1,9 +1,15 @@
 """Deo-format .mat files: both layouts, lanes and speeds filled, Train/Val/Test merged, round trip."""
 
+import io
+
 import numpy as np
 import pytest
 import scipy.io
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from reader_cases import (CASES, SETTINGS, assert_clear_error, case_report, check_clean_is_sane, read_or_error,
+                          write_bytes)
 from trajpool.constants import FT
 from trajpool.data.readers import read_tracks
 from trajpool.data.writers import write_deo_mat
@@ -178,3 +184,139 @@ def test_location_override_and_traj_only_files(tmp_path):
     assert len(u) == 20 and (u.lane[u.vehicle == 2] == 2).all()
     np.testing.assert_allclose(u.speed, 40 * FT)
     assert u.recordings[0].extra["deo_split"] == {"val": [[1, 2]]}
+
+
+# ---- hypothesis: Deo .mat files ----------------------------------------------------------------------------
+# Property-based: valid files round-trip, corrupt ones read faithfully or fail with one clear InputError
+# (the contract and the shared generators: reader_cases.py).
+
+_report_cases = case_report("deo_mat")
+
+
+def deo_arrays(seed: int, n_veh: int, max_frames: int, toolbox: bool):
+    """(traj, tracks, truth) of one dataset id (1 = us101 0750): tracks in feet, traj from frame 31."""
+    rng = np.random.default_rng(seed)
+    ids = np.sort(rng.choice(np.arange(1, 40), n_veh, replace=False))
+    tracks = np.empty((1, int(ids.max())), dtype=object)
+    tracks.fill(np.zeros((0, 0)))
+    rows, truth = [], []
+    for v in ids:
+        n = int(rng.integers(1, max_frames + 1))
+        f = np.arange(1, n + 1, dtype=float) + float(rng.integers(0, 50))
+        x = np.round(np.full(n, 12.0 * rng.integers(1, 6) - 6) + rng.uniform(-1, 1, n), 3)
+        y = np.round(rng.uniform(0, 1500) + np.cumsum(rng.uniform(0, 8, n)), 3)
+        vel = np.round(rng.uniform(0, 70, n), 3)
+        tracks[0, v - 1] = np.vstack([f, x, y] + ([vel] if toolbox else []))
+        truth.append((np.full(n, v), f, x, y))
+        lane = rng.integers(1, 6)
+        for i in range(min(n, 5)):
+            head = [1, v, f[i], x[i], y[i], lane] + ([0.5, vel[i]] if toolbox else [])
+            rows.append(head + [1, 1] + [0] * 39)
+    traj = np.array(rows, dtype=float).reshape(-1, 49 if toolbox else 47)
+    t = [np.concatenate(c) for c in zip(*truth)]
+    return traj, tracks, {"vehicle": t[0], "frame": t[1], "x": t[2], "y": t[3]}
+
+
+def check_deo(table: TrackTable, truth: dict[str, np.ndarray]) -> None:
+    order = np.lexsort((truth["frame"], truth["vehicle"]))
+    assert len(table) == len(order)
+    np.testing.assert_array_equal(table.vehicle, truth["vehicle"][order])
+    np.testing.assert_array_equal(table.frame, truth["frame"][order])
+    np.testing.assert_allclose(table.x, truth["x"][order] * FT, rtol=1e-12)
+    np.testing.assert_allclose(table.y, truth["y"][order] * FT, rtol=1e-12)
+
+
+def mat_bytes(d: dict) -> bytes:
+    buf = io.BytesIO()
+    scipy.io.savemat(buf, d)
+    return buf.getvalue()
+
+
+@settings(max_examples=50, **SETTINGS)
+@given(seed=st.integers(0, 2**31), n_veh=st.integers(1, 5), max_frames=st.integers(1, 40),
+       toolbox=st.booleans(), gz=st.booleans())
+def test_deo_mat_round_trip(tmp_path_factory, seed, n_veh, max_frames, toolbox, gz):
+    CASES["deo_mat valid"] += 1
+    traj, tracks, truth = deo_arrays(seed, n_veh, max_frames, toolbox)
+    path = write_bytes(tmp_path_factory.mktemp("mat") / "TestSet.mat", mat_bytes({"traj": traj, "tracks": tracks}),
+                       gz)
+    table = read_tracks(path)
+    check_deo(table, truth)
+    assert table.recordings[0].name == "us101-0750-0805"
+    check_clean_is_sane(table)
+
+
+DEO_CORRUPTIONS = ["nonfinite_track", "huge_track", "nonfinite_id", "bad_columns", "truncated", "empty", "garbage",
+                   "unsorted_track", "duplicate_traj", "one_row", "wrong_shape_cell", "no_traj"]
+
+
+@settings(max_examples=250, **SETTINGS)
+@given(seed=st.integers(0, 2**31), kind=st.sampled_from(DEO_CORRUPTIONS), gz=st.booleans())
+def test_deo_mat_corruptions(tmp_path_factory, seed, kind, gz):
+    CASES[f"deo_mat {kind}"] += 1
+    rng = np.random.default_rng(seed)
+    traj, tracks, truth = deo_arrays(seed, int(rng.integers(1, 4)), int(rng.integers(2, 20)), False)
+    cells = [(0, i) for i in range(tracks.shape[1]) if tracks[0, i].size]
+    c = cells[int(rng.integers(len(cells)))]
+    expect, error = None, False
+    if kind in ("nonfinite_track", "huge_track"):
+        a = tracks[c].copy()
+        i = int(rng.integers(a.shape[1]))
+        r = int(rng.integers(1, 3))  # x or y
+        a[r, i] = rng.choice([np.nan, np.inf, -np.inf]) if kind == "nonfinite_track" else rng.choice([1e300, -1e300])
+        tracks[c] = a
+        expect = "sane"
+    elif kind == "nonfinite_id":
+        if len(traj) == 0:
+            pytest.skip("no traj rows")
+        traj[int(rng.integers(len(traj))), int(rng.integers(3))] = np.nan
+        error = True
+    elif kind == "bad_columns":
+        traj = np.hstack([traj, np.zeros((len(traj), 1))]) if len(traj) else np.zeros((1, 30))
+        error = True
+    elif kind == "unsorted_track":
+        a = tracks[c]
+        tracks[c] = a[:, rng.permutation(a.shape[1])]
+        expect = truth
+    elif kind == "duplicate_traj":
+        traj = np.vstack([traj, traj[:1]])
+        expect = truth
+    elif kind == "one_row":
+        for cc in cells:
+            tracks[cc] = tracks[cc][:, :1]
+        keep = np.zeros(len(truth["vehicle"]), bool)
+        keep[np.unique(truth["vehicle"], return_index=True)[1]] = True
+        expect = {k: v[keep] for k, v in truth.items()}
+        traj = traj[np.isin(traj[:, 2], expect["frame"])] if len(traj) else traj
+    elif kind == "wrong_shape_cell":
+        tracks[c] = np.zeros((5, 3))
+        error = True
+    elif kind == "no_traj":
+        error = True
+    data = mat_bytes({"tracks": tracks} if kind == "no_traj" else {"traj": traj, "tracks": tracks})
+    if kind == "truncated":
+        data = data[: int(rng.integers(130, len(data) - 1))]
+        expect = "any"
+    elif kind == "empty":
+        data = b""
+        error = True
+    elif kind == "garbage":
+        data = data[:128] + bytes(rng.integers(0, 256, 300).astype(np.uint8))
+        expect = "any"
+    path = write_bytes(tmp_path_factory.mktemp("badmat") / "TestSet.mat", data, gz)
+    read_or_error(path)  # format detection on a corrupt file: a table or an InputError only
+    table, err = read_or_error(path, fmt="deo_mat")
+    if error:
+        assert err is not None and table is None, kind
+        assert_clear_error(err, path)
+        CASES["deo_mat clear error"] += 1
+        return
+    if err is not None:
+        assert expect == "any", f"{kind}: unexpected error {err}"
+        assert_clear_error(err, path)
+        CASES["deo_mat clear error"] += 1
+        return
+    if isinstance(expect, dict):
+        check_deo(table, expect)
+    check_clean_is_sane(table)
+    CASES["deo_mat read faithfully"] += 1

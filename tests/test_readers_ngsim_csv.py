@@ -2,9 +2,14 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from reader_cases import (CASES, SETTINGS, any_case, assert_clear_error, case_report, check_clean_is_sane,
+                          check_table, corrupt_tokens, ngsim_rows, read_or_error, text_lines, write_bytes)
 from trajpool.constants import FT
 from trajpool.data.readers import read_tracks
+from trajpool.data.readers.ngsim_text import NGSIM_COLUMNS
 from trajpool.errors import InputError
 
 HEADER = ("Vehicle_ID,Frame_ID,Total_Frames,Global_Time,Local_X,Local_Y,Global_X,Global_Y,v_length,"
@@ -102,3 +107,149 @@ def test_wrong_field_count_and_truncation(tmp_path):
     with pytest.raises(InputError, match="truncated last line") as e:
         read_tracks(p)
     assert e.value.line == 6
+
+
+# ---- hypothesis: NGSIM CSV files ---------------------------------------------------------------------------
+# Property-based: valid files round-trip, corrupt ones read faithfully or fail with one clear InputError
+# (the contract and the shared generators: reader_cases.py).
+
+_report_cases = case_report("ngsim_csv")
+
+
+CSV_EXTRA = ("O_Zone", "D_Zone", "Int_ID", "Section_ID", "Direction", "Movement", "Location")
+CSV_NUMERIC_USED = ("Vehicle_ID", "Frame_ID", "Global_Time", "Local_X", "Local_Y", "v_Length", "v_Width",
+                    "v_Class", "v_Vel", "v_Acc", "Lane_ID")
+
+
+def csv_text(cols: dict[str, np.ndarray], names: list[str], location: str, eol: str = "\n") -> list[list[str]]:
+    rows = text_lines(cols)
+    return [r + ["", "", "", "", "2", "", location] for r in rows]
+
+
+def csv_bytes(header: list[str], rows: list[list[str]], eol: str) -> bytes:
+    return (eol.join([",".join(header)] + [",".join(r) for r in rows]) + eol).encode()
+
+
+@settings(max_examples=80, **SETTINGS)
+@given(seed=st.integers(0, 2**31), n_veh=st.integers(1, 5), max_frames=st.integers(1, 20),
+       eol=st.sampled_from(["\n", "\r\n"]), gz=st.booleans(), case=st.booleans())
+def test_ngsim_csv_round_trip(tmp_path_factory, seed, n_veh, max_frames, eol, gz, case):
+    CASES["ngsim_csv valid"] += 1
+    rng = np.random.default_rng(seed)
+    cols = ngsim_rows(seed, n_veh, max_frames)
+    header = list(NGSIM_COLUMNS + CSV_EXTRA)
+    if case:  # header names in any case (SPEC §2)
+        header = [any_case(h, rng) for h in header]
+    path = write_bytes(tmp_path_factory.mktemp("csv") / "ngsim.csv",
+                       csv_bytes(header, csv_text(cols, header, "us-101"), eol), gz)
+    table = read_tracks(path)
+    check_table(table, cols)
+    assert {r.location for r in table.recordings} == {"us101"}
+    check_clean_is_sane(table)
+
+
+CSV_CORRUPTIONS = ["truncate_end", "drop_tail", "extra_field", "missing_field", "text", "nonfinite", "negative",
+                   "huge", "duplicate", "unsorted", "one_row", "empty", "header_only", "missing_column",
+                   "header_case"]
+
+
+@settings(max_examples=600, **SETTINGS)
+@given(seed=st.integers(0, 2**31), kind=st.sampled_from(CSV_CORRUPTIONS), gz=st.booleans(),
+       eol=st.sampled_from(["\n", "\r\n"]))
+def test_ngsim_csv_corruptions(tmp_path_factory, seed, kind, gz, eol):
+    CASES[f"ngsim_csv {kind}"] += 1
+    rng = np.random.default_rng(seed)
+    cols = ngsim_rows(seed, int(rng.integers(1, 4)), int(rng.integers(2, 12)))
+    header = list(NGSIM_COLUMNS + CSV_EXTRA)
+    rows = csv_text(cols, header, "us-101")
+    n = len(rows)
+    expect, err_at = None, None
+    k = int(rng.integers(n))
+    j = int(rng.integers(len(NGSIM_COLUMNS)))
+    name = NGSIM_COLUMNS[j]
+    used = name in CSV_NUMERIC_USED
+    if kind == "truncate_end":
+        data = csv_bytes(header, rows, eol)
+        last_start = data.rstrip(b"\r\n").rfind(b"\n") + 1
+        cut = int(rng.integers(last_start + 1, len(data.rstrip(b"\r\n"))))
+        data = data[:cut]
+        kept = data[last_start:].split(b",")
+        if len(kept) == len(header):  # cut inside Location ('us-101' → 'us-1…'): values unchanged
+            expect = "any"
+        else:
+            err_at = (n + 1, None)
+    elif kind in ("drop_tail", "extra_field", "missing_field"):
+        if kind == "drop_tail":
+            del rows[k][-int(rng.integers(1, len(header))):]
+        elif kind == "extra_field":
+            rows[k].insert(int(rng.integers(len(rows[k]) + 1)), "1.5")
+        else:
+            del rows[k][int(rng.integers(len(rows[k])))]
+        data = csv_bytes(header, rows, eol)
+        err_at = (k + 2, None)
+    elif kind in ("text", "nonfinite", "negative", "huge"):
+        if kind == "text":
+            rows[k][j] = str(rng.choice(["abc", "1.2.3", "--5", "x12", "12ft", "N/A"]))
+            value = None
+        else:
+            _, _, value = corrupt_tokens(kind, [rows[k]], np.random.default_rng([seed, 1]))
+            j = next(i for i, t in enumerate(rows[k]) if i < 18 and t != text_lines(cols)[k][i])
+            name, used = NGSIM_COLUMNS[j], NGSIM_COLUMNS[j] in CSV_NUMERIC_USED
+        data = csv_bytes(header, rows, eol)
+        if not used:
+            expect = "any"  # a column trajpool does not read
+        elif kind == "text" or (kind == "nonfinite" and name in ("Vehicle_ID", "Frame_ID", "Global_Time")):
+            err_at = (k + 2, j + 1)
+        elif name in ("Vehicle_ID", "Frame_ID", "Global_Time") and abs(value) >= 2**53:
+            err_at = (k + 2, j + 1)
+        else:
+            expect = {c: v.copy() for c, v in cols.items()}
+            expect[name][k] = value
+    elif kind == "duplicate":
+        rows.insert(k + 1, list(rows[k]))
+        data = csv_bytes(header, rows, eol)
+        expect = {c: np.insert(v, k + 1, v[k]) for c, v in cols.items()}
+    elif kind == "unsorted":
+        perm = rng.permutation(n)
+        data = csv_bytes(header, [rows[i] for i in perm], eol)
+        expect = {c: v[perm] for c, v in cols.items()}
+    elif kind == "one_row":
+        data = csv_bytes(header, rows[:1], eol)
+        expect = {c: v[:1] for c, v in cols.items()}
+    elif kind == "empty":
+        data = b""
+        err_at = (None, None)
+    elif kind == "header_only":
+        data = csv_bytes(header, [], eol)
+        err_at = (None, None)
+    elif kind == "missing_column":
+        drop = int(rng.integers(len(header)))
+        dropped = header[drop]
+        header = header[:drop] + header[drop + 1:]
+        rows = [r[:drop] + r[drop + 1:] for r in rows]
+        data = csv_bytes(header, rows, eol)
+        if dropped in CSV_NUMERIC_USED:
+            err_at = (1, None)
+        else:
+            expect = "any"
+    elif kind == "header_case":
+        header = [any_case(h, rng) for h in header]
+        data = csv_bytes(header, rows, eol)
+        expect = {c: v.copy() for c, v in cols.items()}
+    else:
+        raise AssertionError(kind)
+    path = write_bytes(tmp_path_factory.mktemp("badcsv") / "ngsim.csv", data, gz)
+    read_or_error(path)  # format detection on a corrupt file: a table or an InputError only
+    table, err = read_or_error(path, fmt="ngsim_csv")
+    if err_at is not None:
+        assert table is None and err is not None, f"{kind}: a corrupt file was read without an error"
+        assert_clear_error(err, path, *err_at)
+        CASES["ngsim_csv clear error"] += 1
+        return
+    assert err is None, f"{kind}: unexpected error {err}"
+    if isinstance(expect, dict):
+        check_table(table, expect)
+    else:
+        check_table(table, cols)
+    check_clean_is_sane(table)
+    CASES["ngsim_csv read faithfully"] += 1

@@ -6,7 +6,11 @@ import logging
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from reader_cases import (CASES, SETTINGS, assert_clear_error, case_report, check_clean_is_sane, check_table,
+                          corrupt_tokens, join_lines, ngsim_rows, read_or_error, text_lines, write_bytes)
 from trajpool.constants import FT
 from trajpool.data.readers import READERS, read_tracks
 from trajpool.data.readers.ngsim_text import NGSIM_COLUMNS, parse_ngsim_text, recording_from_name
@@ -224,3 +228,125 @@ def test_blank_lines_inside_the_file_are_skipped(tmp_path):
     got, ref = parse_ngsim_text(tmp_path / "gaps.txt"), parse_ngsim_text(p)
     for c in NGSIM_COLUMNS:
         np.testing.assert_array_equal(got[c], ref[c])
+
+
+# ---- hypothesis: NGSIM text files --------------------------------------------------------------------------
+# Property-based: valid files round-trip, corrupt ones read faithfully or fail with one clear InputError
+# (the contract and the shared generators: reader_cases.py).
+
+_report_cases = case_report("ngsim_text")
+
+
+@settings(max_examples=100, **SETTINGS)
+@given(seed=st.integers(0, 2**31), n_veh=st.integers(1, 5), max_frames=st.integers(1, 30),
+       layout=st.sampled_from(["writer", "single", "padded", "tabs"]), eol=st.sampled_from(["\n", "\r\n"]),
+       gz=st.booleans(), shuffle=st.booleans())
+def test_ngsim_text_round_trip(tmp_path_factory, seed, n_veh, max_frames, layout, eol, gz, shuffle):
+    CASES["ngsim_text valid"] += 1
+    cols = ngsim_rows(seed, n_veh, max_frames)
+    if shuffle:
+        perm = np.random.default_rng(seed).permutation(len(cols["Vehicle_ID"]))
+        cols = {k: v[perm] for k, v in cols.items()}
+    folder = tmp_path_factory.mktemp("txt")
+    path = folder / "us101-0750-0805.txt"
+    if layout == "writer" and eol == "\n" and not gz:
+        write_ngsim_text(path, cols)
+    else:
+        sep = "\t" if layout == "tabs" else " "
+        path = write_bytes(path, join_lines(text_lines(cols), sep, eol, pad=layout == "padded"), gz)
+    table = read_tracks(path)  # format detected from the content
+    check_table(table, cols)
+    assert table.recordings[0].location == "us101"
+    check_clean_is_sane(table)
+
+
+TEXT_CORRUPTIONS = ["truncate_end", "drop_tail", "extra_field", "missing_field", "text", "nonfinite", "negative",
+                    "huge", "duplicate", "unsorted", "one_row", "empty", "blank", "header", "crlf_gzip",
+                    "binary"]
+
+
+@settings(max_examples=800, **SETTINGS)
+@given(seed=st.integers(0, 2**31), kind=st.sampled_from(TEXT_CORRUPTIONS), gz=st.booleans(),
+       padded=st.booleans())
+def test_ngsim_text_corruptions(tmp_path_factory, seed, kind, gz, padded):
+    CASES[f"ngsim_text {kind}"] += 1
+    rng = np.random.default_rng(seed)
+    cols = ngsim_rows(seed, int(rng.integers(1, 4)), int(rng.integers(2, 15)))
+    tokens = text_lines(cols)
+    path = tmp_path_factory.mktemp("bad") / "trajectories-0750am-0805am.txt"
+    n = len(tokens)
+    expect: dict | None = None  # the columns the file now says, when it must read back faithfully
+    err_at: tuple[int | None, int | None] | None = None  # (line, column) an error must name
+    data: bytes
+    if kind == "truncate_end":
+        data = join_lines(tokens, " ", "\n", padded)
+        last_start = data.rstrip(b"\n").rfind(b"\n") + 1
+        cut = int(rng.integers(last_start + 1, len(data) - 1))
+        data = data[:cut]
+        kept = data[last_start:].split()
+        if len(kept) == len(NGSIM_COLUMNS):  # cut inside the last field (Time_Headway, unused)
+            expect = {c: v.copy() for c, v in cols.items()}
+        else:
+            err_at = (n, None)
+    elif kind in ("drop_tail", "extra_field", "missing_field"):
+        k, _, _ = corrupt_tokens(kind, tokens, rng)
+        data = join_lines(tokens, " ", "\n", padded)
+        err_at = (k + 1, None)
+    elif kind in ("text", "nonfinite", "negative", "huge"):
+        k, j, value = corrupt_tokens(kind, tokens, rng)
+        data = join_lines(tokens, " ", "\n", padded)
+        name = NGSIM_COLUMNS[j]
+        if kind == "text":
+            err_at = (k + 1, j + 1)
+        else:
+            expect = {c: v.copy() for c, v in cols.items()}
+            expect[name][k] = value
+            if name in ("Vehicle_ID", "Frame_ID") and (not np.isfinite(value) or abs(value) >= 2**53):
+                err_at, expect = (k + 1, j + 1), None  # a key that is not an exact integer
+    elif kind == "duplicate":
+        k = int(rng.integers(n))
+        tokens.insert(k + 1, list(tokens[k]))
+        data = join_lines(tokens, " ", "\n", padded)
+        expect = {c: np.insert(v, k + 1, v[k]) for c, v in cols.items()}
+    elif kind == "unsorted":
+        perm = rng.permutation(n)
+        data = join_lines([tokens[i] for i in perm], " ", "\n", padded)
+        expect = {c: v[perm] for c, v in cols.items()}
+    elif kind == "one_row":
+        data = join_lines(tokens[:1], " ", "\n", padded)
+        expect = {c: v[:1] for c, v in cols.items()}
+    elif kind == "empty":
+        data = b""
+        err_at = (None, None)
+    elif kind == "blank":
+        data = b" \n\n\t\r\n"
+        err_at = (None, None)
+    elif kind == "header":  # a header row of column names in some case
+        names = [str(rng.choice([c, c.upper(), c.lower()])) for c in NGSIM_COLUMNS]
+        data = (" ".join(names) + "\n").encode() + join_lines(tokens, " ", "\n", padded)
+        err_at = (1, 1)
+    elif kind == "crlf_gzip":
+        data = join_lines(tokens, " ", "\r\n", padded)
+        expect = {c: v.copy() for c, v in cols.items()}
+    elif kind == "binary":
+        data = join_lines(tokens, " ", "\n", padded)
+        pos = int(rng.integers(len(data)))
+        data = data[:pos] + bytes(rng.integers(128, 256, 3).astype(np.uint8)) + data[pos:]
+        err_at = (None, None)  # either an error or, if it landed harmlessly… it never does: a number breaks
+    else:
+        raise AssertionError(kind)
+    path = write_bytes(path, data, gz)
+    auto, auto_err = read_or_error(path)  # format detection on a corrupt file: a table or an InputError only
+    assert auto is None or auto_err is None
+    table, err = read_or_error(path, fmt="ngsim_text")
+    if expect is not None and err_at is None:
+        assert err is None, f"{kind}: unexpected error {err}"
+        check_table(table, expect)
+        check_clean_is_sane(table)
+        CASES["ngsim_text read faithfully"] += 1
+    elif err_at is not None and expect is None:
+        assert table is None and err is not None, f"{kind}: a corrupt file was read without an error"
+        assert_clear_error(err, path, *err_at)
+        CASES["ngsim_text clear error"] += 1
+    else:  # pragma: no cover
+        raise AssertionError("bad test case")
