@@ -215,3 +215,56 @@ def test_moving_frame_removes_the_ego_speed_from_the_inputs_only(ds):
         FeatureConfig("polar_vr", frame="moving")
     with pytest.raises(ValueError, match="frame"):
         FeatureConfig(frame="rotating")
+
+
+# ---- memory: assembling batches does not load the memory-mapped dataset ---------------------------------
+
+MEMORY_CHILD = '''
+import json, sys
+import numpy as np
+import torch
+from trajpool.data.batch import BatchAssembler, FeatureConfig
+from trajpool.data.store import open_dataset
+
+def kib(key):  # a line of /proc/self/status, in KiB
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith(key + ":"))
+
+torch.set_num_threads(1)
+before = kib("RssAnon")
+ds = open_dataset(sys.argv[1])
+asm = BatchAssembler(ds, FeatureConfig(representation="polar_vr", neighbourhood="distance"))
+rng = np.random.default_rng(0)
+peak = kib("RssAnon")
+for _ in range(30):  # batches from all over the dataset
+    b = asm(np.sort(rng.choice(ds.num_samples, 256, replace=False)))
+    peak = max(peak, kib("RssAnon"))
+print(json.dumps({"anon_growth_kib": peak - before, "rss_file_kib": kib("RssFile"),
+                  "rows": int(len(ds.tracks["x"])), "samples": ds.num_samples}))
+'''
+
+
+def test_training_batches_do_not_load_the_dataset(tmp_path):
+    """In a fresh process, opening a ~0.6 M-row dataset, building the assembler and assembling batches
+    from all over it grows the private (anonymous) memory by a small fraction of the dataset's size on
+    disk: the assembler's one packed copy (16 bytes per row: x, y, speed, heading as float32) and the
+    batches; the rest stays file-backed pages the kernel can drop. The full-size figures (6 M rows,
+    prepare and one epoch) are in ``benchmarks/bench_memory.py``."""
+    import json
+    import subprocess
+    import sys
+
+    from trajpool.data.store import write_dataset
+    from trajpool.data.synthetic import synthetic_table
+
+    out = write_dataset(synthetic_table(600_000, seed=1, n_frames=3600), tmp_path / "big")
+    size_kib = sum(f.stat().st_size for f in out.rglob("*") if f.is_file()) / 1024
+    proc = subprocess.run([sys.executable, "-c", MEMORY_CHILD, str(out)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    r = json.loads(proc.stdout.strip().splitlines()[-1])
+    packed = r["rows"] * 16 / 1024  # the assembler's float32 (x, y, speed, heading) per row
+    print(f"\n[memory] dataset {size_kib / 1024:.0f} MiB on disk, {r['rows']:,} rows: private memory "
+          f"+{r['anon_growth_kib'] / 1024:.0f} MiB (packed copy {packed / 1024:.0f} MiB), "
+          f"file-backed {r['rss_file_kib'] / 1024:.0f} MiB")
+    assert r["anon_growth_kib"] < 0.35 * size_kib, r
+    assert r["anon_growth_kib"] < packed + 40 * 1024, r  # the packed copy + batches, nothing per sample × K

@@ -473,3 +473,44 @@ def test_test_split_puts_every_sample_in_test(table, tmp_path):
     assert len(ds.split_indices("test")) == ds.num_samples
     assert len(ds.split_indices("train")) == len(ds.split_indices("val")) == 0
     assert not ds.meta["leaky"]
+
+
+# ---- memory map, and the output check before any input is read ----------------------------------------
+
+def test_open_dataset_memory_maps_every_array_read_only(tmp_path):
+    """Every array of ``open_dataset`` is a read-only ``np.memmap`` (nothing is read until used)."""
+    from train_data import make_dataset
+
+    ds = open_dataset(make_dataset(tmp_path / "ds", per_lane=2, frames=120))
+    groups = {"tracks": ds.tracks, "track_index": ds.track_index, "samples": ds.samples,
+              "neighbours": ds.neighbours, "lane_changes": ds.lane_change_events}
+    n = 0
+    for g, arrays in groups.items():
+        for name, arr in arrays.items():
+            assert isinstance(arr, np.memmap), f"{g}/{name} is loaded, not memory-mapped"
+            assert not arr.flags.writeable, f"{g}/{name} is writable"
+            n += 1
+    assert n >= 20
+    with pytest.raises(ValueError):
+        ds.tracks["x"][0] = 1.0
+
+
+def test_prepare_refuses_an_unwritable_or_full_output_before_reading(tmp_path, monkeypatch):
+    from trajpool import runtime_checks
+    from trajpool.data import readers
+
+    raw = tmp_path / "us101-0750-0805.txt"
+    raw.write_bytes(b"1 1 1 0 6 100 0 0 15 6 2 40 0 1 0 0 0 0\n" * 10)
+    assert runtime_checks.estimated_dataset_bytes([raw]) == 2 * raw.stat().st_size
+
+    def never(*a, **k):
+        raise AssertionError("the input was read before the output check")
+
+    monkeypatch.setattr(readers, "read_tracks", never)
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(TrajpoolError, match="not a folder"):
+        store.prepare([raw], blocker / "ds")
+    monkeypatch.setattr(runtime_checks, "free_bytes", lambda path: 2**20)
+    with pytest.raises(TrajpoolError, match="MiB free"):
+        store.prepare([raw], tmp_path / "ds")

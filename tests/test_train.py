@@ -341,3 +341,235 @@ def test_new_options_default_off_and_are_validated() -> None:
                        ("oversample_lane_changes=0", "oversample_lane_changes")):
         with pytest.raises(ValueError, match=match):
             load_train_config(None, [bad])
+
+
+# ---- faults: SIGKILL at random points, then resume (the driver forks real `trajpool train` runs) ----------
+
+KILLS = 14
+TIMING_KEYS = {"samples_per_s", "epoch_train_s", "val_s", "train_samples_per_s", "train_s"}
+
+KILL_DRIVER = '''
+import json, os, random, signal, sys, time
+from pathlib import Path
+import torch
+torch.set_num_threads(1)
+from trajpool.cli import main
+from trajpool.models.checkpoint import model_from_state
+from trajpool.train.checkpoint import load_checkpoint
+import trajpool.commands.train, trajpool.train.loop, trajpool.data.store, trajpool.data.batch  # noqa: F401
+import trajpool.models.losses, trajpool.evaluate.evaluate, trajpool.runtime_checks  # noqa: F401
+
+data, root, seed, kills = sys.argv[1], Path(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
+args = ["--model", "vlstm", "batch_size=16", "mse_epochs=2", "nll_epochs=1", "patience=0", "stride=2",
+        "checkpoint_every=3", "log_every=1", "prefetch=false", "threads=1", "model_args.enc_dim=16",
+        "model_args.dec_dim=16", "model_args.embed_dim=8", "model_args.dyn_dim=8"]
+
+def attempt(out, resume):
+    argv = ["train", "--resume", str(out)] if resume else ["train", "--data", data, "--out", str(out)] + args
+    pid = os.fork()
+    if pid == 0:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, 1), os.dup2(devnull, 2)
+        try:
+            code = main(argv)
+        except BaseException:
+            code = 99
+        os._exit(code)
+    return pid
+
+def check_all(out):
+    n = 0
+    for ck in sorted(out.glob("*.pt")):
+        state = load_checkpoint(ck)  # raises on a torn or unreadable file
+        model_from_state(state["model"])
+        n += 1
+    return n
+
+ref = root / "reference"
+pid = attempt(ref, False)
+t0 = time.perf_counter()
+_, status = os.waitpid(pid, 0)
+assert os.waitstatus_to_exitcode(status) == 0, status
+t_ref = time.perf_counter() - t0
+
+rng = random.Random(seed)
+run = root / "killed"
+log = {"t_ref": t_ref, "kills": [], "checks": 0}
+def mtime(p):
+    return p.stat().st_mtime_ns if p.exists() else None
+
+for k in range(kills):
+    resume = (run / "last.pt").exists()
+    before = mtime(run / "config.json")
+    pid = attempt(run, resume)
+    t0 = time.perf_counter()
+    if rng.random() < 0.2:  # during start-up (reading the dataset, building the model, first files)
+        delay = rng.uniform(0.0, 1.0)
+    else:  # during training: once this attempt has written its config.json, a short random time on
+        while mtime(run / "config.json") == before and time.perf_counter() - t0 < 30:
+            time.sleep(0.01)
+        delay = rng.uniform(0.0, 0.05 * t_ref)
+    time.sleep(delay)
+    delay = time.perf_counter() - t0  # since the fork
+    os.kill(pid, signal.SIGKILL)
+    _, status = os.waitpid(pid, 0)
+    killed = os.WIFSIGNALED(status) and os.WTERMSIG(status) == signal.SIGKILL
+    step = load_checkpoint(run / "last.pt")["step"] if (run / "last.pt").exists() else None
+    log["kills"].append({"delay": delay, "resumed": resume, "killed": killed,
+                         "exit": None if killed else os.waitstatus_to_exitcode(status), "last_step": step})
+    log["checks"] += check_all(run)
+while True:  # let it finish (it may already have)
+    resume = (run / "last.pt").exists()
+    pid = attempt(run, resume)
+    _, status = os.waitpid(pid, 0)
+    code = os.waitstatus_to_exitcode(status)
+    assert code == 0, code
+    if json.loads((run / "summary.json").read_text()).get("finished"):
+        break
+log["checks"] += check_all(run)
+log["stale_tmp"] = [p.name for p in run.iterdir() if p.name.endswith(".tmp")]
+print(json.dumps(log))
+'''
+
+
+def _untimed_records(path: Path) -> list[dict]:
+    out = []
+    for line in path.read_text().splitlines():
+        r = json.loads(line)
+        out.append({k: v for k, v in r.items() if k not in TIMING_KEYS})
+    return out
+
+
+def _assert_same_tensors(a, b, where: str = "") -> None:
+    if isinstance(a, torch.Tensor):
+        assert isinstance(b, torch.Tensor) and torch.equal(a, b), where
+    elif isinstance(a, dict):
+        assert set(a) == set(b), where
+        for k in a:
+            _assert_same_tensors(a[k], b[k], f"{where}.{k}")
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b)):
+            _assert_same_tensors(x, y, f"{where}[{i}]")
+
+
+def test_sigkill_at_random_points_then_resume_equals_an_uninterrupted_run(tmp_path: Path):
+    """A driver process (one Python start, trajpool imported once) forks real ``trajpool train`` runs
+    (the CLI's ``main``) and SIGKILLs them after seeded random delays, many times; after every kill
+    each checkpoint on disk must load (``load_checkpoint`` + ``model_from_state``), and the next attempt
+    continues with ``--resume`` (or starts afresh when no ``last.pt`` was written yet). The finished
+    run must equal an uninterrupted one: the same metrics.jsonl records (timings aside), the same
+    summary, bit-identical weights and optimizer state in ``last.pt`` and ``best.pt``."""
+    import subprocess
+    import sys
+
+    from trajpool.train.checkpoint import load_checkpoint
+
+    data = make_dataset(tmp_path / "data", per_lane=4, frames=200)
+    proc = subprocess.run([sys.executable, "-c", KILL_DRIVER, str(data), str(tmp_path), "8", str(KILLS)],
+                          capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    log = json.loads(proc.stdout.strip().splitlines()[-1])
+    kills = log["kills"]
+    assert sum(k["killed"] for k in kills) >= KILLS - 2, kills  # really killed, not finished early
+    assert sum(k["resumed"] for k in kills) >= 3, kills  # and resumed from a mid-run checkpoint many times
+    assert log["checks"] > KILLS
+    assert log["stale_tmp"] == []  # a resume removes temp files of interrupted checkpoint writes
+    ref, run = tmp_path / "reference", tmp_path / "killed"
+    assert _untimed_records(run / "metrics.jsonl") == _untimed_records(ref / "metrics.jsonl")
+    s_ref, s_run = (json.loads((d / "summary.json").read_text()) for d in (ref, run))
+    for key in ("finished", "stop_reason", "epochs", "steps", "best_epoch", "best_val_loss"):
+        assert s_run[key] == s_ref[key], key
+    for name in ("last.pt", "best.pt"):
+        a, b = load_checkpoint(ref / name), load_checkpoint(run / name)
+        _assert_same_tensors(a["model"]["state_dict"], b["model"]["state_dict"], name)
+        _assert_same_tensors(a["optimizer"]["state"], b["optimizer"]["state"], name + " optimizer")
+        assert a["step"] == b["step"] and a["epoch"] == b["epoch"]
+    print(f"\n[faults] {len(kills)} SIGKILLs ({sum(k['resumed'] for k in kills)} after a resume), "
+          f"{log['checks']} checkpoint loads, all readable; last.pt steps after each kill "
+          f"{[k['last_step'] for k in kills]}; reference run {log['t_ref']:.1f} s; "
+          f"stale temp files {len(log['stale_tmp'])}")
+
+
+# ---- an unwritable output folder or a full disk: refused before any training step --------------------------
+
+def _train_cfg(data: Path, out: Path):
+    return TrainConfig(data=str(data), model="vlstm", out=str(out), batch_size=8, mse_epochs=1, nll_epochs=0,
+                       max_steps=2, prefetch=False, threads=1, model_args=dict(TINY))
+
+
+def _no_step_taken(monkeypatch):
+    from trajpool.train import loop
+
+    def fail(*a, **k):
+        raise AssertionError("a training step ran before the output check")
+
+    monkeypatch.setattr(loop, "phase_loss", fail)
+
+
+def test_output_folder_under_a_file_is_refused_before_training(tmp_path: Path, small_dataset: Path, monkeypatch):
+    blocker = tmp_path / "not_a_folder"
+    blocker.write_text("x")
+    _no_step_taken(monkeypatch)
+    with pytest.raises(TrajpoolError, match="cannot write to the output folder"):
+        train(_train_cfg(small_dataset, blocker / "run"))
+
+
+@pytest.mark.skipif(hasattr(__import__("os"), "geteuid") and __import__("os").geteuid() == 0,
+                    reason="root ignores folder permissions")
+def test_read_only_output_folder_is_refused_before_training(tmp_path: Path, small_dataset: Path, monkeypatch):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    _no_step_taken(monkeypatch)
+    try:
+        with pytest.raises(TrajpoolError, match="permission denied"):
+            train(_train_cfg(small_dataset, ro / "run"))
+    finally:
+        ro.chmod(0o700)
+
+
+def test_full_disk_is_refused_before_training_by_the_cli(tmp_path: Path, small_dataset: Path, monkeypatch, capsys):
+    from trajpool import runtime_checks
+
+    monkeypatch.setattr(runtime_checks, "free_bytes", lambda path: 3 * 2**20)  # 3 MiB left
+    _no_step_taken(monkeypatch)
+    code = cli_main(["train", "--data", str(small_dataset), "--model", "vlstm", "--out", str(tmp_path / "run"),
+                     "batch_size=8", "max_steps=2", "model_args.enc_dim=16"])
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert code == 2 and "MiB free" in err and "nothing was started" in err, err
+    assert not (tmp_path / "run" / "last.pt").exists()
+
+
+# ---- a NaN loss stops training, naming the batch, without writing a NaN checkpoint -----------------------
+
+def test_nan_loss_stops_training_naming_the_batch(tmp_path: Path, monkeypatch):
+    from trajpool.models import create_model
+    from trajpool.train import loop
+
+    data = make_dataset(tmp_path / "data", per_lane=3, frames=200)
+    real = loop.phase_loss
+    calls = {"n": 0, "index": None}
+
+    def poisoned(model, batch, phase, weight):
+        calls["n"] += 1
+        loss = real(model, batch, phase, weight)
+        if calls["n"] == 3:  # the third training step: a NaN, as from a corrupt sample
+            calls["index"] = batch.index.tolist()
+            return loss * float("nan")
+        return loss
+
+    monkeypatch.setattr(loop, "phase_loss", poisoned)
+    cfg = TrainConfig(data=str(data), model="vlstm", out=str(tmp_path / "run"), batch_size=8, mse_epochs=1,
+                      nll_epochs=0, max_steps=20, log_every=1, prefetch=False, threads=1,
+                      model_args={"enc_dim": 16, "dec_dim": 16} if "enc_dim" in create_model("vlstm").config else {})
+    with pytest.raises(TrajpoolError) as info:
+        loop.train(cfg)
+    msg = str(info.value)
+    assert "step 3" in msg and "nan" in msg.lower()
+    assert str(calls["index"][0]) in msg, msg  # the sample indices of the batch are named
+    for ck in (tmp_path / "run").glob("*.pt"):
+        from trajpool.train.checkpoint import load_checkpoint
+
+        state = load_checkpoint(ck)["model"]["state_dict"]
+        assert all(torch.isfinite(v).all() for v in state.values() if v.is_floating_point()), ck
