@@ -154,6 +154,24 @@ def write_bytes(path: Path, data: bytes, gz: bool) -> Path:
     return path
 
 
+def failed_clearly(reader: str, kind: str, table: TrackTable | None, err: InputError | None, path: Path,
+                   err_at: tuple[int | None, int | None] | None = None, may_fail: bool = False) -> bool:
+    """Whether a read of a corrupt file failed, as it may: with ``err_at`` (line, column; either may be
+    None) it must have failed with an error naming the file and that line and column; without, an error
+    is allowed only where ``may_fail`` (a corruption that may leave the file valid or not) and must name
+    the file. Counts the clear errors in ``CASES``; False: the file was read (check the table)."""
+    if err_at is not None:
+        assert table is None and err is not None, f"{kind}: a corrupt file was read without an error"
+        assert_clear_error(err, path, *err_at)
+    elif err is not None:
+        assert may_fail, f"{kind}: unexpected error {err}"
+        assert_clear_error(err, path)
+    else:
+        return False
+    CASES[f"{reader} clear error"] += 1
+    return True
+
+
 def corrupt_tokens(kind: str, tokens: list[list[str]], rng: np.random.Generator):
     """Apply ``kind`` to the token lines in place; returns (line, column, new value) of the change."""
     k = int(rng.integers(len(tokens)))

@@ -17,7 +17,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from reader_cases import CASES, SETTINGS, any_case, assert_clear_error, case_report, check_clean_is_sane, read_or_error
+from reader_cases import CASES, SETTINGS, any_case, case_report, check_clean_is_sane, failed_clearly, read_or_error
 from trajpool.data.readers import highd, read_tracks
 from trajpool.data.splits import assign_splits, highd_split
 from trajpool.errors import InputError
@@ -657,15 +657,7 @@ def test_highd_corruptions(tmp_path_factory, seed, kind, gz):
     else:
         path.write_text(text, newline="")
     table, err = read_or_error(path, fmt="highd")
-    if err_at is not None:
-        assert table is None and err is not None, f"{kind}: a corrupt file was read without an error"
-        assert_clear_error(err, path, *err_at)
-        CASES["highd clear error"] += 1
-        return
-    if err is not None:
-        assert expect == "any", f"{kind}: unexpected error {err}"
-        assert_clear_error(err, path)
-        CASES["highd clear error"] += 1
+    if failed_clearly("highd", kind, table, err, path, err_at, may_fail=expect == "any"):
         return
     if expect == "good":
         for c in ("vehicle", "frame", "x", "y", "speed", "lane"):

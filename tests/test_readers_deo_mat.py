@@ -8,8 +8,7 @@ import scipy.io
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from reader_cases import (CASES, SETTINGS, assert_clear_error, case_report, check_clean_is_sane, read_or_error,
-                          write_bytes)
+from reader_cases import CASES, SETTINGS, case_report, check_clean_is_sane, failed_clearly, read_or_error, write_bytes
 from trajpool.constants import FT
 from trajpool.data.readers import read_tracks
 from trajpool.data.writers import write_deo_mat
@@ -306,15 +305,7 @@ def test_deo_mat_corruptions(tmp_path_factory, seed, kind, gz):
     path = write_bytes(tmp_path_factory.mktemp("badmat") / "TestSet.mat", data, gz)
     read_or_error(path)  # format detection on a corrupt file: a table or an InputError only
     table, err = read_or_error(path, fmt="deo_mat")
-    if error:
-        assert err is not None and table is None, kind
-        assert_clear_error(err, path)
-        CASES["deo_mat clear error"] += 1
-        return
-    if err is not None:
-        assert expect == "any", f"{kind}: unexpected error {err}"
-        assert_clear_error(err, path)
-        CASES["deo_mat clear error"] += 1
+    if failed_clearly("deo_mat", kind, table, err, path, (None, None) if error else None, may_fail=expect == "any"):
         return
     if isinstance(expect, dict):
         check_deo(table, expect)

@@ -5,8 +5,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from reader_cases import (CASES, SETTINGS, any_case, assert_clear_error, case_report, check_clean_is_sane,
-                          check_table, corrupt_tokens, ngsim_rows, read_or_error, text_lines, write_bytes)
+from reader_cases import (CASES, SETTINGS, any_case, case_report, check_clean_is_sane, check_table, corrupt_tokens,
+                          failed_clearly, ngsim_rows, read_or_error, text_lines, write_bytes)
 from trajpool.constants import FT
 from trajpool.data.readers import read_tracks
 from trajpool.data.readers.ngsim_text import NGSIM_COLUMNS
@@ -241,12 +241,8 @@ def test_ngsim_csv_corruptions(tmp_path_factory, seed, kind, gz, eol):
     path = write_bytes(tmp_path_factory.mktemp("badcsv") / "ngsim.csv", data, gz)
     read_or_error(path)  # format detection on a corrupt file: a table or an InputError only
     table, err = read_or_error(path, fmt="ngsim_csv")
-    if err_at is not None:
-        assert table is None and err is not None, f"{kind}: a corrupt file was read without an error"
-        assert_clear_error(err, path, *err_at)
-        CASES["ngsim_csv clear error"] += 1
+    if failed_clearly("ngsim_csv", kind, table, err, path, err_at):
         return
-    assert err is None, f"{kind}: unexpected error {err}"
     if isinstance(expect, dict):
         check_table(table, expect)
     else:

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from reader_cases import (CASES, SETTINGS, assert_clear_error, case_report, check_clean_is_sane, check_table,
-                          corrupt_tokens, join_lines, ngsim_rows, read_or_error, text_lines, write_bytes)
+from reader_cases import (CASES, SETTINGS, case_report, check_clean_is_sane, check_table, corrupt_tokens,
+                          failed_clearly, join_lines, ngsim_rows, read_or_error, text_lines, write_bytes)
 from trajpool.constants import FT
 from trajpool.data.readers import READERS, read_tracks
 from trajpool.data.readers.ngsim_text import NGSIM_COLUMNS, parse_ngsim_text, recording_from_name
@@ -339,14 +339,9 @@ def test_ngsim_text_corruptions(tmp_path_factory, seed, kind, gz, padded):
     auto, auto_err = read_or_error(path)  # format detection on a corrupt file: a table or an InputError only
     assert auto is None or auto_err is None
     table, err = read_or_error(path, fmt="ngsim_text")
-    if expect is not None and err_at is None:
-        assert err is None, f"{kind}: unexpected error {err}"
+    if (expect is None) == (err_at is None):  # pragma: no cover
+        raise AssertionError("bad test case")
+    if not failed_clearly("ngsim_text", kind, table, err, path, err_at):
         check_table(table, expect)
         check_clean_is_sane(table)
         CASES["ngsim_text read faithfully"] += 1
-    elif err_at is not None and expect is None:
-        assert table is None and err is not None, f"{kind}: a corrupt file was read without an error"
-        assert_clear_error(err, path, *err_at)
-        CASES["ngsim_text clear error"] += 1
-    else:  # pragma: no cover
-        raise AssertionError("bad test case")
