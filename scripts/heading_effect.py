@@ -95,7 +95,7 @@ def main() -> None:
         causal_err = SampleErrors.load(per.with_suffix(".errors.npz") if per.with_suffix(".json").exists()
                                        else args.bench / "results" / f"{variant}.errors.npz")
         saved = json.loads((causal_run / "config.json").read_text())["train"]
-        cfg = replace(TrainConfig(**saved), data=str(leaky), out=str(args.out / "runs" / variant))
+        cfg = replace(TrainConfig.from_dict(saved), data=str(leaky), out=str(args.out / "runs" / variant))
         run = Path(cfg.out)
         if not (run / "summary.json").exists():
             train(cfg, resume=run if (run / "last.pt").exists() else None)

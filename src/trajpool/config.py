@@ -1,7 +1,10 @@
 """Configs are frozen dataclasses; files are TOML; overrides are ``key=value`` (dotted for nesting).
 
 Unknown keys are an error, values are coerced to the field's annotated type, and ``asdict`` of the
-resolved config is what gets written beside every run and inside every checkpoint.
+resolved config is what gets written beside every run and inside every checkpoint. A field whose type
+is a dataclass is a nested table (``[features]`` in TOML, ``features.d_lat=4`` on the command line). A
+config class may map the keys of its older, flat layout to their nested place in a class attribute
+``ALIASES`` (``{"d_lat": "features.d_lat"}``): they are read in files, overrides and stored dicts alike.
 """
 
 from __future__ import annotations
@@ -75,8 +78,28 @@ def _coerce(value: Any, annotation: Any, key: str) -> Any:
     return value
 
 
+def resolve_aliases(cls: type, data: dict[str, Any]) -> dict[str, Any]:
+    """``data`` with the keys of ``cls.ALIASES`` moved to their nested place (a copy where any moved);
+    a key given both ways raises ``ValueError``."""
+    aliases: dict[str, str] = getattr(cls, "ALIASES", {})
+    if not any(key in aliases for key in data):
+        return data
+    out = {k: v for k, v in data.items() if k not in aliases}
+    for old in (k for k in data if k in aliases):
+        *tables, leaf = aliases[old].split(".")
+        node = out
+        for table in tables:
+            node[table] = dict(node.get(table) or {})
+            node = node[table]
+        if leaf in node:
+            raise ValueError(f"{old} and {aliases[old]} are the same setting; give it once")
+        node[leaf] = data[old]
+    return out
+
+
 def from_dict(cls: type[C], data: dict[str, Any], prefix: str = "") -> C:
     """Build dataclass ``cls`` from a (nested) dict; unknown keys raise ``ValueError``."""
+    data = resolve_aliases(cls, data)
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     unknown = sorted(set(data) - set(fields))
@@ -101,15 +124,17 @@ def to_dict(cfg: Any) -> dict[str, Any]:
     return dataclasses.asdict(cfg)
 
 
-def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
-    """Apply ``a.b=value`` strings onto a nested dict (values stay strings; ``from_dict`` coerces)."""
+def apply_overrides(data: dict[str, Any], overrides: list[str],
+                    aliases: dict[str, str] | None = None) -> dict[str, Any]:
+    """Apply ``a.b=value`` strings onto a nested dict (values stay strings; ``from_dict`` coerces);
+    a key of ``aliases`` sets the nested key it names."""
     out = json.loads(json.dumps(data))
     for item in overrides:
         if "=" not in item:
             raise ValueError(f"override {item!r} is not of the form key=value")
         key, value = item.split("=", 1)
         node = out
-        parts = key.strip().split(".")
+        parts = (aliases or {}).get(key.strip(), key.strip()).split(".")
         for part in parts[:-1]:
             node = node.setdefault(part, {})
             if not isinstance(node, dict):
@@ -130,8 +155,8 @@ def load_config(cls: type[C], path: str | Path | None = None, overrides: list[st
             raise FileNotFoundError(f"config file {path} does not exist") from None
         except tomllib.TOMLDecodeError as exc:
             raise ValueError(f"{path}: invalid TOML: {exc}") from None
-        data = _merge(data, file_data)
-    data = apply_overrides(data, overrides or [])
+        data = _merge(data, resolve_aliases(cls, file_data))
+    data = apply_overrides(data, overrides or [], getattr(cls, "ALIASES", None))
     return from_dict(cls, data)
 
 

@@ -15,6 +15,9 @@ GRID_COLS = 3  # left, same, right lane
 GRID_CELL_LEN = 15 * FT  # 4.572 m
 GRID_HALF_LEN = 90 * FT  # 27.432 m
 
+D_LAT = 5.49  # m, default half width |Δx| of the distance neighbourhood (1.5 lane widths of 12 ft)
+D_LON = 27.432  # m, default half length |Δy| of the distance neighbourhood (90 ft, the grid's half-length)
+
 LAT_NAMES = ("keep", "left", "right")
 LON_NAMES = ("constant", "slowing", "speeding")  # Pooling Toolbox order: 1 constant, 2 slowing, 3 speeding
 CLASS_NAMES = ("keep", "merge", "left", "right")

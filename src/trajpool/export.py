@@ -21,7 +21,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from trajpool.constants import FUT_LEN, HIST_LEN
+from trajpool.constants import FUT_LEN, GRID_CELL_LEN, GRID_HALF_LEN, GRID_ROWS, HIST_LEN
 from trajpool.data.batch_types import Batch
 from trajpool.errors import CheckpointError, TrajpoolError
 from trajpool.features import input_dim, output_dim, to_cartesian
@@ -97,8 +97,8 @@ def example_inputs(model: nn.Module, batch: int = 4, neighbours: int = 6, angle_
     hist, nbr_hist = feats[:, 0].contiguous(), feats[:, 1:].contiguous()
     nbr_mask = torch.rand(batch, neighbours, generator=g) < 0.8
     col = (x[:, 1:, -1] / 3.66).round().clamp(-1, 1).to(torch.int64) + 1
-    row = ((y[:, 1:, -1] + 27.432) / 4.572 + 0.5).floor().clamp(0, 12).to(torch.int64)
-    nbr_cell = torch.where(nbr_mask, col * 13 + row, torch.full_like(col, -1))
+    row = ((y[:, 1:, -1] + GRID_HALF_LEN) / GRID_CELL_LEN + 0.5).floor().clamp(0, GRID_ROWS - 1).to(torch.int64)
+    nbr_cell = torch.where(nbr_mask, col * GRID_ROWS + row, torch.full_like(col, -1))
     nbr_hist = nbr_hist * nbr_mask[..., None, None]
     return hist, nbr_hist, nbr_mask, nbr_cell
 

@@ -1,4 +1,9 @@
-"""Feature representations (SPEC §4) and the conversions between them.
+"""Feature settings (``FeatureConfig``), representations (SPEC §4) and the conversions between them.
+
+``FeatureConfig`` is the one definition of what a batch holds: the representation and neighbourhood
+(the model's: ``feature_config_for``) and the feature options a run trains with (``TrainConfig.features``,
+recorded in every checkpoint as ``feature_config``). ``FEATURE_KEYS`` are its field names,
+``OPTION_KEYS`` those that are options rather than the model's.
 
 The batch assembly (``data/batch.py``) computes features from Cartesian relative positions, speeds and
 headings; the models and metrics use ``to_cartesian`` and ``log_jacobian_xy`` to bring predictions in
@@ -8,11 +13,88 @@ headings; the models and metrics use ``to_cartesian`` and ``log_jacobian_xy`` to
 from __future__ import annotations
 
 import math
+import typing
+from dataclasses import asdict, dataclass, fields
+from typing import Any, Literal, Mapping
 
+import numpy as np
 import torch
 
-REPRESENTATIONS = ("cartesian", "polar", "polar_vr")
-ANGLE_ENCODINGS = ("raw", "sincos")
+from trajpool.constants import D_LAT, D_LON
+
+Representation = Literal["cartesian", "polar", "polar_vr"]
+AngleEncoding = Literal["raw", "sincos"]
+Frame = Literal["fixed", "moving"]
+REPRESENTATIONS: tuple[str, ...] = typing.get_args(Representation)
+ANGLE_ENCODINGS: tuple[str, ...] = typing.get_args(AngleEncoding)
+FRAMES: tuple[str, ...] = typing.get_args(Frame)
+
+
+@dataclass(frozen=True)
+class FeatureConfig:
+    """What the batch contains. Distances in metres.
+
+    ``neighbourhood``: "grid" (the 13×3 grid neighbours) or "distance" (|Δx| ≤ d_lat, |Δy| ≤ d_lon;
+    d_lat/d_lon may only narrow what the dataset was prepared with). ``vr``: "paper"
+    (Vr = (speed_i − ego speed at t)·cos(θ_i − φ_i)) or "range_rate" ((v⃗_i − v⃗_0(t))·r̂).
+    ``angle_encoding="sincos"`` replaces φ by (sin φ, cos φ) in the inputs (never in ``fut``).
+    ``frame`` (Cartesian inputs only; beyond the paper): "fixed" gives history positions relative to
+    the ego at t (the paper); "moving" gives them in a frame that moves along the road (+y) with the
+    ego's longitudinal speed at t, y_j − v_y(t)·(t_j − t), for ego and neighbours alike, so that
+    constant-speed driving looks the same at every speed and a neighbour's history shows its motion
+    relative to the ego (lateral positions, the targets ``fut`` and ``hist_xy`` are unchanged).
+
+    A value outside a field's ``Literal`` choices is refused here, so a new option is one field.
+    """
+
+    representation: Representation = "cartesian"
+    neighbourhood: Literal["grid", "distance"] = "grid"
+    angle_encoding: AngleEncoding = "raw"
+    vr: Literal["paper", "range_rate"] = "paper"
+    d_lat: float = D_LAT
+    d_lon: float = D_LON
+    frame: Frame = "fixed"
+
+    def __post_init__(self) -> None:
+        for name, valid in _CHOICES.items():
+            if getattr(self, name) not in valid:
+                raise ValueError(f"FeatureConfig.{name}={getattr(self, name)!r}; valid: {', '.join(valid)}")
+        if self.frame == "moving" and self.representation != "cartesian":
+            raise ValueError(f"FeatureConfig.frame='moving' is for Cartesian inputs; {self.representation} "
+                             "features are relative already (r, φ about the ego at t; Vr)")
+
+    @property
+    def input_dim(self) -> int:
+        return input_dim(self.representation, self.angle_encoding)
+
+    @classmethod
+    def from_mapping(cls, settings: Mapping[str, Any] | None) -> "FeatureConfig":
+        """From saved settings (a checkpoint's ``feature_config``): unknown keys and None values ignored."""
+        return cls(**_known(settings))
+
+
+_CHOICES = {name: typing.get_args(hint) for name, hint in typing.get_type_hints(FeatureConfig).items()
+            if typing.get_origin(hint) is Literal}  # the valid values of each Literal field
+FEATURE_KEYS: tuple[str, ...] = tuple(f.name for f in fields(FeatureConfig))
+MODEL_KEYS = ("representation", "neighbourhood")  # what a model's weights decide
+OPTION_KEYS: tuple[str, ...] = tuple(k for k in FEATURE_KEYS if k not in MODEL_KEYS)  # a run's feature options
+
+
+def _known(settings: Mapping[str, Any] | FeatureConfig | None) -> dict[str, Any]:
+    if isinstance(settings, FeatureConfig):
+        return asdict(settings)
+    return {k: v for k, v in (settings or {}).items() if k in FEATURE_KEYS and v is not None}
+
+
+def feature_config_for(model: Any, stored: Mapping[str, Any] | FeatureConfig | None = None) -> FeatureConfig:
+    """The ``FeatureConfig`` a model is fed with: the stored settings (a run's, when present) over the
+    options of the model's own config (its ``angle_encoding``) over the defaults; the representation and
+    neighbourhood always the model's."""
+    own = getattr(model, "config", {}) or {}
+    kwargs = {k: own[k] for k in OPTION_KEYS if k in own}
+    kwargs.update(_known(stored))
+    kwargs.update(representation=model.representation, neighbourhood=model.neighbourhood)
+    return FeatureConfig(**kwargs)
 
 
 def input_dim(representation: str, angle_encoding: str = "raw") -> int:
@@ -69,3 +151,11 @@ def log_jacobian_xy(points: torch.Tensor, representation: str, eps: float = 1e-3
 def wrap_angle(a: torch.Tensor) -> torch.Tensor:
     """Angles to (-π, π]."""
     return torch.remainder(a + math.pi, 2 * math.pi) - math.pi
+
+
+def polar_np(xy: np.ndarray, heading: np.ndarray, eps: float = 1e-6) -> np.ndarray:
+    """numpy ``cart_to_polar``: (…, 2) (Δx, Δy) → (…, 2) (r, φ = atan2(Δy, Δx)); φ = heading at r < eps."""
+    x, y = xy[..., 0], xy[..., 1]
+    r = np.sqrt(x * x + y * y)
+    phi = np.where(r < eps, heading, np.arctan2(y, x))
+    return np.stack((r, phi), axis=-1).astype(np.float32, copy=False)

@@ -9,7 +9,6 @@ relative to that position). Every vehicle of a frame goes through the model in o
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,10 +20,10 @@ import torch
 from trajpool.constants import FUT_LEN, HIST_FRAMES, LAT_NAMES, LON_NAMES, MODEL_DT
 from trajpool.data.tracks import COLUMNS, RecordingInfo, TrackTable, lane_roles_for, normalise_location
 from trajpool.errors import CheckpointError, InputError
+from trajpool.features import FEATURE_KEYS, FeatureConfig
 
 log = logging.getLogger(__name__)
 
-FEATURE_KEYS = ("representation", "neighbourhood", "angle_encoding", "vr", "d_lat", "d_lon", "frame")
 TRAJPOOL_REQUIRED = ("vehicle", "frame", "x", "y", "lane")
 DEFAULTS = {"recording": 0, "accel": 0.0, "length": 4.5, "width": 1.8, "vclass": 2}
 
@@ -72,12 +71,9 @@ def load_inference_model(path: str | Path) -> tuple[torch.nn.Module, dict[str, A
     return model, features, file
 
 
-def feature_config(features: Mapping[str, Any]):
-    """A ``trajpool.data.batch.FeatureConfig`` from saved settings (unknown keys ignored)."""
-    from trajpool.data.batch import FeatureConfig
-
-    names = {f.name for f in dataclasses.fields(FeatureConfig)}
-    return FeatureConfig(**{k: v for k, v in features.items() if k in names})
+def feature_config(features: Mapping[str, Any]) -> FeatureConfig:
+    """A ``FeatureConfig`` from saved settings (unknown keys ignored)."""
+    return FeatureConfig.from_mapping(features)
 
 
 def as_track_table(tracks: Any, location: str | None = None) -> TrackTable:

@@ -15,7 +15,6 @@ any feature is computed, so r, φ and Vr follow them consistently (``Augment``).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 import torch
@@ -23,53 +22,14 @@ import torch
 from trajpool.constants import DOWNSAMPLE, FUT_FRAMES, GRID_ROWS, HIST_FRAMES, RAW_RATE_HZ
 from trajpool.data.batch_types import Batch
 from trajpool.errors import TrajpoolError
-from trajpool.features import REPRESENTATIONS, input_dim
+from trajpool.features import FeatureConfig, polar_np  # defined in features.py; importable from here too
 
 HIST_OFFSETS = np.arange(-HIST_FRAMES, 1, DOWNSAMPLE, dtype=np.int64)  # (16,) −30 … 0
 FUT_OFFSETS = np.arange(DOWNSAMPLE, FUT_FRAMES + 1, DOWNSAMPLE, dtype=np.int64)  # (25,) 2 … 50
 _TOL = 1e-6
-FRAMES = ("fixed", "moving")
 HIST_TIMES = (HIST_OFFSETS / RAW_RATE_HZ).astype(np.float32)  # (16,) s, −3.0 … 0
 LAT_MIRROR = np.array([0, 2, 1], dtype=np.int64)  # keep, left, right → keep, right, left
 CLS_MIRROR = np.array([0, 3, 3, 2], dtype=np.int64)  # keep, merge, left, right → keep, right, right, left
-
-
-@dataclass(frozen=True)
-class FeatureConfig:
-    """What the batch contains. Distances in metres.
-
-    ``neighbourhood``: "grid" (the 13×3 grid neighbours) or "distance" (|Δx| ≤ d_lat, |Δy| ≤ d_lon;
-    d_lat/d_lon may only narrow what the dataset was prepared with). ``vr``: "paper"
-    (Vr = (speed_i − ego speed at t)·cos(θ_i − φ_i)) or "range_rate" ((v⃗_i − v⃗_0(t))·r̂).
-    ``angle_encoding="sincos"`` replaces φ by (sin φ, cos φ) in the inputs (never in ``fut``).
-    ``frame`` (Cartesian inputs only; beyond the paper): "fixed" gives history positions relative to
-    the ego at t (the paper); "moving" gives them in a frame that moves along the road (+y) with the
-    ego's longitudinal speed at t, y_j − v_y(t)·(t_j − t), for ego and neighbours alike, so that
-    constant-speed driving looks the same at every speed and a neighbour's history shows its motion
-    relative to the ego (lateral positions, the targets ``fut`` and ``hist_xy`` are unchanged).
-    """
-
-    representation: Literal["cartesian", "polar", "polar_vr"] = "cartesian"
-    neighbourhood: Literal["grid", "distance"] = "grid"
-    angle_encoding: Literal["raw", "sincos"] = "raw"
-    vr: Literal["paper", "range_rate"] = "paper"
-    d_lat: float = 5.49
-    d_lon: float = 27.432
-    frame: Literal["fixed", "moving"] = "fixed"
-
-    def __post_init__(self) -> None:
-        checks = {"representation": REPRESENTATIONS, "neighbourhood": ("grid", "distance"),
-                  "angle_encoding": ("raw", "sincos"), "vr": ("paper", "range_rate"), "frame": FRAMES}
-        for name, valid in checks.items():
-            if getattr(self, name) not in valid:
-                raise ValueError(f"FeatureConfig.{name}={getattr(self, name)!r}; valid: {', '.join(valid)}")
-        if self.frame == "moving" and self.representation != "cartesian":
-            raise ValueError(f"FeatureConfig.frame='moving' is for Cartesian inputs; {self.representation} "
-                             "features are relative already (r, φ about the ego at t; Vr)")
-
-    @property
-    def input_dim(self) -> int:
-        return input_dim(self.representation, self.angle_encoding)
 
 
 @dataclass(frozen=True)
@@ -357,11 +317,3 @@ def recording_origins(rec: np.ndarray, frame: np.ndarray, x: np.ndarray, y: np.n
     x0[rec[first]] = x[ref]
     y0[rec[first]] = y[ref]
     return x0, y0
-
-
-def polar_np(xy: np.ndarray, heading: np.ndarray, eps: float = 1e-6) -> np.ndarray:
-    """numpy ``features.cart_to_polar``: (…, 2) (Δx, Δy) → (…, 2) (r, φ = atan2(Δy, Δx)); φ = heading at r < eps."""
-    x, y = xy[..., 0], xy[..., 1]
-    r = np.sqrt(x * x + y * y)
-    phi = np.where(r < eps, heading, np.arctan2(y, x))
-    return np.stack((r, phi), axis=-1).astype(np.float32, copy=False)

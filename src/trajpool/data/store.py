@@ -37,7 +37,7 @@ from typing import Any, Iterable, Literal, Sequence
 import numpy as np
 
 from trajpool import __version__
-from trajpool.constants import CLASS_NAMES, DOWNSAMPLE, FUT_FRAMES, HIST_FRAMES, LAT_NAMES, RAW_RATE_HZ
+from trajpool.constants import CLASS_NAMES, D_LAT, D_LON, DOWNSAMPLE, FUT_FRAMES, HIST_FRAMES, LAT_NAMES, RAW_RATE_HZ
 from trajpool.data import labels as lab
 from trajpool.data.neighbours import find_neighbours
 from trajpool.data.splits import SPLIT_NAMES, assign_splits, split_code
@@ -65,8 +65,8 @@ class PrepareConfig:
     # "acceleration": mean recorded accel over (t, t+5 s] (the paper's rule); "speed": difference of
     # smoothed speeds; "auto": acceleration for each recording whose accel column is usable, else speed
     lon_rule: Literal["auto", "acceleration", "speed"] = "auto"
-    d_lat: float = 5.49  # m, distance neighbourhood |Δx| (1.5 lane widths of 12 ft)
-    d_lon: float = 27.432  # m, distance neighbourhood |Δy| (90 ft, the grid's half-length)
+    d_lat: float = D_LAT  # m, distance neighbourhood |Δx| (1.5 lane widths of 12 ft)
+    d_lon: float = D_LON  # m, distance neighbourhood |Δy| (90 ft, the grid's half-length)
     split: Literal["vehicle", "random_vehicle", "random_sample", "highd", "test"] = "vehicle"  # highd: PiP's; test: all
     split_seed: int = 0
     heading_window: int = 10  # frames back: the heading at t is the direction of the displacement t−10 → t

@@ -32,27 +32,9 @@ import torch
 from trajpool.evaluate.maneuvers import maneuver_metrics
 from trajpool.evaluate.metrics import HORIZONS, SubsetSums, keep_class_weights, squared_error, summarise
 from trajpool.evaluate.samples import SUBSETS, SampleErrors, split_class_counts, stratified_indices, vehicle_ids
+from trajpool.features import feature_config_for
 
 log = logging.getLogger(__name__)
-
-FEATURE_KEYS = ("representation", "neighbourhood", "angle_encoding", "vr", "d_lat", "d_lon", "frame")
-
-
-def feature_config_for(model: torch.nn.Module, stored: dict[str, Any] | None = None):
-    """The ``FeatureConfig`` a model was trained with: the stored one (run checkpoint) when present,
-    else the model's representation / neighbourhood and the defaults for the rest."""
-    from trajpool.data.batch import FeatureConfig
-
-    valid = {f.name for f in fields(FeatureConfig)}
-    kwargs: dict[str, Any] = {}
-    cfg = getattr(model, "config", {}) or {}
-    for key in ("angle_encoding", "vr", "d_lat", "d_lon", "frame"):
-        if key in cfg and key in valid:
-            kwargs[key] = cfg[key]
-    kwargs.update({k: v for k, v in (stored or {}).items() if k in valid})
-    kwargs["representation"] = model.representation
-    kwargs["neighbourhood"] = model.neighbourhood
-    return FeatureConfig(**kwargs)
 
 
 def autocast(device: torch.device, amp: bool):

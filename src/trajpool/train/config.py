@@ -2,15 +2,19 @@
 
 Loaded as defaults ← TOML file (``configs/<variant>.toml``) ← ``key=value`` overrides
 (``trajpool.config.load_config``); the resolved config is written beside the run (config.toml,
-config.json) and inside every checkpoint.
+config.json) and inside every checkpoint. The feature options are one nested ``FeatureConfig``
+(``features.d_lat=4``); their flat keys of older configs (``d_lat=4``) are aliases (``ALIASES``), in
+overrides, TOML files and the configs stored in older checkpoints and config.json files alike.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
-from trajpool.config import load_config
+from trajpool.config import from_dict, load_config
+from trajpool.errors import TrajpoolError
+from trajpool.features import MODEL_KEYS, OPTION_KEYS, FeatureConfig, feature_config_for
 
 
 @dataclass(frozen=True)
@@ -24,13 +28,12 @@ class TrainConfig:
     out: str = "runs/run"  # run folder (config, metrics.jsonl, best.pt, last.pt)
 
     # --- features (must match at evaluation; stored in the checkpoint) ---------------------------
-    angle_encoding: Literal["raw", "sincos"] = "raw"  # φ as is, or (sin φ, cos φ) (beyond the paper)
-    vr: Literal["paper", "range_rate"] = "paper"  # radial velocity definition for polar_vr (SPEC §4)
-    d_lat: float = 5.49  # m, half width of the distance neighbourhood (1.5 lane widths)
-    d_lon: float = 27.432  # m, half length of the distance neighbourhood (90 ft)
-    frame: Literal["fixed", "moving"] = "fixed"  # Cartesian input positions relative to the ego at t
-    # (the paper), or in a frame moving along the road with the ego's speed at t (beyond the paper;
-    # data/batch.py FeatureConfig)
+    features: FeatureConfig = field(default_factory=FeatureConfig)  # trajpool.features.FeatureConfig:
+    # angle_encoding (φ as is, or (sin φ, cos φ); beyond the paper), vr (the radial velocity of
+    # polar_vr, SPEC §4), d_lat / d_lon (m, half width / length of the distance neighbourhood: 1.5 lane
+    # widths, 90 ft), frame (Cartesian inputs relative to the ego at t, the paper, or in a frame moving
+    # along the road with its speed; beyond the paper). Its representation and neighbourhood are the
+    # model's (model=, neighbourhood=), filled in when training starts (``features_for``)
 
     # --- optimisation (reference recipe) -------------------------------------------------------
     lr: float = 1e-3  # Adam learning rate
@@ -83,9 +86,28 @@ class TrainConfig:
     threads: int | None = None  # torch intra-op threads; None = on CPU the process's cores less one (the
     # prefetch thread's), e.g. 1 on 2 cores, where it trained 25–50 % faster than 2 threads at batch 128
 
+    ALIASES: ClassVar[dict[str, str]] = {key: f"features.{key}" for key in OPTION_KEYS}  # the flat keys
+
     @property
     def epochs(self) -> int:
         return self.mse_epochs + self.nll_epochs
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "TrainConfig":
+        """A stored config (a checkpoint's ``config``, config.json's ``train``), older flat ones too."""
+        return from_dict(cls, data)
+
+    def features_for(self, model: Any) -> FeatureConfig:
+        """The run's ``FeatureConfig``: ``features`` with the model's representation and neighbourhood.
+        A representation or neighbourhood given in ``features`` other than the default and the model's
+        is refused (``neighbourhood=`` and ``model=`` decide them)."""
+        default = FeatureConfig()
+        for key in MODEL_KEYS:
+            given, wanted = getattr(self.features, key), getattr(model, key)
+            if given not in (getattr(default, key), wanted):
+                raise TrajpoolError(f"train config: features.{key}={given!r}, but model {model.name!r} takes "
+                                    f"{key}={wanted!r}; the model decides it (choose it with model= or neighbourhood=)")
+        return feature_config_for(model, self.features)
 
     def validate(self) -> None:
         """Raise ``ValueError`` for values that cannot work (caught by the CLI as a one-line error)."""

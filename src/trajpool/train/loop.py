@@ -46,7 +46,7 @@ import torch
 from trajpool.constants import RAW_RATE_HZ
 from trajpool.data.labels import LAT_KEEP
 from trajpool.errors import TrajpoolError
-from trajpool.evaluate.evaluate import accumulate, autocast, feature_config_for
+from trajpool.evaluate.evaluate import accumulate, autocast
 from trajpool.evaluate.metrics import finite_or_none, summarise
 from trajpool.io import write_json_atomic, write_text_atomic
 from trajpool.train import distributed as D
@@ -284,17 +284,12 @@ def build_model(cfg: TrainConfig) -> torch.nn.Module:
 
     kwargs = {k: _parse_scalar(v) for k, v in cfg.model_args.items()}
     kwargs.update(maneuvers=cfg.maneuvers, neighbourhood=cfg.neighbourhood)
-    if cfg.angle_encoding != "raw":
-        kwargs["angle_encoding"] = cfg.angle_encoding
+    if cfg.features.angle_encoding != "raw":
+        kwargs["angle_encoding"] = cfg.features.angle_encoding
     try:
         return create_model(cfg.model, **kwargs)
     except (KeyError, TypeError, ValueError) as exc:
         raise TrajpoolError(f"cannot build model {cfg.model!r}: {exc}") from None
-
-
-def _feature_dict(cfg: TrainConfig) -> dict[str, Any]:
-    return {"angle_encoding": cfg.angle_encoding, "vr": cfg.vr, "d_lat": cfg.d_lat, "d_lon": cfg.d_lon,
-            "frame": cfg.frame}
 
 
 def _append_jsonl(path: Path, record: dict[str, Any]) -> None:
@@ -374,7 +369,7 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
     ckpt = None
     if resume is not None:
         ckpt = load_checkpoint(Path(resume) / "last.pt")
-        saved = TrainConfig(**ckpt["config"])
+        saved = TrainConfig.from_dict(ckpt["config"])
         config = replace(saved, out=str(resume), max_steps=config.max_steps)
     config.validate()
     cfg = config
@@ -430,7 +425,8 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
     if not getattr(model, "trainable", True):
         raise TrajpoolError(f"model {cfg.model!r} has nothing to train; evaluate it with "
                             f"`trajpool evaluate {cfg.model} --data …`")
-    fc = feature_config_for(model, _feature_dict(cfg))
+    fc = cfg.features_for(model)
+    cfg = replace(cfg, features=fc)  # what is written (config.toml/json, checkpoints) names the model's features
     assembler = BatchAssembler(dataset, fc)
     batches = TrainingBatches(assembler, mirror=cfg.augment_mirror, noise=cfg.augment_noise, seed=cfg.seed,
                               rank=info.rank, world=info.world)  # this rank's share, augmented when asked
