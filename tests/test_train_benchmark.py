@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from train_data import make_dataset
 from trajpool.cli import main as cli_main
@@ -149,3 +150,20 @@ def test_train_and_evaluate_refuse_a_stale_dataset(tmp_path: Path, capsys) -> No
     err = capsys.readouterr().err
     assert err.count("trajpool prepare") == 2 and "heading 1 → " in err
     assert not (run / "last.pt").exists()
+
+
+def test_scoped_overrides_apply_by_variant_or_representation() -> None:
+    from trajpool.benchmark import BenchmarkSpec, scoped_overrides, variant_config
+    from trajpool.errors import TrajpoolError
+
+    over = ["lr=0.002", "cartesian:frame=moving", "polar_vr,slstm:augment_mirror=0.5"]
+    assert scoped_overrides(over, "csp", "cartesian") == ["lr=0.002", "frame=moving"]
+    assert scoped_overrides(over, "polar_vr_nomaneuver", "polar_vr") == ["lr=0.002", "augment_mirror=0.5"]
+    assert scoped_overrides(over, "slstm", "cartesian") == ["lr=0.002", "frame=moving", "augment_mirror=0.5"]
+    assert scoped_overrides(over, "polar", "polar") == ["lr=0.002"]
+    assert scoped_overrides(["data=C:/x=y"], "csp", "cartesian") == ["data=C:/x=y"]  # a colon in the value
+    with pytest.raises(TrajpoolError, match="unknown scope cartesan"):
+        scoped_overrides(["cartesan:frame=moving"], "csp", "cartesian")
+    spec = BenchmarkSpec(data="d", out="o", overrides=("cartesian:frame=moving",))
+    assert variant_config(spec, "csp", 0).features.frame == "moving"
+    assert variant_config(spec, "polar_vr", 0).features.frame == "fixed"

@@ -39,6 +39,7 @@ from typing import Any, Literal, Sequence
 import numpy as np
 
 from trajpool.errors import TrajpoolError
+from trajpool.features import REPRESENTATIONS
 from trajpool.versions import RUN_VERSIONS, all_versions, describe_stale, stale_keys
 
 log = logging.getLogger(__name__)
@@ -74,7 +75,8 @@ class BenchmarkSpec:
     eval_stride: int = 1  # keep samples of the test split thinned by this (lane changes: all)
     device: str = "cpu"
     threads: int | None = None
-    overrides: tuple[str, ...] = ()  # TrainConfig key=value for every model
+    overrides: tuple[str, ...] = ()  # TrainConfig key=value for every model; SCOPE:key=value for some
+    # (``scoped_overrides``)
     test_data: tuple[str, ...] = ()  # other prepared datasets, evaluated but never trained on (cross/<name>/)
     bootstrap: int = 1000  # bootstrap resamples of the intervals and the paired tests
     ci_seed: int = 0
@@ -102,14 +104,38 @@ def run_dir(spec: BenchmarkSpec, variant: str, seed: int) -> Path:
     return base / f"seed{seed}" if spec.seed_dirs else base
 
 
+def scoped_overrides(overrides: Sequence[str], variant: str, representation: str) -> list[str]:
+    """The overrides that apply to ``variant``: ``key=value`` applies to every variant,
+    ``SCOPE:key=value`` only to those named in the comma-separated SCOPE, by variant name (``csp``) or
+    by representation (``cartesian``, ``polar``, ``polar_vr``): e.g. ``cartesian:frame=moving``, an
+    input option that only Cartesian models have."""
+    out = []
+    for item in overrides:
+        key = item.split("=", 1)[0]
+        if ":" not in key:
+            out.append(item)
+            continue
+        scope, setting = item.split(":", 1)
+        names = {s.strip() for s in scope.split(",") if s.strip()}
+        unknown = names - set(VARIANTS) - set(BASELINE_VARIANTS) - set(REPRESENTATIONS)
+        if unknown:
+            raise TrajpoolError(f"override {item!r}: unknown scope {', '.join(sorted(unknown))}; a scope names "
+                                f"variants ({', '.join(VARIANTS)}) or representations ({', '.join(REPRESENTATIONS)})")
+        if variant in names or representation in names:
+            out.append(setting)
+    return out
+
+
 def variant_config(spec: BenchmarkSpec, variant: str, seed: int):
     """The ``TrainConfig`` of one variant and seed: the paper's recipe, the spec's budget and overrides."""
+    from trajpool.models import create_model
     from trajpool.train.config import load_train_config, split_epochs
 
     model, maneuvers = VARIANTS[variant]
+    representation = create_model(model).representation
     over = [f"data={spec.data}", f"model={model}", f"maneuvers={str(maneuvers).lower()}",
             f"out={run_dir(spec, variant, seed)}", f"seed={seed}", f"stride={spec.stride}",
-            f"device={spec.device}"] + list(spec.overrides)
+            f"device={spec.device}"] + scoped_overrides(spec.overrides, variant, representation)
     if spec.max_steps is not None:
         over.append(f"max_steps={spec.max_steps}")
     if spec.threads is not None:

@@ -99,21 +99,28 @@ def rmse_vs_horizon(evaluations: Mapping[str, Mapping[str, Any]],
     return fig
 
 
+def _grouped_bars(groups: Sequence[str], labels: Sequence[str], height) -> tuple[Figure, Any, np.ndarray]:
+    """A figure with one group of bars per ``groups`` entry, one bar per label, ``height(label, group)``
+    tall ("n/a" where not finite); returns (figure, axes, group centres)."""
+    fig = new_figure(min(14.0, max(6.0, 1.2 * len(groups) + 0.25 * len(labels) * len(groups))), 3.8)
+    ax = fig.subplots()
+    width = 0.8 / max(1, len(labels))
+    x = np.arange(len(groups), dtype=float)
+    for j, label in enumerate(labels):
+        heights = np.array([height(label, g) for g in groups], dtype=float)
+        pos = x + (j - (len(labels) - 1) / 2) * width
+        ax.bar(pos, np.where(np.isfinite(heights), heights, 0.0), width, label=label, color=colour(j, len(labels)))
+        for p in pos[~np.isfinite(heights)]:
+            ax.text(p, 0, "n/a", ha="center", va="bottom", fontsize=7, rotation=90)
+    return fig, ax, x
+
+
 def rmse_bars(evaluations: Mapping[str, Mapping[str, Any]], horizon_s: int,
               subsets: Sequence[str] = SUBSETS) -> Figure:
     """Grouped bars: RMSE (m) at ``horizon_s`` per subset (groups) and model (bars)."""
     k = HORIZONS_S.index(horizon_s)
     labels = list(evaluations)
-    fig = new_figure(min(14.0, max(6.0, 1.2 * len(subsets) + 0.25 * len(labels) * len(subsets))), 3.8)
-    ax = fig.subplots()
-    width = 0.8 / max(1, len(labels))
-    x = np.arange(len(subsets), dtype=float)
-    for j, label in enumerate(labels):
-        heights = np.array([subset_stats(evaluations[label], s)[1][k] for s in subsets])
-        pos = x + (j - (len(labels) - 1) / 2) * width
-        ax.bar(pos, np.where(np.isfinite(heights), heights, 0.0), width, label=label, color=colour(j, len(labels)))
-        for p in pos[~np.isfinite(heights)]:
-            ax.text(p, 0, "n/a", ha="center", va="bottom", fontsize=7, rotation=90)
+    fig, ax, x = _grouped_bars(list(subsets), labels, lambda label, subset: subset_stats(evaluations[label], subset)[1][k])
     for i, subset in enumerate(subsets):
         if all(subset_stats(ev, subset)[0] == 0 for ev in evaluations.values()):
             ax.text(x[i], 0, "no samples", ha="center", va="bottom", rotation=90, fontsize=8)
@@ -131,14 +138,7 @@ def ratio_bars(ratios: Mapping[str, Mapping[str, float]], horizon_s: int) -> Fig
     set (in distribution, then each cross-scene set), one bar per model; the line at 1 is CV."""
     sets = list(ratios)
     labels = list(dict.fromkeys(v for per_set in ratios.values() for v in per_set))
-    fig = new_figure(min(14.0, max(6.0, 1.5 * len(sets) + 0.3 * len(labels) * len(sets))), 3.8)
-    ax = fig.subplots()
-    width = 0.8 / max(1, len(labels))
-    x = np.arange(len(sets), dtype=float)
-    for j, label in enumerate(labels):
-        heights = np.array([ratios[s].get(label, np.nan) for s in sets], dtype=float)
-        pos = x + (j - (len(labels) - 1) / 2) * width
-        ax.bar(pos, np.where(np.isfinite(heights), heights, 0.0), width, label=label, color=colour(j, len(labels)))
+    fig, ax, x = _grouped_bars(sets, labels, lambda label, name: ratios[name].get(label, np.nan))
     ax.axhline(1.0, color="black", lw=0.8, ls="--")
     ax.set_xticks(x, sets, fontsize=8)
     ax.set_ylabel(f"RMSE at {horizon_s} s / CV")
