@@ -64,12 +64,11 @@ def leaky_copy(data: Path, out: Path) -> Path:
 def main() -> None:
     from trajpool.data.store import open_dataset
     from trajpool.evaluate.bootstrap import paired_difference_ci
-    from trajpool.evaluate.evaluate import evaluate_model, feature_config_for
+    from trajpool.evaluate.evaluate import evaluate_model
     from trajpool.evaluate.samples import SampleErrors
-    from trajpool.models.checkpoint import model_from_state
     from trajpool.train import train
-    from trajpool.train.checkpoint import find_checkpoint, load_checkpoint
     from trajpool.train.config import TrainConfig
+    from trajpool.train.run import open_run
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", required=True, type=Path)
@@ -94,16 +93,14 @@ def main() -> None:
             json.loads((args.bench / "results" / f"{variant}.json").read_text())
         causal_err = SampleErrors.load(per.with_suffix(".errors.npz") if per.with_suffix(".json").exists()
                                        else args.bench / "results" / f"{variant}.errors.npz")
-        saved = json.loads((causal_run / "config.json").read_text())["train"]
+        saved = open_run(causal_run).config  # exactly the benchmark run's configuration
         cfg = replace(TrainConfig.from_dict(saved), data=str(leaky), out=str(args.out / "runs" / variant))
         run = Path(cfg.out)
         if not (run / "summary.json").exists():
             train(cfg, resume=run if (run / "last.pt").exists() else None)
-        state = load_checkpoint(find_checkpoint(run))
-        model = model_from_state(state["model"])
-        res, err = evaluate_model(model, ds, "test", stride=causal_res["stride"], bootstrap=args.bootstrap,
-                                  feature_config=feature_config_for(model, state.get("feature_config")),
-                                  return_errors=True)
+        centred = open_run(run)
+        res, err = evaluate_model(centred.model, ds, "test", stride=causal_res["stride"], bootstrap=args.bootstrap,
+                                  feature_config=centred.features, return_errors=True)
         entry = {}
         for subset in ("overall", "keep", "merge", "left", "right"):
             ci = paired_difference_ci(causal_err, err, subset, n_boot=args.bootstrap)

@@ -224,11 +224,10 @@ def evaluate_or_reuse(spec: BenchmarkSpec, dataset, variant: str, model_source: 
     """(result, errors) of one trained run (``model_source`` = its folder) or of a baseline (None)."""
     import torch
 
-    from trajpool.evaluate.evaluate import evaluate_model, feature_config_for
+    from trajpool.evaluate.evaluate import evaluate_model
     from trajpool.io import write_json_atomic
     from trajpool.models import create_model
-    from trajpool.models.checkpoint import model_from_state
-    from trajpool.train.checkpoint import find_checkpoint, load_checkpoint, training_record
+    from trajpool.train.run import find_checkpoint, open_run
 
     ckpt = find_checkpoint(model_source) if model_source is not None else None
     settings = _eval_settings(spec, dataset)
@@ -236,21 +235,18 @@ def evaluate_or_reuse(spec: BenchmarkSpec, dataset, variant: str, model_source: 
     if previous is not None:  # before loading anything: a reused evaluation costs two file reads
         log.info("%s: reusing the evaluation %s", variant, result_path)
         return previous
-    if ckpt is None:
-        model, stored, state = create_model(VARIANTS[variant][0]), None, None
-    else:
-        state = load_checkpoint(ckpt)
-        model, stored = model_from_state(state["model"]), state.get("feature_config")
+    run = open_run(ckpt) if ckpt is not None else None
+    model = run.model if run is not None else create_model(VARIANTS[variant][0])
     t0 = time.perf_counter()
     # evaluation assembles its batches inline (no prefetch thread): every core for the model
     torch.set_num_threads(spec.threads or os.cpu_count() or 1)
     res, errors = evaluate_model(model, dataset, "test", "deo", stride=spec.eval_stride, device=spec.device,
-                                 feature_config=feature_config_for(model, stored), bootstrap=spec.bootstrap,
+                                 feature_config=run.features if run is not None else None, bootstrap=spec.bootstrap,
                                  ci_seed=spec.ci_seed, return_errors=True)
     res.update(variant=variant, checkpoint=str(ckpt) if ckpt else None, eval_s=time.perf_counter() - t0,
                **settings)
-    if state is not None:
-        res["training"] = training_record(state, model_source)
+    if run is not None:
+        res["training"] = run.training
     errors.save(errors_path)
     write_json_atomic(result_path, res)  # after the errors: a result file implies its errors exist
     return res, errors

@@ -140,13 +140,14 @@ def _export_onnx(wrapper: nn.Module, example: tuple[torch.Tensor, ...], path: Pa
 
 def export_checkpoint(checkpoint: str | Path, fmt: str, out: str | Path | None = None) -> Path:
     """A run folder or checkpoint → exported file (default: beside it, ``<model>.pt`` / ``<model>.onnx``)."""
-    from trajpool.predict import load_inference_model
+    from trajpool.train.run import open_run
 
-    model, features, file = load_inference_model(checkpoint)
+    run = open_run(checkpoint)
+    model, file = run.model, run.checkpoint
     if fmt not in FORMATS:
         raise TrajpoolError(f"unknown export format {fmt!r}; valid: {', '.join(FORMATS)}")
     if out is None:
         out = file.with_name(f"{model.name}.{'pt' if fmt == 'torchscript' else 'onnx'}")
     if Path(out).resolve() == Path(file).resolve():
         raise CheckpointError(f"{out}: refusing to overwrite the checkpoint itself")
-    return export_model(model, fmt, out, angle_encoding=str(features.get("angle_encoding", "raw")))
+    return export_model(model, fmt, out, angle_encoding=run.features.angle_encoding)

@@ -1,4 +1,4 @@
-"""Atomic writes: nothing already written is lost or half-written."""
+"""Files: atomic writes (nothing already written is lost or half-written), JSON lines, safe torch loads."""
 
 from __future__ import annotations
 
@@ -9,6 +9,8 @@ import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
+
+from trajpool.errors import CheckpointError, InputError
 
 
 def _umask() -> int:
@@ -82,3 +84,36 @@ def atomic_dir(path: str | Path, overwrite: bool = True) -> Iterator[Path]:
     finally:
         if tmp.exists():
             shutil.rmtree(tmp)
+
+
+def read_jsonl(path: str | Path) -> list[dict[str, Any]]:
+    """The JSON objects of a JSON-lines file ([] when it does not exist; other JSON values skipped);
+    a line that is not JSON is an InputError naming the line."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    records = []
+    for lineno, line in enumerate(path.read_text().splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError as exc:
+            raise InputError(path, f"not a JSON object: {exc.msg}", line=lineno, column=exc.colno) from None
+        if isinstance(rec, dict):
+            records.append(rec)
+    return records
+
+
+def load_torch(path: str | Path, map_location: Any = "cpu") -> Any:
+    """What ``torch.save`` wrote to ``path``, loaded with ``weights_only=True`` (tensors and plain Python
+    only: a pickle that would run code is refused); CheckpointError when missing or unreadable."""
+    import torch
+
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint file")
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - torch raises many types for a corrupt or foreign file
+        raise CheckpointError(f"{path}: cannot read checkpoint ({type(exc).__name__}: {exc})") from None

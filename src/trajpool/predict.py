@@ -10,7 +10,7 @@ relative to that position). Every vehicle of a frame goes through the model in o
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -19,8 +19,8 @@ import torch
 
 from trajpool.constants import FUT_LEN, HIST_FRAMES, LAT_NAMES, LON_NAMES, MODEL_DT
 from trajpool.data.tracks import COLUMNS, RecordingInfo, TrackTable, lane_roles_for, normalise_location
-from trajpool.errors import CheckpointError, InputError
-from trajpool.features import FEATURE_KEYS, FeatureConfig
+from trajpool.errors import InputError
+from trajpool.features import FeatureConfig
 
 log = logging.getLogger(__name__)
 
@@ -29,46 +29,12 @@ DEFAULTS = {"recording": 0, "accel": 0.0, "length": 4.5, "width": 1.8, "vclass":
 
 
 def load_inference_model(path: str | Path) -> tuple[torch.nn.Module, dict[str, Any], Path]:
-    """(model in eval mode, feature settings, checkpoint file) from a run folder or a checkpoint.
+    """(model in eval mode, feature settings, checkpoint file) of a run folder (its ``best.pt``) or a
+    checkpoint: ``trajpool.train.run.open_run``, which refuses settings that do not fit the model."""
+    from trajpool.train.run import open_run
 
-    A run folder means its ``best.pt``. Feature settings come from the checkpoint (the resolved
-    feature/train config saved with it), the representation and neighbourhood from the model; a
-    checkpoint whose recorded representation disagrees with its model is refused.
-    """
-    from trajpool.models.checkpoint import model_from_state
-    from trajpool.train.checkpoint import find_checkpoint, load_checkpoint
-
-    file = find_checkpoint(path, "best.pt")
-    state = load_checkpoint(file)
-    model_state = state.get("model")
-    if not isinstance(model_state, dict):
-        raise CheckpointError(f"{file}: checkpoint holds no model state")
-    try:
-        model = model_from_state(model_state)
-    except CheckpointError as exc:
-        raise CheckpointError(f"{file}: {exc}") from None
-    from trajpool.runtime_checks import check_checkpoint_features
-
-    check_checkpoint_features(model, state.get("feature_config"), file)
-    model.eval()
-    features: dict[str, Any] = {}
-    for key in ("features", "feature_config", "config", "train_config"):
-        cfg = state.get(key)
-        if isinstance(cfg, dict):
-            for k in FEATURE_KEYS:
-                if k in cfg and cfg[k] is not None and k not in features:
-                    features[k] = cfg[k]
-    recorded = features.get("representation")
-    if recorded is not None and recorded != model.representation:
-        raise CheckpointError(f"{file}: checkpoint was trained on {recorded!r} features but its model "
-                              f"{model.name!r} takes {model.representation!r}; the checkpoint is inconsistent")
-    recorded_rep = model_state.get("representation")
-    if recorded_rep is not None and recorded_rep != model.representation:
-        raise CheckpointError(f"{file}: model state says representation {recorded_rep!r}, model is "
-                              f"{model.representation!r}")
-    features["representation"] = model.representation
-    features["neighbourhood"] = features.get("neighbourhood") or model.neighbourhood
-    return model, features, file
+    run = open_run(path)
+    return run.model, asdict(run.features), run.checkpoint
 
 
 def feature_config(features: Mapping[str, Any]) -> FeatureConfig:

@@ -3,9 +3,10 @@
 - ``check_output_dir(path, need_bytes)``: the run / dataset folder can be created and written, and
   its file system has room for what will be written there (free space vs. an estimate);
 - ``checkpoint_bytes(model)``, ``estimated_dataset_bytes(inputs)``: those estimates for a run
-  checkpoint (weights + Adam moments) and for a prepared dataset;
-- ``check_checkpoint_features(model, stored, source)``: a checkpoint's recorded feature settings fit
-  the model rebuilt from it (representation, neighbourhood, angle encoding), else CheckpointError.
+  checkpoint (weights + Adam moments) and for a prepared dataset.
+
+Whether a checkpoint's recorded feature settings fit its model is checked where runs are opened
+(``trajpool.train.run.check_features``).
 """
 
 from __future__ import annotations
@@ -15,9 +16,9 @@ import os
 import shutil
 import tempfile
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
-from trajpool.errors import CheckpointError, TrajpoolError
+from trajpool.errors import TrajpoolError
 
 SAFETY = 2.0  # free space wanted: this many times the estimate (a temp file beside the old one)
 MIN_FREE_BYTES = 16 * 2**20  # and never less than 16 MiB (logs, metrics, config)
@@ -70,26 +71,6 @@ def checkpoint_bytes(model: Any) -> int:
     n = sum(p.numel() * p.element_size() for p in model.parameters())
     b = sum(b.numel() * b.element_size() for b in model.buffers())
     return 3 * n + b + 2**20
-
-
-def check_checkpoint_features(model: Any, stored: Mapping[str, Any] | None, source: str | Path) -> None:
-    """Refuse a checkpoint whose recorded feature settings do not fit the model rebuilt from it.
-
-    ``stored``: the checkpoint's ``feature_config`` (or None when it has none). The model's own
-    representation, neighbourhood and angle encoding (from its config) are what its weights expect.
-    """
-    if not stored:
-        return
-    cfg = getattr(model, "config", {}) or {}
-    expected = {"representation": model.representation, "neighbourhood": model.neighbourhood}
-    if "angle_encoding" in cfg:
-        expected["angle_encoding"] = cfg["angle_encoding"]
-    for key, want in expected.items():
-        got = stored.get(key)
-        if got is not None and got != want:
-            raise CheckpointError(f"{source}: checkpoint was trained with {key}={got!r} features but its model "
-                                  f"{model.name!r} takes {key}={want!r}; the checkpoint is inconsistent or from an "
-                                  "incompatible trajpool version")
 
 
 def estimated_dataset_bytes(inputs: list[Path]) -> int:

@@ -40,17 +40,16 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 class Target(NamedTuple):
     model: Any
-    feature_config: dict[str, Any] | None  # stored with the run, None for a baseline
+    features: Any  # the run's FeatureConfig; None for a baseline (evaluated with the model's own)
     source: str  # checkpoint path or model name
-    training: dict[str, Any] | None  # ``train.checkpoint.training_record`` of a run, None for a baseline
+    training: dict[str, Any] | None  # ``train.run.Run.training`` of a run, None for a baseline
 
 
 def load_target(target: str) -> Target:
-    """The model, its stored feature config, a description and its training record for a run folder,
+    """The model, its feature settings, a description and its training record for a run folder,
     checkpoint or untrained model name."""
     from trajpool.models import MODELS, create_model
-    from trajpool.models.checkpoint import model_from_state
-    from trajpool.train.checkpoint import find_checkpoint, load_checkpoint, training_record
+    from trajpool.train.run import open_run
 
     path = Path(target)
     if not path.exists() and target in MODELS:
@@ -59,17 +58,8 @@ def load_target(target: str) -> Target:
             raise TrajpoolError(f"model {target!r} must be trained first: trajpool train --model {target} …; "
                                 f"then evaluate the run folder")
         return Target(model, None, target, None)
-    from trajpool.errors import CheckpointError
-    from trajpool.runtime_checks import check_checkpoint_features
-
-    ckpt_path = find_checkpoint(path)
-    state = load_checkpoint(ckpt_path)
-    try:
-        model = model_from_state(state.get("model"))
-    except CheckpointError as exc:
-        raise CheckpointError(f"{ckpt_path}: {exc}") from None
-    check_checkpoint_features(model, state.get("feature_config"), ckpt_path)
-    return Target(model, state.get("feature_config"), str(ckpt_path), training_record(state, ckpt_path.parent))
+    run = open_run(path)
+    return Target(run.model, run.features, str(run.checkpoint), run.training)
 
 
 def training_warnings(model: Any, training: dict[str, Any] | None) -> list[str]:
@@ -142,7 +132,7 @@ def maneuver_lines(metrics: dict[str, Any] | None) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     from trajpool.data.store import open_dataset, require_current
-    from trajpool.evaluate.evaluate import evaluate_model, feature_config_for
+    from trajpool.evaluate.evaluate import evaluate_model
     from trajpool.io import write_json_atomic
 
     if args.stride < 1:
@@ -154,7 +144,7 @@ def run(args: argparse.Namespace) -> int:
     require_current(dataset)
     result, errors = evaluate_model(target.model, dataset, args.split, args.horizon, stride=args.stride,
                                     batch_size=args.batch_size, device=args.device,
-                                    feature_config=feature_config_for(target.model, target.feature_config),
+                                    feature_config=target.features,
                                     bootstrap=args.bootstrap, ci_seed=args.ci_seed, return_errors=True)
     result["checkpoint"] = target.source
     result["data"] = str(args.data)

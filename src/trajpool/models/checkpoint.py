@@ -1,8 +1,9 @@
-"""Model checkpoints: one plain dict (tensors and Python types only, ``torch.load(weights_only=True)``).
+"""The model-state format: one plain dict (tensors and Python types only, ``torch.load(weights_only=True)``).
 
 A saved model records its name, config, representation, neighbourhood, the trajpool version and the
 normalisation it was trained with; loading is strict and refuses anything that does not match with a
-``CheckpointError`` that says what did not match.
+``CheckpointError`` that says what did not match. Run checkpoints hold one under ``"model"``
+(``train/checkpoint.py``); a run folder is opened with ``trajpool.train.run.open_run``.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from torch import nn
 
 from trajpool import __version__
 from trajpool.errors import CheckpointError
-from trajpool.io import atomic_path
+from trajpool.io import atomic_path, load_torch
 
 FORMAT_VERSION = 1
 
@@ -35,6 +36,11 @@ def model_state(model: nn.Module) -> dict[str, Any]:
         "normalization": {"mean": model.in_mean.detach().cpu().clone(), "std": model.in_std.detach().cpu().clone()},
         "state_dict": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
     }
+
+
+def is_model_state(obj: Any) -> bool:
+    """Whether a loaded file is a bare model state (``save_model``), not a file that holds one."""
+    return isinstance(obj, dict) and "state_dict" in obj and "name" in obj
 
 
 def model_from_state(state: dict[str, Any]) -> nn.Module:
@@ -85,14 +91,8 @@ def save_model(model: nn.Module, path: str | Path) -> None:
 
 
 def load_model(path: str | Path, map_location: str | torch.device = "cpu") -> nn.Module:
-    """Load a model file written by ``save_model`` or a training checkpoint holding it under ``model``."""
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: no such checkpoint file")
-    try:
-        state = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as exc:  # torch raises many types for a corrupt or foreign file
-        raise CheckpointError(f"{path}: cannot read checkpoint ({type(exc).__name__}: {exc})") from None
+    """Load a model file written by ``save_model``, or any checkpoint file holding one under ``"model"``."""
+    state = load_torch(path, map_location)
     if isinstance(state, dict) and "model" in state and isinstance(state["model"], dict):
         state = state["model"]
     try:

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from trajpool.errors import InputError, TrajpoolError
-from trajpool.io import atomic_path, write_text_atomic
+from trajpool.io import atomic_path, read_jsonl, write_text_atomic
 from trajpool.report import figures as F
 from trajpool.report.html import Page, markdown_tables
 
@@ -53,21 +53,6 @@ def _walk(root: Path, depth: int = 0):
     for child in sorted(root.iterdir()):
         if child.is_dir() and not child.name.startswith(".") and child.name not in SKIPPED_FOLDERS:
             yield from _walk(child, depth + 1)
-
-
-def read_jsonl(path: Path) -> list[dict[str, Any]]:
-    """Records of a JSON-lines file; a bad line is an InputError naming the line."""
-    records = []
-    for lineno, line in enumerate(path.read_text().splitlines(), start=1):
-        if not line.strip():
-            continue
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError as exc:
-            raise InputError(path, f"not a JSON object: {exc.msg}", line=lineno, column=exc.colno) from None
-        if isinstance(rec, dict):
-            records.append(rec)
-    return records
 
 
 def is_evaluation(obj: Any) -> bool:

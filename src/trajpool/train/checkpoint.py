@@ -7,6 +7,9 @@ normalisation, weights), the optimizer, the scheduler (None: the recipe has none
 code and dataset versions (``"versions"``, ``"dataset_versions"``), and the torch / numpy / python RNG
 states as tensors and lists (no pickled objects). In ``best.pt``, ``"phase"`` is the phase its model
 was trained in (the loop position may already have moved on to the next phase).
+
+This module knows the run-checkpoint format only; the run folder around it (which checkpoint, its
+summary and metrics, the model and features it holds) is ``trajpool.train.run``.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ import torch
 
 from trajpool import __version__
 from trajpool.errors import CheckpointError
-from trajpool.io import atomic_path
+from trajpool.io import atomic_path, load_torch
 
 FORMAT = "trajpool-run"
 FORMAT_VERSION = 1
@@ -61,55 +64,16 @@ def save_checkpoint(path: str | Path, state: dict[str, Any]) -> None:
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
     """A run checkpoint (``best.pt`` / ``last.pt``), checked for its format tag."""
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: no such checkpoint file")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # noqa: BLE001 - any unreadable file is the user's to fix
-        raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})") from None
-    if not isinstance(state, dict):
-        raise CheckpointError(f"{path}: expected a checkpoint dict, found {type(state).__name__}")
-    if state.get("format") != FORMAT:
-        if "state_dict" in state and "name" in state:  # a bare model_state dict
-            return {"format": "model", "model": state}
-        raise CheckpointError(f"{path}: not a trajpool run checkpoint (format {state.get('format')!r})")
-    if int(state.get("format_version", 0)) > FORMAT_VERSION:
-        raise CheckpointError(f"{path}: checkpoint format {state['format_version']} is newer than this "
+    return run_state(load_torch(path), path)
+
+
+def run_state(obj: Any, path: str | Path) -> dict[str, Any]:
+    """``obj``, read from ``path``, as a run checkpoint: refused unless its format tag and version fit."""
+    if not isinstance(obj, dict):
+        raise CheckpointError(f"{path}: expected a checkpoint dict, found {type(obj).__name__}")
+    if obj.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not a trajpool run checkpoint (format {obj.get('format')!r})")
+    if int(obj.get("format_version", 0)) > FORMAT_VERSION:
+        raise CheckpointError(f"{path}: checkpoint format {obj['format_version']} is newer than this "
                               f"trajpool ({__version__}) understands; upgrade trajpool")
-    return state
-
-
-def find_checkpoint(path: str | Path, name: str = "best.pt") -> Path:
-    """A run folder → its ``name`` checkpoint (``best.pt`` for evaluation); a file → itself."""
-    path = Path(path)
-    if path.is_dir():
-        candidate = path / name
-        if not candidate.is_file():
-            raise CheckpointError(f"{path}: run folder has no {name} (has the run finished an epoch?)")
-        return candidate
-    if not path.exists():
-        raise CheckpointError(f"{path}: no such run folder or checkpoint")
-    return path
-
-
-def training_record(state: dict[str, Any], run_dir: Path) -> dict[str, Any]:
-    """How far the run behind a checkpoint trained: ``{"phase", "nll_phase_ran", "stop_reason", "epochs",
-    "steps", "best_epoch", "seed"}`` from the checkpoint state and the run's ``summary.json`` (each null
-    where not recorded: older runs, a bare model file). Evaluations carry it, so a score never hides a
-    run whose NLL phase never ran."""
-    import json
-
-    summary: dict[str, Any] = {}
-    try:
-        obj = json.loads((Path(run_dir) / "summary.json").read_text())
-        summary = obj if isinstance(obj, dict) else {}
-    except (OSError, ValueError):
-        pass
-    ran = summary.get("nll_phase_ran")
-    phase = state.get("phase")
-    config = state.get("config") if isinstance(state.get("config"), dict) else {}
-    return {"phase": phase if isinstance(phase, str) else None,
-            "nll_phase_ran": ran if isinstance(ran, bool) else None,
-            **{k: summary.get(k) for k in ("stop_reason", "epochs", "steps", "best_epoch")},
-            "seed": config.get("seed")}
+    return obj

@@ -48,7 +48,7 @@ from trajpool.data.labels import LAT_KEEP
 from trajpool.errors import TrajpoolError
 from trajpool.evaluate.evaluate import accumulate, autocast
 from trajpool.evaluate.metrics import finite_or_none, summarise
-from trajpool.io import write_json_atomic, write_text_atomic
+from trajpool.io import read_jsonl, write_json_atomic, write_text_atomic
 from trajpool.train import distributed as D
 from trajpool.train.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from trajpool.train.config import TrainConfig, to_toml
@@ -295,12 +295,6 @@ def build_model(cfg: TrainConfig) -> torch.nn.Module:
 def _append_jsonl(path: Path, record: dict[str, Any]) -> None:
     with path.open("a") as f:
         f.write(json.dumps(record, allow_nan=False, default=finite_or_none) + "\n")
-
-
-def _read_jsonl(path: Path) -> list[dict[str, Any]]:
-    if not path.exists():
-        return []
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
 def _clean(x: Any) -> Any:
@@ -595,7 +589,7 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
             save_checkpoint(out / "last.pt", state())
 
     if info.is_main:
-        epochs_done = [r for r in _read_jsonl(metrics_path) if r.get("event") == "epoch" and not r.get("partial")]
+        epochs_done = [r for r in read_jsonl(metrics_path) if r.get("event") == "epoch" and not r.get("partial")]
         epoch_times = [r["epoch_train_s"] for r in epochs_done]
         ran = phases_run(s, steps_per_epoch)
         write_json_atomic(out / "summary.json", {

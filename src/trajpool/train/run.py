@@ -1,0 +1,123 @@
+"""A trained run, opened in one place: ``open_run(path) -> Run``.
+
+A run folder (``trajpool train --out``) holds config.toml / config.json, metrics.jsonl, summary.json,
+``best.pt`` and ``last.pt``. ``open_run`` takes such a folder (its ``best.pt``), a run checkpoint or a
+bare model file (``models.checkpoint.save_model``); loads it safely (``weights_only``); rebuilds the
+model (strictly, in eval mode); refuses feature settings recorded with it that do not fit the model
+(``check_features``); and gives the ``FeatureConfig`` to feed the model with, the training config it
+was trained with (flat keys of older runs in their nested place), its summary, metrics and how far it
+trained (``Run.training``). evaluate, benchmark, predict, report and export all open runs with it.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+from typing import Any, Mapping
+
+from torch import nn
+
+from trajpool.config import resolve_aliases
+from trajpool.errors import CheckpointError
+from trajpool.features import FeatureConfig, feature_config_for
+from trajpool.io import load_torch, read_jsonl
+from trajpool.models.checkpoint import is_model_state, model_from_state
+from trajpool.train.checkpoint import run_state
+from trajpool.train.config import TrainConfig
+
+
+@dataclass(frozen=True)
+class Run:
+    """One opened run (or model file)."""
+
+    model: nn.Module  # rebuilt from the checkpoint, in eval mode
+    config: dict[str, Any]  # the training config it was trained with ({} for a bare model file)
+    features: FeatureConfig  # what the model is fed with (``feature_config_for`` the recorded settings)
+    checkpoint: Path  # the checkpoint file read
+    folder: Path  # the folder that holds it
+    summary: dict[str, Any] | None  # summary.json (None: not written, e.g. an interrupted run)
+    phase: str | None  # the training phase of the checkpoint's model ("mse" | "nll"; None: not recorded)
+
+    @cached_property
+    def metrics(self) -> list[dict[str, Any]]:
+        """The records of the folder's metrics.jsonl ([] without one), read when first asked for."""
+        return read_jsonl(self.folder / "metrics.jsonl")
+
+    @property
+    def training(self) -> dict[str, Any]:
+        """How far the run trained: ``{"phase", "nll_phase_ran", "stop_reason", "epochs", "steps",
+        "best_epoch", "seed"}``, each null where not recorded (older runs, a bare model file).
+        Evaluations carry it, so a score never hides a run whose NLL phase never ran."""
+        summary = self.summary or {}
+        ran = summary.get("nll_phase_ran")
+        return {"phase": self.phase, "nll_phase_ran": ran if isinstance(ran, bool) else None,
+                **{k: summary.get(k) for k in ("stop_reason", "epochs", "steps", "best_epoch")},
+                "seed": self.config.get("seed")}
+
+
+def find_checkpoint(path: str | Path, name: str = "best.pt") -> Path:
+    """A run folder → its ``name`` checkpoint (``best.pt`` for evaluation); a file → itself."""
+    path = Path(path)
+    if path.is_dir():
+        candidate = path / name
+        if not candidate.is_file():
+            raise CheckpointError(f"{path}: run folder has no {name} (has the run finished an epoch?)")
+        return candidate
+    if not path.exists():
+        raise CheckpointError(f"{path}: no such run folder or checkpoint")
+    return path
+
+
+def open_run(path: str | Path, checkpoint: str = "best.pt") -> Run:
+    """The run in folder ``path`` (its ``checkpoint``), or in the checkpoint / model file ``path``."""
+    file = find_checkpoint(path, checkpoint)
+    obj = load_torch(file)
+    state = {"model": obj} if is_model_state(obj) else run_state(obj, file)
+    if not isinstance(state.get("model"), dict):
+        raise CheckpointError(f"{file}: checkpoint holds no model state")
+    try:
+        model = model_from_state(state["model"])
+    except CheckpointError as exc:
+        raise CheckpointError(f"{file}: {exc}") from None
+    config = state.get("config")
+    config = resolve_aliases(TrainConfig, config) if isinstance(config, dict) else {}
+    recorded = {**_table(config.get("features")), **_table(state.get("feature_config"))}
+    check_features(model, recorded, file)
+    phase = state.get("phase")
+    return Run(model=model, config=config, features=feature_config_for(model, recorded), checkpoint=file,
+               folder=file.parent, summary=_read_json(file.parent / "summary.json"),
+               phase=phase if isinstance(phase, str) else None)
+
+
+def check_features(model: Any, stored: Mapping[str, Any] | None, source: str | Path) -> None:
+    """Refuse a checkpoint whose recorded feature settings do not fit the model rebuilt from it.
+
+    ``stored``: the feature settings recorded with it (or None when it has none). The model's own
+    representation, neighbourhood and angle encoding (from its config) are what its weights expect.
+    """
+    if not stored:
+        return
+    cfg = getattr(model, "config", {}) or {}
+    expected = {"representation": model.representation, "neighbourhood": model.neighbourhood}
+    if "angle_encoding" in cfg:
+        expected["angle_encoding"] = cfg["angle_encoding"]
+    for key, want in expected.items():
+        got = stored.get(key)
+        if got is not None and got != want:
+            raise CheckpointError(f"{source}: checkpoint was trained with {key}={got!r} features but its model "
+                                  f"{model.name!r} takes {key}={want!r}; the checkpoint is inconsistent or from an "
+                                  "incompatible trajpool version")
+
+
+def _table(value: Any) -> dict[str, Any]:
+    return dict(value) if isinstance(value, dict) else {}
+
+
+def _read_json(path: Path) -> dict[str, Any] | None:
+    try:
+        obj = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return obj if isinstance(obj, dict) else None
