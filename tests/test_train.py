@@ -184,7 +184,7 @@ def test_default_threads_are_the_process_share_of_the_cores(monkeypatch):
 
     cpu = torch.device("cpu")
     for cores, procs, want in ((2, 1, 2), (1, 1, 1), (8, 1, 8), (8, 2, 4), (4, 4, 1), (2, 4, 1)):
-        monkeypatch.setattr(loop.os, "cpu_count", lambda c=cores: c)
+        monkeypatch.setattr(loop, "available_cpus", lambda c=cores: c)
         assert loop.default_threads(cpu, procs) == want, (cores, procs)
     assert loop.default_threads(torch.device("cuda"), 1) == torch.get_num_threads()
 

@@ -33,6 +33,7 @@ from trajpool.evaluate.maneuvers import maneuver_metrics
 from trajpool.evaluate.metrics import HORIZONS, SubsetSums, keep_class_weights, squared_error, summarise
 from trajpool.evaluate.samples import SUBSETS, SampleErrors, split_class_counts, stratified_indices, vehicle_ids
 from trajpool.features import feature_config_for
+from trajpool.threads import CpuShare
 
 log = logging.getLogger(__name__)
 
@@ -70,8 +71,11 @@ def accumulate(model: torch.nn.Module, assembler: Callable, indices: np.ndarray,
     was_training = model.training
     model.eval()
     sums, loss_sum, n = SubsetSums(), 0.0, 0
+    # at most the threads set now, fewer while other processes hold cores (trajpool/threads.py)
+    cpu_share = CpuShare(torch.get_num_threads(), enabled=device.type == "cpu")
     try:
         for chunk in batches(np.asarray(indices, dtype=np.int64), batch_size):
+            cpu_share.poll()
             batch = assembler(chunk).to(device)
             with autocast(device, amp):
                 pred = model(batch, modes="all")
@@ -92,6 +96,7 @@ def accumulate(model: torch.nn.Module, assembler: Callable, indices: np.ndarray,
             n += len(chunk)
     finally:
         model.train(was_training)
+        torch.set_num_threads(cpu_share.max_threads)
     return sums, loss_sum, n
 
 

@@ -83,8 +83,8 @@ class TrainConfig:
     # --- hardware ------------------------------------------------------------------------------
     device: str = "cpu"  # "cpu" | "cuda" | "cuda:N"
     amp: bool = False  # bfloat16 autocast on CUDA (ignored on CPU)
-    threads: int | None = None  # torch intra-op threads; None = on CPU the process's cores less one (the
-    # prefetch thread's), e.g. 1 on 2 cores, where it trained 25–50 % faster than 2 threads at batch 128
+    threads: int | None = None  # torch intra-op threads, kept as given; None = on CPU the available cores
+    # (its share of them under DDP), fewer while other processes keep some busy (trajpool/threads.py)
 
     ALIASES: ClassVar[dict[str, str]] = {key: f"features.{key}" for key in OPTION_KEYS}  # the flat keys
 

@@ -31,7 +31,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
 import random
 import sys
 import time
@@ -49,6 +48,7 @@ from trajpool.errors import TrajpoolError
 from trajpool.evaluate.evaluate import accumulate, autocast
 from trajpool.evaluate.metrics import finite_or_none, summarise
 from trajpool.io import read_jsonl, write_json_atomic, write_text_atomic
+from trajpool.threads import CpuShare, available_cpus
 from trajpool.train import distributed as D
 from trajpool.train.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from trajpool.train.config import TrainConfig, to_toml
@@ -344,7 +344,7 @@ def default_threads(device: torch.device, processes: int = 1) -> int:
     prefetch thread assembling the next batch is numpy only and needs no core of its own: measured
     on 2 cores at batch 128, 2 threads + prefetch ran 35–45 % faster than 1, csp 1,170 vs 850–940
     and sgan 1,330–1,370 vs 910–1,020 samples/s.)"""
-    cores = os.cpu_count() or 1
+    cores = available_cpus()
     if device.type != "cpu":
         return torch.get_num_threads()  # torch's own default: the GPU does the work
     return max(1, cores // max(processes, 1))
@@ -386,7 +386,10 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
     random.seed(cfg.seed)
     torch.set_flush_denormal(True)
     device = torch.device(cfg.device)
-    torch.set_num_threads(cfg.threads or default_threads(device, info.world))
+    # CPU: the cores other processes leave free, re-checked every few seconds (trajpool/threads.py);
+    # an explicit ``threads`` is kept as given
+    cpu_share = CpuShare(cfg.threads or default_threads(device, info.world),
+                         enabled=cfg.threads is None and device.type == "cpu")
     if device.type == "cuda":
         if not torch.cuda.is_available():
             raise TrajpoolError("--device cuda: no CUDA device is available (use --device cpu)")
@@ -550,6 +553,7 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
                 if not math.isfinite(norm):
                     raise TrajpoolError(_nonfinite_message("gradient norm", norm, s["step"] + 1, epoch, phase, batch))
             optimizer.step()
+            cpu_share.poll()
             s["step"] += 1
             s["epoch_pos"] = pos + 1
             loss_sum, loss_n = loss_sum + value, loss_n + 1
@@ -604,7 +608,7 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
             "train_s": s["train_s"], "samples_seen": s["samples_seen"],
             "epoch_train_s": _clean(float(np.mean(epoch_times))) if epoch_times else None,
             "steps_per_epoch": steps_per_epoch,
-            "threads": torch.get_num_threads()})
+            "threads": torch.get_num_threads(), "thread_changes": cpu_share.changes})
     D.barrier(info)
     D.teardown(info)
     return out
