@@ -108,13 +108,15 @@ def test_every_load_in_the_package_is_weights_only():
         for m in re.finditer(r"torch\.load\(", text):
             end = text.find(")", m.end())
             args = text[m.end():text.find("\n\n", m.end())]
-            calls.append(f)
+            line = text[text.rfind("\n", 0, m.start()) + 1:m.start()]
+            if "``" not in line and '"""' not in line:  # a call, not a docstring's mention
+                calls.append(f.name)
             assert "weights_only=True" in args.split(")")[0] + text[m.end():end + 1], f"{f}: torch.load without weights_only=True"
         for m in re.finditer(r"np\.load\(([^)]*)\)", text):
             assert "allow_pickle=False" in m.group(1), f"{f}: np.load without allow_pickle=False"
         assert not re.search(r"^\s*import (c?pickle|dill|joblib)\b", text, re.M), f"{f} imports a pickler"
         assert "torch.jit.load" not in text, f"{f}: TorchScript archives can carry code"
-    assert len(calls) >= 2  # the model and the run checkpoint loaders are really scanned
+    assert "io.py" in calls  # the one loader (trajpool.io.load_torch) is really scanned
 
 
 def _run_state(model: torch.nn.Module, **feature) -> dict:
