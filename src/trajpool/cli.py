@@ -2,6 +2,8 @@
 
 Each sub-command lives in ``trajpool/commands/<name>.py`` with ``configure(parser)`` and
 ``run(args) -> int``; only the chosen one is imported, so ``trajpool inspect`` never pays for torch.
+A command whose ``configure`` calls ``accept_overrides(parser)`` takes ``key=value`` config overrides
+anywhere among its flags (``split_overrides`` says which tokens are overrides).
 """
 
 from __future__ import annotations
@@ -9,7 +11,10 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
+import re
 import sys
+from collections.abc import Mapping, Sequence
 
 from trajpool import __version__
 from trajpool.errors import TrajpoolError
@@ -31,11 +36,97 @@ COMMANDS: dict[str, str] = {
 }
 
 
+_NAME = r"[A-Za-z_][A-Za-z0-9_]*"
+# key=value, key a dotted identifier, optionally after SCOPE: (comma-separated names: cartesian:frame=moving)
+OVERRIDE = re.compile(rf"(?:{_NAME}(?:,{_NAME})*:)?{_NAME}(?:\.{_NAME})*=")
+
+
+def is_override(token: str) -> bool:
+    """``key=value`` with ``key`` a dotted identifier (``lr=5e-4``, ``model_args.anchor=cv``), optionally
+    scoped by ``SCOPE:`` with comma-separated names (``cartesian:frame=moving``, ``csp,sgan:lr=1e-3``);
+    the value is anything (``device=cuda:0``, ``a=b=c``). An existing file or folder is never an override."""
+    return OVERRIDE.match(token) is not None and not os.path.exists(token)
+
+
+def split_overrides(tokens: Sequence[str], option_values: Mapping[str, int] | None = None
+                    ) -> tuple[list[str], list[str]]:
+    """``(others, overrides)``: the ``is_override`` tokens, in order, and the rest, in order.
+
+    ``option_values`` maps an option (``--out``) to the number of values it takes (0 for a flag, 0 for a
+    list option such as ``nargs="+"``, whose values end at the first override): the values that follow
+    such an option stay with it (``--out lr=1`` names a folder), as argparse reads them, also after an
+    unambiguous abbreviation (``--ou``). ``--`` has no special meaning here: overrides after it are
+    overrides."""
+    option_values = option_values or {}
+    others, overrides = [], []
+    owed = 0  # values still owed to the option just read
+    for token in tokens:
+        if owed and not token.startswith("-"):
+            others.append(token)
+            owed -= 1
+            continue
+        if is_override(token):
+            overrides.append(token)
+            continue
+        others.append(token)
+        owed = _values_taken(token, option_values)
+    return others, overrides
+
+
+def _values_taken(token: str, option_values: Mapping[str, int]) -> int:
+    """How many values the option ``token`` takes (0 when it is no option), as argparse matches it:
+    exactly, or as the start of one long option only."""
+    if token in option_values:
+        return option_values[token]
+    named = [o for o in option_values if token.startswith("--") and token != "--" and o.startswith(token)]
+    return option_values[named[0]] if len(named) == 1 else 0
+
+
+class CommandParser(argparse.ArgumentParser):
+    """A sub-command's parser. After ``accept_overrides`` it takes ``key=value`` overrides anywhere
+    (``split_overrides``, before argparse sees the tokens: a ``nargs="+"`` option cannot swallow them)
+    into ``args.overrides``, after any tokens of a positional named ``overrides``; the other positionals
+    may stand among the flags too (argparse's intermixed parsing). The options that take a value are
+    those added with ``parser.add_argument`` (not through an argument group)."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        self.option_values: dict[str, int] = {}  # option string -> values it takes (add_argument)
+        self.accepts_overrides = False
+        super().__init__(*args, **kwargs)
+
+    def add_argument(self, *args, **kwargs):  # type: ignore[override]
+        action = super().add_argument(*args, **kwargs)
+        n = action.nargs
+        self.option_values.update(dict.fromkeys(
+            action.option_strings, 1 if n in (None, "?") else n if isinstance(n, int) else 0))
+        return action
+
+    def parse_known_args(self, args=None, namespace=None):  # type: ignore[override]
+        if not self.accepts_overrides:  # also while parse_known_intermixed_args calls back here
+            return super().parse_known_args(args, namespace)
+        others, overrides = split_overrides(sys.argv[1:] if args is None else list(args), self.option_values)
+        self.accepts_overrides = False
+        try:
+            ns, extras = self.parse_known_intermixed_args(others, namespace)
+        finally:
+            self.accepts_overrides = True
+        ns.overrides = [*(getattr(ns, "overrides", None) or []), *overrides]
+        return ns, extras
+
+
+def accept_overrides(parser: argparse.ArgumentParser) -> None:
+    """Let a sub-command (``parser`` as ``build_parser`` gives it to ``configure``) take ``key=value``
+    overrides anywhere among its flags, into ``args.overrides`` (``CommandParser``)."""
+    if not isinstance(parser, CommandParser):
+        raise TypeError(f"accept_overrides needs the CommandParser that build_parser makes, not {type(parser)}")
+    parser.accepts_overrides = True
+
+
 def build_parser(command: str | None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="trajpool", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"trajpool {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=CommandParser)
     for name, help_text in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
         if name == command:

@@ -11,7 +11,7 @@ import shlex
 import sys
 
 from trajpool.benchmark import VARIANTS, BenchmarkSpec, run_benchmark  # noqa: F401  (VARIANTS: tests, configs)
-from trajpool.commands.train import allow_intermixed_overrides
+from trajpool.cli import accept_overrides
 from trajpool.errors import TrajpoolError
 
 
@@ -46,20 +46,17 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int,
                         help="torch threads per model (default: as train, all cores on a CPU)")
     parser.add_argument("overrides", nargs="*", metavar="key=value", help="TrainConfig overrides for every model")
-    allow_intermixed_overrides(parser)
+    accept_overrides(parser)  # also after --test-data A B: its list ends at the first override
 
 
 def spec_from_args(args: argparse.Namespace) -> BenchmarkSpec:
     variants = tuple(VARIANTS) if not args.models else tuple(m.strip() for m in args.models.split(",") if m.strip())
     seeds = _seeds(args.seeds) if args.seeds else (args.seed,)
-    # ``--test-data A B key=value``: argparse's nargs="+" also takes the overrides that follow it
-    test_data = tuple(d for d in args.test_data if "=" not in d)
-    overrides = tuple(args.overrides) + tuple(d for d in args.test_data if "=" in d)
     command = "trajpool " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:] else "(python API)"
     return BenchmarkSpec(data=args.data, out=args.out, variants=variants, seeds=seeds, seed_dirs=bool(args.seeds),
                          epochs=args.epochs, max_steps=args.max_steps, stride=args.stride,
                          eval_stride=args.eval_stride, device=args.device, threads=args.threads,
-                         overrides=overrides, test_data=test_data, bootstrap=args.bootstrap,
+                         overrides=tuple(args.overrides), test_data=tuple(args.test_data), bootstrap=args.bootstrap,
                          ci_seed=args.ci_seed, command=command)
 
 

@@ -6,31 +6,12 @@ new one is complete), so the command a stale dataset's error message prints rebu
 from __future__ import annotations
 
 import argparse
-import re
-from pathlib import Path
 
+from trajpool.cli import accept_overrides
 from trajpool.errors import InputError
-
-_OVERRIDE = re.compile(r"^[A-Za-z_][A-Za-z0-9_.]*=")
-
-
-class _IntermixedParser(argparse.ArgumentParser):
-    """Lets ``key=value`` overrides follow the options (``PATH... --out DIR key=value``)."""
-
-    _inside = False
-
-    def parse_known_args(self, args=None, namespace=None):  # type: ignore[override]
-        if self._inside:
-            return super().parse_known_args(args, namespace)
-        self._inside = True
-        try:
-            return self.parse_known_intermixed_args(args, namespace)
-        finally:
-            self._inside = False
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.__class__ = _IntermixedParser  # the sub-parser is created by cli.py; only its parsing changes
     import dataclasses
 
     from trajpool.data.store import PrepareConfig
@@ -50,31 +31,18 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="refuse an input with an impossible value (negative speed, lane 0, …) or a conflicting "
                              "duplicate row, naming the file, vehicle, frame, column and valid range "
                              "(default: such rows are dropped and counted in the cleaning report)")
-
-
-def split_items(items: list[str]) -> tuple[list[str], list[str]]:
-    """Paths and key=value overrides (an existing path that looks like an override stays a path)."""
-    paths, overrides = [], []
-    for item in items:
-        if _OVERRIDE.match(item) and not Path(item).exists():
-            overrides.append(item)
-        else:
-            paths.append(item)
-    return paths, overrides
+    accept_overrides(parser)  # items keeps the paths (an existing path is never an override)
 
 
 def run(args: argparse.Namespace) -> int:
     from trajpool.config import load_config
     from trajpool.data.store import PrepareConfig, open_dataset, prepare
 
-    paths, overrides = split_items(args.items)
-    if not paths:
-        raise InputError("(command line)", "no input files given")
     try:
-        config = load_config(PrepareConfig, args.config, overrides)
+        config = load_config(PrepareConfig, args.config, args.overrides)
     except (ValueError, FileNotFoundError) as exc:
         raise InputError(args.config or "(command line)", str(exc)) from None
-    out = prepare(paths, args.out, fmt=args.fmt, location=args.location, config=config,
+    out = prepare(args.items, args.out, fmt=args.fmt, location=args.location, config=config,
                   strict=getattr(args, "strict", False))
     s = open_dataset(out).summary()
     smp, cls = s["samples"], s["classes"]

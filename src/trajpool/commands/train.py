@@ -5,21 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from trajpool.cli import accept_overrides
 from trajpool.errors import TrajpoolError
-
-
-def allow_intermixed_overrides(parser: argparse.ArgumentParser) -> None:
-    """Let ``key=value`` overrides appear anywhere among the flags (argparse fills a ``nargs="*"``
-    positional only once and would reject the rest)."""
-    base = parser.parse_known_args
-
-    def parse_known_args(args=None, namespace=None):
-        ns, extras = base(args, namespace)
-        kv = [a for a in extras if "=" in a and not a.startswith("-")]
-        ns.overrides = list(getattr(ns, "overrides", None) or []) + kv
-        return ns, [a for a in extras if a not in kv]
-
-    parser.parse_known_args = parse_known_args  # type: ignore[method-assign]
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -38,7 +25,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--amp", action="store_true", help="bfloat16 mixed precision (CUDA only)")
     parser.add_argument("--stride", type=int, metavar="K", help="use every K-th frame as a training sample")
     parser.add_argument("--seed", type=int, help="seed for torch, numpy, python and the sampler")
-    allow_intermixed_overrides(parser)
+    accept_overrides(parser)
 
 
 def build_config(args: argparse.Namespace):
