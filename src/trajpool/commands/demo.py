@@ -59,11 +59,16 @@ BENCHMARK = Budget(minutes=15.0, max_steps=1200, stride=50, epochs=2, eval_strid
 # stop-and-go; I-80 at 0.7×: free flow) and lane-change model (LC2013, lane-centred, against SL2015's
 # sub-lane motion in training); all their samples are test samples (``split=test``).
 
-# The demo's models predict a correction to the constant-velocity extrapolation (``anchor=cv``, an
-# option beyond the paper): at a CPU budget of minutes per model the paper's parameterisation does not
-# yet beat constant velocity (on the 15-min scenes, 2 × 671 steps: Polar-Vr 3.86 m vs CV 4.31 m at 5 s
-# without the anchor, 3.35 m with it). ``trajpool benchmark`` itself keeps the paper's default.
-MODEL_OVERRIDES = ("model_args.anchor=cv",)
+# The demo's recipe: the paper's models and losses with three departures, each an option chosen by
+# measurement (README, "Generalisation"; single seed, in distribution / stop-and-go US-101 / free-flow
+# I-80, RMSE at 5 s relative to CV): the models predict a correction to the extrapolation of the recorded
+# speed along the heading at t (``anchor=speed``; CSP 0.83 / 1.09 / 0.94 with the Kalman anchor, 0.75 /
+# 0.97 / 0.87 with this one; without any anchor, models trained for minutes do not beat CV); the
+# Cartesian models see positions in a frame moving with the ego's speed (``frame=moving``: CSP 0.68 /
+# 0.82 / 0.76, the relative velocity that Polar-Vr's Vr gives); and the maneuver heads also learn in
+# the MSE phase (``maneuvers_in_mse``: Polar-Vr 0.65 → 0.62 in distribution, lateral AUROC up). ``trajpool
+# benchmark`` and ``configs/*.toml`` keep the paper's recipe.
+MODEL_OVERRIDES = ("model_args.anchor=speed", "cartesian:frame=moving", "maneuvers_in_mse=true")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -192,7 +197,8 @@ def run(args: argparse.Namespace) -> int:
     files = _simulate(budget, out / f"sim-{budget.minutes:g}min")
     data = _prepare(files, out / f"data-{tag}", budget.split)
     cross = _cross_sets(budget, out)
-    overrides = "".join("-" + o.rsplit(".", 1)[-1].replace("=", "-") for o in MODEL_OVERRIDES)  # -anchor-cv
+    overrides = "".join("-" + o.rsplit(".", 1)[-1].replace("=", "-").replace(":", "_").replace(",", "_")
+                        for o in MODEL_OVERRIDES)  # -anchor-speed-cartesian_frame-moving-…
     seeds = f"-seeds{len(budget.train_seeds)}" if len(budget.train_seeds) > 1 else ""
     bench = out / f"bench-{tag}-s{budget.stride}e{budget.epochs}m{budget.max_steps}{overrides}{seeds}"
     spec = benchmark_spec(data, bench, budget, tuple(cross))
