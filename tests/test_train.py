@@ -158,23 +158,22 @@ def test_cli_train_epochs_and_overrides(dataset: Path, tmp_path: Path, capsys) -
 
 
 def test_end_of_epoch_phases_patience_and_best() -> None:
-    from trajpool.train.loop import end_of_epoch
+    from trajpool.train.loop import LoopState, end_of_epoch
 
     cfg = TrainConfig(mse_epochs=3, nll_epochs=2, patience=1)
-    s = {"epoch": 0, "epoch_pos": 7, "phase": "mse", "phase_epoch": 0, "best_metric": float("inf"),
-         "best_epoch": None, "bad_epochs": 0, "done": False, "stop_reason": None}
-    assert end_of_epoch(s, 5.0, cfg) is True and s["phase"] == "mse" and s["epoch_pos"] == 0
+    s = LoopState(epoch_pos=7)
+    assert end_of_epoch(s, 5.0, cfg) is True and s.phase == "mse" and s.epoch_pos == 0
     assert end_of_epoch(s, 6.0, cfg) is False  # no better: patience 1 exhausted → NLL phase
-    assert (s["phase"], s["phase_epoch"], s["best_metric"], s["epoch"]) == ("nll", 0, float("inf"), 2)
-    assert end_of_epoch(s, 9.0, cfg) is True and s["best_epoch"] == 3  # first NLL epoch is the new best
-    assert end_of_epoch(s, 8.0, cfg) is True and s["done"] and s["stop_reason"] == "epochs"
-    s2 = dict(s, phase="nll", phase_epoch=0, best_metric=1.0, bad_epochs=0, done=False)
-    assert end_of_epoch(s2, float("nan"), cfg) is False and s2["done"] and s2["stop_reason"] == "patience"
+    assert (s.phase, s.phase_epoch, s.best_metric, s.epoch) == ("nll", 0, float("inf"), 2)
+    assert end_of_epoch(s, 9.0, cfg) is True and s.best_epoch == 3  # first NLL epoch is the new best
+    assert end_of_epoch(s, 8.0, cfg) is True and s.done and s.stop_reason == "epochs"
+    s2 = replace(s, phase="nll", phase_epoch=0, best_metric=1.0, bad_epochs=0, done=False)
+    assert end_of_epoch(s2, float("nan"), cfg) is False and s2.done and s2.stop_reason == "patience"
     # without patience the MSE phase runs all its epochs
-    s3 = dict(s, phase="mse", phase_epoch=0, best_metric=1.0, bad_epochs=0, done=False)
+    s3 = replace(s, phase="mse", phase_epoch=0, best_metric=1.0, bad_epochs=0, done=False)
     for _ in range(3):
         end_of_epoch(s3, 2.0, replace(cfg, patience=0))
-    assert s3["phase"] == "nll" and not s3["done"]
+    assert s3.phase == "nll" and not s3.done
 
 
 def test_default_threads_are_the_process_share_of_the_cores(monkeypatch):
@@ -235,18 +234,18 @@ def test_a_run_stopped_in_the_mse_phase_says_its_nll_phase_never_ran(dataset: Pa
 
 
 def test_take_best_chooses_within_the_final_phase() -> None:
-    from trajpool.train.loop import NO_BEST, take_best
+    from trajpool.train.loop import LoopState, take_best
 
-    s = {"step": 0, "best": dict(NO_BEST)}
+    s = LoopState()
     seq = [("mse", 5.0, False, True), ("mse", 6.0, False, False), ("mse", 4.0, True, True),
            ("nll", 9.0, False, True),  # a worse number, but the first NLL checkpoint: always taken
            ("nll", float("nan"), False, False), ("nll", 8.5, True, True), ("nll", 8.5, False, False)]
     for step, (phase, loss, partial, want) in enumerate(seq, 1):
-        s["step"] = step
+        s.step = step
         assert take_best(s, phase, loss, step, partial) is want, (step, phase, loss)
-    assert s["best"] == {"phase": "nll", "epoch": 6, "step": 6, "partial": True, "val_loss": 8.5}
-    s = {"step": 3, "best": dict(NO_BEST)}
-    assert take_best(s, "nll", float("nan"), 1, False) and s["best"]["val_loss"] == float("inf")
+    assert s.best == {"phase": "nll", "epoch": 6, "step": 6, "partial": True, "val_loss": 8.5}
+    s = LoopState(step=3)
+    assert take_best(s, "nll", float("nan"), 1, False) and s.best["val_loss"] == float("inf")
     assert take_best(s, "nll", 1e9, 2, False)  # any finite loss beats a non-finite one
 
 
@@ -258,11 +257,26 @@ def test_a_checkpoint_from_before_best_was_recorded_resumes_with_its_phase_best(
     assert _resumed_best({"phase": "nll", "best_epoch": 5, "best_metric": float("inf")}) == NO_BEST  # handed over
 
 
-def test_phases_run_from_the_loop_position() -> None:
-    from trajpool.train.loop import phases_run
+def test_loop_state_keeps_the_checkpoint_keys_and_reads_older_checkpoints() -> None:
+    from trajpool.train.loop import LoopState
 
-    at = lambda step, phase, phase_epoch, pos: {"step": step, "phase": phase, "phase_epoch": phase_epoch,
-                                                "epoch_pos": pos}
+    keys = ["epoch", "step", "epoch_pos", "phase", "phase_epoch", "best_metric", "best_epoch", "bad_epochs", "done",
+            "stop_reason", "epoch_loss_sum", "epoch_loss_n", "train_s", "samples_seen", "best"]
+    s = LoopState(epoch=2, step=50, phase="nll", best_metric=2.5, best_epoch=2)
+    assert list(s.to_checkpoint()) == keys  # the order every last.pt / best.pt was written with
+    cfg = TrainConfig(mse_epochs=0, nll_epochs=2)
+    assert LoopState.from_checkpoint({**s.to_checkpoint(), "model": {}}, cfg) == s
+    old = {k: v for k, v in s.to_checkpoint().items() if k not in ("best", "train_s", "samples_seen")}
+    back = LoopState.from_checkpoint(old, cfg)  # written before these were recorded
+    assert (back.train_s, back.samples_seen, back.step) == (0.0, 0, 50)
+    assert back.best == {"phase": "nll", "epoch": 2, "step": None, "partial": False, "val_loss": 2.5}
+
+
+def test_phases_run_from_the_loop_position() -> None:
+    from trajpool.train.loop import LoopState, phases_run
+
+    at = lambda step, phase, phase_epoch, pos: LoopState(step=step, phase=phase, phase_epoch=phase_epoch,
+                                                         epoch_pos=pos)
     assert phases_run(at(0, "mse", 0, 0), 10) == []
     assert phases_run(at(25, "mse", 2, 5), 10) == ["mse"]
     assert phases_run(at(30, "nll", 0, 0), 10) == ["mse"]  # handed over, no NLL step yet

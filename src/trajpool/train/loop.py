@@ -1,4 +1,7 @@
-"""The training loop, top to bottom: config, setup, data, model, optimizer, loop (nanoGPT style).
+"""The training loop. ``train`` reads top to bottom (nanoGPT style): ``configure`` (the config, the
+checkpoint a resume continues), ``setup`` (seeds, device, threads), ``load_data``, ``make_model``, the
+optimizer and the ``LoopState`` (``restore`` on a resume), then ``Training.run_epoch`` until the run is
+done (its steps ``train_step``, then ``validate_and_checkpoint``) and ``Training.finish`` (summary.json).
 
 Recipe (SPEC §6): Adam, phase "mse" (masked MSE of the position outputs, the true maneuvers fed to the
 decoder) for ``mse_epochs``, then phase "nll" (masked NLL of the full target + maneuver cross-entropy)
@@ -35,7 +38,7 @@ import random
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Iterable, Iterator
 
@@ -181,55 +184,95 @@ def phase_loss(model: torch.nn.Module, batch, phase: str, options: LossOptions |
     return fit + opt.maneuver_weight * maneuver
 
 
-def end_of_epoch(s: dict[str, Any], val_loss: float, cfg: TrainConfig) -> bool:
+NO_BEST: dict[str, Any] = {"phase": None, "epoch": None, "step": None, "partial": False, "val_loss": math.inf}
+
+
+@dataclass
+class LoopState:
+    """Where the loop stands, its early-stopping state and running counts, and what ``best.pt`` holds.
+
+    Every checkpoint stores these fields under their names (``to_checkpoint``, in this order) and a
+    resume reads them back (``from_checkpoint``: a field an older checkpoint lacks keeps its start value).
+    """
+
+    epoch: int = 0  # epochs done
+    step: int = 0  # training steps taken
+    epoch_pos: int = 0  # steps done in the current epoch
+    phase: str = "mse"
+    phase_epoch: int = 0  # epochs done in the current phase
+    best_metric: float = math.inf  # the phase's best validation loss (early stopping)
+    best_epoch: int | None = None
+    bad_epochs: int = 0  # epochs since the phase's best
+    done: bool = False
+    stop_reason: str | None = None  # "epochs" | "patience" | "max_steps"
+    epoch_loss_sum: float = 0.0  # running train loss of the epoch
+    epoch_loss_n: int = 0
+    train_s: float = 0.0  # wall time in training steps
+    samples_seen: int = 0  # samples stepped
+    best: dict[str, Any] = field(default_factory=lambda: dict(NO_BEST))  # what best.pt holds (take_best)
+
+    @classmethod
+    def start(cls, cfg: TrainConfig) -> "LoopState":
+        """A fresh run's state: the MSE phase first, unless the recipe has none."""
+        return cls(phase="mse" if cfg.mse_epochs else "nll")
+
+    @classmethod
+    def from_checkpoint(cls, ckpt: dict[str, Any], cfg: TrainConfig) -> "LoopState":
+        s = replace(cls.start(cfg), **{f.name: ckpt[f.name] for f in fields(cls) if f.name in ckpt})
+        if "best" not in ckpt:
+            s.best = _resumed_best(ckpt)
+        return s
+
+    def to_checkpoint(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def end_of_epoch(s: LoopState, val_loss: float, cfg: TrainConfig) -> bool:
     """Update the loop state ``s`` after an epoch's validation; True when it is the phase's best so far.
 
     Counts the epoch, tracks the best validation loss of the phase and the epochs without improvement;
     a phase ends after its epochs or ``patience`` epochs without improvement: MSE hands over to NLL
     (the best-loss comparison restarts, the losses differ), NLL (or an MSE-only recipe) ends the run.
     """
-    improved = bool(val_loss < s["best_metric"])
+    improved = bool(val_loss < s.best_metric)
     if improved:
-        s["best_metric"], s["best_epoch"], s["bad_epochs"] = val_loss, s["epoch"] + 1, 0
+        s.best_metric, s.best_epoch, s.bad_epochs = val_loss, s.epoch + 1, 0
     else:
-        s["bad_epochs"] += 1
-    s["epoch"], s["epoch_pos"], s["phase_epoch"] = s["epoch"] + 1, 0, s["phase_epoch"] + 1
-    phase_len = cfg.mse_epochs if s["phase"] == "mse" else cfg.nll_epochs
-    out_of_patience = bool(cfg.patience) and s["bad_epochs"] >= cfg.patience
-    if s["phase_epoch"] >= phase_len or out_of_patience:
-        if s["phase"] == "mse" and cfg.nll_epochs > 0:
-            s.update(phase="nll", phase_epoch=0, best_metric=math.inf, bad_epochs=0)
+        s.bad_epochs += 1
+    s.epoch, s.epoch_pos, s.phase_epoch = s.epoch + 1, 0, s.phase_epoch + 1
+    phase_len = cfg.mse_epochs if s.phase == "mse" else cfg.nll_epochs
+    out_of_patience = bool(cfg.patience) and s.bad_epochs >= cfg.patience
+    if s.phase_epoch >= phase_len or out_of_patience:
+        if s.phase == "mse" and cfg.nll_epochs > 0:
+            s.phase, s.phase_epoch, s.best_metric, s.bad_epochs = "nll", 0, math.inf, 0
         else:
-            s["done"] = True
-            s["stop_reason"] = "patience" if s["phase_epoch"] < phase_len else "epochs"
+            s.done = True
+            s.stop_reason = "patience" if s.phase_epoch < phase_len else "epochs"
     return improved
 
 
-NO_BEST: dict[str, Any] = {"phase": None, "epoch": None, "step": None, "partial": False, "val_loss": math.inf}
-
-
-def take_best(s: dict[str, Any], phase: str, val_loss: float, epoch: int, partial: bool) -> bool:
+def take_best(s: LoopState, phase: str, val_loss: float, epoch: int, partial: bool) -> bool:
     """Whether the checkpoint just validated (trained in ``phase``) becomes ``best.pt``; if so it is
-    recorded in ``s["best"]``. The first checkpoint of a later phase always does (an MSE loss and an NLL
+    recorded in ``s.best``. The first checkpoint of a later phase always does (an MSE loss and an NLL
     loss are not comparable, and only the NLL phase trains the maneuver heads and σ); a later one of the
     same phase does when its validation loss is lower (a non-finite loss counts as +inf)."""
     loss = val_loss if math.isfinite(val_loss) else math.inf
-    if s["best"]["phase"] == phase and not loss < s["best"]["val_loss"]:
+    if s.best["phase"] == phase and not loss < s.best["val_loss"]:
         return False
-    s["best"] = {"phase": phase, "epoch": epoch, "step": s["step"], "partial": partial, "val_loss": loss}
+    s.best = {"phase": phase, "epoch": epoch, "step": s.step, "partial": partial, "val_loss": loss}
     return True
 
 
-def phases_run(s: dict[str, Any], steps_per_epoch: int) -> list[str]:
+def phases_run(s: LoopState, steps_per_epoch: int) -> list[str]:
     """The phases in which at least one training step was taken, from the loop position alone (every
     NLL step lies in the current phase's full epochs plus the current one's first ``epoch_pos``)."""
-    nll_steps = s["phase_epoch"] * steps_per_epoch + s["epoch_pos"] if s["phase"] == "nll" else 0
-    return [p for p, n in (("mse", s["step"] - nll_steps), ("nll", nll_steps)) if n > 0]
+    nll_steps = s.phase_epoch * steps_per_epoch + s.epoch_pos if s.phase == "nll" else 0
+    return [p for p, n in (("mse", s.step - nll_steps), ("nll", nll_steps)) if n > 0]
 
 
 def _resumed_best(ckpt: dict[str, Any]) -> dict[str, Any]:
-    """``s["best"]`` of a checkpoint written before it was recorded: the phase's best validation loss
-    (reset at each phase change), when there is one."""
+    """``LoopState.best`` of a checkpoint written before it was recorded: the phase's best validation
+    loss (reset at each phase change), when there is one."""
     if ckpt.get("best_epoch") is None or not math.isfinite(float(ckpt.get("best_metric", math.inf))):
         return dict(NO_BEST)
     return {"phase": ckpt.get("phase"), "epoch": ckpt["best_epoch"], "step": None, "partial": False,
@@ -337,7 +380,29 @@ def _nonfinite_message(what: str, value: float, step: int, epoch: int, phase: st
             "or check those samples' data")
 
 
-# --- the loop ----------------------------------------------------------------------------------------
+# --- the steps of a run ------------------------------------------------------------------------------
+
+def configure(config: TrainConfig, resume: str | Path | None) -> tuple[TrainConfig, dict[str, Any] | None,
+                                                                        D.DistInfo]:
+    """The run's config (on a resume the saved one, with ``max_steps`` from ``config``), the checkpoint
+    it resumes (None for a fresh run) and the processes (``distributed.setup``); refuses a resume on
+    another number of processes and a fresh run into a folder that holds one."""
+    ckpt = None
+    if resume is not None:
+        ckpt = load_checkpoint(Path(resume) / "last.pt")
+        saved = TrainConfig.from_dict(ckpt["config"])
+        config = replace(saved, out=str(resume), max_steps=config.max_steps)
+    config.validate()
+    out = Path(config.out)
+    info = D.setup(config.device)
+    if ckpt is not None and int(ckpt.get("world_size", 1)) != info.world:
+        raise TrajpoolError(f"{out} was trained on {ckpt.get('world_size', 1)} process(es); resume it with the same "
+                            f"number (now {info.world}) so the batches and the epoch position mean the same")
+    if ckpt is None and (out / "last.pt").exists():
+        raise TrajpoolError(f"{out} already holds a run (last.pt); continue it with --resume {out} "
+                            "or choose another --out")
+    return config, ckpt, info
+
 
 def default_threads(device: torch.device, processes: int = 1) -> int:
     """Intra-op threads when the config says none: on CPU, this process's share of the cores. (The
@@ -350,37 +415,8 @@ def default_threads(device: torch.device, processes: int = 1) -> int:
     return max(1, cores // max(processes, 1))
 
 
-def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
-    """Train one model; returns the run folder (config.toml/json, metrics.jsonl, best.pt, last.pt,
-    summary.json). ``resume``: a run folder whose ``last.pt`` is continued (its saved config is used,
-    except ``max_steps``, which is taken from ``config``)."""
-    from trajpool.data.batch import BatchAssembler, TrainingBatches
-    from trajpool.data.store import open_dataset, require_current
-    from trajpool.models.checkpoint import model_from_state, model_state
-    from trajpool.models.normalization import feature_stats
-
-    # -- config and run state -------------------------------------------------------------------
-    ckpt = None
-    if resume is not None:
-        ckpt = load_checkpoint(Path(resume) / "last.pt")
-        saved = TrainConfig.from_dict(ckpt["config"])
-        config = replace(saved, out=str(resume), max_steps=config.max_steps)
-    config.validate()
-    cfg = config
-    out = Path(cfg.out)
-    info = D.setup(cfg.device)
-    if ckpt is not None and int(ckpt.get("world_size", 1)) != info.world:
-        raise TrajpoolError(f"{out} was trained on {ckpt.get('world_size', 1)} process(es); resume it with the same "
-                            f"number (now {info.world}) so the batches and the epoch position mean the same")
-    if ckpt is None and (out / "last.pt").exists():
-        raise TrajpoolError(f"{out} already holds a run (last.pt); continue it with --resume {out} "
-                            "or choose another --out")
-    if ckpt is not None and ckpt.get("done"):
-        log.info("%s: the run has already finished; nothing to resume", out)
-        D.teardown(info)
-        return out
-
-    # -- setup: seeds, device, threads --------------------------------------------------------------
+def setup(cfg: TrainConfig, info: D.DistInfo) -> tuple[torch.device, CpuShare]:
+    """Seeds, the device (this process's GPU under DDP) and the threads."""
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed % 2**32)
     random.seed(cfg.seed)
@@ -395,8 +431,29 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
             raise TrajpoolError("--device cuda: no CUDA device is available (use --device cpu)")
         if info.enabled:
             device = torch.device("cuda", info.local_rank)
+    return device, cpu_share
 
-    # -- data ----------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class TrainData:
+    """The run's dataset and what the loop draws from it."""
+
+    dataset: Any
+    train_idx: np.ndarray
+    val_idx: np.ndarray
+    lane_change: np.ndarray  # (len(train_idx),) bool: what ``oversample_lane_changes`` draws more often
+    class_weights: dict[str, list[float]] | None  # maneuver_loss="weighted"; else None
+    train_losses: LossOptions
+    val_losses: LossOptions  # the same, without the oversampler's weights: validation is not resampled
+    global_batch: int  # samples a step, over all processes
+    steps_per_epoch: int  # the incomplete last global batch is dropped
+
+
+def load_data(cfg: TrainConfig, ckpt: dict[str, Any] | None, info: D.DistInfo) -> TrainData:
+    """The dataset (refused when older code prepared it), its training and validation indices, the
+    class weights (those of the checkpoint on a resume) and the loss options."""
+    from trajpool.data.store import open_dataset, require_current
+
     dataset = open_dataset(cfg.data)
     require_current(dataset)  # labels or inputs of older code never train a model that looks current
     train_idx = dataset.split_indices("train", cfg.stride)
@@ -404,61 +461,92 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
         fut_frames = np.asarray(dataset.samples["fut_frames"])[train_idx]
         train_idx = train_idx[fut_frames >= round(cfg.min_future_s * RAW_RATE_HZ)]
     val_idx = dataset.split_indices("val", cfg.val_stride or cfg.stride)
-    lane_change = np.asarray(dataset.labels["lat"])[train_idx] != LAT_KEEP  # oversample_lane_changes draws these
-    class_weights = run_class_weights(cfg, ckpt, dataset, train_idx)  # maneuver_loss="weighted"; else None
+    lane_change = np.asarray(dataset.labels["lat"])[train_idx] != LAT_KEEP
+    class_weights = run_class_weights(cfg, ckpt, dataset, train_idx)
     train_losses = loss_options(cfg, class_weights, lane_change)
-    val_losses = replace(train_losses, sample_weights=None)  # validation batches are not resampled
     global_batch = cfg.batch_size * info.world
-    steps_per_epoch = len(train_idx) // global_batch  # the incomplete last global batch is dropped
+    steps_per_epoch = len(train_idx) // global_batch
     if steps_per_epoch == 0:
         raise TrajpoolError(f"the training split has {len(train_idx)} samples (stride {cfg.stride}), fewer than "
                             f"one global batch of {global_batch}; lower batch_size or stride")
+    return TrainData(dataset, train_idx, val_idx, lane_change, class_weights, train_losses,
+                     replace(train_losses, sample_weights=None), global_batch, steps_per_epoch)
 
-    # -- model ---------------------------------------------------------------------------------------
-    if ckpt is not None:
-        model = model_from_state(ckpt["model"])
-    else:
-        model = build_model(cfg)
+
+def make_model(cfg: TrainConfig, ckpt: dict[str, Any] | None) -> torch.nn.Module:
+    """The checkpoint's model on a resume, else a new one (initialised after the seed); refused when
+    it has nothing to train."""
+    from trajpool.models.checkpoint import model_from_state
+
+    model = model_from_state(ckpt["model"]) if ckpt is not None else build_model(cfg)
     if not getattr(model, "trainable", True):
         raise TrajpoolError(f"model {cfg.model!r} has nothing to train; evaluate it with "
                             f"`trajpool evaluate {cfg.model} --data …`")
-    fc = cfg.features_for(model)
-    cfg = replace(cfg, features=fc)  # what is written (config.toml/json, checkpoints) names the model's features
-    assembler = BatchAssembler(dataset, fc)
-    batches = TrainingBatches(assembler, mirror=cfg.augment_mirror, noise=cfg.augment_noise, seed=cfg.seed,
-                              rank=info.rank, world=info.world)  # this rank's share, augmented when asked
-    if ckpt is None:  # normalisation statistics from training samples only
-        pick = np.random.default_rng([cfg.seed, 2**31]).permutation(len(train_idx))[:cfg.norm_samples]
-        model.set_normalization(*feature_stats(assembler(np.sort(train_idx[pick]))))
-    model.to(device)
-    raw_model = model  # checkpoints are written from the unwrapped module
-    if info.enabled:
-        model = torch.nn.parallel.DistributedDataParallel(
-            model, device_ids=[device.index] if device.type == "cuda" else None)
+    return model
 
-    # -- optimizer -----------------------------------------------------------------------------------
-    optimizer = torch.optim.Adam(raw_model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    s: dict[str, Any] = {"epoch": 0, "step": 0, "epoch_pos": 0, "phase": "mse" if cfg.mse_epochs else "nll",
-                         "phase_epoch": 0, "best_metric": math.inf, "best_epoch": None, "bad_epochs": 0,
-                         "done": False, "stop_reason": None,
-                         "epoch_loss_sum": 0.0, "epoch_loss_n": 0,  # running train loss of the epoch
-                         "train_s": 0.0, "samples_seen": 0,  # wall time in training steps, samples stepped
-                         "best": dict(NO_BEST)}  # what best.pt holds (take_best)
-    if ckpt is not None:
-        optimizer.load_state_dict(ckpt["optimizer"])
-        s.update({k: ckpt[k] for k in s if k in ckpt})
-        if "best" not in ckpt:
-            s["best"] = _resumed_best(ckpt)
-        set_rng_state(ckpt["rng"], device)
-        log.info("resuming %s at epoch %d, step %d (%d of %d steps into the epoch)", out, s["epoch"], s["step"],
-                 s["epoch_pos"], steps_per_epoch)
 
-    metrics_path = out / "metrics.jsonl"
-    recorded = run_versions(ckpt, dataset)  # versions and dataset_versions, in every file the run writes
-    if info.is_main:
+def normalise(model: torch.nn.Module, assembler, train_idx: np.ndarray, cfg: TrainConfig) -> None:
+    """The model's input normalisation, from ``norm_samples`` training samples (a fresh run's only)."""
+    from trajpool.models.normalization import feature_stats
+
+    pick = np.random.default_rng([cfg.seed, 2**31]).permutation(len(train_idx))[:cfg.norm_samples]
+    model.set_normalization(*feature_stats(assembler(np.sort(train_idx[pick]))))
+
+
+def parallel(model: torch.nn.Module, info: D.DistInfo, device: torch.device) -> torch.nn.Module:
+    """What the training steps call: ``model`` in DistributedDataParallel over several processes."""
+    if not info.enabled:
+        return model
+    device_ids = [device.index] if device.type == "cuda" else None
+    return torch.nn.parallel.DistributedDataParallel(model, device_ids=device_ids)
+
+
+def restore(ckpt: dict[str, Any], cfg: TrainConfig, optimizer: torch.optim.Optimizer, device: torch.device,
+            steps_per_epoch: int) -> LoopState:
+    """A resume: the optimizer's state, the loop state and the RNG states of the checkpoint."""
+    optimizer.load_state_dict(ckpt["optimizer"])
+    s = LoopState.from_checkpoint(ckpt, cfg)
+    set_rng_state(ckpt["rng"], device)
+    log.info("resuming %s at epoch %d, step %d (%d of %d steps into the epoch)", cfg.out, s.epoch, s.step,
+             s.epoch_pos, steps_per_epoch)
+    return s
+
+
+@dataclass
+class Training:
+    """One run in training: what its steps share. ``model`` is what the training steps call (DDP over
+    several processes), ``raw_model`` the module itself (optimizer, validation, checkpoints)."""
+
+    cfg: TrainConfig
+    info: D.DistInfo
+    device: torch.device
+    cpu_share: CpuShare
+    data: TrainData
+    model: torch.nn.Module
+    raw_model: torch.nn.Module
+    assembler: Any  # data.batch.BatchAssembler
+    batches: Any  # data.batch.TrainingBatches: this process's share of a step, augmented when asked
+    optimizer: torch.optim.Optimizer
+    state: LoopState
+    recorded: dict[str, Any]  # versions and dataset_versions, in every file the run writes
+
+    @property
+    def out(self) -> Path:
+        return Path(self.cfg.out)
+
+    @property
+    def metrics_path(self) -> Path:
+        return self.out / "metrics.jsonl"
+
+    def prepare_folder(self, ckpt: dict[str, Any] | None) -> None:
+        """The run folder before any work (main process): room for two checkpoints, metrics.jsonl as
+        ``last.pt`` left it (a fresh run's removed), config.toml and config.json."""
         from trajpool.runtime_checks import check_output_dir, checkpoint_bytes
 
-        check_output_dir(out, 2 * checkpoint_bytes(raw_model))  # last.pt + best.pt; before any work
+        if not self.info.is_main:
+            return
+        cfg, out, metrics_path = self.cfg, self.out, self.metrics_path
+        check_output_dir(out, 2 * checkpoint_bytes(self.raw_model))  # last.pt + best.pt; before any work
         if ckpt is None:  # a fresh run never appends to a stale log of a run that never checkpointed
             metrics_path.unlink(missing_ok=True)
         else:
@@ -470,24 +558,101 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
                     f.truncate(min(int(ckpt["metrics_bytes"]), metrics_path.stat().st_size))
         resolved = asdict(cfg)
         write_text_atomic(out / "config.toml", to_toml(resolved))
-        write_json_atomic(out / "config.json", {"train": resolved, "feature": asdict(fc), "world_size": info.world,
-                                                "model": raw_model.config, "class_weights": class_weights,
-                                                **recorded})
+        write_json_atomic(out / "config.json", {"train": resolved, "feature": asdict(cfg.features),
+                                                "world_size": self.info.world, "model": self.raw_model.config,
+                                                "class_weights": self.data.class_weights, **self.recorded})
+        m = self.raw_model
         log.info("training %s (%s, %s, maneuvers=%s) on %d samples, %d steps/epoch of %d, %s",
-                 raw_model.name, raw_model.representation, raw_model.neighbourhood, raw_model.maneuvers,
-                 len(train_idx), steps_per_epoch, global_batch, device)
+                 m.name, m.representation, m.neighbourhood, m.maneuvers, len(self.data.train_idx),
+                 self.data.steps_per_epoch, self.data.global_batch, self.device)
 
-    def state(**extra: Any) -> dict[str, Any]:
-        metrics_bytes = metrics_path.stat().st_size if metrics_path.exists() else 0  # resume truncates to it
-        return {"model": model_state(raw_model), "optimizer": optimizer.state_dict(), "scheduler": None,
-                **s, "config": asdict(cfg), "feature_config": asdict(fc), "world_size": info.world,
-                "rng": rng_state(device), "metrics_bytes": metrics_bytes, "class_weights": class_weights,
-                **recorded, **extra}
+    def run_epoch(self) -> bool:
+        """Train from where the loop stands to the end of the epoch, or to ``max_steps`` inside it; then
+        validate and checkpoint (``validate_and_checkpoint``) and write ``last.pt``. True when
+        ``max_steps`` ends the run (inside the epoch: the "stop" record, and ``last.pt`` with the RNG
+        states of before the validation, so that a resumed run continues exactly)."""
+        s, cfg, data, is_main = self.state, self.cfg, self.data, self.info.is_main
+        phase, epoch, start = s.phase, s.epoch, s.epoch_pos
+        order = training_order(data.train_idx, data.lane_change, cfg, epoch)
+        steps = range(start, data.steps_per_epoch)
+        gb = data.global_batch
+        chunks = ((epoch, p, order[p * gb:(p + 1) * gb]) for p in steps)  # `batches` slices
+        progress = _Progress(data.steps_per_epoch, start, f"{self.raw_model.name} e{epoch + 1} {phase}",
+                             cfg.log_every, is_main)
+        self.model.train()
+        t0 = time.perf_counter()
+        loss_sum, loss_n = (s.epoch_loss_sum, s.epoch_loss_n) if start else (0.0, 0)
+        stopped = False
+        for pos, batch in zip(steps, prefetched(self.batches, chunks, cfg.prefetch)):
+            value = self.train_step(batch.to(self.device, non_blocking=True), phase, epoch)
+            s.step += 1
+            s.epoch_pos = pos + 1
+            loss_sum, loss_n = loss_sum + value, loss_n + 1
+            s.epoch_loss_sum, s.epoch_loss_n = loss_sum, loss_n
+            sps = (pos + 1 - start) * gb / max(time.perf_counter() - t0, 1e-9)
+            progress.update(pos + 1, value, sps)
+            if is_main and cfg.log_every and s.step % cfg.log_every == 0:
+                _append_jsonl(self.metrics_path, {"event": "step", "epoch": epoch + 1, "phase": phase,
+                                                  "step": s.step, "loss": _clean(value), "samples_per_s": sps})
+            if cfg.max_steps and s.step >= cfg.max_steps and pos + 1 < data.steps_per_epoch:
+                stopped = True
+                break
+            if is_main and cfg.checkpoint_every and s.step % cfg.checkpoint_every == 0 \
+                    and pos + 1 < data.steps_per_epoch:  # a crash loses at most checkpoint_every steps
+                self.save_checkpoint("last.pt")
+        progress.close()
+        train_time = time.perf_counter() - t0
+        s.train_s += train_time
+        s.samples_seen += (s.epoch_pos - start) * gb
+        train_loss = D.all_reduce_mean(loss_sum / max(loss_n, 1), self.info)
+        if stopped:  # an early stop inside the epoch (max_steps): validated and checkpointed where it stands
+            s.stop_reason = "max_steps"
+            rng = rng_state(self.device)  # as before the validation: a resumed run continues exactly
+            self.validate_and_checkpoint(phase, epoch, start, train_loss, train_time, partial=True)
+            if is_main:
+                self.save_checkpoint("last.pt", rng=rng)
+                _append_jsonl(self.metrics_path, {"event": "stop", "reason": "max_steps", "epoch": epoch + 1,
+                                                  "phase": phase, "step": s.step, "train_loss": _clean(train_loss)})
+            return True
+        # the end of the epoch: validation, best checkpoint, early stopping, phase change
+        self.validate_and_checkpoint(phase, epoch, start, train_loss, train_time, partial=False)
+        stop = bool(cfg.max_steps) and s.step >= cfg.max_steps and not s.done
+        if stop:
+            s.stop_reason = "max_steps"
+        if is_main:
+            self.save_checkpoint("last.pt")
+        return stop
 
-    def validate() -> dict[str, Any]:
+    def train_step(self, batch, phase: str, epoch: int) -> float:
+        """One optimizer step on ``batch``; its loss. A non-finite loss or gradient norm stops the run
+        before the update (no NaN reaches the weights or a checkpoint)."""
+        cfg, params = self.cfg, self.raw_model.parameters
+        with autocast(self.device, cfg.amp):
+            loss = phase_loss(self.model, batch, phase, self.data.train_losses)
+            # every parameter takes part (the maneuver heads in the MSE phase, a pooling with no
+            # neighbour in the batch): DDP's reducer waits for all of them. Adds exactly 0 to the loss
+            # and gradients; done in one process too so that both step Adam's state identically.
+            loss = loss + 0.0 * sum(p.sum() for p in params())
+        value = float(loss.detach())
+        if not math.isfinite(value):
+            raise TrajpoolError(_nonfinite_message("loss", value, self.state.step + 1, epoch, phase, batch))
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if cfg.grad_clip > 0:
+            norm = float(torch.nn.utils.clip_grad_norm_(params(), cfg.grad_clip))
+            if not math.isfinite(norm):
+                raise TrajpoolError(_nonfinite_message("gradient norm", norm, self.state.step + 1, epoch, phase,
+                                                       batch))
+        self.optimizer.step()
+        self.cpu_share.poll()
+        return value
+
+    def validate(self) -> dict[str, Any]:
+        """The phase loss, RMSE and NLL (1–5 s) on the validation samples, over all processes."""
+        info, phase = self.info, self.state.phase
         sums, loss_sum, n = accumulate(
-            raw_model, assembler, D.shard(val_idx, info), batch_size=cfg.eval_batch_size, device=device,
-            amp=cfg.amp, loss_fn=lambda m, b: phase_loss(m, b, s["phase"], val_losses))
+            self.raw_model, self.assembler, D.shard(self.data.val_idx, info), batch_size=self.cfg.eval_batch_size,
+            device=self.device, amp=self.cfg.amp, loss_fn=lambda m, b: phase_loss(m, b, phase, self.data.val_losses))
         for name in sums.array_names():
             setattr(sums, name, D.all_reduce_sum(getattr(sums, name), info))
         tot = D.all_reduce_sum(np.array([loss_sum, n], np.float64), info)
@@ -495,120 +660,107 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
         return {"val_loss": float(tot[0] / tot[1]) if tot[1] else math.nan, "val_rmse": summary["rmse"],
                 "val_nll": summary["nll"], "val_n": int(tot[1])}
 
-    def validate_and_checkpoint(phase: str, epoch: int, start: int, train_loss: float, train_time: float,
+    def validate_and_checkpoint(self, phase: str, epoch: int, start: int, train_loss: float, train_time: float,
                                 partial: bool) -> None:
         """Validate where training stands: at the end of an epoch (then early stopping and the phase change,
         ``end_of_epoch``), or inside one where an early stop left it (``partial``: the loop state is kept
         as it is, for ``--resume``). Writes ``best.pt`` when ``take_best`` chooses this checkpoint, with
         the phase it was trained in, and the epoch record."""
-        steps_done = s["epoch_pos"] - start
+        s, cfg = self.state, self.cfg
+        steps_done = s.epoch_pos - start
         t1 = time.perf_counter()
-        val = validate()
+        val = self.validate()
         val_time = time.perf_counter() - t1
         best = take_best(s, phase, val["val_loss"], epoch + 1, partial)
         if not partial:
             end_of_epoch(s, val["val_loss"], cfg)
-        rate = steps_done * global_batch / max(train_time, 1e-9)
-        record = {"event": "epoch", "epoch": epoch + 1, "phase": phase, "step": s["step"], "partial": partial,
-                  **({"epoch_pos": s["epoch_pos"]} if partial else {}),
+        rate = steps_done * self.data.global_batch / max(train_time, 1e-9)
+        record = {"event": "epoch", "epoch": epoch + 1, "phase": phase, "step": s.step, "partial": partial,
+                  **({"epoch_pos": s.epoch_pos} if partial else {}),
                   "train_loss": _clean(train_loss), **{k: _clean(v) for k, v in val.items()},
                   "best": best, "epoch_train_s": train_time, "val_s": val_time, "train_samples_per_s": rate}
-        if info.is_main:
+        if self.info.is_main:
             if best:
-                save_checkpoint(out / "best.pt", state(phase=phase))  # the loop may have moved to "nll"
-            _append_jsonl(metrics_path, record)
+                self.save_checkpoint("best.pt", phase=phase)  # the loop may have moved to "nll"
+            _append_jsonl(self.metrics_path, record)
             log.info("epoch %d (%s)%s: train loss %.4g, val loss %.4g, val RMSE %s m, %.1f s, %.0f samples/s%s",
-                     epoch + 1, phase, f", stopped at step {s['step']} ({s['epoch_pos']} of {steps_per_epoch})"
+                     epoch + 1, phase, f", stopped at step {s.step} ({s.epoch_pos} of {self.data.steps_per_epoch})"
                      if partial else "", train_loss, val["val_loss"],
                      " ".join("—" if v is None else f"{v:.2f}" for v in val["val_rmse"]), train_time, rate,
                      " (best)" if best else "")
 
-    # -- loop ----------------------------------------------------------------------------------------
-    stop = False
-    while not s["done"] and not stop:
-        phase, epoch, start = s["phase"], s["epoch"], s["epoch_pos"]
-        order = training_order(train_idx, lane_change, cfg, epoch)
-        steps = range(start, steps_per_epoch)
-        chunks = ((epoch, p, order[p * global_batch:(p + 1) * global_batch]) for p in steps)  # `batches` slices
-        progress = _Progress(steps_per_epoch, start, f"{raw_model.name} e{epoch + 1} {phase}", cfg.log_every,
-                             info.is_main)
-        model.train()
-        t0 = time.perf_counter()
-        loss_sum, loss_n = (s["epoch_loss_sum"], s["epoch_loss_n"]) if start else (0.0, 0)
-        for pos, batch in zip(steps, prefetched(batches, chunks, cfg.prefetch)):
-            batch = batch.to(device, non_blocking=True)
-            with autocast(device, cfg.amp):
-                loss = phase_loss(model, batch, phase, train_losses)
-                # every parameter takes part (the maneuver heads in the MSE phase, a pooling with no
-                # neighbour in the batch): DDP's reducer waits for all of them. Adds exactly 0 to the loss
-                # and gradients; done in one process too so that both step Adam's state identically.
-                loss = loss + 0.0 * sum(p.sum() for p in raw_model.parameters())
-            value = float(loss.detach())
-            if not math.isfinite(value):  # checked before the step: no NaN reaches the weights or a checkpoint
-                raise TrajpoolError(_nonfinite_message("loss", value, s["step"] + 1, epoch, phase, batch))
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            if cfg.grad_clip > 0:
-                norm = float(torch.nn.utils.clip_grad_norm_(raw_model.parameters(), cfg.grad_clip))
-                if not math.isfinite(norm):
-                    raise TrajpoolError(_nonfinite_message("gradient norm", norm, s["step"] + 1, epoch, phase, batch))
-            optimizer.step()
-            cpu_share.poll()
-            s["step"] += 1
-            s["epoch_pos"] = pos + 1
-            loss_sum, loss_n = loss_sum + value, loss_n + 1
-            s["epoch_loss_sum"], s["epoch_loss_n"] = loss_sum, loss_n
-            sps = (pos + 1 - start) * global_batch / max(time.perf_counter() - t0, 1e-9)
-            progress.update(pos + 1, value, sps)
-            if info.is_main and cfg.log_every and s["step"] % cfg.log_every == 0:
-                _append_jsonl(metrics_path, {"event": "step", "epoch": epoch + 1, "phase": phase, "step": s["step"],
-                                             "loss": _clean(value), "samples_per_s": sps})
-            if cfg.max_steps and s["step"] >= cfg.max_steps and pos + 1 < steps_per_epoch:
-                stop = True
-                break
-            if info.is_main and cfg.checkpoint_every and s["step"] % cfg.checkpoint_every == 0 \
-                    and pos + 1 < steps_per_epoch:  # a crash loses at most checkpoint_every steps
-                save_checkpoint(out / "last.pt", state())
-        progress.close()
-        train_time = time.perf_counter() - t0
-        s["train_s"] += train_time
-        s["samples_seen"] += (s["epoch_pos"] - start) * global_batch
-        train_loss = D.all_reduce_mean(loss_sum / max(loss_n, 1), info)
-        if stop:  # an early stop inside the epoch (max_steps): validated and checkpointed where it stands
-            s["stop_reason"] = "max_steps"
-            rng = rng_state(device)  # as before the validation: a resumed run continues exactly
-            validate_and_checkpoint(phase, epoch, start, train_loss, train_time, partial=True)
-            if info.is_main:
-                save_checkpoint(out / "last.pt", state(rng=rng))
-                _append_jsonl(metrics_path, {"event": "stop", "reason": "max_steps", "epoch": epoch + 1,
-                                             "phase": phase, "step": s["step"], "train_loss": _clean(train_loss)})
-            break
+    def checkpoint(self, **extra: Any) -> dict[str, Any]:
+        """The run checkpoint of where training stands (``extra`` replaces or adds entries)."""
+        from trajpool.models.checkpoint import model_state
 
-        # -- end of epoch: validation, best checkpoint, early stopping, phase change --------------------
-        validate_and_checkpoint(phase, epoch, start, train_loss, train_time, partial=False)
-        if cfg.max_steps and s["step"] >= cfg.max_steps and not s["done"]:
-            stop = True
-            s["stop_reason"] = "max_steps"
-        if info.is_main:
-            save_checkpoint(out / "last.pt", state())
+        metrics_bytes = self.metrics_path.stat().st_size if self.metrics_path.exists() else 0  # resume truncates to it
+        return {"model": model_state(self.raw_model), "optimizer": self.optimizer.state_dict(), "scheduler": None,
+                **self.state.to_checkpoint(), "config": asdict(self.cfg), "feature_config": asdict(self.cfg.features),
+                "world_size": self.info.world, "rng": rng_state(self.device), "metrics_bytes": metrics_bytes,
+                "class_weights": self.data.class_weights, **self.recorded, **extra}
 
-    if info.is_main:
-        epochs_done = [r for r in read_jsonl(metrics_path) if r.get("event") == "epoch" and not r.get("partial")]
+    def save_checkpoint(self, name: str, **extra: Any) -> None:
+        save_checkpoint(self.out / name, self.checkpoint(**extra))
+
+    def finish(self) -> None:
+        """summary.json (main process): how the run ended, what best.pt holds, the phases that ran, speed."""
+        if not self.info.is_main:
+            return
+        s, data = self.state, self.data
+        epochs_done = [r for r in read_jsonl(self.metrics_path) if r.get("event") == "epoch" and not r.get("partial")]
         epoch_times = [r["epoch_train_s"] for r in epochs_done]
-        ran = phases_run(s, steps_per_epoch)
-        write_json_atomic(out / "summary.json", {
-            "model": raw_model.name, "finished": bool(s["done"]), "stop_reason": s["stop_reason"],
-            "epochs": s["epoch"], "steps": s["step"], "best_epoch": s["best"]["epoch"],
-            "best_val_loss": _clean(float(s["best"]["val_loss"])),
-            "best_checkpoint": {k: _clean(v) for k, v in s["best"].items()},
-            "phases_run": ran, "nll_phase_ran": "nll" in ran, **recorded,
-            "world_size": info.world, "device": str(device),
-            "train_samples": int(len(train_idx)), "stride": cfg.stride,
-            "train_samples_per_s": _clean(s["samples_seen"] / s["train_s"]) if s["train_s"] > 0 else None,
-            "train_s": s["train_s"], "samples_seen": s["samples_seen"],
+        ran = phases_run(s, data.steps_per_epoch)
+        write_json_atomic(self.out / "summary.json", {
+            "model": self.raw_model.name, "finished": bool(s.done), "stop_reason": s.stop_reason,
+            "epochs": s.epoch, "steps": s.step, "best_epoch": s.best["epoch"],
+            "best_val_loss": _clean(float(s.best["val_loss"])),
+            "best_checkpoint": {k: _clean(v) for k, v in s.best.items()},
+            "phases_run": ran, "nll_phase_ran": "nll" in ran, **self.recorded,
+            "world_size": self.info.world, "device": str(self.device),
+            "train_samples": int(len(data.train_idx)), "stride": self.cfg.stride,
+            "train_samples_per_s": _clean(s.samples_seen / s.train_s) if s.train_s > 0 else None,
+            "train_s": s.train_s, "samples_seen": s.samples_seen,
             "epoch_train_s": _clean(float(np.mean(epoch_times))) if epoch_times else None,
-            "steps_per_epoch": steps_per_epoch,
-            "threads": torch.get_num_threads(), "thread_changes": cpu_share.changes})
+            "steps_per_epoch": data.steps_per_epoch,
+            "threads": torch.get_num_threads(), "thread_changes": self.cpu_share.changes})
+
+
+# --- the loop ----------------------------------------------------------------------------------------
+
+def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
+    """Train one model; returns the run folder (config.toml/json, metrics.jsonl, best.pt, last.pt,
+    summary.json). ``resume``: a run folder whose ``last.pt`` is continued (its saved config is used,
+    except ``max_steps``, which is taken from ``config``)."""
+    from trajpool.data.batch import BatchAssembler, TrainingBatches
+
+    cfg, ckpt, info = configure(config, resume)
+    if ckpt is not None and ckpt.get("done"):
+        log.info("%s: the run has already finished; nothing to resume", cfg.out)
+        D.teardown(info)
+        return Path(cfg.out)
+    device, cpu_share = setup(cfg, info)
+    data = load_data(cfg, ckpt, info)
+
+    raw_model = make_model(cfg, ckpt)  # checkpoints are written from the unwrapped module
+    cfg = replace(cfg, features=cfg.features_for(raw_model))  # what is written (config, checkpoints) names them
+    assembler = BatchAssembler(data.dataset, cfg.features)
+    batches = TrainingBatches(assembler, mirror=cfg.augment_mirror, noise=cfg.augment_noise, seed=cfg.seed,
+                              rank=info.rank, world=info.world)
+    if ckpt is None:  # normalisation statistics from training samples only
+        normalise(raw_model, assembler, data.train_idx, cfg)
+    raw_model.to(device)
+    model = parallel(raw_model, info, device)
+
+    optimizer = torch.optim.Adam(raw_model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    state = LoopState.start(cfg) if ckpt is None else restore(ckpt, cfg, optimizer, device, data.steps_per_epoch)
+
+    run = Training(cfg, info, device, cpu_share, data, model, raw_model, assembler, batches, optimizer, state,
+                   recorded=run_versions(ckpt, data.dataset))
+    run.prepare_folder(ckpt)
+    while not run.state.done:
+        if run.run_epoch():  # max_steps
+            break
+    run.finish()
     D.barrier(info)
     D.teardown(info)
-    return out
+    return run.out
