@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from trajpool.cli import main as cli_main
-from trajpool.evaluate.evaluate import accumulate, evaluate_model
+from trajpool.evaluate.evaluate import accumulate, evaluate_model, predictions
 from trajpool.evaluate.metrics import summarise
 from trajpool.models.prediction import Prediction
 
@@ -66,6 +66,27 @@ def test_polar_predictions_converted_to_cartesian_before_the_error() -> None:
             assert out["rmse"][k] == pytest.approx(expected, rel=1e-4)
             assert out["rmse"][k] > 0.5  # far from the (r, φ)-space error of 0.1
     assert n == len(batch)
+
+
+def test_predictions_take_the_chunks_in_order_in_inference_and_eval_mode() -> None:
+    batch = _batch(5)
+    seen = []
+
+    class Probe(FixedPolar):
+        def forward(self, batch, modes: str = "all") -> Prediction:
+            seen.append((self.training, torch.is_inference_mode_enabled(), modes))
+            return super().forward(batch, modes)
+
+    model = Probe().train()
+    out = list(predictions(model, lambda idx: batch, np.arange(7), batch_size=3, modes="true"))
+    assert [c.tolist() for c, _, _ in out] == [[0, 1, 2], [3, 4, 5], [6]]
+    assert seen == [(False, True, "true")] * 3 and model.training  # eval while predicting, then its own mode
+    assert not torch.is_inference_mode_enabled()
+    chunks = predictions(model, lambda idx: batch, np.arange(7), batch_size=3)
+    next(chunks)
+    assert not model.training  # closed early: back in its own mode
+    chunks.close()
+    assert model.training
 
 
 def test_subsets_partition_the_split_and_json_shape(dataset: Path) -> None:

@@ -37,11 +37,6 @@ def load_inference_model(path: str | Path) -> tuple[torch.nn.Module, dict[str, A
     return run.model, asdict(run.features), run.checkpoint
 
 
-def feature_config(features: Mapping[str, Any]) -> FeatureConfig:
-    """A ``FeatureConfig`` from saved settings (unknown keys ignored)."""
-    return FeatureConfig.from_mapping(features)
-
-
 def as_track_table(tracks: Any, location: str | None = None) -> TrackTable:
     """A ``TrackTable`` from a TrackTable, a pandas DataFrame or a dict of NumPy arrays (SI units).
 
@@ -216,6 +211,7 @@ class Predictor:
         from trajpool.data.batch import BatchAssembler
         from trajpool.data.cleaning import clean
         from trajpool.data.store import Dataset
+        from trajpool.evaluate.evaluate import predictions
 
         table, report = clean(as_track_table(tracks, location))
         log.debug("cleaning: %s", report)
@@ -224,16 +220,13 @@ class Predictor:
             raise InputError("<tracks>", "no vehicle with 3 s of history at the requested frame(s)"
                              + (f" {sorted(np.atleast_1d(at).tolist())}" if at is not None else ""))
         dataset = Dataset.from_tracks(table, samples=triples)
-        assembler = BatchAssembler(dataset, feature_config(self.features))
+        assembler = BatchAssembler(dataset, FeatureConfig.from_mapping(self.features))
         out: dict[str, list[np.ndarray]] = {k: [] for k in ("probs", "mean_rel", "cov")}
-        with torch.no_grad():
-            for start in range(0, dataset.num_samples, self.batch_size):
-                idx = np.arange(start, min(start + self.batch_size, dataset.num_samples), dtype=np.int64)
-                with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
-                    pred = self.model(assembler(idx), modes="all")  # every vehicle of the chunk in one call
-                out["probs"].append(pred.log_weights.double().softmax(-1).numpy())
-                out["mean_rel"].append(pred.mean_xy.double().numpy())
-                out["cov"].append(pred.cov_xy.double().numpy())
+        for _, _, pred in predictions(self.model, assembler, np.arange(dataset.num_samples), batch_size=self.batch_size,
+                                      cpu_bf16=self.bf16):  # every vehicle of a chunk in one call
+            out["probs"].append(pred.log_weights.double().softmax(-1).numpy())
+            out["mean_rel"].append(pred.mean_xy.double().numpy())
+            out["cov"].append(pred.cov_xy.double().numpy())
         keys = dataset.sample_keys()
         rows = np.asarray(dataset.samples["row"])
         origin = np.stack((np.asarray(dataset.tracks["x"])[rows], np.asarray(dataset.tracks["y"])[rows]), axis=1)

@@ -24,7 +24,7 @@ from __future__ import annotations
 import logging
 from contextlib import nullcontext
 from dataclasses import fields
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable, Iterator
 
 import numpy as np
 import torch
@@ -34,6 +34,10 @@ from trajpool.evaluate.metrics import HORIZONS, SubsetSums, keep_class_weights, 
 from trajpool.evaluate.samples import SUBSETS, SampleErrors, split_class_counts, stratified_indices, vehicle_ids
 from trajpool.features import feature_config_for
 from trajpool.threads import CpuShare
+
+if TYPE_CHECKING:
+    from trajpool.data.batch_types import Batch
+    from trajpool.models.prediction import Prediction
 
 log = logging.getLogger(__name__)
 
@@ -51,15 +55,42 @@ def batches(indices: np.ndarray, batch_size: int):
         yield indices[start:start + batch_size]
 
 
+def predictions(model: torch.nn.Module, assembler: Callable, indices: np.ndarray, *, batch_size: int = 512,
+                device: torch.device | str = "cpu", amp: bool = False, cpu_bf16: bool = False, modes: str = "all",
+                cpu_share: CpuShare | None = None) -> Iterator[tuple[np.ndarray, Batch, Prediction]]:
+    """``model`` run over ``indices`` in order, ``batch_size`` at a time: (the chunk of indices, its batch
+    on ``device``, the model's prediction with ``modes``), the prediction in inference mode and under
+    ``autocast`` (``amp``: bfloat16 on CUDA; ``cpu_bf16``: bfloat16 on CPU). The model is in eval mode
+    while the chunks are taken, and back in its own mode when they are done (or the generator is closed).
+    ``cpu_share`` (optional) is polled before each chunk is assembled (trajpool/threads.py)."""
+    device = torch.device(device)
+    cpu_cast = cpu_bf16 and device.type == "cpu"
+    was_training = model.training
+    model.eval()
+    try:
+        for chunk in batches(np.asarray(indices, dtype=np.int64), batch_size):
+            if cpu_share is not None:
+                cpu_share.poll()
+            batch = assembler(chunk).to(device)
+            cast = torch.autocast("cpu", dtype=torch.bfloat16) if cpu_cast else autocast(device, amp)
+            with torch.inference_mode(), cast:
+                pred = model(batch, modes=modes)
+            yield chunk, batch, pred
+    finally:
+        model.train(was_training)
+
+
 @torch.no_grad()
 def accumulate(model: torch.nn.Module, assembler: Callable, indices: np.ndarray, *, batch_size: int = 512,
                device: torch.device | str = "cpu", amp: bool = False,
                loss_fn: Callable | None = None,
                sample_errors: list[np.ndarray] | None = None,
                maneuver_probs: list[np.ndarray] | None = None) -> tuple[SubsetSums, float, int]:
-    """One pass over ``indices`` in order: metric sums, and Σ of ``loss_fn(model, batch)`` × batch size.
+    """One pass over ``indices`` in order (``predictions``): metric sums, and Σ of ``loss_fn(model, batch)``
+    × batch size.
 
-    ``loss_fn`` (optional) computes the training loss (``modes="true"``) for validation.
+    ``loss_fn`` (optional) computes the training loss (``modes="true"``) for validation, under the same
+    autocast as the predictions.
     ``sample_errors`` (optional): a list that receives each batch's (B, 25) float32 squared errors of the
     point prediction, NaN where masked, in the order of ``indices`` (for the bootstrap).
     ``maneuver_probs`` (optional): a list that receives, for a model with maneuver heads, each batch's
@@ -68,18 +99,15 @@ def accumulate(model: torch.nn.Module, assembler: Callable, indices: np.ndarray,
     from trajpool.models.losses import nll_xy
 
     device = torch.device(device)
-    was_training = model.training
-    model.eval()
     sums, loss_sum, n = SubsetSums(), 0.0, 0
     # at most the threads set now, fewer while other processes hold cores (trajpool/threads.py)
     cpu_share = CpuShare(torch.get_num_threads(), enabled=device.type == "cpu")
     try:
-        for chunk in batches(np.asarray(indices, dtype=np.int64), batch_size):
-            cpu_share.poll()
-            batch = assembler(chunk).to(device)
-            with autocast(device, amp):
-                pred = model(batch, modes="all")
-                loss = loss_fn(model, batch) if loss_fn is not None else None
+        for chunk, batch, pred in predictions(model, assembler, indices, batch_size=batch_size, device=device,
+                                              amp=amp, cpu_share=cpu_share):
+            if loss_fn is not None:
+                with autocast(device, amp):
+                    loss_sum += float(loss_fn(model, batch)) * len(chunk)
             pred = _float(pred)
             lat_pred = pred.lat_logits.argmax(-1) if pred.lat_logits is not None else None
             lon_pred = pred.lon_logits.argmax(-1) if pred.lon_logits is not None else None
@@ -91,11 +119,8 @@ def accumulate(model: torch.nn.Module, assembler: Callable, indices: np.ndarray,
                 sample_errors.append(torch.where(batch.fut_mask, sq, torch.nan).cpu().numpy().astype(np.float32))
             if maneuver_probs is not None and lat_pred is not None and lon_pred is not None:
                 maneuver_probs.append(maneuver_rows(pred, batch))
-            if loss is not None:
-                loss_sum += float(loss) * len(chunk)
             n += len(chunk)
     finally:
-        model.train(was_training)
         torch.set_num_threads(cpu_share.max_threads)
     return sums, loss_sum, n
 

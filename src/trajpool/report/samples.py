@@ -11,7 +11,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from trajpool.constants import CLASS_NAMES
 from trajpool.report.scene import LANE_WIDTH, SceneSample, final_errors, pick_samples
@@ -52,24 +51,23 @@ def _subset(indices: np.ndarray, cls: np.ndarray, max_samples: int) -> np.ndarra
     return np.sort(np.concatenate(keep))
 
 
-@torch.no_grad()
 def scene_samples(checkpoint: str | Path, data: str | Path, split: str = "test", max_samples: int = 2048,
                   batch_size: int = 512) -> dict[str, dict[str, Any]]:
     """class name → {"chosen", "worst": SceneSample, "chosen_error", "worst_error": metres}."""
     from trajpool.data.batch import BatchAssembler
     from trajpool.data.store import open_dataset
-    from trajpool.predict import feature_config, load_inference_model
+    from trajpool.evaluate.evaluate import predictions
+    from trajpool.train.run import open_run
 
-    model, features, _ = load_inference_model(checkpoint)
+    run = open_run(checkpoint)
+    model = run.model
     dataset = open_dataset(data)
-    assembler = BatchAssembler(dataset, feature_config(features))
+    assembler = BatchAssembler(dataset, run.features)
     indices = dataset.split_indices(split)
     cls_all = np.asarray(dataset.labels["cls"])
     indices = _subset(indices, cls_all[indices], max_samples)
-    errors = []
-    for start in range(0, len(indices), batch_size):
-        batch = assembler(indices[start:start + batch_size])
-        errors.append(final_errors(model(batch, modes="all"), batch))
+    chunks = predictions(model, assembler, indices, batch_size=batch_size)
+    errors = [final_errors(pred, batch) for _, batch, pred in chunks]
     err = np.concatenate(errors) if errors else np.zeros(0)
     picked = pick_samples(err, cls_all[indices])
     marks = lane_markings(dataset)
@@ -77,8 +75,7 @@ def scene_samples(checkpoint: str | Path, data: str | Path, split: str = "test",
     out: dict[str, dict[str, Any]] = {}
     for name, pos in picked.items():
         chosen = np.array([indices[pos["chosen"]], indices[pos["worst"]]], dtype=np.int64)
-        batch = assembler(chosen)
-        pred = model(batch, modes="all")
+        [(_, batch, pred)] = predictions(model, assembler, chosen, batch_size=len(chosen))
         samples = []
         for i, index in enumerate(chosen):
             row = rows[index]
