@@ -236,3 +236,16 @@ def test_sample_errors_save_load_round_trip(tmp_path) -> None:
     np.savez(tmp_path / "other.npz", x=np.zeros(3))
     with pytest.raises(ValueError, match="not a trajpool sample-errors file"):
         SampleErrors.load(tmp_path / "other.npz")
+
+
+def test_combine_seeds_averages_the_sample_metrics() -> None:
+    e0, e1 = correlated(30), _scaled(correlated(30), 2.0)
+    r0, r1 = _result(e0, [1.0] * 5, 0), _result(e1, [2.0] * 5, 1)
+    for r, v in ((r0, 0.2), (r1, 0.4)):
+        for name, entry in r["subsets"].items():
+            entry["metrics"] = {"miss_rate_2m": None if name == "merge" and v == 0.4 else v}
+    out = combine_seeds([r0, r1], [e0, e1], [0, 1], n_boot=0)
+    assert out["subsets"]["overall"]["metrics"]["miss_rate_2m"] == pytest.approx(0.3)
+    assert out["subsets"]["merge"]["metrics"]["miss_rate_2m"] is None  # undefined for one seed
+    del r1["subsets"]["overall"]["metrics"]  # a result written before the field
+    assert "metrics" not in combine_seeds([r0, r1], [e0, e1], [0, 1], n_boot=0)["subsets"]["overall"]

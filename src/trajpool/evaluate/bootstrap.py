@@ -253,6 +253,7 @@ def combine_seeds(results: list[dict[str, Any]], errors: list[SampleErrors], see
     sample std over seeds, ``rmse_ci`` the vehicle-bootstrap interval of the seed-mean RMSE. Also
     ``maneuver_accuracy``, ``confusion`` and ``maneuver_metrics`` (each precision, recall, AUROC and ECE)
     are means over seeds (so confusion entries may be fractional; a metric null for any seed stays null).
+    The registered sample metrics (``subsets.*.metrics``) are means over seeds too.
     ``per_seed`` keeps each seed's RMSE per subset (and its training record). One seed: that result
     unchanged, plus ``"seeds"``. ``ValueError`` when the seeds were not evaluated on the same samples.
     """
@@ -269,6 +270,10 @@ def combine_seeds(results: list[dict[str, Any]], errors: list[SampleErrors], see
             entry[key] = _mean([e.get(key) for e in entries])
         entry["rmse_std"] = [_std([e["rmse"][k] for e in entries]) for k in range(len(entry["rmse"]))]
         entry["rmse_ci"] = interval_json(rmse_ci(errors, name, horizon, n_boot, ci_seed), entry["rmse"])
+        if all("metrics" in e for e in entries):  # the registered sample metrics, averaged like the rest
+            entry["metrics"] = _mean_dicts([e["metrics"] for e in entries])
+        else:  # a seed evaluated before they existed: no seed-mean to give
+            entry.pop("metrics", None)
     out["maneuver_accuracy"] = _mean_dicts([r.get("maneuver_accuracy") for r in results])
     out["confusion"] = _mean_confusion([r.get("confusion") for r in results])
     if any("maneuver_metrics" in r for r in results):  # results written before it keep their layout

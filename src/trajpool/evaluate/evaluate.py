@@ -31,6 +31,7 @@ import torch
 
 from trajpool.evaluate.maneuvers import maneuver_metrics
 from trajpool.evaluate.metrics import HORIZONS, SubsetSums, keep_class_weights, squared_error, summarise
+from trajpool.evaluate.sample_metrics import SAMPLE_METRICS
 from trajpool.evaluate.samples import SUBSETS, SampleErrors, split_class_counts, stratified_indices, vehicle_ids
 from trajpool.features import feature_config_for
 from trajpool.threads import CpuShare
@@ -99,7 +100,7 @@ def accumulate(model: torch.nn.Module, assembler: Callable, indices: np.ndarray,
     from trajpool.models.losses import nll_xy
 
     device = torch.device(device)
-    sums, loss_sum, n = SubsetSums(), 0.0, 0
+    sums, loss_sum, n = SubsetSums(metric_names=tuple(SAMPLE_METRICS.names())), 0.0, 0
     # at most the threads set now, fewer while other processes hold cores (trajpool/threads.py)
     cpu_share = CpuShare(torch.get_num_threads(), enabled=device.type == "cpu")
     try:
@@ -113,7 +114,8 @@ def accumulate(model: torch.nn.Module, assembler: Callable, indices: np.ndarray,
             lon_pred = pred.lon_logits.argmax(-1) if pred.lon_logits is not None else None
             sums.add(point_xy=pred.point_xy.float(), modes_xy=pred.mean_xy.float(),
                      nll=nll_xy(pred, batch).float(), fut_xy=batch.fut_xy.float(), fut_mask=batch.fut_mask,
-                     cls=batch.cls, lat=batch.lat, lon=batch.lon, lat_pred=lat_pred, lon_pred=lon_pred)
+                     cls=batch.cls, lat=batch.lat, lon=batch.lon, lat_pred=lat_pred, lon_pred=lon_pred,
+                     metrics={name: SAMPLE_METRICS.get(name)(pred, batch) for name in sums.metric_names})
             if sample_errors is not None:
                 sq = squared_error(pred.point_xy.float(), batch.fut_xy.float(), batch.fut_mask)
                 sample_errors.append(torch.where(batch.fut_mask, sq, torch.nan).cpu().numpy().astype(np.float32))

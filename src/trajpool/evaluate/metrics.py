@@ -152,13 +152,24 @@ class SubsetSums:
     lat_confusion: np.ndarray = field(default_factory=lambda: np.zeros((len(CLASS_NAMES), 3, 3), np.int64))
     lon_confusion: np.ndarray = field(default_factory=lambda: np.zeros((len(CLASS_NAMES), 3, 3), np.int64))
     has_maneuvers: bool = False
+    # the registered sample metrics (``evaluate/sample_metrics``) summed per class, column k = name k
+    metric_names: tuple[str, ...] = ()
+    metric_sum: np.ndarray = field(default_factory=lambda: _zeros(len(CLASS_NAMES), 0))
+    metric_n: np.ndarray = field(default_factory=lambda: _zeros(len(CLASS_NAMES), 0))
+
+    def __post_init__(self) -> None:
+        if self.metric_sum.shape[1] != len(self.metric_names):
+            self.metric_sum = _zeros(len(CLASS_NAMES), len(self.metric_names))
+            self.metric_n = _zeros(len(CLASS_NAMES), len(self.metric_names))
 
     def add(self, *, point_xy: torch.Tensor, modes_xy: torch.Tensor, nll: torch.Tensor,
             fut_xy: torch.Tensor, fut_mask: torch.Tensor, cls: torch.Tensor,
             lat: torch.Tensor | None = None, lon: torch.Tensor | None = None,
-            lat_pred: torch.Tensor | None = None, lon_pred: torch.Tensor | None = None) -> None:
+            lat_pred: torch.Tensor | None = None, lon_pred: torch.Tensor | None = None,
+            metrics: dict[str, torch.Tensor] | None = None) -> None:
         """One batch: point (B, 25, 2) and per-mode (B, M, 25, 2) predictions in Cartesian metres,
-        per-step NLL (B, 25), truth (B, 25, 2) with mask (B, 25), evaluation class (B,)."""
+        per-step NLL (B, 25), truth (B, 25, 2) with mask (B, 25), evaluation class (B,); ``metrics``:
+        (B,) values of each of ``metric_names`` (NaN = undefined for that sample)."""
         ncls = len(CLASS_NAMES)
         onehot = torch.nn.functional.one_hot(cls.long(), ncls).double().cpu()  # (B, 4)
         maskd = fut_mask.double().cpu()
@@ -179,10 +190,17 @@ class SubsetSums:
             self.has_maneuvers = True
             self.lat_confusion += class_confusion(cls, lat, lat_pred)
             self.lon_confusion += class_confusion(cls, lon, lon_pred)
+        for k, name in enumerate(self.metric_names):
+            values = (metrics or {})[name].double().cpu()
+            finite = torch.isfinite(values)
+            self.metric_sum[:, k] += (onehot.T @ torch.where(finite, values, 0.0)).numpy()
+            self.metric_n[:, k] += (onehot.T @ finite.double()).numpy()
 
     def merge(self, other: "SubsetSums") -> "SubsetSums":
         """The sums of two shards (e.g. two ranks); returns a new object."""
-        out = SubsetSums(has_maneuvers=self.has_maneuvers or other.has_maneuvers)
+        if self.metric_names != other.metric_names:
+            raise ValueError(f"cannot merge sums of metrics {self.metric_names} and {other.metric_names}")
+        out = SubsetSums(has_maneuvers=self.has_maneuvers or other.has_maneuvers, metric_names=self.metric_names)
         for name in self.array_names():
             setattr(out, name, getattr(self, name) + getattr(other, name))
         return out
@@ -190,7 +208,7 @@ class SubsetSums:
     @staticmethod
     def array_names() -> tuple[str, ...]:
         return ("sq_sum", "nll_sum", "step_count", "n", "n_valid", "ade_sum", "fde_sum", "min_ade_sum",
-                "min_fde_sum", "lat_confusion", "lon_confusion")
+                "min_fde_sum", "lat_confusion", "lon_confusion", "metric_sum", "metric_n")
 
     def subset(self, rows: list[int], weights: np.ndarray | None = None) -> dict:
         """Summary over the classes ``rows``: {"n", "rmse", "nll", "ade", …} as numpy / floats (nan = none).
@@ -201,9 +219,11 @@ class SubsetSums:
         pick = lambda a: np.tensordot(w, a[rows], axes=1)  # noqa: E731
         n_valid = float(pick(self.n_valid))
         mean = lambda s: float(pick(s) / n_valid) if n_valid > 0 else math.nan  # noqa: E731
+        m_sum, m_n = pick(self.metric_sum), pick(self.metric_n)
+        extra = {name: float(m_sum[k] / m_n[k]) if m_n[k] > 0 else math.nan for k, name in enumerate(self.metric_names)}
         return {"n": int(self.n[rows].sum()), "sq_sum": pick(self.sq_sum), "nll_sum": pick(self.nll_sum),
                 "count": pick(self.step_count), "ade": mean(self.ade_sum), "fde": mean(self.fde_sum),
-                "min_ade": mean(self.min_ade_sum), "min_fde": mean(self.min_fde_sum)}
+                "min_ade": mean(self.min_ade_sum), "min_fde": mean(self.min_fde_sum), "metrics": extra}
 
 
 def class_weight_vector(weights: np.ndarray | None) -> np.ndarray:
@@ -247,6 +267,8 @@ def summarise(sums: SubsetSums, horizon: str = "deo", class_weights: np.ndarray 
             "nll": [None if empty else finite_or_none(v) for v in nll_from_sums(s["nll_sum"], s["count"], horizon)],
             **{k: None if empty else finite_or_none(s[k]) for k in ("ade", "fde", "min_ade", "min_fde")},
         }
+        if sums.metric_names:
+            subsets[name]["metrics"] = {k: None if empty else finite_or_none(v) for k, v in s["metrics"].items()}
     out: dict = {"subsets": subsets, "maneuver_accuracy": None, "confusion": None}
     if sums.has_maneuvers:
         weighted = {key: np.tensordot(w, mat, axes=1) for key, mat in
