@@ -41,6 +41,8 @@ def point(bench: dict[str, Any], model: str, results: dict[str, Any], out: Path)
 
 def curve_figure(curve: dict[str, dict[str, list[dict[str, Any]]]]):
     """RMSE at 5 s relative to CV against optimizer steps: one panel per data set, a line per model."""
+    from matplotlib.ticker import NullFormatter
+
     from trajpool.report.figures import colour, new_figure
 
     sets = list(next(iter(curve.values())))
@@ -53,6 +55,9 @@ def curve_figure(curve: dict[str, dict[str, list[dict[str, Any]]]]):
                     color=colour(j, len(curve)))
         ax.axhline(1.0, color="black", lw=0.8, ls="--")
         ax.set_xscale("log")
+        steps = sorted({p["steps"] for per_set in curve.values() for p in per_set[name]})
+        ax.set_xticks(steps, [str(s) for s in steps])
+        ax.xaxis.set_minor_formatter(NullFormatter())
         ax.set_xlabel("optimizer steps (batch 128)")
         ax.set_title(name, fontsize=9)
         ax.grid(alpha=0.3)
