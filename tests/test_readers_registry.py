@@ -21,7 +21,23 @@ def _cols(vehicles, frames):
 def test_registered_readers():
     for name in ("ngsim_text", "ngsim_csv", "deo_mat", "highd"):
         assert name in READERS and READERS.get(name).name == name
-    assert READERS.names() == ["deo_mat", "highd", "ngsim_csv", "ngsim_text"]  # registered once, in one place
+    assert set(READERS.names()) >= {"deo_mat", "highd", "ngsim_csv", "ngsim_text"}  # registered in one place
+
+
+@pytest.mark.parametrize("name", READERS.names())
+def test_every_reader_sniffs_junk_out_and_refuses_it_by_name(name, tmp_path):
+    """What a new reader gets for free: its registered name is its own, it does not claim an empty or a
+    junk file, and reading one is an InputError that names the file (never a traceback)."""
+    reader = READERS.get(name)
+    assert reader.name == name
+    empty, junk = tmp_path / "empty.txt", tmp_path / "junk.csv"
+    empty.write_bytes(b"")
+    junk.write_text("this is not, trajectory data\n1,2\n")
+    assert not reader.sniff(empty) and not reader.sniff(junk)
+    for path in (empty, junk):
+        with pytest.raises(InputError) as e:
+            read_tracks(path, fmt=name)
+        assert path.name in str(e.value)
 
 
 def test_missing_file_and_unknown_format(tmp_path):
