@@ -29,14 +29,17 @@ def _setup(name: str, b: int = 8, seed: int = 0, **kw):
 
 
 def test_registry_lists_the_paper_models_and_attributes():
-    assert MODELS.names() == sorted(["slstm", "csp", "sgan", "polar", "polar_vr", "vlstm", "cv", "cv_raw"])
+    paper = {"slstm", "csp", "sgan", "polar", "polar_vr", "vlstm", "cv", "cv_raw"}
+    assert set(MODELS.names()) >= paper  # a new model is one more entry, and gets every test below
     for name in MODELS.names():
         m = create_model(name)
         assert m.name == name and isinstance(m.config, dict)
         assert m.representation in ("cartesian", "polar", "polar_vr")
         assert m.output_dim == (3 if m.representation == "polar_vr" else 2)
-        assert m.neighbourhood == ("grid" if name in ("slstm", "csp") else "distance")
-        assert m.trainable == (name not in KINEMATIC)
+        assert m.neighbourhood in ("grid", "distance")
+        if name in paper:
+            assert m.neighbourhood == ("grid" if name in ("slstm", "csp") else "distance")
+            assert m.trainable == (name not in KINEMATIC)
     assert create_model("csp", neighbourhood="distance").neighbourhood == "distance"
 
 
