@@ -18,6 +18,7 @@ from collections.abc import Mapping, Sequence
 
 from trajpool import __version__
 from trajpool.errors import TrajpoolError
+from trajpool.progress import set_quiet
 
 COMMANDS: dict[str, str] = {
     "simulate": "simulate highway scenes with Eclipse SUMO, written as NGSIM text files",
@@ -122,13 +123,24 @@ def accept_overrides(parser: argparse.ArgumentParser) -> None:
     parser.accepts_overrides = True
 
 
+def add_log_flags(parser: argparse.ArgumentParser, default: object = False) -> None:
+    """``-v/--verbose`` (debug logging) and ``-q/--quiet`` (``trajpool.progress.set_quiet`` and WARNING
+    logging: only results, warnings and errors), one or the other."""
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("-v", "--verbose", action="store_true", default=default, help="debug logging")
+    group.add_argument("-q", "--quiet", action="store_true", default=default,
+                       help="no progress bars or progress/log lines: only results, warnings and errors")
+
+
 def build_parser(command: str | None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="trajpool", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"trajpool {__version__}")
-    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    add_log_flags(parser)
+    common = argparse.ArgumentParser(add_help=False)  # the same flags after the sub-command's name
+    add_log_flags(common, default=argparse.SUPPRESS)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=CommandParser)
     for name, help_text in COMMANDS.items():
-        p = sub.add_parser(name, help=help_text, description=help_text)
+        p = sub.add_parser(name, help=help_text, description=help_text, parents=[common])
         if name == command:
             module = importlib.import_module(f"trajpool.commands.{name.replace('-', '_')}")
             module.configure(p)
@@ -141,8 +153,10 @@ def main(argv: list[str] | None = None) -> int:
     command = next((a for a in argv if not a.startswith("-")), None)
     parser = build_parser(command if command in COMMANDS else None)
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(message)s", stream=sys.stderr)
+    level = logging.WARNING if args.quiet else logging.DEBUG if args.verbose else logging.INFO
+    logging.basicConfig(level=level, format="%(message)s", stream=sys.stderr)
+    logging.getLogger().setLevel(level)  # also where logging was configured before (basicConfig did nothing)
+    set_quiet(args.quiet)
     if not getattr(args, "_run", None):
         parser.print_help()
         return 0 if args.command is None else 2

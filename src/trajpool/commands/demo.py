@@ -145,7 +145,7 @@ def benchmark_spec(data: Path, out: Path, budget: Budget, test_data: tuple[Path,
                          eval_stride=budget.eval_stride, bootstrap=budget.bootstrap,
                          overrides=(f"val_stride={budget.val_stride}", *MODEL_OVERRIDES), on_stale="rebuild",
                          test_data=tuple(str(p) for p in test_data),
-                         command="trajpool demo " + " ".join(sys.argv[2:]) if len(sys.argv) > 1 else "(python API)")
+                         command="trajpool " + " ".join(sys.argv[1:]) if len(sys.argv) > 1 else "(python API)")
 
 
 def headline(bench: Path) -> str:

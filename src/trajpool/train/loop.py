@@ -35,7 +35,6 @@ import json
 import logging
 import math
 import random
-import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, fields, replace
@@ -51,6 +50,7 @@ from trajpool.errors import TrajpoolError
 from trajpool.evaluate.evaluate import accumulate, autocast
 from trajpool.evaluate.metrics import finite_or_none, summarise
 from trajpool.io import read_jsonl, write_json_atomic, write_text_atomic
+from trajpool.progress import StepProgress
 from trajpool.threads import CpuShare, available_cpus
 from trajpool.train import distributed as D
 from trajpool.train.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
@@ -348,29 +348,6 @@ def _clean(x: Any) -> Any:
     return x
 
 
-class _Progress:
-    """tqdm on an interactive stderr (samples/s, loss, ETA); a log line every ``every`` steps otherwise."""
-
-    def __init__(self, total: int, initial: int, desc: str, every: int, enabled: bool) -> None:
-        self.every, self.enabled, self.bar = max(every, 1), enabled, None
-        if enabled and sys.stderr.isatty():
-            from tqdm import tqdm
-
-            self.bar = tqdm(total=total, initial=initial, desc=desc, unit="step", dynamic_ncols=True, leave=False)
-        self.desc, self.total = desc, total
-
-    def update(self, pos: int, loss: float, sps: float) -> None:
-        if self.bar is not None:
-            self.bar.update(1)
-            self.bar.set_postfix(loss=f"{loss:.4g}", samples_s=f"{sps:.0f}", refresh=False)
-        elif self.enabled and pos % self.every == 0:
-            log.info("%s step %d/%d loss %.4g %.0f samples/s", self.desc, pos, self.total, loss, sps)
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-
-
 def _nonfinite_message(what: str, value: float, step: int, epoch: int, phase: str, batch) -> str:
     """Names the batch (step, sample indices) whose loss or gradient is NaN/inf; nothing is saved for it."""
     idx = batch.index.tolist()
@@ -577,8 +554,8 @@ class Training:
         steps = range(start, data.steps_per_epoch)
         gb = data.global_batch
         chunks = ((epoch, p, order[p * gb:(p + 1) * gb]) for p in steps)  # `batches` slices
-        progress = _Progress(data.steps_per_epoch, start, f"{self.raw_model.name} e{epoch + 1} {phase}",
-                             cfg.log_every, is_main)
+        progress = StepProgress(data.steps_per_epoch, start, f"{self.raw_model.name} e{epoch + 1} {phase}",
+                                cfg.log_every, is_main, log)
         self.model.train()
         t0 = time.perf_counter()
         loss_sum, loss_n = (s.epoch_loss_sum, s.epoch_loss_n) if start else (0.0, 0)
@@ -590,7 +567,7 @@ class Training:
             loss_sum, loss_n = loss_sum + value, loss_n + 1
             s.epoch_loss_sum, s.epoch_loss_n = loss_sum, loss_n
             sps = (pos + 1 - start) * gb / max(time.perf_counter() - t0, 1e-9)
-            progress.update(pos + 1, value, sps)
+            progress.step(pos + 1, value, sps)
             if is_main and cfg.log_every and s.step % cfg.log_every == 0:
                 _append_jsonl(self.metrics_path, {"event": "step", "epoch": epoch + 1, "phase": phase,
                                                   "step": s.step, "loss": _clean(value), "samples_per_s": sps})
