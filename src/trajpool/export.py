@@ -25,6 +25,7 @@ from trajpool.constants import FUT_LEN, GRID_CELL_LEN, GRID_HALF_LEN, GRID_ROWS,
 from trajpool.data.batch_types import Batch
 from trajpool.errors import CheckpointError, TrajpoolError
 from trajpool.features import input_dim, output_dim, to_cartesian
+from trajpool.models.protocol import TrajectoryPredictor
 
 log = logging.getLogger(__name__)
 
@@ -36,7 +37,7 @@ OUTPUT_NAMES = ("mean", "scale_tril", "log_weights")
 class ExportWrapper(nn.Module):
     """``model(batch, modes="all")`` as a function of the four input tensors."""
 
-    def __init__(self, model: nn.Module, angle_encoding: str = "raw"):
+    def __init__(self, model: TrajectoryPredictor, angle_encoding: str = "raw"):
         super().__init__()
         self.model = model.eval()
         self.representation = str(model.representation)
@@ -73,12 +74,12 @@ class ExportWrapper(nn.Module):
         return pred.mean, pred.scale_tril, pred.log_weights
 
 
-def example_inputs(model: nn.Module, batch: int = 4, neighbours: int = 6, angle_encoding: str = "raw",
+def example_inputs(model: TrajectoryPredictor, batch: int = 4, neighbours: int = 6, angle_encoding: str = "raw",
                    seed: int = 0) -> tuple[torch.Tensor, ...]:
     """Plausible random inputs (metres, radians) of the shapes the exported graph takes."""
     g = torch.Generator().manual_seed(seed)
     rep = str(model.representation)
-    f = input_dim(rep, angle_encoding)
+    input_dim(rep, angle_encoding)  # KeyError for a representation it does not know
     t = torch.linspace(-3.0, 0.0, HIST_LEN)
     y = (15.0 + 5.0 * torch.rand(batch, neighbours + 1, 1, generator=g)) * t  # (B, K+1, 16)
     y = y + torch.cat((torch.zeros(batch, 1, 1), 30.0 * torch.rand(batch, neighbours, 1, generator=g) - 15.0), 1)
@@ -103,7 +104,7 @@ def example_inputs(model: nn.Module, batch: int = 4, neighbours: int = 6, angle_
     return hist, nbr_hist, nbr_mask, nbr_cell
 
 
-def export_model(model: nn.Module, fmt: str, out: str | Path, angle_encoding: str = "raw") -> Path:
+def export_model(model: TrajectoryPredictor, fmt: str, out: str | Path, angle_encoding: str = "raw") -> Path:
     """Write ``model`` as TorchScript (``.pt``) or ONNX (``.onnx``) to ``out``; returns the path."""
     from trajpool.io import atomic_path
 
@@ -120,7 +121,7 @@ def export_model(model: nn.Module, fmt: str, out: str | Path, angle_encoding: st
             traced.save(str(tmp))
         else:
             _export_onnx(wrapper, example, tmp)
-    log.debug("exported %s as %s to %s", getattr(model, "name", "model"), fmt, out)
+    log.debug("exported %s as %s to %s", model.name, fmt, out)
     return out
 
 
@@ -135,6 +136,8 @@ def _export_onnx(wrapper: nn.Module, example: tuple[torch.Tensor, ...], path: Pa
         program = torch.export.export(wrapper, example, dynamic_shapes=shapes)
         onnx_program = torch.onnx.export(program, dynamo=True, input_names=list(INPUT_NAMES),
                                          output_names=list(OUTPUT_NAMES), verbose=False)
+    if onnx_program is None:  # only when given a file to write (f=), which this call never is
+        raise TrajpoolError("the ONNX exporter returned no program")
     onnx_program.save(str(path))
 
 

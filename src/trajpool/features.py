@@ -90,6 +90,8 @@ def feature_config_for(model: Any, stored: Mapping[str, Any] | FeatureConfig | N
     """The ``FeatureConfig`` a model is fed with: the stored settings (a run's, when present) over the
     options of the model's own config (its ``angle_encoding``) over the defaults; the representation and
     neighbourhood always the model's."""
+    # not only trajpool models: evaluate_model feeds any module with a representation and neighbourhood
+    # (the tests' stand-ins have no config)
     own = getattr(model, "config", {}) or {}
     kwargs = {k: own[k] for k in OPTION_KEYS if k in own}
     kwargs.update(_known(stored))

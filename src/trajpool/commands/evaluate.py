@@ -11,9 +11,12 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from trajpool.errors import TrajpoolError
+
+if TYPE_CHECKING:
+    from trajpool.models.protocol import TrajectoryPredictor
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -39,7 +42,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 class Target(NamedTuple):
-    model: Any
+    model: TrajectoryPredictor
     features: Any  # the run's FeatureConfig; None for a baseline (evaluated with the model's own)
     source: str  # checkpoint path or model name
     training: dict[str, Any] | None  # ``train.run.Run.training`` of a run, None for a baseline
@@ -54,7 +57,7 @@ def load_target(target: str) -> Target:
     path = Path(target)
     if not path.exists() and target in MODELS:
         model = create_model(target)
-        if getattr(model, "trainable", True):
+        if model.trainable:
             raise TrajpoolError(f"model {target!r} must be trained first: trajpool train --model {target} …; "
                                 f"then evaluate the run folder")
         return Target(model, None, target, None)
@@ -62,16 +65,16 @@ def load_target(target: str) -> Target:
     return Target(run.model, run.features, str(run.checkpoint), run.training)
 
 
-def training_warnings(model: Any, training: dict[str, Any] | None) -> list[str]:
+def training_warnings(model: TrajectoryPredictor, training: dict[str, Any] | None) -> list[str]:
     """A warning when the model learns maneuvers or its uncertainty in the NLL phase and that phase never
     ran (``nll_phase_ran`` false, or unrecorded and the checkpoint is from the MSE phase)."""
-    if training is None or not getattr(model, "trainable", True):
+    if training is None or not model.trainable:
         return []
     ran = training.get("nll_phase_ran")
     never = ran is False or (ran is None and training.get("phase") == "mse")
     if not never:
         return []
-    what = "maneuver recognition and predicted uncertainty" if getattr(model, "maneuvers", False) \
+    what = "maneuver recognition and predicted uncertainty" if model.maneuvers \
         else "predicted uncertainty"
     stop = training.get("stop_reason")
     return [f"the NLL training phase of this run never ran{f' (stopped: {stop})' if stop else ''}: its {what} "

@@ -33,9 +33,9 @@ from torch import nn
 from trajpool.constants import FUT_LEN, LAT_NAMES, LON_NAMES, MODEL_DT, NUM_MODES
 from trajpool.data.batch_types import Batch
 from trajpool.features import cart_to_polar, input_dim, output_dim
+from trajpool.models import distributions as dist
 from trajpool.models.baselines import DEFAULT_METHOD, constant_velocity_xy, cv_weights
 from trajpool.models.lstm import lstm_constant_input, lstm_constant_input_inference, lstm_last_hidden
-from trajpool.models import distributions as dist
 from trajpool.models.normalization import check_stats
 from trajpool.models.pooling import POOLINGS, PoolingInput
 from trajpool.models.prediction import Prediction
@@ -58,6 +58,14 @@ class TrajectoryModel(nn.Module):
     """One encoder–decoder; the pooling is chosen by name (``POOLINGS``)."""
 
     trainable = True
+    # buffers (register_buffer in __init__)
+    in_mean: torch.Tensor
+    in_std: torch.Tensor
+    out_scale: torch.Tensor
+    out_offset: torch.Tensor
+    mode_onehots: torch.Tensor
+    fut_t: torch.Tensor
+    cv_weights: torch.Tensor
 
     def __init__(self, name: str, pooling: str, representation: str = "cartesian",
                  neighbourhood: str = "distance", maneuvers: bool = False, angle_encoding: str = "raw",

@@ -151,6 +151,12 @@ class ConstantVelocity(nn.Module):
     representation = "cartesian"
     output_dim = 2
     input_dim = 2
+    # buffers (register_buffer in __init__)
+    t: torch.Tensor
+    sigma: torch.Tensor
+    in_mean: torch.Tensor
+    in_std: torch.Tensor
+    cv_weights: torch.Tensor
 
     def __init__(self, name: str = "cv", neighbourhood: str = "distance", method: str = DEFAULT_METHOD,
                  sigma0: list[float] | tuple[float, float] = (0.1, 0.2),

@@ -12,16 +12,16 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from torch import nn
 
 from trajpool import __version__
 from trajpool.errors import CheckpointError
 from trajpool.io import atomic_path, load_torch
+from trajpool.models.protocol import TrajectoryPredictor
 
 FORMAT_VERSION = 1
 
 
-def model_state(model: nn.Module) -> dict[str, Any]:
+def model_state(model: TrajectoryPredictor) -> dict[str, Any]:
     """The model as a plain dict: name, config, representation, neighbourhood, version, normalisation
     and the state dict (tensors detached and moved to CPU)."""
     return {
@@ -43,7 +43,7 @@ def is_model_state(obj: Any) -> bool:
     return isinstance(obj, dict) and "state_dict" in obj and "name" in obj
 
 
-def model_from_state(state: dict[str, Any]) -> nn.Module:
+def model_from_state(state: dict[str, Any]) -> TrajectoryPredictor:
     """Rebuild a model from ``model_state`` output; strict: raises CheckpointError on any mismatch."""
     from trajpool.models.registry import MODELS, create_model
 
@@ -55,16 +55,16 @@ def model_from_state(state: dict[str, Any]) -> nn.Module:
                               f"(reads ≤ {FORMAT_VERSION}, trajpool {__version__}); "
                               f"it was written by trajpool {state.get('trajpool_version')}")
     name = state.get("name")
-    if name not in MODELS:
+    if not isinstance(name, str) or name not in MODELS:
         raise CheckpointError(f"checkpoint is for unknown model {name!r}; known: {', '.join(MODELS.names())}")
     try:
         model = create_model(name, **dict(state.get("config") or {}))
     except (TypeError, ValueError, KeyError) as exc:
         raise CheckpointError(f"checkpoint config does not fit model {name!r}: {exc}") from None
-    for key in ("representation", "neighbourhood"):
-        if state.get(key) != getattr(model, key):
+    for key, built in (("representation", model.representation), ("neighbourhood", model.neighbourhood)):
+        if state.get(key) != built:
             raise CheckpointError(f"checkpoint {key} {state.get(key)!r} does not match model {name!r} "
-                                  f"built from its config ({getattr(model, key)!r})")
+                                  f"built from its config ({built!r})")
     sd = state.get("state_dict")
     if not isinstance(sd, dict):
         raise CheckpointError("checkpoint has no state_dict")
@@ -84,13 +84,13 @@ def model_from_state(state: dict[str, Any]) -> nn.Module:
     return model
 
 
-def save_model(model: nn.Module, path: str | Path) -> None:
+def save_model(model: TrajectoryPredictor, path: str | Path) -> None:
     """Write ``model_state(model)`` atomically."""
     with atomic_path(path) as tmp:
         torch.save(model_state(model), tmp)
 
 
-def load_model(path: str | Path, map_location: str | torch.device = "cpu") -> nn.Module:
+def load_model(path: str | Path, map_location: str | torch.device = "cpu") -> TrajectoryPredictor:
     """Load a model file written by ``save_model``, or any checkpoint file holding one under ``"model"``."""
     state = load_torch(path, map_location)
     if isinstance(state, dict) and "model" in state and isinstance(state["model"], dict):

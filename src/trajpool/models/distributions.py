@@ -99,8 +99,10 @@ def log_prob(x: torch.Tensor, mean: torch.Tensor, scale_tril: torch.Tensor) -> t
         for j in range(i):
             acc = acc - scale_tril[..., i, j] * z[j]
         z.append(acc / scale_tril[..., i, i])
-    maha = sum(zi * zi for zi in z)
-    log_det = sum(torch.log(scale_tril[..., i, i]) for i in range(dim))
+    maha, log_det = z[0] * z[0], torch.log(scale_tril[..., 0, 0])
+    for i in range(1, dim):
+        maha = maha + z[i] * z[i]
+        log_det = log_det + torch.log(scale_tril[..., i, i])
     return -0.5 * maha - log_det - 0.5 * dim * LOG_2PI
 
 

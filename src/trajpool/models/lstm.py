@@ -21,6 +21,8 @@ o), so checkpoints keep the standard names and inference can use the fused kerne
 
 from __future__ import annotations
 
+from typing import cast
+
 import torch
 from torch import nn
 from torch.autograd.function import once_differentiable
@@ -63,7 +65,7 @@ class _Recurrence(torch.autograd.Function):
 
     @staticmethod
     @torch.amp.custom_fwd(device_type="cpu", cast_inputs=torch.float32)  # the recurrence stays float32
-    def forward(ctx, gx: torch.Tensor, w_hh: torch.Tensor, steps: int) -> torch.Tensor:  # type: ignore[override]
+    def forward(ctx, gx: torch.Tensor, w_hh: torch.Tensor, steps: int) -> torch.Tensor:
         hs, acts, cells, tanh_c = recurrence(gx, w_hh, steps, save=True)
         ctx.constant = gx.dim() == 2
         ctx.save_for_backward(w_hh, acts, cells, tanh_c, hs)
@@ -110,31 +112,38 @@ class _Recurrence(torch.autograd.Function):
         return grad_gx, grad_w, None
 
 
+def _weights(lstm: nn.LSTM) -> tuple[torch.Tensor, torch.Tensor]:
+    """(W_ih, W_hh) of the first layer (nn.LSTM sets its parameters by name: untyped attributes)."""
+    return cast(torch.Tensor, lstm.weight_ih_l0), cast(torch.Tensor, lstm.weight_hh_l0)
+
+
 def _bias(lstm: nn.LSTM) -> torch.Tensor:
-    return (lstm.bias_ih_l0 + lstm.bias_hh_l0).unsqueeze(1)  # (4H, 1)
+    return (cast(torch.Tensor, lstm.bias_ih_l0) + cast(torch.Tensor, lstm.bias_hh_l0)).unsqueeze(1)  # (4H, 1)
 
 
 def lstm_last_hidden(lstm: nn.LSTM, x_t: torch.Tensor) -> torch.Tensor:
     """``lstm`` (one layer) on x_t (T, E, N) — time-major, transposed — from a zero state → the last
     hidden state (N, H), with the hand-written backward. (Without gradients oneDNN's fused forward is
     2× faster at these sizes: use ``nn.LSTM`` there.)"""
-    w_ih = lstm.weight_ih_l0.unsqueeze(0).expand(x_t.shape[0], -1, -1)
-    gx = torch.baddbmm(_bias(lstm).unsqueeze(0), w_ih, x_t)  # (T, 4H, N)
-    return _Recurrence.apply(gx, lstm.weight_hh_l0, x_t.shape[0])[-1].t()
+    w_ih, w_hh = _weights(lstm)
+    gx = torch.baddbmm(_bias(lstm).unsqueeze(0), w_ih.unsqueeze(0).expand(x_t.shape[0], -1, -1), x_t)  # (T, 4H, N)
+    return _Recurrence.apply(gx, w_hh, x_t.shape[0])[-1].t()
 
 
 def lstm_constant_input(lstm: nn.LSTM, x: torch.Tensor, steps: int) -> torch.Tensor:
     """``lstm`` run ``steps`` steps on the same input x (N, E) at every step → (N, steps, H); the
     input projection is computed once instead of at every step."""
-    gx = torch.addmm(_bias(lstm), lstm.weight_ih_l0, x.t())  # (4H, N)
-    return _Recurrence.apply(gx, lstm.weight_hh_l0, steps).permute(2, 0, 1)
+    w_ih, w_hh = _weights(lstm)
+    gx = torch.addmm(_bias(lstm), w_ih, x.t())  # (4H, N)
+    return _Recurrence.apply(gx, w_hh, steps).permute(2, 0, 1)
 
 
 def lstm_constant_input_inference(lstm: nn.LSTM, head: nn.Linear, x: torch.Tensor, steps: int) -> torch.Tensor:
     """Without gradients, float32 (no autocast): ``head`` applied to every hidden state of ``lstm`` run
     ``steps`` steps on the constant input x (N, E) → (N, steps, P); keeps no per-step state but h."""
-    gx = torch.addmm(_bias(lstm), lstm.weight_ih_l0, x.t())  # (4H, N)
-    hs = recurrence(gx, lstm.weight_hh_l0, steps)[0]  # (T, H, N)
+    w_ih, w_hh = _weights(lstm)
+    gx = torch.addmm(_bias(lstm), w_ih, x.t())  # (4H, N)
+    hs = recurrence(gx, w_hh, steps)[0]  # (T, H, N)
     w = head.weight.unsqueeze(0).expand(steps, -1, -1)
     raw = torch.baddbmm(head.bias.view(1, -1, 1), w, hs)  # (T, P, N), no copy of hs
     return raw.permute(2, 0, 1)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import torch
 
-from trajpool.features import polar_to_cart, to_cartesian
+from trajpool.features import to_cartesian
 
 
 @dataclass(frozen=True)

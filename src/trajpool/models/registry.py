@@ -9,14 +9,13 @@ from __future__ import annotations
 
 from typing import Any, Callable
 
-from torch import nn
-
+from trajpool.models.protocol import TrajectoryPredictor
 from trajpool.registry import Registry
 
-MODELS: Registry[Callable[..., nn.Module]] = Registry("model")
+MODELS: Registry[Callable[..., TrajectoryPredictor]] = Registry("model")
 
 
-def create_model(name: str, **kwargs: Any) -> nn.Module:
+def create_model(name: str, **kwargs: Any) -> TrajectoryPredictor:
     """Build the registered model ``name``; ``None`` kwargs are dropped, unknown ones raise ValueError."""
     builder = MODELS.get(name)
     return builder(**{k: v for k, v in kwargs.items() if v is not None})

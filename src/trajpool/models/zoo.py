@@ -9,10 +9,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from torch import nn
-
 from trajpool.models.backbone import TrajectoryModel
 from trajpool.models.baselines import DEFAULT_METHOD, ROBUST_METHODS, ConstantVelocity
+from trajpool.models.protocol import TrajectoryPredictor
 from trajpool.models.registry import MODELS
 
 COMMON = {"neighbourhood": "distance", "maneuvers": False, "angle_encoding": "raw", "embed_dim": 32,
@@ -39,13 +38,13 @@ def _build(name: str, pooling: str, representation: str, pooling_defaults: dict[
 
 
 @MODELS.register("slstm")
-def slstm(**kwargs: Any) -> nn.Module:
+def slstm(**kwargs: Any) -> TrajectoryPredictor:
     """S-LSTM social pooling: FC per cell (``cell_fc``) + SUM pooling (4, 3) on the 13 × 3 grid."""
     return _build("slstm", "slstm", "cartesian", {"cell_fc": True}, kwargs, neighbourhood="grid")
 
 
 @MODELS.register("csp")
-def csp(**kwargs: Any) -> nn.Module:
+def csp(**kwargs: Any) -> TrajectoryPredictor:
     """Convolutional social pooling (CS-LSTM)."""
     return _build("csp", "csp", "cartesian", {"conv_dim": 64, "out_channels": 16}, kwargs, neighbourhood="grid")
 
@@ -54,25 +53,25 @@ _MLP = {"pos_embed_dim": 64, "mlp_dim": 256}
 
 
 @MODELS.register("sgan")
-def sgan(**kwargs: Any) -> nn.Module:
+def sgan(**kwargs: Any) -> TrajectoryPredictor:
     """S-GAN pooling on Cartesian (Δx, Δy)."""
     return _build("sgan", "sgan", "cartesian", dict(_MLP), kwargs)
 
 
 @MODELS.register("polar")
-def polar(**kwargs: Any) -> nn.Module:
+def polar(**kwargs: Any) -> TrajectoryPredictor:
     """The same max pooling on (r, φ) histories and relative positions; output (r, φ)."""
     return _build("polar", "sgan", "polar", dict(_MLP), kwargs)
 
 
 @MODELS.register("polar_vr")
-def polar_vr(**kwargs: Any) -> nn.Module:
+def polar_vr(**kwargs: Any) -> TrajectoryPredictor:
     """(r, φ, Vr) everywhere, trivariate output, maneuver recognition on by default."""
     return _build("polar_vr", "sgan", "polar_vr", dict(_MLP), kwargs, maneuvers=True)
 
 
 @MODELS.register("vlstm")
-def vlstm(**kwargs: Any) -> nn.Module:
+def vlstm(**kwargs: Any) -> TrajectoryPredictor:
     """No pooling (V-LSTM): the ego's own history only."""
     return _build("vlstm", "none", "cartesian", {}, kwargs)
 
@@ -95,13 +94,13 @@ def _kinematic(name: str, kwargs: dict[str, Any], **fixed: Any) -> ConstantVeloc
 
 
 @MODELS.register("cv")
-def cv(**kwargs: Any) -> nn.Module:
+def cv(**kwargs: Any) -> TrajectoryPredictor:
     """Constant velocity filtered against position noise (``method`` "kalman" or "lsq"), no parameters."""
     return _kinematic("cv", kwargs)
 
 
 @MODELS.register("cv_raw")
-def cv_raw(**kwargs: Any) -> nn.Module:
+def cv_raw(**kwargs: Any) -> TrajectoryPredictor:
     """Constant velocity of the last two raw history points (0.2 s apart): what ``cv`` was before it
     filtered the velocity, kept to show what position noise does to it."""
     return _kinematic("cv_raw", kwargs, method="two_point")

@@ -10,11 +10,14 @@ overrides, TOML files and the configs stored in older checkpoints and config.jso
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Literal
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 from trajpool.config import from_dict, load_config
 from trajpool.errors import TrajpoolError
 from trajpool.features import MODEL_KEYS, OPTION_KEYS, FeatureConfig, feature_config_for
+
+if TYPE_CHECKING:
+    from trajpool.models.protocol import TrajectoryPredictor
 
 
 @dataclass(frozen=True)
@@ -97,13 +100,14 @@ class TrainConfig:
         """A stored config (a checkpoint's ``config``, config.json's ``train``), older flat ones too."""
         return from_dict(cls, data)
 
-    def features_for(self, model: Any) -> FeatureConfig:
+    def features_for(self, model: TrajectoryPredictor) -> FeatureConfig:
         """The run's ``FeatureConfig``: ``features`` with the model's representation and neighbourhood.
         A representation or neighbourhood given in ``features`` other than the default and the model's
         is refused (``neighbourhood=`` and ``model=`` decide them)."""
         default = FeatureConfig()
+        decided = {"representation": model.representation, "neighbourhood": model.neighbourhood}
         for key in MODEL_KEYS:
-            given, wanted = getattr(self.features, key), getattr(model, key)
+            given, wanted = getattr(self.features, key), decided[key]
             if given not in (getattr(default, key), wanted):
                 raise TrajpoolError(f"train config: features.{key}={given!r}, but model {model.name!r} takes "
                                     f"{key}={wanted!r}; the model decides it (choose it with model= or neighbourhood=)")

@@ -17,13 +17,12 @@ from functools import cached_property
 from pathlib import Path
 from typing import Any, Mapping
 
-from torch import nn
-
 from trajpool.config import resolve_aliases
 from trajpool.errors import CheckpointError
 from trajpool.features import FeatureConfig, feature_config_for
 from trajpool.io import load_torch, read_jsonl
 from trajpool.models.checkpoint import is_model_state, model_from_state
+from trajpool.models.protocol import TrajectoryPredictor
 from trajpool.train.checkpoint import run_state
 from trajpool.train.config import TrainConfig
 
@@ -32,7 +31,7 @@ from trajpool.train.config import TrainConfig
 class Run:
     """One opened run (or model file)."""
 
-    model: nn.Module  # rebuilt from the checkpoint, in eval mode
+    model: TrajectoryPredictor  # rebuilt from the checkpoint, in eval mode
     config: dict[str, Any]  # the training config it was trained with ({} for a bare model file)
     features: FeatureConfig  # what the model is fed with (``feature_config_for`` the recorded settings)
     checkpoint: Path  # the checkpoint file read
@@ -91,7 +90,7 @@ def open_run(path: str | Path, checkpoint: str = "best.pt") -> Run:
                phase=phase if isinstance(phase, str) else None)
 
 
-def check_features(model: Any, stored: Mapping[str, Any] | None, source: str | Path) -> None:
+def check_features(model: TrajectoryPredictor, stored: Mapping[str, Any] | None, source: str | Path) -> None:
     """Refuse a checkpoint whose recorded feature settings do not fit the model rebuilt from it.
 
     ``stored``: the feature settings recorded with it (or None when it has none). The model's own
@@ -99,7 +98,7 @@ def check_features(model: Any, stored: Mapping[str, Any] | None, source: str | P
     """
     if not stored:
         return
-    cfg = getattr(model, "config", {}) or {}
+    cfg = model.config
     expected = {"representation": model.representation, "neighbourhood": model.neighbourhood}
     if "angle_encoding" in cfg:
         expected["angle_encoding"] = cfg["angle_encoding"]
