@@ -159,3 +159,42 @@ def test_quiet_and_verbose_exclude_each_other(capsys):
 def test_duration_format():
     assert [P.duration(s) for s in (0, 42.4, 65, 3599, 3600 + 5 * 60 + 20)] == \
         ["0 s", "42 s", "1 min 05 s", "59 min 59 s", "1 h 05 min"]
+
+
+def test_sumo_step_log_drives_the_progress(monkeypatch, tmp_path, caplog):
+    """``sim.run.run_with_progress`` reads the ``Step #t`` lines (``\\r``-separated, split across reads)
+    as simulated seconds; stderr and the return code come back."""
+    from trajpool.sim.run import run_with_progress
+
+    terminal(monkeypatch, False)
+    monkeypatch.setattr(P, "LOG_INTERVAL_S", 0.0)
+    caplog.set_level(logging.INFO)
+    script = ("import sys\n"
+              "for t in range(0, 41, 5):\n"
+              "    sys.stdout.write(f'Step #{t}.00\\r'); sys.stdout.flush()\n"
+              "sys.stdout.write('\\n'); sys.stderr.write('a warning'); sys.exit(3)\n")
+    rc, err = run_with_progress([sys.executable, "-c", script], tmp_path, 40.0, "simulate fake")
+    assert (rc, err) == (3, "a warning")
+    lines = progress_lines(caplog)
+    assert lines and all(line.startswith("simulate fake: ") for line in lines)
+    assert not any("done" in line for line in lines)  # a failed run has no final line
+    assert lines[-1].startswith("simulate fake: 40/40 (100 %)")
+
+
+def test_evaluation_shows_progress_and_validation_does_not(small_dataset, monkeypatch, caplog):
+    from trajpool.data.batch import BatchAssembler
+    from trajpool.data.store import open_dataset
+    from trajpool.evaluate.evaluate import accumulate, evaluate_model
+    from trajpool.features import feature_config_for
+    from trajpool.models import create_model
+
+    terminal(monkeypatch, False)
+    caplog.set_level(logging.INFO)
+    ds, model = open_dataset(small_dataset), create_model("cv")
+    res = evaluate_model(model, ds, split="test", bootstrap=0)
+    n = res["subsets"]["overall"]["n"]
+    (line,) = progress_lines(caplog)  # quicker than the interval: the final line only
+    assert line.startswith(f"evaluating cv: done, {n}/{n} in ")
+    caplog.clear()
+    accumulate(model, BatchAssembler(ds, feature_config_for(model)), ds.split_indices("val"), batch_size=64)
+    assert progress_lines(caplog) == []

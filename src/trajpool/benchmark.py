@@ -40,6 +40,7 @@ import numpy as np
 
 from trajpool.errors import TrajpoolError
 from trajpool.features import REPRESENTATIONS
+from trajpool.progress import Progress
 from trajpool.versions import RUN_VERSIONS, all_versions, describe_stale, stale_keys
 
 log = logging.getLogger(__name__)
@@ -436,8 +437,11 @@ def run_benchmark(spec: BenchmarkSpec) -> dict[str, Any]:
     cross: dict[str, dict[str, dict]] = {name: {} for name in test_sets}
     cross_errors: dict[str, dict[str, list]] = {name: {} for name in test_sets}
     speed: dict[str, dict] = {}
+    weight = {v: 1 if v in BASELINE_VARIANTS else len(spec.seeds) for v in spec.variants}  # runs per variant
+    progress = Progress(sum(weight.values()), "benchmark", "run")
     for variant in spec.variants:
         t0 = time.perf_counter()
+        progress.update(0, variant=variant)
         runs = train_variant(spec, variant, dataset_versions)
         results[variant], errors[variant] = evaluate_variant(spec, dataset, variant, runs, out / "results")
         for name, other in test_sets.items():
@@ -448,6 +452,8 @@ def run_benchmark(spec: BenchmarkSpec) -> dict[str, Any]:
             speed[variant] = next(iter(summaries.values())) if len(summaries) == 1 else _mean_speed(summaries)
         log.info("%s: done in %.0f s (RMSE 1–5 s: %s m)", variant, time.perf_counter() - t0,
                  " ".join(_fmt(v) for v in results[variant]["subsets"]["overall"]["rmse"]))
+        progress.update(weight[variant])
+    progress.close()
 
     main = tabulate(results, errors, out, "In distribution (test split).", spec.bootstrap, spec.ci_seed)
     cross_tables = {name: tabulate(cross[name], cross_errors[name], out / "cross" / name,

@@ -44,6 +44,7 @@ from trajpool.data.splits import SPLIT_NAMES, assign_splits, split_code
 from trajpool.data.tracks import RecordingInfo, TrackTable
 from trajpool.errors import InputError, TrajpoolError
 from trajpool.io import atomic_dir
+from trajpool.progress import Progress
 from trajpool.versions import DATA_VERSIONS, describe_stale, stale_keys
 
 log = logging.getLogger(__name__)
@@ -584,14 +585,19 @@ def write_units(units: Iterable[tuple[TrackTable, Any]], out_dir: str | Path, co
     lon_rules: list[str] = []
     with atomic_dir(out_dir) as tmp:
         writer = _UnitWriter(tmp)
+        # the number of units is known only once they are read: a count with its rate, no ETA
+        progress, rows_done, samples_done = Progress(None, f"prepare {out_dir.name}", "unit"), 0, 0
         for table, report in units:
             arrays = build_arrays(table, config, "all")
             writer.add(arrays, len(table.recordings))
             lon_rules.extend(arrays["_info"]["lon_rules"].tolist())
+            rows_done, samples_done = rows_done + len(table), samples_done + len(arrays["samples"]["row"])
             del arrays
             recordings.extend(table.recordings)
             reports.append(report)
             del table  # before the next unit is read
+            progress.update(1, recordings=len(recordings), rows=f"{rows_done:,}", samples=f"{samples_done:,}")
+        progress.close()
         if writer.units == 0:
             raise InputError(out_dir, "no input tables to write")
         specs = writer.finish()

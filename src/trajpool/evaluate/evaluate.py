@@ -34,6 +34,7 @@ from trajpool.evaluate.metrics import HORIZONS, SubsetSums, keep_class_weights, 
 from trajpool.evaluate.sample_metrics import SAMPLE_METRICS
 from trajpool.evaluate.samples import SUBSETS, SampleErrors, split_class_counts, stratified_indices, vehicle_ids
 from trajpool.features import feature_config_for
+from trajpool.progress import Progress
 from trajpool.threads import CpuShare
 
 if TYPE_CHECKING:
@@ -58,15 +59,21 @@ def batches(indices: np.ndarray, batch_size: int):
 
 def predictions(model: torch.nn.Module, assembler: Callable, indices: np.ndarray, *, batch_size: int = 512,
                 device: torch.device | str = "cpu", amp: bool = False, cpu_bf16: bool = False, modes: str = "all",
-                cpu_share: CpuShare | None = None) -> Iterator[tuple[np.ndarray, Batch, Prediction]]:
+                cpu_share: CpuShare | None = None, progress: bool | str = False
+                ) -> Iterator[tuple[np.ndarray, Batch, Prediction]]:
     """``model`` run over ``indices`` in order, ``batch_size`` at a time: (the chunk of indices, its batch
     on ``device``, the model's prediction with ``modes``), the prediction in inference mode and under
     ``autocast`` (``amp``: bfloat16 on CUDA; ``cpu_bf16``: bfloat16 on CPU). The model is in eval mode
     while the chunks are taken, and back in its own mode when they are done (or the generator is closed).
-    ``cpu_share`` (optional) is polled before each chunk is assembled (trajpool/threads.py)."""
+    ``cpu_share`` (optional) is polled before each chunk is assembled (trajpool/threads.py).
+    ``progress``: a ``trajpool.progress.Progress`` over the samples (a string: its description), each
+    chunk counted once its consumer is done with it; off by default (validation, single predictions)."""
     device = torch.device(device)
     cpu_cast = cpu_bf16 and device.type == "cpu"
     was_training = model.training
+    bar = Progress(len(indices), progress if isinstance(progress, str) else "predicting", "sample",
+                   enabled=bool(progress))
+    finished = False
     model.eval()
     try:
         for chunk in batches(np.asarray(indices, dtype=np.int64), batch_size):
@@ -77,7 +84,10 @@ def predictions(model: torch.nn.Module, assembler: Callable, indices: np.ndarray
             with torch.inference_mode(), cast:
                 pred = model(batch, modes=modes)
             yield chunk, batch, pred
+            bar.update(len(chunk))
+        finished = True
     finally:
+        bar.close(final=finished)
         model.train(was_training)
 
 
@@ -86,7 +96,8 @@ def accumulate(model: torch.nn.Module, assembler: Callable, indices: np.ndarray,
                device: torch.device | str = "cpu", amp: bool = False,
                loss_fn: Callable | None = None,
                sample_errors: list[np.ndarray] | None = None,
-               maneuver_probs: list[np.ndarray] | None = None) -> tuple[SubsetSums, float, int]:
+               maneuver_probs: list[np.ndarray] | None = None,
+               progress: bool | str = False) -> tuple[SubsetSums, float, int]:
     """One pass over ``indices`` in order (``predictions``): metric sums, and Σ of ``loss_fn(model, batch)``
     × batch size.
 
@@ -96,6 +107,7 @@ def accumulate(model: torch.nn.Module, assembler: Callable, indices: np.ndarray,
     point prediction, NaN where masked, in the order of ``indices`` (for the bootstrap).
     ``maneuver_probs`` (optional): a list that receives, for a model with maneuver heads, each batch's
     (B, 8) float32 rows of ``maneuver_rows`` (split them with ``maneuver_fields``); nothing otherwise.
+    ``progress``: passed to ``predictions`` (off for validation).
     """
     from trajpool.models.losses import nll_xy
 
@@ -105,7 +117,7 @@ def accumulate(model: torch.nn.Module, assembler: Callable, indices: np.ndarray,
     cpu_share = CpuShare(torch.get_num_threads(), enabled=device.type == "cpu")
     try:
         for chunk, batch, pred in predictions(model, assembler, indices, batch_size=batch_size, device=device,
-                                              amp=amp, cpu_share=cpu_share):
+                                              amp=amp, cpu_share=cpu_share, progress=progress):
             if loss_fn is not None:
                 with autocast(device, amp):
                     loss_sum += float(loss_fn(model, batch)) * len(chunk)
@@ -175,7 +187,8 @@ def evaluate_model(model: torch.nn.Module, dataset, split: str = "test", horizon
     parts: list[np.ndarray] = []
     probs: list[np.ndarray] = []
     sums, _, _ = accumulate(model, BatchAssembler(dataset, fc), indices, batch_size=batch_size,
-                            device=device, amp=amp, sample_errors=parts, maneuver_probs=probs)
+                            device=device, amp=amp, sample_errors=parts, maneuver_probs=probs,
+                            progress=f"evaluating {getattr(model, 'name', 'model')}")
     errors = SampleErrors(indices, np.asarray(dataset.samples["cls"])[indices], vehicle_ids(dataset, indices),
                           np.concatenate(parts) if parts else np.zeros((0, 25), np.float32), keep_weight,
                           split_class_counts(dataset, split), **maneuver_fields(probs, len(indices)))

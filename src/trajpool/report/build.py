@@ -21,6 +21,7 @@ import numpy as np
 
 from trajpool.errors import InputError, TrajpoolError
 from trajpool.io import atomic_path, read_jsonl, write_text_atomic
+from trajpool.progress import Progress
 from trajpool.report import figures as F
 from trajpool.report.html import Page, markdown_tables
 
@@ -254,6 +255,7 @@ def write_report(root: str | Path, out: str | Path | None = None, data: str | Pa
                    "RMSE in metres at exactly 1–5 s (or the averaged-bucket convention where the evaluation says so); "
                    "NLL in nats per step (Cartesian metres).", cls="note")
     written: list[Path] = []
+    progress = Progress(None, "report", "figure")  # a few seconds: matplotlib, the scene model's pass
 
     def emit(fig, name: str, caption: str) -> None:
         png = F.figure_png(fig)
@@ -261,6 +263,7 @@ def write_report(root: str | Path, out: str | Path | None = None, data: str | Pa
             tmp.write_bytes(png)
         written.append(fig_dir / f"{name}.png")
         page.image(png, caption)
+        progress.update(1, figure=name)
 
     evals = {r.label: r.evaluation for r in results if r.evaluation is not None}
     if evals:
@@ -342,6 +345,7 @@ def write_report(root: str | Path, out: str | Path | None = None, data: str | Pa
                    cls="note")
     html_path = out / "report.html"
     write_text_atomic(html_path, page.render())
+    progress.close()
     log.debug("report written to %s (%d figures)", html_path, len(written))
     return html_path
 

@@ -8,12 +8,15 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import shutil
 import subprocess
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 from trajpool.errors import TrajpoolError
+from trajpool.progress import Progress
 from trajpool.sim.demand import write_routes
 from trajpool.sim.network import Network, build_network
 from trajpool.sim.scenes import Scene
@@ -81,6 +84,37 @@ class SumoRun:
     version: str
 
 
+STEP_LOG = re.compile(rb"Step #([0-9]+(?:\.[0-9]+)?)[\r\n]")
+
+
+def run_with_progress(cmd: list[str], work: Path, end: float, desc: str) -> tuple[int, str]:
+    """Run ``sumo`` (``cmd``, with its step log on stdout) to simulated time ``end`` (s), the step log
+    driving a ``Progress`` in simulated seconds; (return code, stderr). SUMO logs every step
+    (``--step-log.period 1``): its stdout is block-buffered in a pipe, so the lines arrive a buffer
+    (~30 simulated s) at a time, and fewer would arrive far more rarely."""
+    with tempfile.TemporaryFile() as err, Progress(end, desc, "sim s") as progress:
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, cwd=work)
+        try:
+            tail = b""
+            while chunk := proc.stdout.read1(65536):
+                tail += chunk
+                times = STEP_LOG.findall(tail)
+                if times:
+                    progress.advance_to(min(float(times[-1]), end))
+                tail = tail[-64:]
+            returncode = proc.wait()
+            if returncode == 0:
+                progress.advance_to(end)
+            progress.close(final=returncode == 0)  # no "done" line for a failed run
+        finally:
+            if proc.poll() is None:  # interrupted
+                proc.kill()
+                proc.wait()
+            proc.stdout.close()
+        err.seek(0)
+        return returncode, err.read().decode(errors="replace")
+
+
 def run_sumo(scene: Scene, work: Path, *, minutes: float, seed: int, demand_scale: float = 1.0,
              lc_model: str = "sl2015", warmup: float | None = None) -> SumoRun:
     """Build the network and routes in ``work`` and simulate warm-up + ``minutes`` recorded minutes."""
@@ -109,7 +143,7 @@ def run_sumo(scene: Scene, work: Path, *, minutes: float, seed: int, demand_scal
            "--fcd-output.attributes", "x,y,speed,acceleration,lane,type",
            "--fcd-output.filter-edges.input-file", str(edges_file), "--device.fcd.begin", f"{warmup:.1f}",
            "--lanechange-output", str(lc), "--lanechange.overtake-right", "true", "--max-depart-delay", "120", "--time-to-teleport", "300",
-           "--collision.action", "warn", "--no-step-log", "true", "--duration-log.disable", "true",
+           "--collision.action", "warn", "--step-log.period", "1", "--duration-log.disable", "true",
            "--no-warnings", "true"]
     if sublane:
         cmd += ["--lateral-resolution", f"{LATERAL_RESOLUTION}"]
@@ -117,7 +151,7 @@ def run_sumo(scene: Scene, work: Path, *, minutes: float, seed: int, demand_scal
         cmd += ["--precision", "4"]
     log.info("sumo: %s, %.0f s warm-up + %.0f s recorded, %d vehicles scheduled, %s",
              scene.name, warmup, duration, n, lc_model)
-    result = subprocess.run(cmd, capture_output=True, text=True, cwd=work)
-    if result.returncode != 0:
-        raise TrajpoolError(f"sumo failed ({result.returncode}): {result.stderr.strip()[-2000:]}")
+    returncode, stderr = run_with_progress(cmd, work, end, f"simulate {scene.name}")
+    if returncode != 0:
+        raise TrajpoolError(f"sumo failed ({returncode}): {stderr.strip()[-2000:]}")
     return SumoRun(network, fcd, lc, warmup, duration, n, binaries.version)
