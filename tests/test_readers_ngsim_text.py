@@ -230,6 +230,69 @@ def test_blank_lines_inside_the_file_are_skipped(tmp_path):
         np.testing.assert_array_equal(got[c], ref[c])
 
 
+
+def _big_scene(tmp_path, name="big.txt"):
+    """~50 k rows, > 4 MiB: several of the parser's blocks (chunks), odd values in every column."""
+    rng = np.random.default_rng(5)
+    cols = ngsim_columns(n_veh=250, n_frames=200)
+    n = len(cols["Vehicle_ID"])
+    for c in ("Local_X", "Local_Y", "v_Vel", "v_Acc", "v_Length", "v_Width", "Space_Headway"):
+        cols[c] = cols[c] + rng.uniform(-3, 3, n)
+    cols["Lane_ID"] = rng.integers(0, 9, n)
+    cols["v_Class"] = rng.integers(1, 4, n)
+    p = tmp_path / name
+    write_ngsim_text(p, cols)
+    assert p.stat().st_size > 4 << 20
+    return p
+
+
+def test_streamed_read_equals_the_parsed_columns(tmp_path, monkeypatch):
+    from trajpool.data.readers import ngsim_text as nt
+    from trajpool.data.readers._ngsim import table_from_ngsim
+
+    p = _big_scene(tmp_path)
+    sampled = {}
+    monkeypatch.setattr(nt, "warn_if_metres_sampled", lambda path, c: sampled.update(c))
+    streamed = nt._read_streamed(p)
+    assert streamed is not None  # a plain single-space file takes the streamed path
+    raw = parse_ngsim_text(p)
+    ref = table_from_ngsim(raw)
+    assert streamed.keys() == ref.keys()
+    for c in ref:
+        assert streamed[c].dtype == ref[c].dtype, c
+        np.testing.assert_array_equal(streamed[c], ref[c], err_msg=c)
+    for c, v in sampled.items():  # warn_if_metres' every 7th row, across the chunks
+        np.testing.assert_array_equal(v, raw[c][::7], err_msg=c)
+    assert len(sampled) == 5
+
+
+def test_streamed_read_names_a_bad_key_far_into_the_file(tmp_path):
+    p = _big_scene(tmp_path)
+    lines = p.read_bytes().split(b"\n")
+    k = len(lines) - 100  # well past the first 4 MiB block
+    fields = lines[k].split(b" ")
+    fields[1] = b"7.25"
+    lines[k] = b" ".join(fields)
+    p.write_bytes(b"\n".join(lines))
+    with pytest.raises(InputError, match="Frame_ID is") as e:
+        read_tracks(p)
+    assert (e.value.line, e.value.column) == (k + 1, 2)
+
+
+def test_streamed_read_defers_to_the_checks_of_the_whole_file(tmp_path):
+    from trajpool.data.readers import ngsim_text as nt
+
+    p = _big_scene(tmp_path)
+    data = p.read_bytes()
+    assert nt._streamable(p)
+    p.write_bytes(data + b"   ")  # cut in the padding of a last line: parse_ngsim_text's error
+    assert not nt._streamable(p)
+    with pytest.raises(InputError, match="truncated last line"):
+        read_tracks(p)
+    p.write_bytes(b" " * (70 << 10) + b"\n" + data)  # blank for more than the first 64 KiB
+    assert not nt._streamable(p)
+    assert len(read_tracks(p, fmt="ngsim_text")) == len(parse_ngsim_text(p)["Frame_ID"])
+
 # ---- hypothesis: NGSIM text files --------------------------------------------------------------------------
 # Property-based: valid files round-trip, corrupt ones read faithfully or fail with one clear InputError
 # (the contract and the shared generators: reader_cases.py).

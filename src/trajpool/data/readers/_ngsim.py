@@ -40,7 +40,13 @@ def warn_if_metres(path: Path, columns: dict[str, np.ndarray]) -> None:
 
     ``columns``: NGSIM-named columns in NGSIM units. Looks at every 7th row (cheap).
     """
-    c = {k: columns[k][::7] for k in ("v_Length", "Local_X", "Local_Y", "Lane_ID", "Frame_ID")}
+    warn_if_metres_sampled(path, {k: columns[k][::7] for k in ("v_Length", "Local_X", "Local_Y", "Lane_ID",
+                                                                 "Frame_ID")})
+
+
+def warn_if_metres_sampled(path: Path, c: dict[str, np.ndarray]) -> None:
+    """``warn_if_metres`` given its sample already: every 7th row (0, 7, 14, …) of v_Length, Local_X,
+    Local_Y, Lane_ID and Frame_ID (what a reader that never holds whole NGSIM columns passes)."""
     length = c["v_Length"]
     length = length[np.isfinite(length) & (length > 0)]
     reasons = []

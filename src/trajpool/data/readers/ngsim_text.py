@@ -24,20 +24,26 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 
-from trajpool.constants import LANE_ROLES
+from trajpool.constants import FT, LANE_ROLES
 from trajpool.data.readers._ngsim import (NGSIM_COLUMNS, NGSIM_PERIODS, NUMBER_RE, table_from_ngsim,
-                                          warn_if_metres)
-from trajpool.data.readers.base import head_bytes, read_bytes
+                                          warn_if_metres, warn_if_metres_sampled)
+from trajpool.data.readers.base import GZIP_MAGIC, head_bytes, read_bytes
 from trajpool.data.tracks import RecordingInfo, TrackTable, lane_roles_for, normalise_location
 from trajpool.errors import InputError
 
 log = logging.getLogger(__name__)
 
 # The fast path is pyarrow's multi-threaded CSV parser with a single-space delimiter (what
-# write_ngsim_text and the simulator produce: ~1.6 CPU-s for 1.5 M rows). Files padded with
+# write_ngsim_text and the simulator produce: ~0.7 CPU-s for 1.3 M rows). Files padded with
 # runs of blanks or tabs (the original NGSIM releases) fail it and take the whitespace-splitting
 # path (one string per line, split, cast: ~3 CPU-s for 1.5 M padded rows), which also gives the exact line
 # and field of any error. Nothing loops over lines in Python.
+#
+# ``read_ngsim_text`` of a plain (not gzip) file streams it from disk into the parser (no copy of
+# the file in memory) and converts the parsed columns chunk by chunk straight into the track
+# table's SI columns, freeing each parsed column once used: on the 1.3 M-row scene this halves the
+# reader's peak memory, and the fresh pages it no longer touches were most of its system time.
+# Everything else (gzip, padded files, any error) takes ``parse_ngsim_text``, the same checks.
 
 NUM_COLUMNS = len(NGSIM_COLUMNS)
 _COL = {name: i for i, name in enumerate(NGSIM_COLUMNS)}
@@ -296,11 +302,138 @@ def _check_integral(path: Path, data: bytes, columns: dict[str, np.ndarray]) -> 
 def read_ngsim_text(path: str | Path, location: str | None = None) -> TrackTable:
     """One NGSIM trajectory text file (plain or gzip, LF or CRLF) → a one-recording TrackTable (SI)."""
     path = Path(path)
-    columns = parse_ngsim_text(path)
-    warn_if_metres(path, columns)
+    columns = _read_streamed(path)
+    if columns is None:
+        raw = parse_ngsim_text(path)
+        warn_if_metres(path, raw)
+        columns = table_from_ngsim(raw)
+        del raw
     info = recording_info(path, location, "ngsim_text")
-    log.debug("%s: %d rows → recording %s (%s)", path.name, len(columns["Frame_ID"]), info.name, info.location)
-    return TrackTable.from_columns(table_from_ngsim(columns), [info])
+    log.debug("%s: %d rows → recording %s (%s)", path.name, len(columns["frame"]), info.name, info.location)
+    return TrackTable.from_columns(columns, [info])
+
+
+# ---- the streamed fast path of read_ngsim_text ---------------------------------------------------
+
+_EDGE_BYTES = 1 << 16  # how much of each end of a file the checks before streaming look at
+
+
+def _streamable(path: Path) -> bool:
+    """True when ``parse_ngsim_text``'s checks before parsing pass on ``path``'s first and last
+    64 KiB alone: a plain (not gzip) file that is not blank and does not end in a blank line
+    without a newline. False (undecided included) sends the file down ``parse_ngsim_text``."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(_EDGE_BYTES)
+            size = f.seek(0, 2)
+            if not head or head.startswith(GZIP_MAGIC) or head.isspace():
+                return False  # empty, gzip, or blank for 64 KiB: parse_ngsim_text decides
+            if size <= len(head):
+                end = head
+            else:
+                f.seek(max(size - _EDGE_BYTES, 0))
+                end = f.read()
+    except OSError:
+        return False
+    nl = end.rfind(b"\n")
+    if nl < 0 and len(end) < size:
+        return False  # a last line longer than 64 KiB
+    tail = end[nl + 1:]
+    return not (tail and tail.isspace())
+
+
+# NGSIM column → (track table column, how): "ft" times FT into float64; a dtype: cast (the keys,
+# checked to be integers first); "lane"/"vclass": table_from_ngsim's guarded casts.
+_STREAMED: dict[str, tuple[str, object]] = {
+    "Vehicle_ID": ("vehicle", np.int64), "Frame_ID": ("frame", np.int64), "Local_X": ("x", "ft"),
+    "Local_Y": ("y", "ft"), "v_Vel": ("speed", "ft"), "v_Acc": ("accel", "ft"), "Lane_ID": ("lane", "lane"),
+    "v_Length": ("length", "ft"), "v_Width": ("width", "ft"), "v_Class": ("vclass", "vclass"),
+}
+_METRES_COLUMNS = ("v_Length", "Local_X", "Local_Y", "Lane_ID", "Frame_ID")  # what warn_if_metres samples
+
+
+def _read_streamed(path: Path) -> dict[str, np.ndarray] | None:
+    """``table_from_ngsim(parse_ngsim_text(path))`` with the same checks and warning, element for
+    element the same arrays, for a single-space plain file; None when the file needs
+    ``parse_ngsim_text`` (not streamable, or pyarrow's single-space parse fails)."""
+    if not _streamable(path):
+        return None
+    names = [f"c{i}" for i in range(NUM_COLUMNS)]
+    try:
+        with pa.OSFile(str(path)) as source:  # not a path string: no decompression by file name
+            table = pacsv.read_csv(
+                source,
+                read_options=pacsv.ReadOptions(column_names=names, block_size=1 << 22),
+                parse_options=pacsv.ParseOptions(delimiter=" ", quote_char=False),
+                # every column parsed as in _read_single_space, so the same files are refused
+                convert_options=pacsv.ConvertOptions(column_types={n: pa.float64() for n in names},
+                                                     null_values=[], strings_can_be_null=False),
+            )
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError, OSError):
+        return None
+    n = table.num_rows
+    if n == 0:
+        return None
+    parsed: list[pa.ChunkedArray | None] = list(table.columns)
+    del table
+    for i, name in enumerate(NGSIM_COLUMNS):  # the columns no track column needs go first
+        if name not in _STREAMED:
+            parsed[i] = None
+    _release_arrow_memory()
+    out: dict[str, np.ndarray] = {"recording": np.zeros(n, np.int32)}
+    sampled: dict[str, np.ndarray] = {}
+    for name, (column, how) in _STREAMED.items():  # the keys first: their check may refuse the file
+        i = _COL[name]
+        chunks, parsed[i] = parsed[i].chunks, None
+        dest = np.empty(n, dtype=np.float64 if how == "ft" else
+                        {"lane": np.int16, "vclass": np.int8}.get(how, how))  # type: ignore[arg-type]
+        every7 = []
+        pos = 0
+        for chunk in chunks:
+            m = len(chunk)
+            v = _chunk_values(chunk)
+            part = dest[pos:pos + m]
+            if column in ("vehicle", "frame"):
+                with np.errstate(invalid="ignore"):
+                    bad = np.flatnonzero(~np.isfinite(v) | (v != np.rint(v)) | (np.abs(v) >= 2.0**53))
+                if len(bad):
+                    raise _not_an_integer(path, name, v[bad[0]], pos + int(bad[0]))
+                part[...] = v
+            elif how == "ft":
+                np.multiply(v, FT, out=part)
+            elif how == "lane":
+                part[...] = np.where(np.isfinite(v) & (np.abs(v) < 30000), v, 0)
+            else:
+                part[...] = np.where(np.isfinite(v) & (np.abs(v) < 100), v, 0)
+            if name in _METRES_COLUMNS:
+                every7.append(v[(-pos) % 7::7])
+            pos += m
+        del chunks, chunk, v, part
+        _release_arrow_memory()
+        out[column] = dest
+        if name in _METRES_COLUMNS:
+            sampled[name] = np.concatenate(every7)
+    warn_if_metres_sampled(path, sampled)
+    return out
+
+
+def _chunk_values(chunk: pa.Array) -> np.ndarray:
+    """One parsed float64 chunk as a NumPy view (no nulls: no null spellings are allowed)."""
+    if chunk.null_count:  # pragma: no cover - excluded by the convert options
+        return chunk.to_numpy(zero_copy_only=False)
+    return np.frombuffer(chunk.buffers()[1], dtype=np.float64, count=len(chunk), offset=chunk.offset * 8)
+
+
+def _not_an_integer(path: Path, name: str, value: np.float64, row: int) -> InputError:
+    """``_check_integral``'s error for data row ``row`` (0-based), its line found in the file's text."""
+    _, numbers = _lines(path, read_bytes(path))
+    return InputError(path, f"{name} is {value!r}, expected an integer", line=int(numbers[row]),
+                      column=_COL[name] + 1)
+
+
+def _release_arrow_memory() -> None:
+    """Hand the parser's freed buffers back to the OS (its allocator keeps them): NumPy cannot reuse them."""
+    pa.default_memory_pool().release_unused()
 
 
 def _looks_like_ngsim_text(head: bytes) -> bool:
