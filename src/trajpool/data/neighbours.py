@@ -41,7 +41,11 @@ def grid_cell(dx_lane: np.ndarray, dy: np.ndarray) -> np.ndarray:
     row = floor((Δy + 90 ft) / 15 ft + ½) (round half up), kept when |Δy| < 90 ft and |lane offset| ≤ 1.
     The ego's own cell (same lane, row 6) is reported like any other; callers exclude it.
     """
-    dy_ft = np.asarray(dy, dtype=np.float64) / FT
+    return _grid_cell_ft(dx_lane, np.asarray(dy, dtype=np.float64) / FT)
+
+
+def _grid_cell_ft(dx_lane: np.ndarray, dy_ft: np.ndarray) -> np.ndarray:
+    """``grid_cell`` with Δy already in feet (float64)."""
     row = np.floor((dy_ft + GRID_HALF_FT) / CELL_FT + 0.5 + _EPS_FT).astype(np.int64)
     ok = (np.abs(dy_ft) < GRID_HALF_FT - _EPS_FT) & (np.abs(dx_lane) <= 1)
     return np.where(ok, (np.asarray(dx_lane, dtype=np.int64) + 1) * GRID_ROWS + row, -1)
@@ -75,23 +79,29 @@ def find_neighbours(recording: np.ndarray, frame: np.ndarray, x: np.ndarray, y: 
         group = recording[r].astype(np.float64) * n_frames + (frame[r] - f0)
         return group * span + (y[r] - y0)
 
+    row_dtype = np.int32 if cand[-1] < 2**31 else np.int64  # cand ascends here: its last is its largest
     ckey = key(cand)
     order = np.argsort(ckey, kind="stable")
     cand, ckey = cand[order], ckey[order]
+    del order
     # Windows of every candidate, with sorted queries (fast), then looked up for the samples (every
     # sample row has a full history, so it is a candidate).
     lo_c = np.searchsorted(ckey, ckey - half, side="left")
     hi_c = np.searchsorted(ckey, ckey + half, side="right")
+    del ckey
     where = np.full(len(frame), -1, dtype=np.int64)
     where[cand] = np.arange(len(cand))
-    at = where[sample_rows]
+    at = where[sample_rows]  # each sample's own position in window order
+    del where
     if (at < 0).any():
         raise ValueError("every sample row needs a full history (be a candidate)")
-    lo, hi = lo_c[at], hi_c[at]
-    counts = hi - lo
+    lo = lo_c[at]
+    counts = hi_c[at] - lo
+    del lo_c, hi_c
 
-    cx, cy, clane = x[cand], y[cand], lane[cand].astype(np.int64)  # contiguous in window order
-    ego = (x[sample_rows], y[sample_rows], lane[sample_rows].astype(np.int64), sample_rows)
+    # contiguous in window order; lanes as int32 (an int16 difference can overflow int16, never int32)
+    cx, cy, clane = x[cand], y[cand], lane[cand].astype(np.int32)
+    ego = (x[sample_rows], y[sample_rows], lane[sample_rows].astype(np.int32), at)
     cum = np.cumsum(counts)
     bounds, s0 = [], 0
     while s0 < n_samples:
@@ -100,49 +110,59 @@ def find_neighbours(recording: np.ndarray, frame: np.ndarray, x: np.ndarray, y: 
         s1 = min(max(s1, s0 + 1), n_samples)
         bounds.append((s0, s1))
         s0 = s1
+    n_pairs = int(cum[-1])
+    del cum
+    # per sample: entries that are grid only, both, in all; each chunk fills its own slice
+    n0, n1, total = (np.empty(n_samples, np.int64) for _ in range(3))
     # chunks are independent and numpy releases the GIL in its array loops: a thread per core
     workers = min(len(bounds), os.cpu_count() or 1)
     with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="trajpool-nbr") as pool:
-        parts = list(pool.map(lambda b: _chunk(b[0], b[1], lo, counts, cand, cx, cy, clane, ego, d_lat, d_lon),
-                              bounds))
-    cat = np.concatenate([p["cat"] for p in parts])
-    out_rows = np.concatenate([p["row"] for p in parts])
-    cell = np.concatenate([p["cell"] for p in parts])
-    n0 = np.concatenate([p["n0"] for p in parts])
-    n1 = np.concatenate([p["n1"] for p in parts])
-    total = np.concatenate([p["total"] for p in parts])
+        parts = list(pool.map(lambda b: _chunk(b[0], b[1], lo, counts, cand, cx, cy, clane, ego, d_lat, d_lon,
+                                               row_dtype, (n0, n1, total)), bounds))
+    del lo, counts, cx, cy, clane, ego
+    out_rows = np.concatenate([p[0] for p in parts])
+    cell = np.concatenate([p[1] for p in parts])
+    dist = np.concatenate([p[2] for p in parts])
+    del parts
     offsets = np.zeros(n_samples + 1, np.int64)
     np.cumsum(total, out=offsets[1:])
-    log.debug("neighbours: %d samples, %d window pairs, %d entries", n_samples, int(cum[-1]), len(out_rows))
-    return {"offsets": offsets, "grid_end": offsets[:-1] + n0 + n1, "dist_start": offsets[:-1] + n0,
-            "row": out_rows, "cell": cell, "dist": cat >= 1}
+    log.debug("neighbours: %d samples, %d window pairs, %d entries", n_samples, n_pairs, len(out_rows))
+    dist_start = offsets[:-1] + n0
+    return {"offsets": offsets, "grid_end": np.add(dist_start, n1, out=n1), "dist_start": dist_start,
+            "row": out_rows, "cell": cell, "dist": dist}
 
 
 def _chunk(s0: int, s1: int, lo: np.ndarray, counts: np.ndarray, cand: np.ndarray, cx: np.ndarray,
-           cy: np.ndarray, clane: np.ndarray, ego: tuple[np.ndarray, ...], d_lat: float,
-           d_lon: float) -> dict[str, np.ndarray]:
-    """Entries of samples s0…s1-1, sorted by (sample, category, cell, Δy)."""
+           cy: np.ndarray, clane: np.ndarray, ego: tuple[np.ndarray, ...], d_lat: float, d_lon: float,
+           row_dtype: type, per_sample: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...]:
+    """Entries (row, cell, dist) of samples s0…s1-1, sorted by (sample, category, cell, Δy); their
+    counts (grid only, both, all) go into ``per_sample``'s slice s0:s1. ``ego``: the samples'
+    x, y, lane and own position in window order."""
     c = counts[s0:s1]
     total = int(c.sum())
     first = np.cumsum(c) - c
     pos = np.repeat(lo[s0:s1] - first, c) + np.arange(total, dtype=np.int64)
-    sample = np.repeat(np.arange(s0, s1, dtype=np.int64), c)
-    dx = cx[pos] - ego[0][sample]
-    dl = clane[pos] - ego[2][sample]
-    # cheap pre-filter: only adjacent lanes (grid) or laterally close vehicles (distance) survive
-    sel = np.flatnonzero((np.abs(dl) <= 1) | (np.abs(dx) <= d_lat + _EPS_M))
-    pos, dx, dl, sample = pos[sel], dx[sel], dl[sel], sample[sel]
+    dx = cx[pos] - np.repeat(ego[0][s0:s1], c)
+    dl = clane[pos] - np.repeat(ego[2][s0:s1], c)
+    # cheap pre-filter: only adjacent lanes (grid) or laterally close vehicles (distance) survive,
+    # and never the ego itself
+    keep = (np.abs(dl) <= 1) | (np.abs(dx) <= d_lat + _EPS_M)
+    keep &= pos != np.repeat(ego[3][s0:s1], c)
+    sel = np.flatnonzero(keep)
+    del keep
+    sample = np.repeat(np.arange(s0, s1, dtype=np.int64), c)[sel]
+    pos, dx, dl = pos[sel], dx[sel], dl[sel]
+    del sel
     nrow = cand[pos]
-    sel = np.flatnonzero(nrow != ego[3][sample])  # not the ego itself
-    pos, dx, dl, sample, nrow = pos[sel], dx[sel], dl[sel], sample[sel], nrow[sel]
     dy = cy[pos] - ego[1][sample]
     in_dist = (np.abs(dx) <= d_lat + _EPS_M) & (np.abs(dy) <= d_lon + _EPS_M)
-    cell = grid_cell(dl, dy)
+    dy_ft = dy / FT
+    cell = _grid_cell_ft(dl, dy_ft)
     in_grid = (cell >= 0) & (cell != EGO_CELL)
     # One vehicle per cell: the one closest to the cell centre (ties: the first in Δy order).
     gi = np.flatnonzero(in_grid)
     gcell = cell[gi]
-    off_centre = np.abs(dy[gi] / FT - (gcell % GRID_ROWS - GRID_ROWS // 2) * CELL_FT)  # ≤ 7.5 ft
+    off_centre = np.abs(dy_ft[gi] - (gcell % GRID_ROWS - GRID_ROWS // 2) * CELL_FT)  # ≤ 7.5 ft
     group = sample[gi] * 40 + gcell
     o = np.argsort(group + off_centre / 16.0, kind="stable")
     g_sorted = group[o]
@@ -158,7 +178,8 @@ def _chunk(s0: int, s1: int, lo: np.ndarray, counts: np.ndarray, cand: np.ndarra
     o = np.argsort((sample * 3 + cat) * 40 + (cell + 1), kind="stable")
     local = sample - s0
     n = s1 - s0
-    row_dtype = np.int32 if len(cand) and cand[-1] < 2**31 else np.int64
-    return {"cat": cat[o].astype(np.int8), "row": nrow[o].astype(row_dtype), "cell": cell[o].astype(np.int8),
-            "n0": np.bincount(local[cat == 0], minlength=n), "n1": np.bincount(local[cat == 1], minlength=n),
-            "total": np.bincount(local, minlength=n)}
+    n0, n1, n_all = per_sample
+    n0[s0:s1] = np.bincount(local[cat == 0], minlength=n)
+    n1[s0:s1] = np.bincount(local[cat == 1], minlength=n)
+    n_all[s0:s1] = np.bincount(local, minlength=n)
+    return nrow[o].astype(row_dtype), cell[o].astype(np.int8), cat[o] >= 1
