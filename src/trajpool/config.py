@@ -111,7 +111,7 @@ def from_dict(cls: type[C], data: dict[str, Any], prefix: str = "") -> C:
     kwargs = {}
     for name, value in data.items():
         annotation = hints[name]
-        if dataclasses.is_dataclass(annotation):
+        if isinstance(annotation, type) and dataclasses.is_dataclass(annotation):  # a class, never an instance
             if not isinstance(value, dict):
                 raise ValueError(f"{prefix}{name}: expected a table of keys")
             kwargs[name] = from_dict(annotation, value, prefix=f"{prefix}{name}.")

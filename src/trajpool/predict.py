@@ -12,15 +12,17 @@ from __future__ import annotations
 import logging
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
-import torch
 
 from trajpool.constants import FUT_LEN, HIST_FRAMES, LAT_NAMES, LON_NAMES, MODEL_DT
 from trajpool.data.tracks import COLUMNS, RecordingInfo, TrackTable, lane_roles_for, normalise_location
 from trajpool.errors import InputError
 from trajpool.features import FeatureConfig
+
+if TYPE_CHECKING:
+    from trajpool.models.protocol import PredictingModule, TrajectoryPredictor
 
 log = logging.getLogger(__name__)
 
@@ -28,7 +30,7 @@ TRAJPOOL_REQUIRED = ("vehicle", "frame", "x", "y", "lane")
 DEFAULTS = {"recording": 0, "accel": 0.0, "length": 4.5, "width": 1.8, "vclass": 2}
 
 
-def load_inference_model(path: str | Path) -> tuple[torch.nn.Module, dict[str, Any], Path]:
+def load_inference_model(path: str | Path) -> tuple[TrajectoryPredictor, dict[str, Any], Path]:
     """(model in eval mode, feature settings, checkpoint file) of a run folder (its ``best.pt``) or a
     checkpoint: ``trajpool.train.run.open_run``, which refuses settings that do not fit the model."""
     from trajpool.train.run import open_run
@@ -185,7 +187,7 @@ class PredictionResult:
 class Predictor:
     """A trained model plus the feature settings it was trained with."""
 
-    def __init__(self, model: torch.nn.Module, features: Mapping[str, Any], batch_size: int = 1024,
+    def __init__(self, model: PredictingModule, features: Mapping[str, Any], batch_size: int = 1024,
                  bf16: bool = False):
         """``bf16``: run the network under CPU bfloat16 autocast (AMX/AVX-512-BF16 CPUs): 2–3× lower
         latency for 64 agents × 9 modes on the 2-core dev CPU (``benchmarks/run.py``). Measured with a
@@ -232,6 +234,7 @@ class Predictor:
         origin = np.stack((np.asarray(dataset.tracks["x"])[rows], np.asarray(dataset.tracks["y"])[rows]), axis=1)
         names = [r.name for r in table.recordings]
         return PredictionResult(
+            # any module that returns a Prediction may predict (a wrapper, a stand-in): not all have a name
             model=str(getattr(self.model, "name", type(self.model).__name__)),
             recording=[names[int(r)] for r in keys["recording"]],
             vehicle=np.asarray(keys["vehicle"], np.int64), frame=np.asarray(keys["frame"], np.int64),

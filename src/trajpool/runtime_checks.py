@@ -56,7 +56,7 @@ def check_output_dir(path: str | Path, need_bytes: int = 0) -> None:
     except OSError as exc:
         what = {errno.EACCES: "permission denied", errno.EPERM: "permission denied",
                 errno.EROFS: "read-only file system", errno.ENOSPC: "no space left on the device",
-                errno.EDQUOT: "disk quota exceeded"}.get(exc.errno, exc.strerror or str(exc))
+                errno.EDQUOT: "disk quota exceeded"}.get(exc.errno or 0, exc.strerror or str(exc))
         raise TrajpoolError(f"{path}: cannot write to the output folder ({what}); nothing was started") from None
     want = max(int(need_bytes * SAFETY), MIN_FREE_BYTES)
     free = free_bytes(path)

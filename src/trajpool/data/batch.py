@@ -132,7 +132,8 @@ class BatchAssembler:
         ego_rows = np.concatenate((rows[:, None] + HIST_OFFSETS,
                                    np.where(fmask, rows[:, None] + FUT_OFFSETS, rows[:, None])), axis=1)  # (B, 41)
         gather = np.concatenate((ego_rows.ravel(), (nrow[:, None] + HIST_OFFSETS).ravel()))
-        g = np.take(self._pack, gather, axis=0)  # (B·41 + ne·16, 4) x, y, speed, heading (~10x faster than pack[gather])
+        # (B·41 + ne·16, 4) x, y, speed, heading (~10x faster than pack[gather])
+        g = np.take(self._pack, gather, axis=0)
         ge = g[: b * 41].reshape(b, 41, 4)
         gn = g[b * 41:].reshape(ne, 16, 4)
         mirror = augment.mirror if augment is not None else None
@@ -164,16 +165,18 @@ class BatchAssembler:
         # would start a second OpenMP team that fights the training step's for the cores (measured:
         # the step ran at half speed on 2 cores)
         c = n_in.shape[-1]
-        nbr_hist = np.zeros((b * k, 16, c), dtype=np.float32)
+        nbr_hist: np.ndarray = np.zeros((b * k, 16, c), dtype=np.float32)  # (B·K, …), then (B, K, …)
         nbr_hist[flat] = n_in
-        nbr_xy = np.zeros((b * k, 16, 2), dtype=np.float32)
+        nbr_xy: np.ndarray = np.zeros((b * k, 16, 2), dtype=np.float32)
         nbr_xy[flat] = n_xy
         nbr_hist, nbr_xy = nbr_hist.reshape(b, k, 16, c), nbr_xy.reshape(b, k, 16, 2)
         mask = np.zeros(b * k, dtype=bool)
         mask[flat] = True
         cell = np.full(b * k, -1, dtype=np.int64)
         cell[flat] = ncell
-        t = lambda a: torch.from_numpy(np.ascontiguousarray(a))
+        def t(a: np.ndarray) -> torch.Tensor:
+            return torch.from_numpy(np.ascontiguousarray(a))
+
         lab = self._labels
         lat, cls = lab["lat"][idx].astype(np.int64), lab["cls"][idx].astype(np.int64)
         if mirror is not None:

@@ -41,7 +41,7 @@ def split_code(name: str) -> int:
         raise ValueError(f"unknown split {name!r}; valid: {', '.join(SPLIT_NAMES)}") from None
 
 
-def _matlab_round(v: np.ndarray) -> np.ndarray:
+def _matlab_round(v: np.ndarray | float) -> np.ndarray:
     return np.floor(np.asarray(v, dtype=np.float64) + 0.5)
 
 

@@ -61,9 +61,9 @@ def write_ngsim_text(path: str | Path, columns: dict[str, np.ndarray]) -> None:
 def _deo_ids(names: list[str]) -> list[int]:
     """Dataset id per recording: Deo's 1–6 when the names are the six NGSIM periods, else 1…n."""
     known = {f"{loc}-{period}": i + 1 for i, (loc, period) in enumerate(NGSIM_PERIODS)}
-    ids = [known.get(n) for n in names]
-    if all(i is not None for i in ids) and len(set(ids)) == len(ids):
-        return [int(i) for i in ids]  # type: ignore[arg-type]
+    ids = [known[n] for n in names if n in known]
+    if len(ids) == len(names) and len(set(ids)) == len(ids):
+        return ids
     return list(range(1, len(names) + 1))
 
 
@@ -85,8 +85,8 @@ def write_deo_mat(dataset: Any, out_dir: str | Path, layout: str = "deo", compre
     recs = dataset.recordings
     ids = np.asarray(_deo_ids([r.name for r in recs]), dtype=np.int64)
     rec_json = [dict(r.to_json(), dataset_id=int(i)) for r, i in zip(recs, ids)]
-    for r in rec_json:
-        r.pop("extra", None)
+    for entry in rec_json:
+        entry.pop("extra", None)
     meta = json.dumps({"trajpool": "deo_mat export", "layout": layout, "recordings": rec_json})
     samples = dataset.samples
     lo, hi = dataset.neighbour_range("grid")
@@ -104,7 +104,7 @@ def write_deo_mat(dataset: Any, out_dir: str | Path, layout: str = "deo", compre
     gend = np.append(gstart[1:], len(gorder))
     n_ds, n_veh = int(ids.max(initial=0)), int(veh_of_row.max(initial=0))
     written = []
-    for code, (split_name, file_name) in enumerate(SPLIT_FILES.items()):
+    for code, file_name in enumerate(SPLIT_FILES.values()):
         sidx = np.flatnonzero(split == code)
         counts = hi[sidx] - lo[sidx]
         ent = np.repeat(lo[sidx], counts) + (np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts))

@@ -222,9 +222,10 @@ def _mean(values: Sequence[Any]) -> Any:
 
 def _std(values: Sequence[float | None]) -> float | None:
     """Sample standard deviation (ddof = 1) over seeds; None when a seed has no value."""
-    if any(v is None for v in values) or len(values) < 2:
+    present = [v for v in values if v is not None]
+    if len(present) < len(values) or len(values) < 2:
         return None
-    return finite_or_none(float(np.std(values, ddof=1)))
+    return finite_or_none(float(np.std(present, ddof=1)))
 
 
 def _check(results: Sequence[dict[str, Any]], errors: Sequence[SampleErrors], seeds: Sequence[int]) -> None:
@@ -288,9 +289,10 @@ def combine_seeds(results: list[dict[str, Any]], errors: list[SampleErrors], see
 
 def _mean_dicts(values: list[dict[str, Any] | None]) -> dict[str, Any] | None:
     """{"lat", "lon"} accuracies averaged over seeds; None when any seed has none."""
-    if any(v is None for v in values):
+    present = [v for v in values if v is not None]
+    if len(present) < len(values):
         return None
-    return {k: _mean([v.get(k) for v in values]) for k in values[0]}
+    return {k: _mean([v.get(k) for v in present]) for k in present[0]}
 
 
 def _mean_nested(values: list[Any]) -> Any:
@@ -305,12 +307,13 @@ def _mean_nested(values: list[Any]) -> Any:
 
 def _mean_confusion(values: list[dict[str, Any] | None]) -> dict[str, Any] | None:
     """The confusion object with every matrix averaged over seeds (labels kept from the first)."""
-    if any(v is None for v in values):
+    present = [v for v in values if v is not None]
+    if len(present) < len(values):
         return None
-    out = copy.deepcopy(values[0])
+    out = copy.deepcopy(present[0])
     for key in ("lat", "lon"):
-        out[key] = np.mean([v[key] for v in values], axis=0).tolist()
+        out[key] = np.mean([v[key] for v in present], axis=0).tolist()
     if isinstance(out.get("weighted"), dict):
-        out["weighted"] = {k: np.mean([v["weighted"][k] for v in values], axis=0).tolist() for k in ("lat", "lon")}
+        out["weighted"] = {k: np.mean([v["weighted"][k] for v in present], axis=0).tolist() for k in ("lat", "lon")}
     return out
 

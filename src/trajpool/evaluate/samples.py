@@ -178,11 +178,12 @@ class SampleErrors:
         from trajpool.io import atomic_path
 
         path = Path(path)
+        arrays: dict[str, Any] = {"format": np.array(FORMAT), "format_version": np.array(FORMAT_VERSION),
+                                  "index": self.index, "cls": self.cls, "group": self.group, "sq_err": self.sq_err,
+                                  "keep_weight": np.array(self.keep_weight), "n_split": self.n_split,
+                                  **self._maneuver_arrays()}
         with atomic_path(path) as tmp, open(tmp, "wb") as f:
-            np.savez_compressed(f, format=np.array(FORMAT), format_version=np.array(FORMAT_VERSION),
-                                index=self.index, cls=self.cls, group=self.group, sq_err=self.sq_err,
-                                keep_weight=np.array(self.keep_weight), n_split=self.n_split,
-                                **self._maneuver_arrays())
+            np.savez_compressed(f, **arrays)
         return path
 
     @classmethod

@@ -55,7 +55,7 @@ class Group:
     def best(self, row: int) -> set[int]:
         """The column whose value of ``row`` is lowest *and* significantly below every other present
         value (paired vehicle bootstrap of the difference excludes zero); empty otherwise."""
-        vals = [(c, v[row]) for c, v in enumerate(self.values) if v[row] is not None and math.isfinite(v[row])]
+        vals = [(c, x) for c, v in enumerate(self.values) if (x := v[row]) is not None and math.isfinite(x)]
         if len(vals) < 2 or self.errors is None:
             return set()
         low = min(v for _, v in vals)

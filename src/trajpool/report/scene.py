@@ -42,7 +42,8 @@ class SceneSample:
     lane_bounds: tuple[float, ...] | None = None  # lateral positions (m, relative to O) of lane markings
 
     @classmethod
-    def from_batch(cls, batch, pred, i: int, lane_bounds: Sequence[float] | None = None) -> "SceneSample":
+    def from_batch(cls, batch, pred, i: int,
+                   lane_bounds: Sequence[float] | np.ndarray | None = None) -> "SceneSample":
         """Sample ``i`` of a ``Batch`` and its ``Prediction`` (any M)."""
         mask = batch.nbr_mask[i].detach().cpu().numpy().astype(bool)
         return cls(

@@ -65,6 +65,8 @@ def scene_edges(scene: Scene) -> tuple[list[Edge], list[tuple[str, str, dict[int
     conns = [("up", "s1", ident(main)), ("ramp_up", "s1", ident((scene.ramp_lane,)))]
     end_main = "s2"
     if scene.aux_lane:
+        if scene.aux_end is None or scene.offramp_lane is None:
+            raise ValueError(f"scene {scene.name!r}: an auxiliary lane needs aux_end and offramp_lane")
         A = float(scene.aux_end)
         edges += [Edge("s2", R, A, main + aux, scene.speed, True, allow_first=hov),
                   Edge("s3", A, L, main, scene.speed, True, allow_first=hov),

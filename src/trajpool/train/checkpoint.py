@@ -31,7 +31,8 @@ FORMAT_VERSION = 1
 
 def rng_state(device: torch.device | None = None) -> dict[str, Any]:
     """The torch, CUDA (when used), numpy and python RNG states as tensors / plain lists."""
-    np_state = np.random.get_state()
+    np_state = np.random.get_state()  # legacy=True (the default): the 5-tuple, never the dict
+    assert isinstance(np_state, tuple)
     py_state = random.getstate()
     out: dict[str, Any] = {
         "torch": torch.get_rng_state(),

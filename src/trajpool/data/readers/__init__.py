@@ -16,6 +16,7 @@ Adding a format is one module plus one ``READERS.register`` line here.
 from __future__ import annotations
 
 import logging
+from functools import partial
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
@@ -117,9 +118,9 @@ def iter_track_units(paths: str | Path | Iterable[str | Path], fmt: str | None =
         many = getattr(reader, "read_many", None)
         groups: list[Callable[[], TrackTable]]
         if many is not None:
-            groups = [lambda files=files: many(files, location)]
+            groups = [partial(many, files, location)]
         else:
-            groups = [lambda f=f: reader.read(f, location) for f in files]
+            groups = [partial(reader.read, f, location) for f in files]
         for read_group in groups:
             yield _read_sorted(read_group)  # no local name keeps a unit alive while the next is read
 

@@ -28,7 +28,8 @@ GZIP_MAGIC = b"\x1f\x8b"
 
 @runtime_checkable
 class Reader(Protocol):
-    name: str
+    @property
+    def name(self) -> str: ...  # read-only: the readers are frozen dataclasses
 
     def sniff(self, path: Path) -> bool: ...
 

@@ -96,7 +96,7 @@ def _loadmat(path: Path) -> dict[str, Any]:
 def _load_v73(path: Path) -> dict[str, Any]:
     """MATLAB v7.3 files are HDF5: readable with h5py when it is installed."""
     try:
-        import h5py  # type: ignore[import-not-found]
+        import h5py
     except ImportError:
         raise InputError(path, "MATLAB v7.3 (HDF5) .mat file: reading it needs h5py, which is not "
                                "installed (pip install h5py), or re-save it in MATLAB with save(..., '-v7')") from None
@@ -131,7 +131,8 @@ def _cells(path: Path, m: dict[str, Any], name: str) -> np.ndarray | None:
         return None
     c = np.asarray(c)
     if c.dtype != object or c.ndim != 2:
-        raise InputError(path, f"'{name}' must be a 2-D cell array [datasetId, vehicleId], got {c.dtype}{list(c.shape)}")
+        raise InputError(path, f"'{name}' must be a 2-D cell array [datasetId, vehicleId], "
+                               f"got {c.dtype}{list(c.shape)}")
     return c
 
 
@@ -318,7 +319,7 @@ def _build(loaded: list[dict[str, Any]], location: str | None) -> TrackTable:
     # recordings: one per dataset id
     ds_ids = np.unique(ds)
     rec = np.searchsorted(ds_ids, ds).astype(np.int32)
-    meta_recs = {}
+    meta_recs: dict[int, dict[str, Any]] = {}
     for f in loaded:
         for r in f["meta"].get("recordings", []):
             meta_recs.setdefault(int(r.get("dataset_id", 0)), r)

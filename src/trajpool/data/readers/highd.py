@@ -173,12 +173,18 @@ def expand_dir(folder: str | Path) -> list[Path]:
     hits = [p for p in folder.iterdir() if _is_tracks(p)]
     if not hits:
         hits = [p for p in folder.rglob("*") if _is_tracks(p)]
-    return sorted(hits, key=lambda p: (str(p.parent), int(_FILE_RE.match(p.name)["num"])))
+    return sorted(hits, key=lambda p: (str(p.parent), _number(p)))
+
+
+def _number(p: Path) -> int:
+    """NN of a file named NN_kind.csv (−1 for another name; ``expand_dir`` only sorts such names)."""
+    m = _FILE_RE.match(p.name)
+    return int(m["num"]) if m else -1
 
 
 def _is_tracks(p: Path) -> bool:
     m = _FILE_RE.match(p.name)
-    return bool(m) and m["kind"].lower() == "tracks" and p.is_file()
+    return m is not None and m["kind"].lower() == "tracks" and p.is_file()
 
 
 # ---------------------------------------------------------------- CSV with clear errors
@@ -352,7 +358,7 @@ def marking_offsets(upper: np.ndarray, lower: np.ndarray) -> dict[int, np.ndarra
 
 
 def to_road_frame(t: dict[str, np.ndarray], direction: np.ndarray, upper: np.ndarray,
-                  lower: np.ndarray) -> tuple[np.ndarray, ...]:
+                  lower: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
     """Source rows (image coordinates, box corner) → (x lateral, y longitudinal of the front-bumper
     centre, speed, accel along travel, lane, X_ref), per the module docstring; all (n,) except X_ref."""
     x, y, w, h = t["x"], t["y"], t["width"], t["height"]
