@@ -30,7 +30,6 @@ import os
 import platform
 import shlex
 import shutil
-import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -276,7 +275,8 @@ def evaluate_variant(spec: BenchmarkSpec, dataset, variant: str, runs: dict[int,
     per_seed, errors = [], []
     for seed, run in runs.items():
         per = results_dir / "per_seed" / variant
-        res, err = evaluate_or_reuse(spec, dataset, variant, run, per / f"seed{seed}.json", per / f"seed{seed}.errors.npz")
+        res, err = evaluate_or_reuse(spec, dataset, variant, run, per / f"seed{seed}.json",
+                                     per / f"seed{seed}.errors.npz")
         per_seed.append(res)
         errors.append(err)
     combined = combine_seeds(per_seed, errors, list(runs), n_boot=spec.bootstrap, ci_seed=spec.ci_seed)
@@ -485,7 +485,7 @@ def _mean_speed(per_seed: dict[int, dict]) -> dict[str, Any]:
     """Speed figures averaged over seeds (numbers only), for the details table."""
     out: dict[str, Any] = {}
     for key in ("train_samples_per_s", "epoch_train_s", "epochs", "steps"):
-        vals = [s.get(key) for s in per_seed.values() if isinstance(s.get(key), (int, float))]
+        vals = [v for s in per_seed.values() if isinstance(v := s.get(key), (int, float))]
         if vals:
             out[key] = sum(vals) / len(vals)
     return out

@@ -24,7 +24,7 @@ from __future__ import annotations
 import logging
 from contextlib import nullcontext
 from dataclasses import fields
-from typing import TYPE_CHECKING, Any, Callable, Iterator
+from typing import TYPE_CHECKING, Any, Callable, Iterator, Literal, overload
 
 import numpy as np
 import torch
@@ -40,6 +40,7 @@ from trajpool.threads import CpuShare
 if TYPE_CHECKING:
     from trajpool.data.batch_types import Batch
     from trajpool.models.prediction import Prediction
+    from trajpool.models.protocol import PredictingModule
 
 log = logging.getLogger(__name__)
 
@@ -57,7 +58,7 @@ def batches(indices: np.ndarray, batch_size: int):
         yield indices[start:start + batch_size]
 
 
-def predictions(model: torch.nn.Module, assembler: Callable, indices: np.ndarray, *, batch_size: int = 512,
+def predictions(model: PredictingModule, assembler: Callable, indices: np.ndarray, *, batch_size: int = 512,
                 device: torch.device | str = "cpu", amp: bool = False, cpu_bf16: bool = False, modes: str = "all",
                 cpu_share: CpuShare | None = None, progress: bool | str = False
                 ) -> Iterator[tuple[np.ndarray, Batch, Prediction]]:
@@ -92,7 +93,7 @@ def predictions(model: torch.nn.Module, assembler: Callable, indices: np.ndarray
 
 
 @torch.no_grad()
-def accumulate(model: torch.nn.Module, assembler: Callable, indices: np.ndarray, *, batch_size: int = 512,
+def accumulate(model: PredictingModule, assembler: Callable, indices: np.ndarray, *, batch_size: int = 512,
                device: torch.device | str = "cpu", amp: bool = False,
                loss_fn: Callable | None = None,
                sample_errors: list[np.ndarray] | None = None,
@@ -167,7 +168,21 @@ def _float(pred):
     return replace(pred, **changes) if changes else pred
 
 
-def evaluate_model(model: torch.nn.Module, dataset, split: str = "test", horizon: str = "deo", *,
+@overload
+def evaluate_model(model: PredictingModule, dataset, split: str = ..., horizon: str = ..., *,
+                   stride: int = ..., batch_size: int = ..., device: torch.device | str = ..., amp: bool = ...,
+                   feature_config=..., bootstrap: int = ..., ci_seed: int = ...,
+                   return_errors: Literal[False] = ...) -> dict[str, Any]: ...
+
+
+@overload
+def evaluate_model(model: PredictingModule, dataset, split: str = ..., horizon: str = ..., *,
+                   stride: int = ..., batch_size: int = ..., device: torch.device | str = ..., amp: bool = ...,
+                   feature_config=..., bootstrap: int = ..., ci_seed: int = ...,
+                   return_errors: Literal[True]) -> tuple[dict[str, Any], SampleErrors]: ...
+
+
+def evaluate_model(model: PredictingModule, dataset, split: str = "test", horizon: str = "deo", *,
                    stride: int = 1, batch_size: int = 512, device: torch.device | str = "cpu",
                    amp: bool = False, feature_config=None, bootstrap: int = 1000, ci_seed: int = 0,
                    return_errors: bool = False) -> dict[str, Any] | tuple[dict[str, Any], SampleErrors]:
@@ -181,6 +196,8 @@ def evaluate_model(model: torch.nn.Module, dataset, split: str = "test", horizon
         raise ValueError(f"bootstrap must be ≥ 0 resamples, got {bootstrap}")
     fc = feature_config if feature_config is not None else feature_config_for(model)
     indices, keep_weight = stratified_indices(dataset, split, stride)
+    # any module that returns a Prediction is evaluated (the tests' stand-ins): a name and maneuver
+    # heads are read where it has them (every trajpool model does: models.protocol.TrajectoryPredictor)
     log.info("evaluating %s on %d %s samples (stride %d on keep samples, keep weight %.3g)",
              getattr(model, "name", "model"), len(indices), split, stride, keep_weight)
     model = model.to(device)

@@ -3,8 +3,9 @@
 Every registered model (``MODELS``, ``create_model``) is an ``nn.Module`` with the attributes of
 ``TrajectoryPredictor``; the type checker holds each registry entry to it (they are typed to return
 one), so code that has a ``TrajectoryPredictor`` reads ``model.name`` or ``model.trainable`` directly.
-The evaluation functions (``evaluate.evaluate``) take less, a ``PredictingModule``: any ``nn.Module``
-whose call returns a ``Prediction`` (the tests' stand-ins have no ``name`` or ``config``).
+The evaluation functions (``evaluate.evaluate``) and ``predict.Predictor`` take less, a
+``PredictingModule``: an ``nn.Module`` whose call returns a ``Prediction`` and that says which features
+it takes (the tests' stand-ins have no ``name`` or ``config``).
 """
 
 from __future__ import annotations
@@ -19,9 +20,11 @@ from trajpool.models.prediction import Prediction
 
 
 class PredictingModule(Protocol):
-    """An ``nn.Module`` whose ``module(batch, modes)`` is a ``Prediction`` (every ``nn.Module`` type-checks
-    as one: its call is untyped); only the part of ``nn.Module`` used through these types."""
+    """An ``nn.Module`` whose ``module(batch, modes)`` is a ``Prediction``, fed with batches of
+    ``representation`` and ``neighbourhood``; of ``nn.Module`` only the part used through these types."""
 
+    representation: str  # "cartesian" | "polar" | "polar_vr": the features it takes, the space it predicts in
+    neighbourhood: str  # "grid" | "distance": which neighbours its batches hold
     training: bool
 
     def __call__(self, batch: Batch, modes: str = "true") -> Prediction: ...
@@ -46,8 +49,6 @@ class TrajectoryPredictor(PredictingModule, Protocol):
 
     name: str  # the registry name: create_model(model.name, **model.config) rebuilds it
     config: dict[str, Any]  # the resolved constructor arguments (plain JSON types)
-    representation: str  # "cartesian" | "polar" | "polar_vr": the features it takes, the space it predicts in
-    neighbourhood: str  # "grid" | "distance": which neighbours its batches hold
     maneuvers: bool  # maneuver recognition: lat/lon logits, 9 modes with modes="all"
     trainable: bool  # False for the kinematic baselines (nothing to train)
     input_dim: int  # channels per history point

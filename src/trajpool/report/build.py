@@ -181,7 +181,10 @@ def maneuver_metric_rows(evaluation: dict[str, Any]) -> list[list[str]]:
         head = metrics.get(key)
         if not isinstance(head, dict):
             continue
-        parts = {k: head.get(k) if isinstance(head.get(k), dict) else {} for k in ("precision", "recall", "auroc")}
+        parts: dict[str, dict[str, Any]] = {}
+        for k in ("precision", "recall", "auroc"):
+            part = head.get(k)
+            parts[k] = part if isinstance(part, dict) else {}
         names = list(dict.fromkeys(name for part in parts.values() for name in part))
         for i, name in enumerate(names):
             rows.append([title if i == 0 else "", name]
@@ -232,10 +235,11 @@ def _intervals(raw: Any, n: int) -> list[tuple[float, float] | None]:
 def _separated_best(values: list[float], intervals: list[tuple[float, float] | None]) -> int | None:
     """The model whose interval lies below every other model's (all with a value need an interval)."""
     present = [i for i, v in enumerate(values) if np.isfinite(v)]
-    if len(present) < 2 or any(intervals[i] is None for i in present):
+    known = {i: iv for i in present if (iv := intervals[i]) is not None}
+    if len(present) < 2 or len(known) < len(present):
         return None
     best = min(present, key=lambda i: values[i])
-    if all(intervals[best][1] < intervals[i][0] for i in present if i != best):
+    if all(known[best][1] < known[i][0] for i in present if i != best):
         return best
     return None
 
@@ -375,7 +379,8 @@ def generalisation_table(root: str | Path) -> tuple[list[str], list[list[str]], 
     results = {name: _set_results(folder) for name, folder in sets}
     models = list(dict.fromkeys(m for per_set in results.values() for m in per_set))
     header = ["model"] + [f"{name}: {col}" for name, _ in sets for col in ("RMSE 5 s (m)", "× CV 3 s / 5 s")]
-    rows, ratios = [], {name: {} for name, _ in sets}
+    rows: list[list[str]] = []
+    ratios: dict[str, dict[str, float]] = {name: {} for name, _ in sets}
     for model in models:
         row = [model]
         for name, _ in sets:
@@ -449,6 +454,8 @@ def _scenes(page: Page, emit, results: list[RunResult], data, scene_model, max_s
         return (not multimodal, float(rmse[-1]) if np.isfinite(rmse[-1]) else math.inf)
 
     run = min(candidates, key=score)
+    checkpoint = run.checkpoint
+    assert checkpoint is not None  # every candidate has one
     data_path = Path(data) if data is not None else dataset_from_config(run.config, run.folder)
     page.heading("Scenes")
     if data_path is None:
@@ -457,14 +464,14 @@ def _scenes(page: Page, emit, results: list[RunResult], data, scene_model, max_s
         return
     try:
         from trajpool.report.samples import scene_samples
-        picked = scene_samples(run.checkpoint, data_path, max_samples=max_samples)
+        picked = scene_samples(checkpoint, data_path, max_samples=max_samples)
     except TrajpoolError:
         raise
     except ImportError as exc:  # a stage not installed yet
         page.paragraph(f"No scene pictures: {exc}", cls="note")
         log.warning("report: no scene pictures: %s", exc)
         return
-    page.paragraph(f"Model {run.label} ({run.checkpoint.name}) on the test split of {data_path}. For each maneuver "
+    page.paragraph(f"Model {run.label} ({checkpoint.name}) on the test split of {data_path}. For each maneuver "
                    "class: a typical sample (median final error) and the worst sample (largest final error). "
                    "Shaded: 1σ and 2σ ellipses at 1–5 s of the most probable modes.", cls="note")
     from trajpool.report.scene import scene_figure
