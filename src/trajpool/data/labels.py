@@ -60,13 +60,15 @@ def _change_rows(lane: np.ndarray, idx: TrackIndex) -> np.ndarray:
     return cand[idx.track[cand] == idx.track[cand - 1]].astype(np.int64)
 
 
-def lane_changes(table: TrackTable) -> dict[str, np.ndarray]:
+def lane_changes(table: TrackTable, idx: TrackIndex | None = None) -> dict[str, np.ndarray]:
     """Lane-change events of the table (within tracks only), one entry per event.
 
     Keys: recording, vehicle, frame (first frame in the new lane), from_lane, to_lane,
-    direction (-1 left = lane id goes down, +1 right).
+    direction (-1 left = lane id goes down, +1 right). ``idx``: the table's ``track_index``, when
+    the caller has it already.
     """
-    idx = track_index(table.recording, table.vehicle, table.frame)
+    if idx is None:
+        idx = track_index(table.recording, table.vehicle, table.frame)
     rows = _change_rows(table.lane, idx)
     from_lane = table.lane[rows - 1]
     to_lane = table.lane[rows]

@@ -194,7 +194,12 @@ def _splits(recording: np.ndarray, vehicle: np.ndarray, rows: np.ndarray, n_reco
     """Split codes of the samples at ``rows`` of a table (its per-row recording and vehicle columns)."""
     n_rec = max(n_recordings, int(recording.max()) + 1 if len(recording) else 0)
     max_id = np.full(n_rec, np.iinfo(np.int64).min, dtype=np.int64)
-    np.maximum.at(max_id, recording.astype(np.int64), vehicle)
+    if len(recording):
+        # the largest id of each run of one recording (a sorted table has one run per recording),
+        # then per recording: ``np.maximum.at`` over every row was 50 ms on 1.3 M rows
+        rec = recording.astype(np.int64, copy=False)
+        starts = np.flatnonzero(np.concatenate(([True], rec[1:] != rec[:-1])))
+        np.maximum.at(max_id, rec[starts], np.maximum.reduceat(np.asarray(vehicle), starts))
     return assign_splits(recording[rows], vehicle[rows], config.split, config.split_seed, max_vehicle_id=max_id,
                          pool=(recording, vehicle))
 
@@ -219,30 +224,41 @@ def build_arrays(table: TrackTable, config: PrepareConfig | None = None,
                 i = int(np.flatnonzero(dup)[0])
                 raise TrajpoolError(f"duplicate row: vehicle {table.vehicle[i]} frame {fr[i]} appears twice "
                                     "(clean the table first)")
+    from concurrent.futures import ThreadPoolExecutor
+
     idx = lab.track_index(table.recording, table.vehicle, table.frame)
     rows, with_future = _resolve_samples(table, idx, samples)
-    heading = causal_heading(table.x, table.y, idx, config.heading_window, config.heading_min_speed)
-    lat_all, from_lane = lab.lateral_labels(table.lane, idx, config.lat_label)
-    recorded = [r.extra.get("accel_recorded", True) is not False for r in table.recordings]
-    lon_rules = lab.resolve_lon_rules(config.lon_rule, table.accel, table.recording, len(table.recordings), recorded)
-    lon_all, acc_all = lab.longitudinal_by_rule(lon_rules, table.speed, table.accel, table.recording, idx,
-                                                config.lon_threshold)
-    cls_all = lab.evaluation_class(lat_all, from_lane, table.recording, table.recordings)
-    split, leaky = _splits(table.recording, table.vehicle, rows, len(table.recordings), config)
-    all_rows = np.arange(len(table), dtype=np.int64)
-    candidate = all_rows - idx.row_start >= HIST_FRAMES
-    nb = find_neighbours(table.recording, table.frame, table.x, table.y, table.lane, candidate, rows,
-                         config.d_lat, config.d_lon)
+    candidate = np.arange(len(table), dtype=np.int64) - idx.row_start >= HIST_FRAMES
+    # The neighbours take most of the time; their serial steps leave a core idle, so they run in
+    # the background while this thread labels (numpy releases the GIL in its array loops).
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="trajpool-build") as pool:
+        neighbours = pool.submit(find_neighbours, table.recording, table.frame, table.x, table.y, table.lane,
+                                 candidate, rows, config.d_lat, config.d_lon)
+        heading = causal_heading(table.x, table.y, idx, config.heading_window, config.heading_min_speed)
+        lat_all, from_lane = lab.lateral_labels(table.lane, idx, config.lat_label)
+        recorded = [r.extra.get("accel_recorded", True) is not False for r in table.recordings]
+        lon_rules = lab.resolve_lon_rules(config.lon_rule, table.accel, table.recording, len(table.recordings),
+                                          recorded)
+        lon_all, acc_all = lab.longitudinal_by_rule(lon_rules, table.speed, table.accel, table.recording, idx,
+                                                    config.lon_threshold)
+        cls_all = lab.evaluation_class(lat_all, from_lane, table.recording, table.recordings)
+        del from_lane
+        per_sample = {"row": rows, "lat": lat_all[rows], "lon": lon_all[rows], "cls": cls_all[rows]}
+        del lat_all, lon_all, cls_all
+        per_sample["split"], leaky = _splits(table.recording, table.vehicle, rows, len(table.recordings), config)
+        per_sample["fut_frames"] = np.minimum(idx.row_end[rows] - rows, FUT_FRAMES).astype(np.int16)
+        per_sample["lon_accel"] = acc_all[rows].astype(np.float32)
+        del acc_all
+        changes = lab.lane_changes(table, idx)
+        tracks = {**{c: getattr(table, c).astype(d, copy=False) for c, d in _TRACK_DTYPES.items()},
+                  "heading": heading, "track": idx.track.astype(np.int32 if len(idx.start) < 2**31 else np.int64)}
+        nb = neighbours.result()
     row_dtype = np.int32 if len(table) < 2**31 else np.int64
-    changes = lab.lane_changes(table)
     arrays = {
-        "tracks": {**{c: getattr(table, c).astype(d, copy=False) for c, d in _TRACK_DTYPES.items()},
-                   "heading": heading, "track": idx.track.astype(np.int32 if len(idx.start) < 2**31 else np.int64)},
+        "tracks": tracks,
         "track_index": {"start": idx.start, "length": idx.length},
-        "samples": {"row": rows, "lat": lat_all[rows], "lon": lon_all[rows], "cls": cls_all[rows],
-                    "split": split, "fut_frames": np.minimum(idx.row_end[rows] - rows, FUT_FRAMES).astype(np.int16),
-                    "lon_accel": acc_all[rows].astype(np.float32), "nbr_offsets": nb["offsets"],
-                    "nbr_grid_end": nb["grid_end"], "nbr_dist_start": nb["dist_start"]},
+        "samples": {**per_sample, "nbr_offsets": nb["offsets"], "nbr_grid_end": nb["grid_end"],
+                    "nbr_dist_start": nb["dist_start"]},
         "neighbours": {"row": nb["row"].astype(row_dtype, copy=False), "cell": nb["cell"], "dist": nb["dist"]},
         "lane_changes": changes,
     }
