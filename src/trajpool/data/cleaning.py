@@ -136,6 +136,8 @@ def _impossible(t: TrackTable) -> dict[str, np.ndarray]:
 
     def claim(reason: str, mask: np.ndarray) -> None:
         nonlocal claimed
+        if not mask.any():  # the usual case: nothing to claim, nothing changes
+            return
         out[reason] |= mask & ~claimed
         claimed = claimed | mask
 
@@ -176,6 +178,17 @@ def _refuse(t: TrackTable, bad: np.ndarray, counts: dict[str, int]) -> None:
     raise InputError(source, f"recording {name}, vehicle {t.vehicle[i]}, frame {t.frame[i]}: {column} = {value:g} "
                              f"is outside its valid range {valid} ({int(bad.sum())} such rows: {total}); "
                              "without strict mode these rows are dropped and counted")
+
+
+def _is_sorted(t: TrackTable) -> bool:
+    """True when the rows are in (recording, vehicle, frame) order, ties allowed: exactly when the
+    stable lexsort of ``clean`` is the identity. Comparisons, not differences (no overflow)."""
+    if len(t) < 2:
+        return True
+    rec, veh, fr = t.recording, t.vehicle, t.frame
+    later = (rec[1:] > rec[:-1]) | ((rec[1:] == rec[:-1]) & ((veh[1:] > veh[:-1])
+                                                             | ((veh[1:] == veh[:-1]) & (fr[1:] >= fr[:-1]))))
+    return bool(later.all())
 
 
 def _same_key(t: TrackTable) -> np.ndarray:
@@ -263,9 +276,8 @@ def clean(table: TrackTable, *, max_gap: int = MAX_GAP, strict: bool = False) ->
     if strict and bad.any():
         _refuse(table, bad, report.dropped)
     t = table.take(~bad) if bad.any() else table
-    order = np.lexsort((t.frame, t.vehicle, t.recording))  # stable: duplicates keep source order
-    if not np.array_equal(order, np.arange(len(t))):
-        t = t.take(order)
+    if not _is_sorted(t):  # a sorted table (what the readers return) needs no lexsort
+        t = t.take(np.lexsort((t.frame, t.vehicle, t.recording)))  # stable: duplicates keep source order
     t = _dedupe(t, strict, report)
     t = _fill_gaps(t, max_gap, report)
     report.rows_out = len(t)
