@@ -95,14 +95,14 @@ class CommandParser(argparse.ArgumentParser):
         self.accepts_overrides = False
         super().__init__(*args, **kwargs)
 
-    def add_argument(self, *args, **kwargs):  # type: ignore[override]
+    def add_argument(self, *args, **kwargs):
         action = super().add_argument(*args, **kwargs)
         n = action.nargs
         self.option_values.update(dict.fromkeys(
             action.option_strings, 1 if n in (None, "?") else n if isinstance(n, int) else 0))
         return action
 
-    def parse_known_args(self, args=None, namespace=None):  # type: ignore[override]
+    def parse_known_args(self, args=None, namespace=None):
         if not self.accepts_overrides:  # also while parse_known_intermixed_args calls back here
             return super().parse_known_args(args, namespace)
         others, overrides = split_overrides(sys.argv[1:] if args is None else list(args), self.option_values)
@@ -136,7 +136,8 @@ def build_parser(command: str | None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="trajpool", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"trajpool {__version__}")
     add_log_flags(parser)
-    common = argparse.ArgumentParser(add_help=False)  # the same flags after the sub-command's name
+    # the same flags after the sub-command's name (a CommandParser as the sub-parsers are; only its actions are copied)
+    common = CommandParser(add_help=False)
     add_log_flags(common, default=argparse.SUPPRESS)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=CommandParser)
     for name, help_text in COMMANDS.items():

@@ -6,6 +6,7 @@ user gets one line saying how to install it.
 
 from __future__ import annotations
 
+import io
 import logging
 import os
 import re
@@ -14,6 +15,7 @@ import subprocess
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 from trajpool.errors import TrajpoolError
 from trajpool.progress import Progress
@@ -94,9 +96,10 @@ def run_with_progress(cmd: list[str], work: Path, end: float, desc: str) -> tupl
     (~30 simulated s) at a time, and fewer would arrive far more rarely."""
     with tempfile.TemporaryFile() as err, Progress(end, desc, "sim s") as progress:
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, cwd=work)
+        stdout = cast(io.BufferedReader, proc.stdout)  # a pipe with the default buffering
         try:
             tail = b""
-            while chunk := proc.stdout.read1(65536):
+            while chunk := stdout.read1(65536):
                 tail += chunk
                 times = STEP_LOG.findall(tail)
                 if times:
@@ -110,7 +113,7 @@ def run_with_progress(cmd: list[str], work: Path, end: float, desc: str) -> tupl
             if proc.poll() is None:  # interrupted
                 proc.kill()
                 proc.wait()
-            proc.stdout.close()
+            stdout.close()
         err.seek(0)
         return returncode, err.read().decode(errors="replace")
 
@@ -142,7 +145,8 @@ def run_sumo(scene: Scene, work: Path, *, minutes: float, seed: int, demand_scal
            "--threads", "1", "--fcd-output", str(fcd),
            "--fcd-output.attributes", "x,y,speed,acceleration,lane,type",
            "--fcd-output.filter-edges.input-file", str(edges_file), "--device.fcd.begin", f"{warmup:.1f}",
-           "--lanechange-output", str(lc), "--lanechange.overtake-right", "true", "--max-depart-delay", "120", "--time-to-teleport", "300",
+           "--lanechange-output", str(lc), "--lanechange.overtake-right", "true", "--max-depart-delay", "120",
+           "--time-to-teleport", "300",
            "--collision.action", "warn", "--step-log.period", "1", "--duration-log.disable", "true",
            "--no-warnings", "true"]
     if sublane:
