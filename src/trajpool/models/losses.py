@@ -115,7 +115,7 @@ def _head_loss(logits: torch.Tensor, target: torch.Tensor, weight: torch.Tensor 
     return (w * loss).sum() / w.sum().clamp_min(torch.finfo(w.dtype).tiny)
 
 
-def inverse_frequency_weights(counts: Sequence[float]) -> list[float]:
+def inverse_frequency_weights(counts: Sequence[float] | np.ndarray) -> list[float]:
     """Class weights ∝ 1 / class frequency from the training split's (expected) label counts,
     normalised so that the weighted mean weight over the training samples is 1 (Σ n_c·w_c = Σ n_c):
     every present class then carries the same total weight. A class absent from the counts gets the

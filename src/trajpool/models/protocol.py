@@ -57,3 +57,10 @@ class TrajectoryPredictor(PredictingModule, Protocol):
     in_std: torch.Tensor
 
     def set_normalization(self, mean: torch.Tensor, std: torch.Tensor) -> None: ...
+
+
+def as_module(model: PredictingModule) -> torch.nn.Module:
+    """``model`` as the ``nn.Module`` it is, for what takes a module by type (DistributedDataParallel)."""
+    if not isinstance(model, torch.nn.Module):
+        raise TypeError(f"{type(model).__name__} is not a torch.nn.Module")
+    return model

@@ -39,7 +39,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any, Iterable, Iterator
+from typing import TYPE_CHECKING, Any, Iterable, Iterator
 
 import numpy as np
 import torch
@@ -55,6 +55,9 @@ from trajpool.threads import CpuShare, available_cpus
 from trajpool.train import distributed as D
 from trajpool.train.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from trajpool.train.config import TrainConfig, to_toml
+
+if TYPE_CHECKING:
+    from trajpool.models.protocol import TrajectoryPredictor
 
 log = logging.getLogger(__name__)
 
@@ -322,7 +325,7 @@ def _parse_scalar(v: Any) -> Any:
         return v
 
 
-def build_model(cfg: TrainConfig) -> torch.nn.Module:
+def build_model(cfg: TrainConfig) -> TrajectoryPredictor:
     from trajpool.models import create_model
 
     kwargs = {k: _parse_scalar(v) for k, v in cfg.model_args.items()}
@@ -450,19 +453,19 @@ def load_data(cfg: TrainConfig, ckpt: dict[str, Any] | None, info: D.DistInfo) -
                      replace(train_losses, sample_weights=None), global_batch, steps_per_epoch)
 
 
-def make_model(cfg: TrainConfig, ckpt: dict[str, Any] | None) -> torch.nn.Module:
+def make_model(cfg: TrainConfig, ckpt: dict[str, Any] | None) -> TrajectoryPredictor:
     """The checkpoint's model on a resume, else a new one (initialised after the seed); refused when
     it has nothing to train."""
     from trajpool.models.checkpoint import model_from_state
 
     model = model_from_state(ckpt["model"]) if ckpt is not None else build_model(cfg)
-    if not getattr(model, "trainable", True):
+    if not model.trainable:
         raise TrajpoolError(f"model {cfg.model!r} has nothing to train; evaluate it with "
                             f"`trajpool evaluate {cfg.model} --data …`")
     return model
 
 
-def normalise(model: torch.nn.Module, assembler, train_idx: np.ndarray, cfg: TrainConfig) -> None:
+def normalise(model: TrajectoryPredictor, assembler, train_idx: np.ndarray, cfg: TrainConfig) -> None:
     """The model's input normalisation, from ``norm_samples`` training samples (a fresh run's only)."""
     from trajpool.models.normalization import feature_stats
 
@@ -470,12 +473,15 @@ def normalise(model: torch.nn.Module, assembler, train_idx: np.ndarray, cfg: Tra
     model.set_normalization(*feature_stats(assembler(np.sort(train_idx[pick]))))
 
 
-def parallel(model: torch.nn.Module, info: D.DistInfo, device: torch.device) -> torch.nn.Module:
+def parallel(model: TrajectoryPredictor, info: D.DistInfo, device: torch.device) -> torch.nn.Module:
     """What the training steps call: ``model`` in DistributedDataParallel over several processes."""
+    from trajpool.models.protocol import as_module
+
+    module = as_module(model)
     if not info.enabled:
-        return model
+        return module
     device_ids = [device.index] if device.type == "cuda" else None
-    return torch.nn.parallel.DistributedDataParallel(model, device_ids=device_ids)
+    return torch.nn.parallel.DistributedDataParallel(module, device_ids=device_ids)
 
 
 def restore(ckpt: dict[str, Any], cfg: TrainConfig, optimizer: torch.optim.Optimizer, device: torch.device,
@@ -500,7 +506,7 @@ class Training:
     cpu_share: CpuShare
     data: TrainData
     model: torch.nn.Module
-    raw_model: torch.nn.Module
+    raw_model: TrajectoryPredictor
     assembler: Any  # data.batch.BatchAssembler
     batches: Any  # data.batch.TrainingBatches: this process's share of a step, augmented when asked
     optimizer: torch.optim.Optimizer
@@ -593,7 +599,7 @@ class Training:
             return True
         # the end of the epoch: validation, best checkpoint, early stopping, phase change
         self.validate_and_checkpoint(phase, epoch, start, train_loss, train_time, partial=False)
-        stop = bool(cfg.max_steps) and s.step >= cfg.max_steps and not s.done
+        stop = bool(cfg.max_steps and s.step >= cfg.max_steps and not s.done)
         if stop:
             s.stop_reason = "max_steps"
         if is_main:
