@@ -98,8 +98,8 @@ def main(argv: list[str] | None = None) -> int:
             try:
                 from trajpool.data.cleaning import clean  # noqa: F401
                 from trajpool.data.readers import read_tracks  # noqa: F401
-                from trajpool.data.writers import write_ngsim_text
                 from trajpool.data.store import prepare
+                from trajpool.data.writers import write_ngsim_text
             except ImportError as exc:
                 results["prepare_text"] = f"skipped: {exc}"
             else:

@@ -87,7 +87,6 @@ def _dir_mib(path: Path) -> float:
 def phase_generate(rows: int, path: Path) -> dict[str, Any]:
     sys.path.insert(0, str(HERE))
     from bench_data import _ngsim_columns
-
     from trajpool.data.synthetic import synthetic_table
     from trajpool.data.writers import write_ngsim_text
 

@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import os
+import platform
 import time
 from pathlib import Path
 

@@ -54,9 +54,8 @@ def device_info(device: torch.device) -> dict[str, Any]:
 
 def build_dataset(work: Path, recordings: int, rows: int) -> Path:
     """``recordings`` synthetic 15-minute recordings in one dataset (made once, reused)."""
-    from trajpool.data.synthetic import synthetic_table
-
     from trajpool.data.store import PrepareConfig, write_dataset
+    from trajpool.data.synthetic import synthetic_table
     from trajpool.data.tracks import RecordingInfo, TrackTable
 
     out = work / f"dataset-{recordings}x{rows}"
@@ -82,7 +81,6 @@ def step_rates(name: str, ds, device: torch.device, batch_size: int, amp: bool, 
                repeats: int) -> dict[str, Any]:
     """Whole-step and device-only samples/s (median, min, max of ``repeats`` runs of ``steps``)."""
     from run import _setup, batch_indices, spread, training_step
-
     from trajpool.train.loop import prefetched
 
     model, asm, idx = _setup(name, ds)

@@ -18,8 +18,8 @@ import numpy as np
 
 from trajpool.constants import FT
 from trajpool.data.readers.ngsim_text import NGSIM_COLUMNS
-from trajpool.data.writers import write_ngsim_text
 from trajpool.data.tracks import US101_LANE_ROLES, RecordingInfo, TrackTable
+from trajpool.data.writers import write_ngsim_text
 
 LANE_FT = 12.0
 T_EGO = 50  # the frame the neighbour scene is designed around

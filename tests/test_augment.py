@@ -17,8 +17,16 @@ import torch
 
 import scenes
 from trajpool.constants import FT
-from trajpool.data.batch import (CLS_MIRROR, LAT_MIRROR, Augment, BatchAssembler, FeatureConfig, TrainingBatches,
-                                 mirror_cell, mirror_heading)
+from trajpool.data.batch import (
+    CLS_MIRROR,
+    LAT_MIRROR,
+    Augment,
+    BatchAssembler,
+    FeatureConfig,
+    TrainingBatches,
+    mirror_cell,
+    mirror_heading,
+)
 from trajpool.data.store import Dataset
 from trajpool.features import wrap_angle
 from trajpool.train import distributed as D

@@ -24,8 +24,8 @@ from trajpool.data.batch import BatchAssembler, FeatureConfig
 from trajpool.data.batch_types import Batch
 from trajpool.data.cleaning import clean
 from trajpool.data.readers import read_tracks
-from trajpool.data.writers import write_ngsim_text
 from trajpool.data.store import Dataset, open_dataset, prepare
+from trajpool.data.writers import write_ngsim_text
 from trajpool.evaluate.evaluate import feature_config_for
 from trajpool.features import REPRESENTATIONS
 from trajpool.models import MODELS, create_model

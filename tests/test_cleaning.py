@@ -5,8 +5,17 @@ import json
 import numpy as np
 import pytest
 
-from trajpool.data.cleaning import MAX_ACCEL, MAX_LENGTH, MAX_POSITION, MAX_SPEED, MAX_WIDTH, REASONS, \
-    VALID_RANGES, CleaningReport, clean
+from trajpool.data.cleaning import (
+    MAX_ACCEL,
+    MAX_LENGTH,
+    MAX_POSITION,
+    MAX_SPEED,
+    MAX_WIDTH,
+    REASONS,
+    VALID_RANGES,
+    CleaningReport,
+    clean,
+)
 from trajpool.data.tracks import RecordingInfo, TrackTable
 from trajpool.errors import InputError
 

@@ -8,7 +8,6 @@ from torch.distributions import MultivariateNormal
 
 from trajpool.models import distributions as dist
 
-
 pytestmark = pytest.mark.usefixtures("one_thread")  # conftest.py: one intra-op thread for tiny tensors
 
 

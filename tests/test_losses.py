@@ -21,7 +21,6 @@ from trajpool.models.losses import maneuver_loss, mse_loss, nll_loss, nll_xy
 from trajpool.models.normalization import feature_stats
 from trajpool.models.prediction import Prediction
 
-
 pytestmark = pytest.mark.usefixtures("one_thread")  # conftest.py: one intra-op thread for tiny tensors
 
 

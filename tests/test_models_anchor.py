@@ -63,8 +63,8 @@ def test_anchor_uses_the_filtered_velocity_of_cv_not_the_two_point_rule():
 def test_speed_anchor_extrapolates_the_recorded_speed_along_the_heading(name):
     """anchor="speed": a zero output layer predicts v(t)·τ·(cos θ, sin θ) (hand-computed), whatever the
     history's positions say."""
-    from dataclasses import replace
     import math
+    from dataclasses import replace
 
     model = create_model(name, anchor="speed", maneuvers=True)
     with torch.no_grad():

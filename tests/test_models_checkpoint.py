@@ -180,7 +180,6 @@ def _commands(target: Path, data: Path, tmp: Path) -> dict[str, list[str]]:
     tracks = tmp / "tracks.txt"
     if not tracks.exists():
         from train_data import make_tracks
-
         from trajpool.constants import FT
         from trajpool.data.readers.ngsim_text import NGSIM_COLUMNS
         from trajpool.data.writers import write_ngsim_text

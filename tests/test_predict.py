@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from trajpool.constants import FT
-from trajpool.data.tracks import COLUMNS, RecordingInfo, TrackTable, US101_LANE_ROLES
+from trajpool.data.tracks import COLUMNS, US101_LANE_ROLES, RecordingInfo, TrackTable
 from trajpool.errors import CheckpointError, InputError
 from trajpool.models import create_model
 from trajpool.models.checkpoint import model_state

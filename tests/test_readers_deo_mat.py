@@ -11,8 +11,8 @@ from hypothesis import strategies as st
 from reader_cases import CASES, SETTINGS, case_report, check_clean_is_sane, failed_clearly, read_or_error, write_bytes
 from trajpool.constants import FT
 from trajpool.data.readers import read_tracks
-from trajpool.data.writers import write_deo_mat
 from trajpool.data.tracks import RecordingInfo, TrackTable, lane_roles_for
+from trajpool.data.writers import write_deo_mat
 from trajpool.errors import InputError
 
 

@@ -5,8 +5,20 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from reader_cases import (CASES, SETTINGS, any_case, case_report, check_clean_is_sane, check_table, corrupt_tokens,
-                          failed_clearly, ngsim_rows, read_or_error, text_lines, write_bytes)
+from reader_cases import (
+    CASES,
+    SETTINGS,
+    any_case,
+    case_report,
+    check_clean_is_sane,
+    check_table,
+    corrupt_tokens,
+    failed_clearly,
+    ngsim_rows,
+    read_or_error,
+    text_lines,
+    write_bytes,
+)
 from trajpool.constants import FT
 from trajpool.data.readers import read_tracks
 from trajpool.data.readers.ngsim_text import NGSIM_COLUMNS

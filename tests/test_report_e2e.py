@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from trajpool.data.tracks import COLUMNS, RecordingInfo, TrackTable, US101_LANE_ROLES
+from trajpool.data.tracks import COLUMNS, US101_LANE_ROLES, RecordingInfo, TrackTable
 
 LANE = 3.66
 CHROMIUM = Path("/usr/bin/chromium")

@@ -13,8 +13,17 @@ import torch
 
 from trajpool.data.synthetic import random_batch
 from trajpool.train.config import TrainConfig
-from trajpool.train.loop import (LossOptions, epoch_order, loss_options, oversampled_order, oversampling_rates,
-                                 oversampling_weights, phase_loss, systematic_draw, training_order)
+from trajpool.train.loop import (
+    LossOptions,
+    epoch_order,
+    loss_options,
+    oversampled_order,
+    oversampling_rates,
+    oversampling_weights,
+    phase_loss,
+    systematic_draw,
+    training_order,
+)
 
 
 def exact_expected_counts(p: np.ndarray) -> np.ndarray:

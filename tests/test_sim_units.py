@@ -11,7 +11,7 @@ from trajpool.data.tracks import US101_LANE_ROLES, RecordingInfo, TrackTable
 from trajpool.sim.demand import fleet_types, poisson_times, write_routes
 from trajpool.sim.fcd import NO_SPEED_HEADWAY, headways, lane_change_counts
 from trajpool.sim.network import scene_edges
-from trajpool.sim.realism import summarise, format_summary
+from trajpool.sim.realism import format_summary, summarise
 from trajpool.sim.scenes import SCENES
 
 

@@ -23,8 +23,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from trajpool.data.writers import write_deo_mat
     from trajpool.data.store import open_dataset
+    from trajpool.data.writers import write_deo_mat
 
     dataset = open_dataset(args.dataset)
     for path in write_deo_mat(dataset, args.out, layout=args.layout, compress=not args.no_compress):
