@@ -2,9 +2,11 @@
 
 simulate the scenes (SUMO) → prepare one dataset → benchmark (every paper variant + baselines, same
 budget, ``trajpool.benchmark.run_benchmark``) → report. ``--benchmark`` is the built-in benchmark:
-more scene minutes and three training seeds, for tables with enough lane changes and a spread. Each stage is skipped when its output already exists for the same settings and was made by the
-current code and data versions (``trajpool.versions``; anything older is rebuilt), so a re-run (or a
-run after an interruption) only does what is missing; the benchmark itself reuses finished runs. Folders are named by their settings, so ``--quick`` and the full demo never mix.
+more scene minutes and three training seeds, for tables with enough lane changes and a spread. Each
+stage is skipped when its output already exists for the same settings and was made by the current
+code and data versions (``trajpool.versions``; anything older is rebuilt), so a re-run (or a run after
+an interruption) only does what is missing; the benchmark itself reuses finished runs. Folders are
+named by their settings, so ``--quick`` and the full demo never mix.
 """
 
 from __future__ import annotations
@@ -16,6 +18,10 @@ import sys
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from trajpool.data.store import SplitMethod
 
 log = logging.getLogger("trajpool.demo")
 
@@ -34,7 +40,7 @@ class Budget:
     scenes: tuple[tuple[str, int], ...] = tuple((s, SEED) for s in SCENES)  # (scene, simulation seed)
     train_seeds: tuple[int, ...] = (SEED,)  # one run per variant and seed
     bootstrap: int = 1000  # resamples of the intervals and paired tests
-    split: str = "vehicle"  # the dataset's split method (``PrepareConfig.split``)
+    split: SplitMethod = "vehicle"  # the dataset's split method (``PrepareConfig.split``)
     # cross-scene sets, evaluated but never trained on: (scene, seed, demand scale, lane-change model)
     cross_scenes: tuple[tuple[str, int, float, str], ...] = ()
     cross_minutes: float = 10.0
@@ -115,7 +121,7 @@ def _cross_sets(budget: Budget, out: Path) -> list[Path]:
     return sets
 
 
-def _prepare(files: list[Path], data_dir: Path, split: str = "vehicle") -> Path:
+def _prepare(files: list[Path], data_dir: Path, split: SplitMethod = "vehicle") -> Path:
     """The dataset of ``files``: reused when it was made by the current data versions with the same
     split, else rebuilt."""
     from trajpool.data.store import PrepareConfig, open_dataset, prepare

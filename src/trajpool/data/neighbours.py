@@ -64,9 +64,10 @@ def find_neighbours(recording: np.ndarray, frame: np.ndarray, x: np.ndarray, y: 
     sample_rows = np.asarray(sample_rows, dtype=np.int64)
     n_samples = len(sample_rows)
     cand = np.flatnonzero(candidate).astype(np.int64)
-    empty = {"offsets": np.zeros(n_samples + 1, np.int64), "grid_end": np.zeros(n_samples, np.int64),
-             "dist_start": np.zeros(n_samples, np.int64), "row": np.zeros(0, np.int32),
-             "cell": np.zeros(0, np.int8), "dist": np.zeros(0, bool)}
+    empty: dict[str, np.ndarray] = {
+        "offsets": np.zeros(n_samples + 1, np.int64), "grid_end": np.zeros(n_samples, np.int64),
+        "dist_start": np.zeros(n_samples, np.int64), "row": np.zeros(0, np.int32),
+        "cell": np.zeros(0, np.int8), "dist": np.zeros(0, bool)}
     if n_samples == 0 or len(cand) == 0:
         return empty
     half = max(d_lon, GRID_HALF_FT * FT) + 1e-3  # window half-length, m (margin; exact filter below)
@@ -117,8 +118,9 @@ def find_neighbours(recording: np.ndarray, frame: np.ndarray, x: np.ndarray, y: 
     # chunks are independent and numpy releases the GIL in its array loops: a thread per core
     workers = min(len(bounds), os.cpu_count() or 1)
     with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="trajpool-nbr") as pool:
-        parts = list(pool.map(lambda b: _chunk(b[0], b[1], lo, counts, cand, cx, cy, clane, ego, d_lat, d_lon,
-                                               row_dtype, (n0, n1, total)), bounds))
+        # F821: ruff takes the `del` below for one before the lambda runs (it runs inside the pool)
+        parts = list(pool.map(lambda b: _chunk(b[0], b[1], lo, counts, cand, cx, cy, clane, ego,  # noqa: F821
+                                               d_lat, d_lon, row_dtype, (n0, n1, total)), bounds))
     del lo, counts, cx, cy, clane, ego
     out_rows = np.concatenate([p[0] for p in parts])
     cell = np.concatenate([p[1] for p in parts])

@@ -57,6 +57,9 @@ _TRACK_DTYPES = {"recording": np.int32, "vehicle": np.int64, "frame": np.int64, 
                  "length": np.float32, "width": np.float32, "vclass": np.int8}
 
 
+SplitMethod = Literal["vehicle", "random_vehicle", "random_sample", "highd", "test"]  # data/splits.py's SPLITS
+
+
 @dataclass(frozen=True)
 class PrepareConfig:
     """How samples are made from a track table (SPEC §3). Distances in metres."""
@@ -68,7 +71,7 @@ class PrepareConfig:
     lon_rule: Literal["auto", "acceleration", "speed"] = "auto"
     d_lat: float = D_LAT  # m, distance neighbourhood |Δx| (1.5 lane widths of 12 ft)
     d_lon: float = D_LON  # m, distance neighbourhood |Δy| (90 ft, the grid's half-length)
-    split: Literal["vehicle", "random_vehicle", "random_sample", "highd", "test"] = "vehicle"  # highd: PiP's; test: all
+    split: SplitMethod = "vehicle"  # highd: PiP's; test: all
     split_seed: int = 0
     heading_window: int = 10  # frames back: the heading at t is the direction of the displacement t−10 → t
     heading_min_speed: float = 0.5  # m/s; slower than this the heading is held from the last moving frame
@@ -215,11 +218,13 @@ def build_arrays(table: TrackTable, config: PrepareConfig | None = None,
                                 "frames (resample it when reading)")
     if len(table) > 1:
         rec, veh, fr = table.recording, table.vehicle, table.frame
-        bad = (rec[1:] < rec[:-1]) | ((rec[1:] == rec[:-1]) & ((veh[1:] < veh[:-1]) | ((veh[1:] == veh[:-1]) & (fr[1:] <= fr[:-1]))))
+        bad = (rec[1:] < rec[:-1]) | ((rec[1:] == rec[:-1])
+                                      & ((veh[1:] < veh[:-1]) | ((veh[1:] == veh[:-1]) & (fr[1:] <= fr[:-1]))))
         if bad.any():
             table = table.sort()
             fr = table.frame
-            dup = (table.recording[1:] == table.recording[:-1]) & (table.vehicle[1:] == table.vehicle[:-1]) & (fr[1:] == fr[:-1])
+            dup = ((table.recording[1:] == table.recording[:-1]) & (table.vehicle[1:] == table.vehicle[:-1])
+                   & (fr[1:] == fr[:-1]))
             if dup.any():
                 i = int(np.flatnonzero(dup)[0])
                 raise TrajpoolError(f"duplicate row: vehicle {table.vehicle[i]} frame {fr[i]} appears twice "
@@ -452,8 +457,9 @@ def require_current(dataset: Dataset) -> None:
         return
     where = dataset.path or "(in memory)"
     raise TrajpoolError(f"dataset {where} was made by other data versions "
-                        f"({describe_stale(dataset.meta.get('versions'), DATA_VERSIONS)}): its rows, labels, headings or "
-                        f"layout are not what this trajpool makes; rebuild it with: {dataset.rebuild_command()}")
+                        f"({describe_stale(dataset.meta.get('versions'), DATA_VERSIONS)}): its rows, labels, "
+                        f"headings or layout are not what this trajpool makes; rebuild it with: "
+                        f"{dataset.rebuild_command()}")
 
 
 def _jsonable(obj: Any) -> Any:
@@ -475,7 +481,8 @@ def _jsonable(obj: Any) -> Any:
 
 
 def _meta(config: PrepareConfig, recordings: list[RecordingInfo], inputs: list[dict[str, Any]],
-          cleaning: Any, leaky: bool, lon_rules: Sequence[str], options: dict[str, Any] | None = None) -> dict[str, Any]:
+          cleaning: Any, leaky: bool, lon_rules: Sequence[str],
+          options: dict[str, Any] | None = None) -> dict[str, Any]:
     return {"format": FORMAT, "format_version": FORMAT_VERSION, "trajpool_version": __version__,
             "versions": dict(DATA_VERSIONS), "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             "config": dataclasses.asdict(config), "options": dict(options or {}), "inputs": inputs,
@@ -486,7 +493,9 @@ def _meta(config: PrepareConfig, recordings: list[RecordingInfo], inputs: list[d
 
 def _input_record(path: Path) -> dict[str, Any]:
     """Path, size (bytes) and modification time of an input file (a folder: its files summed, newest)."""
-    stamp = lambda t: time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(t))
+    def stamp(t: float) -> str:
+        return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(t))
+
     if path.is_dir():
         files = [f.stat() for f in sorted(path.rglob("*")) if f.is_file()]
         return {"path": str(path.resolve()), "files": len(files), "size": sum(f.st_size for f in files),
@@ -663,16 +672,14 @@ def prepare(paths: Sequence[str | Path] | str | Path, out_dir: str | Path, *, fm
     from trajpool.data.cleaning import clean
     from trajpool.data.readers import iter_track_units
 
-    if isinstance(paths, (str, os.PathLike)):
-        paths = [paths]
-    paths = [Path(p) for p in paths]
-    for p in paths:
+    files = [Path(p) for p in ([paths] if isinstance(paths, (str, os.PathLike)) else paths)]
+    for p in files:
         if not p.exists():
             raise InputError(p, "file does not exist")
     from trajpool.runtime_checks import check_output_dir, estimated_dataset_bytes
 
     # an unwritable or full output location fails now, not after reading and labelling everything
-    check_output_dir(Path(out_dir).absolute().parent, estimated_dataset_bytes(paths))
+    check_output_dir(Path(out_dir).absolute().parent, estimated_dataset_bytes(files))
     max_gap = config.max_gap if config else PrepareConfig().max_gap
 
     def cleaned(table: TrackTable) -> tuple[TrackTable, Any]:
@@ -683,8 +690,8 @@ def prepare(paths: Sequence[str | Path] | str | Path, out_dir: str | Path, *, fm
         return clean(table, max_gap=max_gap, strict=strict)
 
     # a lazy map: only the unit being written is alive (the raw table is freed once cleaned)
-    return write_units(map(cleaned, iter_track_units(paths, fmt=fmt, location=location)), out_dir, config,
-                       inputs=paths, options={"format": fmt, "location": location, "strict": strict})
+    return write_units(map(cleaned, iter_track_units(files, fmt=fmt, location=location)), out_dir, config,
+                       inputs=files, options={"format": fmt, "location": location, "strict": strict})
 
 
 def open_dataset(path: str | Path) -> Dataset:
@@ -700,7 +707,8 @@ def open_dataset(path: str | Path) -> Dataset:
     except json.JSONDecodeError as exc:
         raise InputError(meta_path, f"invalid JSON: {exc.msg}", exc.lineno, exc.colno) from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise InputError(meta_path, f"is not a trajpool dataset (format {meta.get('format') if isinstance(meta, dict) else None!r})")
+        found = meta.get("format") if isinstance(meta, dict) else None
+        raise InputError(meta_path, f"is not a trajpool dataset (format {found!r})")
     if meta.get("format_version") != FORMAT_VERSION:
         raise InputError(meta_path, f"dataset format version {meta.get('format_version')} is not supported by "
                          f"trajpool {__version__} (expects {FORMAT_VERSION}); prepare it again: "

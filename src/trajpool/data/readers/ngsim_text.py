@@ -18,6 +18,7 @@ import logging
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -25,8 +26,14 @@ import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 
 from trajpool.constants import FT, LANE_ROLES
-from trajpool.data.readers._ngsim import (NGSIM_COLUMNS, NGSIM_PERIODS, NUMBER_RE, table_from_ngsim,
-                                          warn_if_metres, warn_if_metres_sampled)
+from trajpool.data.readers._ngsim import (
+    NGSIM_COLUMNS,
+    NGSIM_PERIODS,
+    NUMBER_RE,
+    table_from_ngsim,
+    warn_if_metres,
+    warn_if_metres_sampled,
+)
 from trajpool.data.readers.base import GZIP_MAGIC, head_bytes, read_bytes
 from trajpool.data.tracks import RecordingInfo, TrackTable, lane_roles_for, normalise_location
 from trajpool.errors import InputError
@@ -344,7 +351,7 @@ def _streamable(path: Path) -> bool:
 
 # NGSIM column → (track table column, how): "ft" times FT into float64; a dtype: cast (the keys,
 # checked to be integers first); "lane"/"vclass": table_from_ngsim's guarded casts.
-_STREAMED: dict[str, tuple[str, object]] = {
+_STREAMED: dict[str, tuple[str, Any]] = {  # NGSIM column → (track column, "ft" | "lane" | "vclass" | dtype)
     "Vehicle_ID": ("vehicle", np.int64), "Frame_ID": ("frame", np.int64), "Local_X": ("x", "ft"),
     "Local_Y": ("y", "ft"), "v_Vel": ("speed", "ft"), "v_Acc": ("accel", "ft"), "Lane_ID": ("lane", "lane"),
     "v_Length": ("length", "ft"), "v_Width": ("width", "ft"), "v_Class": ("vclass", "vclass"),
@@ -384,9 +391,12 @@ def _read_streamed(path: Path) -> dict[str, np.ndarray] | None:
     sampled: dict[str, np.ndarray] = {}
     for name, (column, how) in _STREAMED.items():  # the keys first: their check may refuse the file
         i = _COL[name]
-        chunks, parsed[i] = parsed[i].chunks, None
-        dest = np.empty(n, dtype=np.float64 if how == "ft" else
-                        {"lane": np.int16, "vclass": np.int8}.get(how, how))  # type: ignore[arg-type]
+        col = parsed[i]
+        if col is None:  # only the columns no track column needs were dropped
+            raise AssertionError(f"column {name} dropped before it was converted")
+        chunks, parsed[i] = col.chunks, None
+        del col
+        dest = np.empty(n, dtype=np.float64 if how == "ft" else {"lane": np.int16, "vclass": np.int8}.get(how, how))
         every7 = []
         pos = 0
         for chunk in chunks:
