@@ -80,7 +80,7 @@ def _parse(*argv: str) -> dict:
     return args
 
 
-TRAIN_DEFAULTS = dict(command="train", verbose=False, quiet=False, data=None, model=None, config=None, out=None, epochs=None,
+TRAIN_DEFAULTS = dict(command="train", verbose=False, data=None, model=None, config=None, out=None, epochs=None,
                       max_steps=None, resume=None, device=None, amp=False, stride=None, seed=None, overrides=[])
 
 
