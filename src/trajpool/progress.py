@@ -91,9 +91,10 @@ def _rate(r: float) -> str:
 class Progress:
     """Progress over ``total`` ``unit``s (None: unknown, no ETA), named ``desc``; see the module doc.
 
-    ``interval``: seconds between log lines (default ``LOG_INTERVAL_S``). ``update(n, **postfix)`` adds ``n`` done, ``advance_to(pos, **postfix)`` sets the position (both
-    show ``postfix`` on the bar and in the log line); ``close()`` (or leaving the ``with`` block without
-    an error) removes the bar, or logs the final line. ``enabled=False`` (or quiet) shows nothing.
+    ``interval``: seconds between log lines (default ``LOG_INTERVAL_S``). ``update(n, **postfix)`` adds
+    ``n`` done, ``advance_to(pos, **postfix)`` sets the position (both show ``postfix`` on the bar and in
+    the log line); ``close()`` (or leaving the ``with`` block without an error) removes the bar, or logs
+    the final line. ``enabled=False`` (or quiet) shows nothing.
     """
 
     final_line = True

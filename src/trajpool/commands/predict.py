@@ -25,8 +25,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--location", default=None, help="us101 | i80 (lane roles), when the file name does not say")
     parser.add_argument("--out", required=True, help="output file, .json (nested) or .parquet (one row per step)")
     parser.add_argument("--bf16", action="store_true",
-                        help="bfloat16 autocast on the CPU: 2-3x faster; the most probable mode within ~5 cm of float32, "
-                             "unlikely modes can be off by metres (default: float32)")
+                        help="bfloat16 autocast on the CPU: 2-3x faster; the most probable mode within ~5 cm of "
+                             "float32, unlikely modes can be off by metres (default: float32)")
     parser.add_argument("--threads", type=int, default=None,
                         help="torch threads (1 is fastest on a busy CPU; default: torch's choice)")
 

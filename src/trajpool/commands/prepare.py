@@ -1,4 +1,5 @@
-"""``trajpool prepare PATH... --out DATASET_DIR [--format F] [--location L] [--strict] [--config TOML] [key=value ...]``.
+"""``trajpool prepare PATH... --out DATASET_DIR [--format F] [--location L] [--strict] [--config TOML]
+[key=value ...]``.
 
 ``--out`` may name an existing dataset folder: it is replaced atomically (the old one stays until the
 new one is complete), so the command a stale dataset's error message prints rebuilds it in place."""

@@ -120,7 +120,8 @@ def rmse_bars(evaluations: Mapping[str, Mapping[str, Any]], horizon_s: int,
     """Grouped bars: RMSE (m) at ``horizon_s`` per subset (groups) and model (bars)."""
     k = HORIZONS_S.index(horizon_s)
     labels = list(evaluations)
-    fig, ax, x = _grouped_bars(list(subsets), labels, lambda label, subset: subset_stats(evaluations[label], subset)[1][k])
+    fig, ax, x = _grouped_bars(list(subsets), labels,
+                               lambda label, subset: subset_stats(evaluations[label], subset)[1][k])
     for i, subset in enumerate(subsets):
         if all(subset_stats(ev, subset)[0] == 0 for ev in evaluations.values()):
             ax.text(x[i], 0, "no samples", ha="center", va="bottom", rotation=90, fontsize=8)

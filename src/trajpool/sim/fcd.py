@@ -136,7 +136,8 @@ def lane_change_counts(columns: dict[str, np.ndarray], lane_roles: dict[int, str
     same = vid[1:] == vid[:-1]
     step = np.where(same, lane[1:] - lane[:-1], 0)
     frm = lane[:-1]
-    roles = np.array([lane_roles.get(int(k), "") in ("onramp", "auxiliary") for k in range(int(lane.max(initial=0)) + 2)])
+    roles = np.array([lane_roles.get(int(k), "") in ("onramp", "auxiliary")
+                      for k in range(int(lane.max(initial=0)) + 2)])
     left, right = step < 0, step > 0
     return {"lane_changes_left": int(left.sum()), "lane_changes_right": int(right.sum()),
             "merges": int((left & roles[np.clip(frm, 0, len(roles) - 1)]).sum())}
