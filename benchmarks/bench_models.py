@@ -95,18 +95,20 @@ def main() -> None:
             row["train_1024"], row["train_1024_cpu"] = train_rate(name, 1024, max(3, steps // 4), None)
         mnv = True if name != "cv" else None
         for agents in (1, 64, 1024):
-            row[f"infer9_{agents}_ms"], row[f"infer9_{agents}_cpu_ms"] = infer_ms(name, agents, repeats if agents < 1024 else max(3, repeats // 4), mnv)
+            reps = repeats if agents < 1024 else max(3, repeats // 4)
+            row[f"infer9_{agents}_ms"], row[f"infer9_{agents}_cpu_ms"] = infer_ms(name, agents, reps, mnv)
         rows.append(row)
         print(json.dumps(row))
-    meta = {"load_average_1min": os.getloadavg()[0], "torch": torch.__version__, "threads": args.threads, "flush_denormal": not args.no_flush_denormal,
-            "machine": platform.processor() or platform.machine(), "max_neighbours": MAX_NEIGHBOURS}
+    meta = {"load_average_1min": os.getloadavg()[0], "torch": torch.__version__, "threads": args.threads,
+            "flush_denormal": not args.no_flush_denormal, "machine": platform.processor() or platform.machine(),
+            "max_neighbours": MAX_NEIGHBOURS}
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "bench_models.json").write_text(json.dumps({"meta": meta, "results": rows}, indent=2) + "\n")
     lines = ["| model | train samples/s @128 (wall) | @128 (CPU time) | @1024 (wall) | @1024 (CPU time) | "
              "9 modes, 1 agent (ms) | 9 modes, 64 agents (ms) | 64 agents (CPU ms) | 9 modes, 1024 agents (ms) |",
              "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        def fmt(key: str, digits: int = 0) -> str:
+        def fmt(key: str, digits: int = 0, r: dict = r) -> str:
             return f"{r[key]:.{digits}f}" if key in r else "—"
         lines.append(f"| {r['name']} | {fmt('train_128')} | {fmt('train_128_cpu')} | {fmt('train_1024')} | "
                      f"{fmt('train_1024_cpu')} | {fmt('infer9_1_ms', 2)} | "

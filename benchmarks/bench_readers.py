@@ -100,7 +100,7 @@ def main() -> None:
     result: dict = {"rows": n, "cpu_count": os.cpu_count(), "repeats": args.repeats, "read": {}}
     for name in args.variants:
         f = files[name]
-        secs, cpu = _median_time(lambda: read_tracks(f), args.repeats)
+        secs, cpu = _median_time(lambda f=f: read_tracks(f), args.repeats)
         result["read"][name] = {"file_mb": round(f.stat().st_size / 1e6, 1), "seconds": round(secs, 3),
                                 "cpu_seconds": round(cpu, 3), "rows_per_s": round(n / secs)}
     secs, cpu = _median_time(lambda: clean(table), args.repeats)

@@ -364,7 +364,8 @@ def markdown(res: dict[str, Any]) -> str:
              "Each cell: median (min–max) of the runs; CPU = per CPU-second (all threads).", ""]
     if "prepare" in res:
         lines += ["## prepare (raw NGSIM text → dataset)", "",
-                  "| input | raw rows | samples | rows/s wall | rows/s CPU | peak memory MiB |", "|---|---|---|---|---|---|"]
+                  "| input | raw rows | samples | rows/s wall | rows/s CPU | peak memory MiB |",
+                  "|---|---|---|---|---|---|"]
         for name, r in res["prepare"].items():
             lines.append(f"| {name} ({len(r['inputs'])} files) | {r['raw_rows']:,} | {r['samples']:,} | "
                          f"{_m(r['rows_per_s_wall'])} | {_m(r['rows_per_s_cpu'])} | {_m(r['peak_mib'])} |")
@@ -386,10 +387,12 @@ def markdown(res: dict[str, Any]) -> str:
     if "denormal_check" in res:
         d = res["denormal_check"]
         lines += [f"flush-to-zero check, sgan batch 128 samples/s (CPU): denormals flushed "
-                  f"{_m(d['sgan_batch_128_flush_on']['cpu'])}, not flushed {_m(d['sgan_batch_128_flush_off']['cpu'])}", ""]
+                  f"{_m(d['sgan_batch_128_flush_on']['cpu'])}, not flushed "
+                  f"{_m(d['sgan_batch_128_flush_off']['cpu'])}", ""]
     if "infer" in res:
         lines += ["## inference, 9 modes, ms (float32 / bfloat16 autocast)", "",
-                  "| model | agents | fp32 wall | fp32 CPU | bf16 wall | max Δmean bf16 (m) |", "|---|---|---|---|---|---|"]
+                  "| model | agents | fp32 wall | fp32 CPU | bf16 wall | max Δmean bf16 (m) |",
+                  "|---|---|---|---|---|---|"]
         for name, per in res["infer"].items():
             for agents, r in per.items():
                 lines.append(f"| {name} | {agents} | {_m(r['fp32_ms'], '.2f')} | {_m(r['fp32_cpu_ms'], '.2f')} | "
@@ -402,10 +405,10 @@ def markdown(res: dict[str, Any]) -> str:
                   "| model | neighbours | forward MFLOP/sample | train GFLOP/s @128 | of peak | @1024 | of peak |",
                   "|---|---|---|---|---|---|---|"]
         for name, r in res["flops"].items():
-            def g(key: str) -> str:
+            def g(key: str, r: dict = r) -> str:
                 return f"{r[key]:.1f}" if key in r else "—"
 
-            def fr(key: str) -> str:
+            def fr(key: str, r: dict = r) -> str:
                 return f"{r[key]:.1%}" if key in r else "—"
             lines.append(f"| {name} | {r['neighbours_per_sample']:.1f} | {r['forward_mflop_per_sample']:.2f} | "
                          f"{g('batch_128_gflops')} | {fr('batch_128_fraction_of_peak')} | {g('batch_1024_gflops')} | "
