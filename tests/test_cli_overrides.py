@@ -80,8 +80,9 @@ def _parse(*argv: str) -> dict:
     return args
 
 
-TRAIN_DEFAULTS = dict(command="train", verbose=False, data=None, model=None, config=None, out=None, epochs=None,
-                      max_steps=None, resume=None, device=None, amp=False, stride=None, seed=None, overrides=[])
+TRAIN_DEFAULTS = dict(command="train", verbose=False, quiet=False, data=None, model=None, config=None, out=None,
+                      epochs=None, max_steps=None, resume=None, device=None, amp=False, stride=None, seed=None,
+                      overrides=[])
 
 
 def test_train_parses_as_before(here: Path) -> None:
@@ -102,7 +103,7 @@ def test_train_parses_as_before(here: Path) -> None:
     assert _parse("train", "--data", "D", "foo", "--out", "O", "lr=2")["overrides"] == ["foo", "lr=2"]
 
 
-PREPARE_DEFAULTS = dict(command="prepare", verbose=False, out="DS", fmt=None, location=None, config=None,
+PREPARE_DEFAULTS = dict(command="prepare", verbose=False, quiet=False, out="DS", fmt=None, location=None, config=None,
                         strict=False, overrides=[])
 
 
