@@ -38,7 +38,10 @@ class SceneBuilder:
     def add(self, vid: int, frames: np.ndarray, x: np.ndarray, y: np.ndarray, speed: np.ndarray,
             accel: np.ndarray, lane: np.ndarray, length: float = 15.0, width: float = 6.0, vclass: int = 2) -> None:
         n = len(frames)
-        full = lambda v: np.broadcast_to(np.asarray(v, dtype=np.float64), (n,)).copy()
+
+        def full(v):
+            return np.broadcast_to(np.asarray(v, dtype=np.float64), (n,)).copy()
+
         self.rows.append({
             "Vehicle_ID": full(vid), "Frame_ID": np.asarray(frames, np.float64), "Total_Frames": full(n),
             "Global_Time": np.asarray(frames, np.float64) * 100 + 1_113_433_000_000, "Local_X": full(x),
@@ -199,7 +202,10 @@ def causality_scene() -> SceneBuilder:
     that leaves right after t (18) and a late entrant without a full history at t (17)."""
     s = SceneBuilder()
     y_ego = 1000.0
-    at = lambda dy, speed: y_ego + dy - speed * (T_CAUSAL - 1) / 10.0  # y at frame 1 for Δy at t
+
+    def at(dy, speed):  # y at frame 1 for Δy at t
+        return y_ego + dy - speed * (T_CAUSAL - 1) / 10.0
+
     s.lane_change(10, [3, 2], [62], y0=at(0.0, 30.0), speed=30.0)
     s.straight(11, 2, y_ego + 30.0, 35.0, at_frame=T_CAUSAL)
     s.lane_change(12, [4, 3], [66], y0=at(-40.0, 33.0), speed=33.0)

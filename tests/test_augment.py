@@ -52,7 +52,10 @@ def datasets(scene: str) -> tuple[Dataset, Dataset]:
     """The scene and its mirror, without lane roles (mirrored lanes would get the wrong ramps)."""
     cols = getattr(scenes, scene)().columns()
     lanes = int(cols["Lane_ID"].max() + cols["Lane_ID"].min())
-    make = lambda c: Dataset.from_tracks(scenes.to_table(c, location=None))
+
+    def make(c):
+        return Dataset.from_tracks(scenes.to_table(c, location=None))
+
     return make(cols), make(mirrored_columns(cols, lanes))
 
 
@@ -139,7 +142,10 @@ def test_mirror_swaps_the_lateral_labels_and_the_grid_columns():
     assert (lat == 1).any() and (lat == 2).any()  # the scene has left and right changes
     np.testing.assert_array_equal(mirrored.lat.numpy(), np.choose(lat, [0, 2, 1]))
     np.testing.assert_array_equal(mirrored.lon.numpy(), plain.lon.numpy())
-    col = lambda b: b.nbr_cell[b.nbr_mask] // 13
+
+    def col(b):
+        return b.nbr_cell[b.nbr_mask] // 13
+
     assert sorted(col(mirrored).tolist()) == sorted((2 - col(plain)).tolist())
 
 
@@ -247,7 +253,10 @@ def test_noise_reaches_polar_features_consistently(ds):
 def test_draws_are_a_pure_function_of_seed_epoch_and_step(ds):
     asm = BatchAssembler(ds, FeatureConfig("polar", "distance"))
     idx = np.arange(0, ds.num_samples, 3)
-    make = lambda seed: TrainingBatches(asm, mirror=0.5, noise=0.2, seed=seed)
+
+    def make(seed):
+        return TrainingBatches(asm, mirror=0.5, noise=0.2, seed=seed)
+
     a, b = make(0)((3, 7, idx)), make(0)((3, 7, idx))
     assert torch.equal(a.hist, b.hist) and torch.equal(a.nbr_hist, b.nbr_hist) and torch.equal(a.lat, b.lat)
     for other in (make(1)((3, 7, idx)), make(0)((4, 7, idx)), make(0)((3, 8, idx))):

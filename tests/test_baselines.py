@@ -70,7 +70,10 @@ def test_kalman_filter_limits():
     np.testing.assert_allclose(B.kalman_weights(accel_psd=1e12)[0], np.eye(16)[15], atol=1e-6)
     w = B.kalman_weights()
     assert np.argmax(w[0]) == 15 and w[0, 15] < 1  # mostly, not only, the last point
-    var_5s = lambda w: float(((w[0] + 5.0 * w[1]) ** 2).sum())  # noise variance at 5 s, in σ²
+
+    def var_5s(w):  # noise variance at 5 s, in σ²
+        return float(((w[0] + 5.0 * w[1]) ** 2).sum())
+
     assert var_5s(B._weights("kalman")[..., 0]) < var_5s(B.two_point_weights()) / 5
 
 

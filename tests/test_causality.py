@@ -51,7 +51,8 @@ OPTION_CONFIGS = [FeatureConfig(rep, nbh, enc, vr) for rep, nbh, enc, vr in iter
     REPRESENTATIONS, ("grid", "distance"), ("raw", "sincos"), ("paper", "range_rate"))]
 OPTION_CONFIGS += [FeatureConfig("cartesian", nbh, frame="moving") for nbh in ("grid", "distance")]
 ALL_CONFIGS = {**{f"model-{k}": v for k, v in model_feature_configs().items()},
-               **{f"{c.representation}-{c.neighbourhood}-{c.angle_encoding}-{c.vr}-{c.frame}": c for c in OPTION_CONFIGS}}
+               **{f"{c.representation}-{c.neighbourhood}-{c.angle_encoding}-{c.vr}-{c.frame}": c
+                  for c in OPTION_CONFIGS}}
 
 
 def dataset_of(cols: dict[str, np.ndarray]) -> Dataset:
@@ -71,7 +72,8 @@ def samples_at(ds: Dataset, t: int) -> tuple[np.ndarray, np.ndarray]:
 def assert_inputs_equal(a: Batch, b: Batch, what: str = "") -> None:
     for name in INPUT_FIELDS:
         x, y = getattr(a, name), getattr(b, name)
-        assert x.dtype == y.dtype and x.shape == y.shape, f"{what}{name}: {x.dtype}{tuple(x.shape)} vs {y.dtype}{tuple(y.shape)}"
+        assert x.dtype == y.dtype and x.shape == y.shape, \
+            f"{what}{name}: {x.dtype}{tuple(x.shape)} vs {y.dtype}{tuple(y.shape)}"
         assert torch.equal(x, y), f"{what}{name} differs (max |Δ| {(x.double() - y.double()).abs().max().item():.3g})"
 
 
@@ -201,7 +203,8 @@ def test_predict_on_a_table_cut_at_t_sees_the_prepared_inputs(prepared, name):
     ds, cut = prepared
     model = create_model(name)
     fc = feature_config_for(model)
-    features = {k: getattr(fc, k) for k in ("representation", "neighbourhood", "angle_encoding", "vr", "d_lat", "d_lon")}
+    features = {k: getattr(fc, k)
+                for k in ("representation", "neighbourhood", "angle_encoding", "vr", "d_lat", "d_lon")}
     recorder = Recorder(model)
     pred = Predictor(recorder, features).predict(read_tracks([cut]), at=T)
     assert pred.vehicle.tolist() == [10, 11, 12, 13, 14, 15, 16, 18] and len(recorder.batches) == 1
@@ -228,7 +231,8 @@ def test_cli_predict_output_ignores_rows_after_t(tmp_path, scene_pair):
         write_checkpoint(tmp_path / name / "best.pt", name)
         for i, path in enumerate(paths):
             out = tmp_path / f"{name}-{i}.json"
-            assert main(["predict", str(tmp_path / name), "--tracks", str(path), "--at", str(T), "--out", str(out)]) == 0
+            argv = ["predict", str(tmp_path / name), "--tracks", str(path), "--at", str(T), "--out", str(out)]
+            assert main(argv) == 0
             outputs[name, i] = out.read_bytes()
         assert outputs[name, 0] == outputs[name, 1], name
         assert len(json.loads(outputs[name, 0])["predictions"]) == 8

@@ -120,7 +120,7 @@ def test_recordings_one_per_direction_with_metadata(main_recording):
     table = highd.read(main_recording)
     names = [r.name for r in table.recordings]
     assert names == ["highd-01-dir1", "highd-01-dir2"]
-    for i, info in enumerate(table.recordings):
+    for info in table.recordings:
         assert info.frame_rate == 10.0 and info.location == "highd2"
         assert info.extra["resampled_from_hz"] == 25.0 and "0.1 s grid" in info.extra["method"]
         assert info.lane_roles == {1: "mainline", 2: "mainline", 3: "mainline"}
@@ -140,7 +140,10 @@ def test_resampling_25_to_10_hz_by_hand(main_recording):
     k10 = v2["frame"] == 10
     assert v2["y"][k10][0] == pytest.approx(30.5, abs=1e-5)
     # 10 Hz frame 11 is source frame 27.5: the mean of source frames 27 and 28
-    front = lambda f: 5 + 25 * f / RATE + 0.5 * (f / RATE) ** 2
+
+    def front(f):
+        return 5 + 25 * f / RATE + 0.5 * (f / RATE) ** 2
+
     k11 = v2["frame"] == 11
     assert v2["y"][k11][0] == pytest.approx((front(27) + front(28)) / 2, abs=1e-5)
     # speed at 27.5: mean of the two source speeds (here |v| = xVelocity, no lateral motion yet)
@@ -217,7 +220,10 @@ def test_labels_left_and_right_in_both_directions(main_recording):
         sel = table.vehicle == vid
         assert set(lat[sel].tolist()) == {labels.LAT_KEEP, want}, vid
     # at frame 20 vehicle 1's change (frame 50) is within the 5 s horizon: left; at frame 60: keep
-    f = lambda vid, k: lat[(table.vehicle == vid) & (table.frame == k)][0]
+
+    def f(vid, k):
+        return lat[(table.vehicle == vid) & (table.frame == k)][0]
+
     assert f(1, 20) == labels.LAT_LEFT and f(1, 60) == labels.LAT_KEEP and f(5, 20) == labels.LAT_KEEP
     cls = labels.evaluation_class(lat, from_lane, table.recording, table.recordings)
     assert not (cls == labels.CLS_MERGE).any()  # no ramps here: merge is empty
@@ -602,7 +608,7 @@ def test_highd_corruptions(tmp_path_factory, seed, kind, gz):
         err_at = (k + 2, j + 1) if used else None
         expect = None if used else "good"
     elif kind in ("nonfinite", "huge"):
-        body[k][j] = str(rng.choice(["nan", "inf", "-inf"])) if kind == "nonfinite" else str(rng.choice(["1e300", "-1e300"]))
+        body[k][j] = str(rng.choice(["nan", "inf", "-inf"] if kind == "nonfinite" else ["1e300", "-1e300"]))
         if header[j] in ("frame", "id"):
             err_at = (k + 2, j + 1) if kind == "nonfinite" else None
             expect = None if kind == "nonfinite" else "any"

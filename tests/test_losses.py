@@ -171,7 +171,10 @@ def test_weighted_maneuver_loss_is_cross_entropy_with_class_weights():
     assert got.item() == pytest.approx(expected.item(), rel=1e-6)
     # with per-sample weights s as well: Σ s·w[y]·CE / Σ s·w[y] per head
     s = torch.rand(32, generator=g) + 0.1
-    per = lambda logits, y, w: (s * w[y] * F.cross_entropy(logits, y, reduction="none")).sum() / (s * w[y]).sum()
+
+    def per(logits, y, w):
+        return (s * w[y] * F.cross_entropy(logits, y, reduction="none")).sum() / (s * w[y]).sum()
+
     expected = per(lat, b.lat, torch.tensor(cw[0])) + per(lon, b.lon, torch.tensor(cw[1]))
     assert maneuver_loss(pred, b, s, kind="weighted", class_weights=cw).item() == pytest.approx(expected.item(),
                                                                                                  rel=1e-6)
@@ -192,7 +195,10 @@ def test_focal_maneuver_loss_hand_values():
     lon = torch.log(torch.tensor([[0.1, 0.9, 0.0001], [0.3, 0.4, 0.3]]))  # p_t = 0.9 (≈) and 0.4
     lon = torch.log_softmax(lon, -1)
     pred = _heads(b, lat, lon)
-    fl = lambda p, g: -(1 - p) ** g * math.log(p)
+
+    def fl(p, g):
+        return -(1 - p) ** g * math.log(p)
+
     p_lon = torch.softmax(lon, -1)[[0, 1], [1, 1]].tolist()
     for gamma in (2.0, 0.5):
         expected = (fl(0.7, gamma) + fl(0.2, gamma)) / 2 + (fl(p_lon[0], gamma) + fl(p_lon[1], gamma)) / 2

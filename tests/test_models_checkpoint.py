@@ -111,7 +111,8 @@ def test_every_load_in_the_package_is_weights_only():
             line = text[text.rfind("\n", 0, m.start()) + 1:m.start()]
             if "``" not in line and '"""' not in line:  # a call, not a docstring's mention
                 calls.append(f.name)
-            assert "weights_only=True" in args.split(")")[0] + text[m.end():end + 1], f"{f}: torch.load without weights_only=True"
+            assert "weights_only=True" in args.split(")")[0] + text[m.end():end + 1], \
+                f"{f}: torch.load without weights_only=True"
         for m in re.finditer(r"np\.load\(([^)]*)\)", text):
             assert "allow_pickle=False" in m.group(1), f"{f}: np.load without allow_pickle=False"
         assert not re.search(r"^\s*import (c?pickle|dill|joblib)\b", text, re.M), f"{f} imports a pickler"
@@ -259,7 +260,7 @@ def test_incompatible_checkpoints_are_refused_by_loaders(tmp_path: Path):
 @pytest.mark.parametrize("command", ["evaluate", "predict", "report"])
 def test_incompatible_checkpoints_are_refused_by_commands(tmp_path: Path, small_dataset: Path, capsys, command: str):
     bad = _bad_checkpoints(tmp_path)
-    for name, (run, needles) in bad.items():
+    for run, needles in bad.values():
         argv = _commands(run, small_dataset, tmp_path)[command]
         code, err = _cli(argv, capsys)
         _assert_refused(code, err, *needles)

@@ -14,7 +14,7 @@ from trajpool.data.tracks import COLUMNS, US101_LANE_ROLES, RecordingInfo, Track
 from trajpool.errors import CheckpointError, InputError
 from trajpool.models import create_model
 from trajpool.models.checkpoint import model_state
-from trajpool.predict import PredictionResult, Predictor, as_track_table
+from trajpool.predict import Predictor, as_track_table
 from trajpool.train.checkpoint import save_checkpoint
 
 LANE = 3.66
@@ -136,7 +136,8 @@ def test_as_track_table_errors_and_speed_estimate():
     y = np.array([0.0, 1.0, 3.0, 6.0, 10.0])
     full = as_track_table({"vehicle": np.ones(5), "frame": np.arange(5), "x": np.zeros(5), "y": y, "lane": np.ones(5)})
     assert full.speed == pytest.approx([10.0, 10.0, 20.0, 30.0, 40.0])
-    cut = as_track_table({"vehicle": np.ones(3), "frame": np.arange(3), "x": np.zeros(3), "y": y[:3], "lane": np.ones(3)})
+    cut = as_track_table({"vehicle": np.ones(3), "frame": np.arange(3), "x": np.zeros(3), "y": y[:3],
+                          "lane": np.ones(3)})
     np.testing.assert_array_equal(cut.speed, full.speed[:3])  # the rows after frame 2 change nothing before
 
 
@@ -158,7 +159,8 @@ def test_outputs_json_and_parquet(tmp_path):
     assert len(tab) == 2 * 9 * 25
     sel = tab[(tab.vehicle == 3) & (tab["mode"] == 4) & (tab.step == 25)]
     i = list(res.vehicle).index(3)
-    assert sel.x.item() == pytest.approx(res.mean[i, 4, 24, 0]) and sel.var_y.item() == pytest.approx(res.cov[i, 4, 24, 1, 1])
+    assert sel.x.item() == pytest.approx(res.mean[i, 4, 24, 0])
+    assert sel.var_y.item() == pytest.approx(res.cov[i, 4, 24, 1, 1])
     with pytest.raises(InputError, match=r"\.json or \.parquet"):
         res.write(tmp_path / "p.csv")
 

@@ -148,7 +148,8 @@ def test_round_trip_write_then_read(tmp_path, layout):
     np.testing.assert_allclose(back.x, table.x, atol=1e-4)
     np.testing.assert_allclose(back.y, table.y, atol=1e-4)
     np.testing.assert_array_equal(back.lane, table.lane)
-    np.testing.assert_allclose(back.speed, table.speed, atol=1e-4 if layout == "toolbox" else 0.21)  # deo: central differences of y
+    # deo: central differences of y
+    np.testing.assert_allclose(back.speed, table.speed, atol=1e-4 if layout == "toolbox" else 0.21)
     # the per-vehicle split survives: vehicle → split of the dataset == vehicle → ranges read back
     keys = ds.sample_keys()
     ranges = back.recordings[0].extra["deo_split"]
@@ -163,7 +164,8 @@ def test_export_mat_command(tmp_path, capsys):
 
     table = _scene()
     write_dataset(table, tmp_path / "ds")
-    rc = main(["export-mat", str(tmp_path / "ds"), "--out", str(tmp_path / "mat"), "--layout", "toolbox", "--no-compress"])
+    rc = main(["export-mat", str(tmp_path / "ds"), "--out", str(tmp_path / "mat"), "--layout", "toolbox",
+               "--no-compress"])
     assert rc == 0
     assert sorted(p.name for p in (tmp_path / "mat").iterdir()) == ["TestSet.mat", "TrainSet.mat", "ValSet.mat"]
     assert scipy.io.loadmat(tmp_path / "mat" / "ValSet.mat")["traj"].shape[1] == 49

@@ -15,7 +15,7 @@ import torch
 from trajpool.models.prediction import Prediction
 from trajpool.report import figures as F
 from trajpool.report.build import discover, markdown_tables, rmse_table, write_report
-from trajpool.report.html import Page, table_html
+from trajpool.report.html import table_html
 from trajpool.report.scene import SceneSample, ellipse_params, final_errors, pick_samples, scene_figure
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -62,7 +62,8 @@ def fake_benchmark(root: Path) -> Path:
     cv = root / "cv"
     cv.mkdir()
     (cv / "evaluation.json").write_text(json.dumps(evaluation("cv", 1.5, maneuvers=False, merge_n=0)))
-    (root / "table_2.md").write_text("| method | 1 s | 5 s |\n|---|---|---|\n| csp | 0.5 | **4.4** |\n| cv | 0.7 | 6.6 |\n")
+    (root / "table_2.md").write_text("| method | 1 s | 5 s |\n|---|---|---|\n| csp | 0.5 | **4.4** |\n"
+                                     "| cv | 0.7 | 6.6 |\n")
     return root
 
 
@@ -101,7 +102,8 @@ def test_figures_are_pngs():
     evals = {"a": evaluation("a", 1.0), "b": evaluation("b", 0.7, merge_n=0)}
     for fig in (F.rmse_vs_horizon(evals), F.rmse_bars(evals, 3), F.rmse_bars(evals, 5),
                 F.confusion_figure("a", F.confusion_matrices(evals["a"])),
-                F.training_curves({"a": [{"step": 1, "train_loss": 2.0}, {"step": 2, "val_loss": 1.0, "val_rmse": 3.0}]})):
+                F.training_curves({"a": [{"step": 1, "train_loss": 2.0},
+                                         {"step": 2, "val_loss": 1.0, "val_rmse": 3.0}]})):
         png = F.figure_png(fig)
         assert png.startswith(PNG_MAGIC) and len(png) > 5000
 

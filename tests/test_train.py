@@ -275,8 +275,10 @@ def test_loop_state_keeps_the_checkpoint_keys_and_reads_older_checkpoints() -> N
 def test_phases_run_from_the_loop_position() -> None:
     from trajpool.train.loop import LoopState, phases_run
 
-    at = lambda step, phase, phase_epoch, pos: LoopState(step=step, phase=phase, phase_epoch=phase_epoch,
-                                                         epoch_pos=pos)
+
+    def at(step, phase, phase_epoch, pos):
+        return LoopState(step=step, phase=phase, phase_epoch=phase_epoch, epoch_pos=pos)
+
     assert phases_run(at(0, "mse", 0, 0), 10) == []
     assert phases_run(at(25, "mse", 2, 5), 10) == ["mse"]
     assert phases_run(at(30, "nll", 0, 0), 10) == ["mse"]  # handed over, no NLL step yet

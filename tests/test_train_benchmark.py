@@ -88,7 +88,8 @@ def test_benchmark_seeds_cross_scene_and_stale_runs(tmp_path: Path, capsys) -> N
     assert cres["data"] == str(other) and cres["seeds"] == [0, 1]
     ratio = json.loads((cross / "ratio_to_cv.json").read_text())
     ccv = json.loads((cross / "results" / "cv.json").read_text())
-    assert abs(ratio["sgan"]["overall"][4] - cres["subsets"]["overall"]["rmse"][4] / ccv["subsets"]["overall"]["rmse"][4]) < 1e-9
+    want = cres["subsets"]["overall"]["rmse"][4] / ccv["subsets"]["overall"]["rmse"][4]
+    assert abs(ratio["sgan"]["overall"][4] - want) < 1e-9
     assert ratio["cv"]["overall"] == [1.0] * 5
     text = capsys.readouterr().out
     assert "Cross-scene: unseen" in text
