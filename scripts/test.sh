@@ -1,5 +1,7 @@
 #!/usr/bin/env bash
-# The test suite: sets up the environment if needed, then runs pytest. Extra arguments go to pytest.
+# The test suite: sets up the environment if needed, then the linter (ruff) and the type checker (mypy,
+# configured in pyproject.toml), then pytest; any of them failing fails the script. Extra arguments go
+# to pytest.
 # The report test renders the HTML in a real headless browser: Debian's chromium is installed once
 # when it is missing and we may (root with apt-get); without it that one test is skipped, loudly.
 set -euo pipefail
@@ -11,4 +13,8 @@ if [ ! -x /usr/bin/chromium ] && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/
     || echo "warning: could not install chromium; the browser test will be skipped" >&2
 fi
 cd "$root"
+echo "ruff check src tests benchmarks scripts" >&2
+"$root/.venv/bin/python" -m ruff check src tests benchmarks scripts
+echo "mypy (src/trajpool)" >&2
+"$root/.venv/bin/python" -m mypy
 exec "$root/.venv/bin/python" -m pytest -q "$@"
