@@ -74,7 +74,7 @@ class _Recurrence(torch.autograd.Function):
     @staticmethod
     @once_differentiable
     @torch.amp.custom_bwd(device_type="cpu")
-    def backward(ctx, grad_h: torch.Tensor):  # type: ignore[override]
+    def backward(ctx, grad_h: torch.Tensor):  # type: ignore[override]  # one output: one gradient, not *grad_outputs
         w_hh, acts, cells, tanh_c, hs = ctx.saved_tensors
         steps, hid, n = hs.shape
         grad_h = grad_h.contiguous()
