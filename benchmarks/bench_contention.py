@@ -22,7 +22,6 @@ import json
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 WORKER = r"""
 import json, sys, time
@@ -69,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--model", default="csp")
     parser.add_argument("--repeats", type=int, default=1)
     args = parser.parse_args(argv)
-    from run import machine  # benchmarks/run.py (this script's folder is on sys.path when run as a file)
+    from run import machine, write_results  # benchmarks/run.py (this script's folder is on sys.path when run as a file)
 
     settings = {"alone": ["fixed"], "alone-share": ["share"], "pair-fixed": ["fixed", "fixed"],
                 "pair-share": ["share", "share"]}
@@ -85,12 +84,8 @@ def main(argv: list[str] | None = None) -> int:
             rates = [w["samples_per_s"] for w in rep]
             lines.append(f"| {name} | {' / '.join(f'{r:,.0f}' for r in rates)} | {sum(rates):,.0f} | "
                          f"{' / '.join(str(w['threads_final']) for w in rep)} |")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     report = {"machine": machine(), "model": args.model, "seconds": args.seconds, "results": results}
-    (out / "bench_contention.json").write_text(json.dumps(report, indent=2) + "\n")
-    (out / "bench_contention.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    write_results(args.out, "bench_contention", report, lines)
     return 0
 
 

@@ -87,6 +87,15 @@ def machine() -> dict[str, Any]:
 
 # ---- 1. prepare ----------------------------------------------------------------------------------------
 
+def write_results(out: str | Path, stem: str, report: dict[str, Any], lines: list[str]) -> None:
+    """``OUT/STEM.json`` (the figures, with the machine) and ``OUT/STEM.md`` (the table), printed too."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"{stem}.json").write_text(json.dumps(report, indent=2) + "\n")
+    (out / f"{stem}.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
 def synthetic_recording(path: Path, rows: int, seed: int) -> Path:
     """An NGSIM text file of ~``rows`` rows (``trajpool.data.synthetic.synthetic_table``), written once and reused."""
     if not path.exists():

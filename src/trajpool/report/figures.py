@@ -115,6 +115,18 @@ def _grouped_bars(groups: Sequence[str], labels: Sequence[str], height) -> tuple
     return fig, ax, x
 
 
+def _finish_bars(fig: Figure, ax: Any, x: np.ndarray, groups: Sequence[str], labels: Sequence[str],
+                 ylabel: str, title: str) -> Figure:
+    """Group names under the bars, the axis label and title, a grid and the legend."""
+    ax.set_xticks(x, list(groups), fontsize=8)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(axis="y", alpha=0.3)
+    if labels:
+        fig.legend(loc="outside right center", fontsize=8)
+    return fig
+
+
 def rmse_bars(evaluations: Mapping[str, Mapping[str, Any]], horizon_s: int,
               subsets: Sequence[str] = SUBSETS) -> Figure:
     """Grouped bars: RMSE (m) at ``horizon_s`` per subset (groups) and model (bars)."""
@@ -125,13 +137,8 @@ def rmse_bars(evaluations: Mapping[str, Mapping[str, Any]], horizon_s: int,
     for i, subset in enumerate(subsets):
         if all(subset_stats(ev, subset)[0] == 0 for ev in evaluations.values()):
             ax.text(x[i], 0, "no samples", ha="center", va="bottom", rotation=90, fontsize=8)
-    ax.set_xticks(x, list(subsets))
-    ax.set_ylabel(f"RMSE at {horizon_s} s (m)")
-    ax.set_title(f"RMSE at {horizon_s} s per maneuver class")
-    ax.grid(axis="y", alpha=0.3)
-    if labels:
-        fig.legend(loc="outside right center", fontsize=8)
-    return fig
+    return _finish_bars(fig, ax, x, list(subsets), labels, f"RMSE at {horizon_s} s (m)",
+                        f"RMSE at {horizon_s} s per maneuver class")
 
 
 def ratio_bars(ratios: Mapping[str, Mapping[str, float]], horizon_s: int) -> Figure:
@@ -141,13 +148,8 @@ def ratio_bars(ratios: Mapping[str, Mapping[str, float]], horizon_s: int) -> Fig
     labels = list(dict.fromkeys(v for per_set in ratios.values() for v in per_set))
     fig, ax, x = _grouped_bars(sets, labels, lambda label, name: ratios[name].get(label, np.nan))
     ax.axhline(1.0, color="black", lw=0.8, ls="--")
-    ax.set_xticks(x, sets, fontsize=8)
-    ax.set_ylabel(f"RMSE at {horizon_s} s / CV")
-    ax.set_title(f"In distribution and off the training scenes: RMSE at {horizon_s} s relative to CV")
-    ax.grid(axis="y", alpha=0.3)
-    if labels:
-        fig.legend(loc="outside right center", fontsize=8)
-    return fig
+    return _finish_bars(fig, ax, x, sets, labels, f"RMSE at {horizon_s} s / CV",
+                        f"In distribution and off the training scenes: RMSE at {horizon_s} s relative to CV")
 
 
 def _series(records: Iterable[Mapping[str, Any]], key: str) -> tuple[np.ndarray, np.ndarray, str]:
