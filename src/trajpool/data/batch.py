@@ -150,12 +150,12 @@ class BatchAssembler:
         hist_xy = ego_xy[:, :16]
         fut_xy = ego_xy[:, 16:] * fmask[..., None]
         rep = self.config.representation
-        if rep == "cartesian" and self.config.frame == "moving":
-            shift = np.zeros((b, 16, 2), dtype=np.float32)  # the frame's y at t_j: v_y(t)·(t_j − t)
-            shift[..., 1] = (v0 * np.sin(h0))[:, None] * HIST_TIMES
-            hist, fut, n_in = hist_xy - shift, fut_xy, n_xy - shift[owner]
-        elif rep == "cartesian":
+        if rep == "cartesian":
             hist, fut, n_in = hist_xy, fut_xy, n_xy
+            if self.config.frame == "moving":  # the frame's y at t_j: v_y(t)·(t_j − t), ego and neighbours
+                shift = np.zeros((b, 16, 2), dtype=np.float32)
+                shift[..., 1] = (v0 * np.sin(h0))[:, None] * HIST_TIMES
+                hist, n_in = hist_xy - shift, n_xy - shift[owner]
         else:
             ego_f = self._features(ego_xy, ge[..., 2], ge[..., 3], v0[:, None], h0[:, None])  # (B, 41, C)
             n_f = self._features(n_xy, gn[..., 2], gn[..., 3], v0[owner][:, None], h0[owner][:, None])

@@ -124,8 +124,7 @@ def head_metrics(prob: np.ndarray, true: np.ndarray, weights: np.ndarray | None,
     areas = np.array([auroc(prob[:, c], true == c, weights) for c in range(k)])
     ece = expected_calibration_error(prob, true, weights)
     prior = np.bincount(true, weights=_weights(weights, len(true)), minlength=k)
-    with np.errstate(divide="ignore"):
-        corrected = np.where(prior > 0, prob / np.where(prior > 0, prior, 1.0), -np.inf)  # absent class: never
+    corrected = np.where(prior > 0, prob / np.where(prior > 0, prior, 1.0), -np.inf)  # absent class: never
     b_precision, b_recall = precision_recall(weighted_confusion(true, corrected.argmax(1), weights, k))
     return {"precision": _named(precision, names), "recall": _named(recall, names),
             "auroc": _named(areas, names), "ece": float(ece) if math.isfinite(ece) else None,
