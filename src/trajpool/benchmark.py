@@ -227,6 +227,7 @@ def evaluate_or_reuse(spec: BenchmarkSpec, dataset, variant: str, model_source: 
     from trajpool.evaluate.evaluate import evaluate_model
     from trajpool.io import write_json_atomic
     from trajpool.models import create_model
+    from trajpool.threads import available_cpus
     from trajpool.train.run import find_checkpoint, open_run
 
     ckpt = find_checkpoint(model_source) if model_source is not None else None
@@ -239,7 +240,7 @@ def evaluate_or_reuse(spec: BenchmarkSpec, dataset, variant: str, model_source: 
     model = run.model if run is not None else create_model(VARIANTS[variant][0])
     t0 = time.perf_counter()
     # evaluation assembles its batches inline (no prefetch thread): every core for the model
-    torch.set_num_threads(spec.threads or os.cpu_count() or 1)
+    torch.set_num_threads(spec.threads or available_cpus())
     res, errors = evaluate_model(model, dataset, "test", "deo", stride=spec.eval_stride, device=spec.device,
                                  feature_config=run.features if run is not None else None, bootstrap=spec.bootstrap,
                                  ci_seed=spec.ci_seed, return_errors=True)

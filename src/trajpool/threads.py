@@ -18,10 +18,14 @@ import os
 import time
 from pathlib import Path
 
-import torch
-
 PROC_STAT = Path("/proc/stat")
 SELF_STAT = Path("/proc/self/stat")
+
+
+def _set_torch_threads(n: int) -> None:
+    import torch  # here, not at import: ``available_cpus`` serves torch-free stages (prepare)
+
+    torch.set_num_threads(n)
 
 
 def available_cpus() -> int:
@@ -67,7 +71,7 @@ class CpuShare:
         self.threads = self.max_threads
         self.changes = 0
         self._last: tuple[float, int, int, int] | None = None
-        torch.set_num_threads(self.threads)
+        _set_torch_threads(self.threads)
         if self.enabled:
             self._last = self._sample()
 
@@ -94,7 +98,7 @@ class CpuShare:
         self._last = now
         want = int(min(self.max_threads, max(1, round(free - 0.25))))  # a quarter-core of others' load counts
         if want != self.threads:
-            torch.set_num_threads(want)
+            _set_torch_threads(want)
             self.threads = want
             self.changes += 1
         return self.threads

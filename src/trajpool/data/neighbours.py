@@ -18,12 +18,12 @@ which may tie differently (then the row order decides).
 from __future__ import annotations
 
 import logging
-import os
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
 from trajpool.constants import FT, GRID_ROWS
+from trajpool.threads import available_cpus
 
 log = logging.getLogger(__name__)
 
@@ -116,7 +116,7 @@ def find_neighbours(recording: np.ndarray, frame: np.ndarray, x: np.ndarray, y: 
     # per sample: entries that are grid only, both, in all; each chunk fills its own slice
     n0, n1, total = (np.empty(n_samples, np.int64) for _ in range(3))
     # chunks are independent and numpy releases the GIL in its array loops: a thread per core
-    workers = min(len(bounds), os.cpu_count() or 1)
+    workers = min(len(bounds), available_cpus())
     with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="trajpool-nbr") as pool:
         # F821: ruff takes the `del` below for one before the lambda runs (it runs inside the pool)
         parts = list(pool.map(lambda b: _chunk(b[0], b[1], lo, counts, cand, cx, cy, clane, ego,  # noqa: F821
