@@ -35,11 +35,14 @@ NGSIM_NAME = "trajectories-0750am-0805am.txt"
 # every field of Batch that a model sees as input (not the targets fut/fut_xy/fut_mask, the labels or index)
 INPUT_FIELDS = ("hist", "nbr_hist", "nbr_mask", "nbr_cell", "hist_xy", "nbr_xy", "ego_speed", "ego_heading")
 TARGET_FIELDS = ("fut", "fut_mask", "fut_xy", "lat", "lon", "cls", "index", "representation")
+# inputs read from the recording's lane map (data/lanes.py: lane centres estimated from all its rows, as
+# a map is known before the drive); causal given the map: tests/test_lanes.py
+MAP_FIELDS = ("ego_context",)
 
 
 def test_input_fields_cover_the_batch():
     names = {f.name for f in Batch.__dataclass_fields__.values()}
-    assert names == set(INPUT_FIELDS) | set(TARGET_FIELDS)
+    assert names == set(INPUT_FIELDS) | set(TARGET_FIELDS) | set(MAP_FIELDS)
 
 
 def model_feature_configs() -> dict[str, FeatureConfig]:

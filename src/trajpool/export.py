@@ -110,6 +110,9 @@ def export_model(model: TrajectoryPredictor, fmt: str, out: str | Path, angle_en
 
     if fmt not in FORMATS:
         raise TrajpoolError(f"unknown export format {fmt!r}; valid: {', '.join(FORMATS)}")
+    if getattr(model, "lane_context", False):
+        raise TrajpoolError(f"model {model.name!r} takes the lane context (lane_context=True), which the exported "
+                            "graph's inputs do not carry yet; export a model trained without it")
     out = Path(out)
     wrapper = ExportWrapper(model, angle_encoding).eval()
     example = example_inputs(model, angle_encoding=angle_encoding)

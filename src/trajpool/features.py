@@ -43,6 +43,9 @@ class FeatureConfig:
     ego's longitudinal speed at t, y_j − v_y(t)·(t_j − t), for ego and neighbours alike, so that
     constant-speed driving looks the same at every speed and a neighbour's history shows its motion
     relative to the ego (lateral positions, the targets ``fut`` and ``hist_xy`` are unchanged).
+    ``lane_context`` (beyond the paper; the model's ``lane_context`` decides it): the batch also holds
+    ``ego_context``, the ego's offset from its lane centre and the lanes to its left and right at t
+    (``data/lanes.py``: estimated from the tracks' lane ids).
 
     A value outside a field's ``Literal`` choices is refused here, so a new option is one field.
     """
@@ -54,6 +57,7 @@ class FeatureConfig:
     d_lat: float = D_LAT
     d_lon: float = D_LON
     frame: Frame = "fixed"
+    lane_context: bool = False
 
     def __post_init__(self) -> None:
         for name, valid in _CHOICES.items():
@@ -76,7 +80,7 @@ class FeatureConfig:
 _CHOICES = {name: typing.get_args(hint) for name, hint in typing.get_type_hints(FeatureConfig).items()
             if typing.get_origin(hint) is Literal}  # the valid values of each Literal field
 FEATURE_KEYS: tuple[str, ...] = tuple(f.name for f in fields(FeatureConfig))
-MODEL_KEYS = ("representation", "neighbourhood")  # what a model's weights decide
+MODEL_KEYS = ("representation", "neighbourhood", "lane_context")  # what a model's weights decide
 OPTION_KEYS: tuple[str, ...] = tuple(k for k in FEATURE_KEYS if k not in MODEL_KEYS)  # a run's feature options
 
 
@@ -88,15 +92,21 @@ def _known(settings: Mapping[str, Any] | FeatureConfig | None) -> dict[str, Any]
 
 def feature_config_for(model: Any, stored: Mapping[str, Any] | FeatureConfig | None = None) -> FeatureConfig:
     """The ``FeatureConfig`` a model is fed with: the stored settings (a run's, when present) over the
-    options of the model's own config (its ``angle_encoding``) over the defaults; the representation and
-    neighbourhood always the model's."""
+    options of the model's own config (its ``angle_encoding``) over the defaults; the representation,
+    neighbourhood and lane context always the model's."""
     # not only trajpool models: evaluate_model feeds any module with a representation and neighbourhood
     # (the tests' stand-ins have no config)
     own = getattr(model, "config", {}) or {}
     kwargs = {k: own[k] for k in OPTION_KEYS if k in own}
     kwargs.update(_known(stored))
-    kwargs.update(representation=model.representation, neighbourhood=model.neighbourhood)
+    kwargs.update(model_features(model))
     return FeatureConfig(**kwargs)
+
+
+def model_features(model: Any) -> dict[str, Any]:
+    """The ``MODEL_KEYS`` settings a model's weights decide (models without lane context: False)."""
+    return {"representation": model.representation, "neighbourhood": model.neighbourhood,
+            "lane_context": bool(getattr(model, "lane_context", False))}
 
 
 def input_dim(representation: str, angle_encoding: str = "raw") -> int:

@@ -21,6 +21,7 @@ import torch
 
 from trajpool.constants import DOWNSAMPLE, FUT_FRAMES, GRID_ROWS, HIST_FRAMES, RAW_RATE_HZ
 from trajpool.data.batch_types import Batch
+from trajpool.data.lanes import lane_context
 from trajpool.errors import TrajpoolError
 from trajpool.features import FeatureConfig, polar_np  # defined in features.py; importable from here too
 
@@ -73,6 +74,8 @@ class BatchAssembler:
         else:
             pack[:] = 0
         self._pack = pack
+        # (N, 3) per row, only when asked for (a sort of all rows: about a second per million)
+        self._lane_context = lane_context(rec, np.asarray(tr["lane"]), x, y) if fc.lane_context else None
         s = dataset.samples
         self._rows = np.asarray(s["row"])
         self._fut_frames = np.asarray(s["fut_frames"])
@@ -181,6 +184,13 @@ class BatchAssembler:
         lat, cls = lab["lat"][idx].astype(np.int64), lab["cls"][idx].astype(np.int64)
         if mirror is not None:
             lat, cls = np.where(mirror, LAT_MIRROR[lat], lat), np.where(mirror, CLS_MIRROR[cls], cls)
+        context = None
+        if self._lane_context is not None:
+            ctx = self._lane_context[rows]  # a copy
+            if mirror is not None:  # the offset's sign and the lanes to the left and right swap
+                ctx[:, 0] = np.where(mirror, -ctx[:, 0], ctx[:, 0])
+                ctx[:, 1:] = np.where(mirror[:, None], ctx[:, :0:-1], ctx[:, 1:])
+            context = torch.from_numpy(ctx)
         return Batch(
             representation=rep, hist=t(hist), nbr_hist=torch.from_numpy(nbr_hist),
             nbr_mask=torch.from_numpy(mask.reshape(b, k)),
@@ -188,7 +198,7 @@ class BatchAssembler:
             hist_xy=t(hist_xy), fut_xy=t(fut_xy), nbr_xy=torch.from_numpy(nbr_xy), ego_speed=t(v0), ego_heading=t(h0),
             lat=torch.from_numpy(lat), lon=torch.from_numpy(lab["lon"][idx].astype(np.int64)),
             cls=torch.from_numpy(cls),
-            index=torch.from_numpy(idx.copy()))
+            index=torch.from_numpy(idx.copy()), ego_context=context)
 
     def _features(self, xy: np.ndarray, speed: np.ndarray, heading: np.ndarray, v0: np.ndarray,
                   h0: np.ndarray) -> np.ndarray:

@@ -19,6 +19,11 @@ few thousand steps beat the constant-velocity baseline. ``anchor="speed"`` extra
 speed at t along the (causal) heading at t instead: no filter lag when the speed changes, no
 position-difference noise (measured in the README's generalisation section). ``"none"`` (default) is
 the paper's parameterisation.
+
+``lane_context=True`` (beyond the paper) adds the ego's lane context at t (``Batch.ego_context``: its
+offset from its lane centre, the lanes to its left and right; ``data/lanes.py``) to the encoding,
+through Linear 3→16 + LeakyReLU: the maneuver heads and the decoder then see where in the road the ego
+is, which the ego-relative inputs cannot show.
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ from torch import nn
 
 from trajpool.constants import FUT_LEN, LAT_NAMES, LON_NAMES, MODEL_DT, NUM_MODES
 from trajpool.data.batch_types import Batch
+from trajpool.data.lanes import CONTEXT_DIM as LANE_CONTEXT_DIM
 from trajpool.features import cart_to_polar, input_dim, output_dim
 from trajpool.models import distributions as dist
 from trajpool.models.baselines import DEFAULT_METHOD, constant_velocity_xy, cv_weights
@@ -71,7 +77,8 @@ class TrajectoryModel(nn.Module):
                  neighbourhood: str = "distance", maneuvers: bool = False, angle_encoding: str = "raw",
                  embed_dim: int = 32, enc_dim: int = 64, dyn_dim: int = 32, dec_dim: int = 128,
                  output_scale: list[float] | tuple[float, ...] | None = None,
-                 pooling_args: dict[str, Any] | None = None, anchor: str = "none") -> None:
+                 pooling_args: dict[str, Any] | None = None, anchor: str = "none",
+                 lane_context: bool = False, context_dim: int = 16) -> None:
         super().__init__()
         if anchor not in ANCHORS:
             raise ValueError(f"unknown anchor {anchor!r}; valid: {', '.join(ANCHORS)}")
@@ -85,6 +92,7 @@ class TrajectoryModel(nn.Module):
         self.neighbourhood = neighbourhood
         self.maneuvers = bool(maneuvers)
         self.angle_encoding = angle_encoding
+        self.lane_context = bool(lane_context)
         self.input_dim = input_dim(representation, angle_encoding)
         self.output_dim = output_dim(representation)
         self.config: dict[str, Any] = {}  # set by the registry entry (the constructor arguments)
@@ -105,6 +113,9 @@ class TrajectoryModel(nn.Module):
         self.dyn = nn.Linear(enc_dim, dyn_dim)
         self.pooling = POOLINGS.get(pooling)(enc_dim, self.input_dim, **(pooling_args or {}))
         enc_out = self.pooling.out_dim + dyn_dim
+        if self.lane_context:
+            self.context = nn.Linear(LANE_CONTEXT_DIM, context_dim)
+            enc_out += context_dim
         if self.maneuvers:
             self.lat_head = nn.Linear(enc_out, len(LAT_NAMES))
             self.lon_head = nn.Linear(enc_out, len(LON_NAMES))
@@ -127,7 +138,7 @@ class TrajectoryModel(nn.Module):
                              f"batch with {batch.hist.shape[-1]}")
 
     def encode(self, batch: Batch) -> torch.Tensor:
-        """(B, P + dyn_dim) encoding; the LSTM runs once over ego + valid neighbours."""
+        """(B, P + dyn_dim [+ context_dim]) encoding; the LSTM runs once over ego + valid neighbours."""
         self._check(batch)
         b = batch.hist.shape[0]
         k = batch.nbr_mask.shape[1]
@@ -156,7 +167,13 @@ class TrajectoryModel(nn.Module):
             nbr_h = h.new_zeros(b, k, h.shape[1])
             nbr_pos = batch.nbr_hist[:, :, -1, :]
         pooled = self.pooling(PoolingInput(nbr_h, batch.nbr_mask, batch.nbr_cell, nbr_pos))
-        return torch.cat((pooled, ego_dyn), dim=1)
+        if not self.lane_context:
+            return torch.cat((pooled, ego_dyn), dim=1)
+        if batch.ego_context is None:
+            raise ValueError(f"model {self.name!r} takes the lane context (lane_context=True), but the batch has "
+                             "none: assemble it with FeatureConfig(lane_context=True) (feature_config_for(model))")
+        ctx = F.leaky_relu(self.context(batch.ego_context.to(pooled.dtype)), 0.1)
+        return torch.cat((pooled, ego_dyn, ctx), dim=1)
 
     def output_offset(self, batch: Batch) -> torch.Tensor:
         """(B, 25, D) or (D,): what the scaled network output is added to (see ``anchor``)."""

@@ -16,7 +16,7 @@ from trajpool.models.registry import MODELS
 
 COMMON = {"neighbourhood": "distance", "maneuvers": False, "angle_encoding": "raw", "embed_dim": 32,
           "enc_dim": 64, "dyn_dim": 32, "dec_dim": 128, "output_scale": None,
-          "anchor": "none"}
+          "anchor": "none", "lane_context": False}
 
 
 def _plain(value: Any) -> Any:

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 from trajpool.config import from_dict, load_config
 from trajpool.errors import TrajpoolError
-from trajpool.features import MODEL_KEYS, OPTION_KEYS, FeatureConfig, feature_config_for
+from trajpool.features import MODEL_KEYS, OPTION_KEYS, FeatureConfig, feature_config_for, model_features
 
 if TYPE_CHECKING:
     from trajpool.models.protocol import TrajectoryPredictor
@@ -101,16 +101,17 @@ class TrainConfig:
         return from_dict(cls, data)
 
     def features_for(self, model: TrajectoryPredictor) -> FeatureConfig:
-        """The run's ``FeatureConfig``: ``features`` with the model's representation and neighbourhood.
-        A representation or neighbourhood given in ``features`` other than the default and the model's
-        is refused (``neighbourhood=`` and ``model=`` decide them)."""
+        """The run's ``FeatureConfig``: ``features`` with the model's representation, neighbourhood and
+        lane context. One given in ``features`` other than the default and the model's is refused
+        (``model=``, ``neighbourhood=`` and ``model_args.lane_context=`` decide them)."""
         default = FeatureConfig()
-        decided = {"representation": model.representation, "neighbourhood": model.neighbourhood}
+        decided = model_features(model)
         for key in MODEL_KEYS:
             given, wanted = getattr(self.features, key), decided[key]
             if given not in (getattr(default, key), wanted):
                 raise TrajpoolError(f"train config: features.{key}={given!r}, but model {model.name!r} takes "
-                                    f"{key}={wanted!r}; the model decides it (choose it with model= or neighbourhood=)")
+                                    f"{key}={wanted!r}; the model decides it (choose it with model=, neighbourhood= or "
+                                    "model_args.lane_context=)")
         return feature_config_for(model, self.features)
 
     def validate(self) -> None:

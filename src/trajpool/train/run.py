@@ -19,7 +19,7 @@ from typing import Any, Mapping
 
 from trajpool.config import resolve_aliases
 from trajpool.errors import CheckpointError
-from trajpool.features import FeatureConfig, feature_config_for
+from trajpool.features import FeatureConfig, feature_config_for, model_features
 from trajpool.io import load_torch, read_jsonl
 from trajpool.models.checkpoint import is_model_state, model_from_state
 from trajpool.models.protocol import TrajectoryPredictor
@@ -99,7 +99,7 @@ def check_features(model: TrajectoryPredictor, stored: Mapping[str, Any] | None,
     if not stored:
         return
     cfg = model.config
-    expected = {"representation": model.representation, "neighbourhood": model.neighbourhood}
+    expected = model_features(model)
     if "angle_encoding" in cfg:
         expected["angle_encoding"] = cfg["angle_encoding"]
     for key, want in expected.items():

@@ -1,0 +1,154 @@
+"""Lane context (data/lanes.py) against hand-computed values; its path through batch, model and config."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from trajpool.data.batch import Augment, BatchAssembler, FeatureConfig
+from trajpool.data.lanes import BIN_M, MAX_LANES, lane_centres, lane_context
+from trajpool.data.synthetic import random_batch
+from trajpool.errors import TrajpoolError
+from trajpool.export import export_model
+from trajpool.features import feature_config_for
+from trajpool.models import create_model
+from trajpool.models.checkpoint import model_from_state, model_state
+from trajpool.train.config import TrainConfig
+
+W = 3.66  # lane width, m
+
+
+def road(lanes: int = 3, per_lane: int = 30, bins: int = 2, rec: int = 0, seed: int = 0):
+    """Rows on ``lanes`` straight lanes (centres (l − ½)·W), spread over ``bins`` longitudinal bins,
+    lateral positions centre ± up to 0.3 m placed symmetrically (so each median is the centre)."""
+    rng = np.random.default_rng(seed)
+    cols = {k: [] for k in ("rec", "lane", "x", "y")}
+    for b in range(bins):
+        for lane in range(1, lanes + 1):
+            d = rng.uniform(0.0, 0.3, per_lane // 2)
+            x = (lane - 0.5) * W + np.r_[d, -d, 0.0]
+            cols["x"].append(x)
+            cols["y"].append(b * BIN_M + rng.uniform(1.0, BIN_M - 1.0, len(x)))
+            cols["lane"].append(np.full(len(x), lane))
+            cols["rec"].append(np.full(len(x), rec))
+    return {k: np.concatenate(v) for k, v in cols.items()}
+
+
+def context_of(r):
+    return lane_context(r["rec"], r["lane"], r["x"], r["y"])
+
+
+def test_offsets_and_lanes_to_each_side_by_hand():
+    r = road(lanes=5)
+    ctx = context_of(r)
+    np.testing.assert_allclose(ctx[:, 0], r["x"] - (r["lane"] - 0.5) * W, atol=1e-5)
+    np.testing.assert_array_equal(ctx[:, 1], np.minimum(r["lane"] - 1, MAX_LANES))  # lane 1 is the leftmost
+    np.testing.assert_array_equal(ctx[:, 2], np.minimum(5 - r["lane"], MAX_LANES))
+    assert ctx.dtype == np.float32 and ctx.shape == (len(r["x"]), 3)
+
+
+def test_the_centre_is_the_median_of_each_lane_and_bin():
+    keys, centre, counts = lane_centres(np.zeros(4, int), np.array([2, 2, 2, 2]), np.array([1.0, 2.0, 10.0, 7.0]),
+                                        np.array([1.0, 2.0, 3.0, BIN_M + 1.0]))
+    assert len(keys) == 2 and counts.tolist() == [3, 1]
+    assert centre.tolist() == [2.0, 7.0]  # median of 1, 2, 10 (not the mean, 4.33); the next bin apart
+    _, even, _ = lane_centres(np.zeros(4, int), np.ones(4, int), np.array([1.0, 2.0, 4.0, 9.0]), np.ones(4))
+    assert even.tolist() == [3.0]
+
+
+def test_lanes_and_bins_of_other_recordings_do_not_mix():
+    a, b = road(lanes=3, rec=0), road(lanes=5, rec=1, seed=1)
+    b["x"] = b["x"] + 40.0  # another road, elsewhere
+    both = {k: np.r_[a[k], b[k]] for k in a}
+    ctx = context_of(both)
+    n = len(a["x"])
+    np.testing.assert_array_equal(ctx[:n], context_of(a))
+    np.testing.assert_array_equal(ctx[n:], context_of(b))
+
+
+def test_a_lane_seen_in_few_rows_is_not_counted_but_its_rows_get_an_offset():
+    r = road(lanes=3, bins=1)
+    sparse = {"rec": np.zeros(3, int), "lane": np.full(3, 4), "x": np.array([12.5, 12.8, 13.1]),
+              "y": np.array([5.0, 6.0, 7.0])}  # three rows in a fourth lane: below MIN_ROWS
+    both = {k: np.r_[r[k], sparse[k]] for k in r}
+    ctx = context_of(both)
+    lane3 = both["lane"] == 3
+    assert np.all(ctx[lane3, 2] == 0)  # lane 4 does not count as present
+    np.testing.assert_allclose(ctx[-3:, 0], [-0.3, 0.0, 0.3], atol=1e-5)
+    assert np.all(ctx[-3:, 1] == 2) and np.all(ctx[-3:, 2] == 0)  # three lanes present to its left, capped
+
+
+def test_translation_invariance_and_empty_input():
+    r = road(lanes=4)
+    base = context_of(r)
+    moved = dict(r, x=r["x"] + 123.4, y=r["y"] + 7 * BIN_M)  # whole bins along the road
+    np.testing.assert_allclose(context_of(moved), base, atol=1e-4)
+    assert lane_context(np.zeros(0, int), np.zeros(0, int), np.zeros(0), np.zeros(0)).shape == (0, 3)
+
+
+def test_batch_carries_the_context_of_the_ego_at_t_and_mirroring_swaps_it(ds):
+    idx = np.arange(0, ds.num_samples, 3)
+    off = BatchAssembler(ds, FeatureConfig(representation="polar_vr", neighbourhood="distance"))(idx)
+    assert off.ego_context is None
+    asm = BatchAssembler(ds, FeatureConfig(representation="polar_vr", neighbourhood="distance", lane_context=True))
+    on = asm(idx)
+    tr = ds.tracks
+    want = lane_context(np.asarray(tr["recording"]), np.asarray(tr["lane"]), np.asarray(tr["x"]),
+                        np.asarray(tr["y"]))[np.asarray(ds.samples["row"])[idx]]
+    assert on.ego_context is not None and on.ego_context.dtype == torch.float32
+    np.testing.assert_array_equal(on.ego_context.numpy(), want)
+    assert torch.equal(on.hist, off.hist) and torch.equal(on.nbr_hist, off.nbr_hist)  # nothing else changes
+    mirror = np.arange(len(idx)) % 2 == 0
+    m = asm(idx, Augment(mirror=mirror)).ego_context.numpy()
+    np.testing.assert_array_equal(m[~mirror], want[~mirror])
+    np.testing.assert_array_equal(m[mirror, 0], -want[mirror, 0])
+    np.testing.assert_array_equal(m[mirror, 1], want[mirror, 2])
+    np.testing.assert_array_equal(m[mirror, 2], want[mirror, 1])
+
+
+def with_context(batch, seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    ctx = torch.stack((torch.randn(len(batch), generator=g), torch.randint(0, 3, (len(batch),), generator=g).float(),
+                       torch.randint(0, 3, (len(batch),), generator=g).float()), dim=1)
+    return replace(batch, ego_context=ctx)
+
+
+@pytest.mark.parametrize("name", ["csp", "polar_vr"])
+def test_model_uses_the_context_and_refuses_a_batch_without_it(name):
+    torch.manual_seed(0)
+    model = create_model(name, lane_context=True, maneuvers=True)
+    assert feature_config_for(model).lane_context is True
+    plain = random_batch(6, model.representation, model.neighbourhood, seed=1)
+    with pytest.raises(ValueError, match="lane context"):
+        model(plain)
+    a, b = with_context(plain, 0), with_context(plain, 1)
+    pa, pb = model(a, modes="all"), model(b, modes="all")
+    assert not torch.allclose(pa.mean, pb.mean)  # the context changes the prediction
+    assert not torch.allclose(pa.lat_logits, pb.lat_logits)
+    pa.mean.sum().backward()
+    assert model.context.weight.grad is not None and model.context.weight.grad.abs().sum() > 0
+    without = create_model(name, maneuvers=True)
+    assert not hasattr(without, "context") and feature_config_for(without).lane_context is False
+    without(plain)  # a model without lane context ignores a batch's context or its absence
+
+
+def test_lane_context_survives_a_checkpoint_and_is_decided_by_the_model():
+    model = create_model("polar_vr", lane_context=True)
+    again = model_from_state(model_state(model))
+    assert again.lane_context is True and again.config["lane_context"] is True
+    b = with_context(random_batch(4, "polar_vr", "distance", seed=2))
+    model.eval(), again.eval()
+    with torch.no_grad():
+        torch.testing.assert_close(model(b, modes="all").mean, again(b, modes="all").mean)
+    cfg = TrainConfig()
+    assert cfg.features_for(model).lane_context is True  # from the model, the run's default False notwithstanding
+    asked = replace(cfg, features=replace(cfg.features, lane_context=True))
+    with pytest.raises(TrajpoolError, match="lane_context"):
+        asked.features_for(create_model("polar_vr"))  # asked for in features, but the model has no context layer
+
+
+def test_export_refuses_a_lane_context_model(tmp_path):
+    with pytest.raises(TrajpoolError, match="lane context"):
+        export_model(create_model("csp", lane_context=True), "torchscript", tmp_path / "m.pt")
+    assert not list(tmp_path.iterdir())
