@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from trajpool.data.batch import Augment, BatchAssembler, FeatureConfig
-from trajpool.data.lanes import BIN_M, MAX_LANES, lane_centres, lane_context
+from trajpool.data.lanes import BIN_M, COLUMNS, CONTEXT_DIM, MAX_LANES, lane_centres, lane_context
 from trajpool.data.synthetic import random_batch
 from trajpool.errors import TrajpoolError
 from trajpool.export import export_model
@@ -39,13 +39,43 @@ def context_of(r):
     return lane_context(r["rec"], r["lane"], r["x"], r["y"])
 
 
+def col(ctx, name):
+    return ctx[:, COLUMNS.index(name)]
+
+
 def test_offsets_and_lanes_to_each_side_by_hand():
     r = road(lanes=5)
     ctx = context_of(r)
     np.testing.assert_allclose(ctx[:, 0], r["x"] - (r["lane"] - 0.5) * W, atol=1e-5)
     np.testing.assert_array_equal(ctx[:, 1], np.minimum(r["lane"] - 1, MAX_LANES))  # lane 1 is the leftmost
     np.testing.assert_array_equal(ctx[:, 2], np.minimum(5 - r["lane"], MAX_LANES))
-    assert ctx.dtype == np.float32 and ctx.shape == (len(r["x"]), 3)
+    assert ctx.dtype == np.float32 and ctx.shape == (len(r["x"]), CONTEXT_DIM)
+    for k in (1, 2):  # a straight road: ahead as here, past the section's end too
+        np.testing.assert_array_equal(col(ctx, f"own_ahead{k}"), 1)
+        np.testing.assert_array_equal(col(ctx, f"left_ahead{k}"), ctx[:, 1])
+        np.testing.assert_array_equal(col(ctx, f"right_ahead{k}"), ctx[:, 2])
+
+
+def test_a_lane_that_ends_or_begins_ahead():
+    """Bins 0–3 along the road: lane 3 (the rightmost) ends after bin 1; a lane 4 begins in bin 2."""
+    r = road(lanes=3, bins=4)
+    keep = ~((r["lane"] == 3) & (r["y"] >= 2 * BIN_M))
+    r = {k: v[keep] for k, v in r.items()}
+    exit_lane = road(lanes=4, bins=4, seed=3)
+    add = (exit_lane["lane"] == 4) & (exit_lane["y"] >= 2 * BIN_M)
+    r = {k: np.r_[r[k], exit_lane[k][add]] for k in r}
+    ctx = context_of(r)
+    b = np.floor(r["y"] / BIN_M).astype(int)
+    lane3 = r["lane"] == 3
+    np.testing.assert_array_equal(col(ctx, "own_ahead1")[lane3 & (b == 0)], 1)
+    np.testing.assert_array_equal(col(ctx, "own_ahead1")[lane3 & (b == 1)], 0)  # ends in the next bin
+    np.testing.assert_array_equal(col(ctx, "own_ahead2")[lane3 & (b == 0)], 0)  # ends two bins on
+    lane2 = r["lane"] == 2
+    np.testing.assert_array_equal(col(ctx, "right")[lane2 & (b == 1)], 1)
+    np.testing.assert_array_equal(col(ctx, "right_ahead1")[lane2 & (b == 1)], 1)  # lane 4 is there instead
+    lane4 = r["lane"] == 4
+    np.testing.assert_array_equal(col(ctx, "left")[lane4 & (b == 2)], 2)
+    np.testing.assert_array_equal(col(ctx, "right")[lane4 & (b == 2)], 0)
 
 
 def test_the_centre_is_the_median_of_each_lane_and_bin():
@@ -84,7 +114,7 @@ def test_translation_invariance_and_empty_input():
     base = context_of(r)
     moved = dict(r, x=r["x"] + 123.4, y=r["y"] + 7 * BIN_M)  # whole bins along the road
     np.testing.assert_allclose(context_of(moved), base, atol=1e-4)
-    assert lane_context(np.zeros(0, int), np.zeros(0, int), np.zeros(0), np.zeros(0)).shape == (0, 3)
+    assert lane_context(np.zeros(0, int), np.zeros(0, int), np.zeros(0), np.zeros(0)).shape == (0, CONTEXT_DIM)
 
 
 def test_batch_carries_the_context_of_the_ego_at_t_and_mirroring_swaps_it(ds):
@@ -102,15 +132,17 @@ def test_batch_carries_the_context_of_the_ego_at_t_and_mirroring_swaps_it(ds):
     mirror = np.arange(len(idx)) % 2 == 0
     m = asm(idx, Augment(mirror=mirror)).ego_context.numpy()
     np.testing.assert_array_equal(m[~mirror], want[~mirror])
-    np.testing.assert_array_equal(m[mirror, 0], -want[mirror, 0])
-    np.testing.assert_array_equal(m[mirror, 1], want[mirror, 2])
-    np.testing.assert_array_equal(m[mirror, 2], want[mirror, 1])
+    for i, name in enumerate(COLUMNS):
+        other = COLUMNS.index(name.replace("left", "#").replace("right", "left").replace("#", "right"))
+        sign = -1 if name == "offset" else 1
+        np.testing.assert_array_equal(m[mirror, i], sign * want[mirror, other], err_msg=name)
+    assert (COLUMNS.index("left"), COLUMNS.index("right_ahead2")) == (1, 8)
 
 
 def with_context(batch, seed: int = 0):
     g = torch.Generator().manual_seed(seed)
-    ctx = torch.stack((torch.randn(len(batch), generator=g), torch.randint(0, 3, (len(batch),), generator=g).float(),
-                       torch.randint(0, 3, (len(batch),), generator=g).float()), dim=1)
+    ctx = torch.randint(0, 3, (len(batch), CONTEXT_DIM), generator=g).float()
+    ctx[:, 0] = torch.randn(len(batch), generator=g)
     return replace(batch, ego_context=ctx)
 
 

@@ -44,8 +44,8 @@ class FeatureConfig:
     constant-speed driving looks the same at every speed and a neighbour's history shows its motion
     relative to the ego (lateral positions, the targets ``fut`` and ``hist_xy`` are unchanged).
     ``lane_context`` (beyond the paper; the model's ``lane_context`` decides it): the batch also holds
-    ``ego_context``, the ego's offset from its lane centre and the lanes to its left and right at t
-    (``data/lanes.py``: estimated from the tracks' lane ids).
+    ``ego_context``, the ego's offset from its lane centre and the lanes to its left and right at t and
+    ahead (``data/lanes.py``: estimated from the tracks' lane ids).
 
     A value outside a field's ``Literal`` choices is refused here, so a new option is one field.
     """

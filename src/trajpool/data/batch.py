@@ -21,7 +21,7 @@ import torch
 
 from trajpool.constants import DOWNSAMPLE, FUT_FRAMES, GRID_ROWS, HIST_FRAMES, RAW_RATE_HZ
 from trajpool.data.batch_types import Batch
-from trajpool.data.lanes import lane_context
+from trajpool.data.lanes import lane_context, mirror_context
 from trajpool.errors import TrajpoolError
 from trajpool.features import FeatureConfig, polar_np  # defined in features.py; importable from here too
 
@@ -74,7 +74,7 @@ class BatchAssembler:
         else:
             pack[:] = 0
         self._pack = pack
-        # (N, 3) per row, only when asked for (a sort of all rows: about a second per million)
+        # (N, CONTEXT_DIM) per row, only when asked for (a sort of all rows: about a second per million)
         self._lane_context = lane_context(rec, np.asarray(tr["lane"]), x, y) if fc.lane_context else None
         s = dataset.samples
         self._rows = np.asarray(s["row"])
@@ -188,8 +188,7 @@ class BatchAssembler:
         if self._lane_context is not None:
             ctx = self._lane_context[rows]  # a copy
             if mirror is not None:  # the offset's sign and the lanes to the left and right swap
-                ctx[:, 0] = np.where(mirror, -ctx[:, 0], ctx[:, 0])
-                ctx[:, 1:] = np.where(mirror[:, None], ctx[:, :0:-1], ctx[:, 1:])
+                ctx = mirror_context(ctx, mirror)
             context = torch.from_numpy(ctx)
         return Batch(
             representation=rep, hist=t(hist), nbr_hist=torch.from_numpy(nbr_hist),

@@ -32,8 +32,8 @@ class Batch:
     lon: torch.Tensor  # (B,) int64 longitudinal maneuver: 0 constant, 1 slowing, 2 speeding
     cls: torch.Tensor  # (B,) int64 evaluation class: 0 keep, 1 merge, 2 left, 3 right
     index: torch.Tensor  # (B,) int64 sample indices in the dataset
-    # (B, 3) the ego's lane context at t (offset from its lane centre m, + right; lanes to its left,
-    # to its right): only with ``FeatureConfig.lane_context`` (data/lanes.py), else None
+    # (B, 9) the ego's lane context at t (offset from its lane centre m, + right; lanes to its left and
+    # right, here and ahead: data/lanes.py COLUMNS): only with ``FeatureConfig.lane_context``, else None
     ego_context: torch.Tensor | None = None
 
     def __len__(self) -> int:

@@ -9,16 +9,23 @@ position of the rows in that lane and bin (recorded vehicles drive near lane cen
 middle of a change shift a median little). Nothing here uses labels or the future of any row: it is
 the road's map, read from where vehicles drive.
 
-``lane_context`` gives, per row, (offset from its lane's centre in m, positive to the right;
-lanes to its left, lanes to its right, each counted among the lanes present in its bin and capped
-at ``MAX_LANES``). Lane ids follow SPEC §1: lane 1 is the leftmost, ids grow to the right.
+``lane_context`` gives, per row, its offset from its lane's centre (m, positive to the right), the lanes
+to its left and to its right (counted among the lanes present in its bin, capped at ``MAX_LANES``),
+and the same for the bins ahead with whether its own lane goes on (``COLUMNS``). Lane ids follow
+SPEC §1: lane 1 is the leftmost, ids grow to the right; y grows in the direction of travel.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-CONTEXT_DIM = 3  # offset, lanes to the left, lanes to the right
+AHEAD_BINS = 2  # bins along the road ahead whose lanes are described too
+COLUMNS = ("offset", "left", "right") + tuple(f"{c}_ahead{k}" for k in range(1, AHEAD_BINS + 1)
+                                              for c in ("own", "left", "right"))
+CONTEXT_DIM = len(COLUMNS)
+MIRROR_ORDER = np.array([COLUMNS.index(c.replace("left", "#").replace("right", "left").replace("#", "right"))
+                         for c in COLUMNS])  # left ↔ right
+MIRROR_SIGN = np.array([-1.0] + [1.0] * (CONTEXT_DIM - 1), dtype=np.float32)
 MAX_LANES = 2  # lanes beyond the adjacent two do not change what a driver can do next
 BIN_M = 50.0  # m, longitudinal bin of the lane-centre estimate
 MIN_ROWS = 20  # rows of a lane in a bin for it to count as present there
@@ -43,9 +50,24 @@ def lane_centres(rec: np.ndarray, lane: np.ndarray, x: np.ndarray, y: np.ndarray
     return k_sorted[starts], 0.5 * (x_sorted[lo] + x_sorted[hi]), counts
 
 
+def _lanes_in_bin(present: np.ndarray, rec: np.ndarray, ybin: np.ndarray, lane: np.ndarray):
+    """Per row, among the lanes present in bin ``ybin``: (lanes left of ``lane``, lanes right of it,
+    whether ``lane`` itself is present, lanes in the bin)."""
+    first = np.full_like(lane, -(1 << 15))  # below every lane id: the bin's first key
+    lo, hi = np.searchsorted(present, _keys(rec, ybin, first)), np.searchsorted(present, _keys(rec, ybin + 1, first))
+    key = _keys(rec, ybin, lane)
+    own = np.searchsorted(present, key)  # the first present lane with an id ≥ the row's
+    own_present = (own < len(present)) & (present[np.minimum(own, len(present) - 1)] == key)
+    return own - lo, hi - own - own_present, own_present, hi - lo
+
+
 def lane_context(rec: np.ndarray, lane: np.ndarray, x: np.ndarray, y: np.ndarray, bin_m: float = BIN_M,
                  min_rows: int = MIN_ROWS) -> np.ndarray:
-    """(N, 3) float32 per row: offset from the lane centre (m, + right), lanes left, lanes right."""
+    """(N, CONTEXT_DIM) float32 per row (``COLUMNS``): the offset from its lane centre (m, + right);
+    the lanes to its left and right in its bin; then for each of the next ``AHEAD_BINS`` bins along
+    the road whether its lane goes on there (a lane that ends: a merge ahead) and the lanes to its left
+    and right there (a lane that begins: an exit or an added lane). Past the recorded section's end
+    the road is taken to go on as it is."""
     n = len(x)
     out = np.zeros((n, CONTEXT_DIM), dtype=np.float32)
     if n == 0:
@@ -53,14 +75,22 @@ def lane_context(rec: np.ndarray, lane: np.ndarray, x: np.ndarray, y: np.ndarray
     rec, lane = np.asarray(rec).astype(np.int64), np.asarray(lane).astype(np.int64)
     keys, centre, counts = lane_centres(rec, lane, x, y, bin_m)
     ybin = np.floor(np.asarray(y, dtype=np.float64) / bin_m).astype(np.int64)
-    row_key = _keys(rec, ybin, lane)
-    pos = np.searchsorted(keys, row_key)  # every row's key is in ``keys``
-    out[:, 0] = np.asarray(x, dtype=np.float64) - centre[pos]
+    out[:, 0] = np.asarray(x, dtype=np.float64) - centre[np.searchsorted(keys, _keys(rec, ybin, lane))]
     present = keys[counts >= min_rows]
-    bin_lo = np.searchsorted(present, _keys(rec, ybin, np.zeros_like(lane) - (1 << 15)))  # first lane of the bin
-    bin_hi = np.searchsorted(present, _keys(rec, ybin + 1, np.zeros_like(lane) - (1 << 15)))
-    own = np.searchsorted(present, row_key)  # first present lane with id ≥ the row's
-    own_present = (own < len(present)) & (present[np.minimum(own, len(present) - 1)] == row_key)
-    out[:, 1] = np.minimum(own - bin_lo, MAX_LANES)
-    out[:, 2] = np.minimum(bin_hi - own - own_present, MAX_LANES)
+    left, right, own, _ = _lanes_in_bin(present, rec, ybin, lane)
+    out[:, 1], out[:, 2] = np.minimum(left, MAX_LANES), np.minimum(right, MAX_LANES)
+    for k in range(1, AHEAD_BINS + 1):
+        l_k, r_k, own_k, n_k = _lanes_in_bin(present, rec, ybin + k, lane)
+        beyond = n_k == 0  # past the recorded section
+        col = 3 * k
+        out[:, col] = np.where(beyond, own, own_k)
+        out[:, col + 1] = np.minimum(np.where(beyond, left, l_k), MAX_LANES)
+        out[:, col + 2] = np.minimum(np.where(beyond, right, r_k), MAX_LANES)
     return out
+
+
+def mirror_context(ctx: np.ndarray, mirror: np.ndarray) -> np.ndarray:
+    """The context of the left–right mirrored samples (``mirror`` (B,) bool): the offset changes sign,
+    left and right swap."""
+    flipped = ctx[:, MIRROR_ORDER] * MIRROR_SIGN
+    return np.where(mirror[:, None], flipped, ctx).astype(np.float32)

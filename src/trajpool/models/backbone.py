@@ -21,9 +21,9 @@ position-difference noise (measured in the README's generalisation section). ``"
 the paper's parameterisation.
 
 ``lane_context=True`` (beyond the paper) adds the ego's lane context at t (``Batch.ego_context``: its
-offset from its lane centre, the lanes to its left and right; ``data/lanes.py``) to the encoding,
-through Linear 3→16 + LeakyReLU: the maneuver heads and the decoder then see where in the road the ego
-is, which the ego-relative inputs cannot show.
+offset from its lane centre, the lanes to its left and right, here and in the next 100 m;
+``data/lanes.py``) to the encoding, through Linear 9→16 + LeakyReLU: the maneuver heads and the decoder
+then see where on the road the ego is, which the ego-relative inputs cannot show.
 """
 
 from __future__ import annotations
