@@ -10,7 +10,7 @@ from trajpool.data.batch import Augment, BatchAssembler, FeatureConfig
 from trajpool.data.lanes import BIN_M, COLUMNS, CONTEXT_DIM, MAX_LANES, lane_centres, lane_context
 from trajpool.data.synthetic import random_batch
 from trajpool.errors import TrajpoolError
-from trajpool.export import export_model
+from trajpool.export import example_inputs, export_model, input_names
 from trajpool.features import feature_config_for
 from trajpool.models import create_model
 from trajpool.models.checkpoint import model_from_state, model_state
@@ -180,7 +180,35 @@ def test_lane_context_survives_a_checkpoint_and_is_decided_by_the_model():
         asked.features_for(create_model("polar_vr"))  # asked for in features, but the model has no context layer
 
 
-def test_export_refuses_a_lane_context_model(tmp_path):
-    with pytest.raises(TrajpoolError, match="lane context"):
-        export_model(create_model("csp", lane_context=True), "torchscript", tmp_path / "m.pt")
-    assert not list(tmp_path.iterdir())
+def test_export_takes_the_context_as_a_fifth_input(tmp_path):
+    torch.manual_seed(0)
+    model = create_model("csp", lane_context=True, maneuvers=True).eval()
+    assert input_names(model) == ("hist", "nbr_hist", "nbr_mask", "nbr_cell", "ego_context")
+    assert input_names(create_model("csp")) == ("hist", "nbr_hist", "nbr_mask", "nbr_cell")
+    loaded = torch.jit.load(str(export_model(model, "torchscript", tmp_path / "m.pt")))
+    for seed in (1, 2):
+        batch = with_context(random_batch(3, "cartesian", "grid", seed=seed), seed)
+        inputs = (batch.hist, batch.nbr_hist, batch.nbr_mask, batch.nbr_cell, batch.ego_context)
+        with torch.no_grad():
+            want = model(batch, modes="all")
+            got = loaded(*inputs)
+            torch.testing.assert_close(got[0], want.mean, atol=1e-4, rtol=1e-4)
+            torch.testing.assert_close(got[2], want.log_weights, atol=1e-4, rtol=1e-4)
+            with pytest.raises(RuntimeError):
+                loaded(*inputs[:4])  # the context is not optional in the graph
+    assert len(example_inputs(model)) == 5 and example_inputs(model)[4].shape == (4, CONTEXT_DIM)
+
+
+def test_onnx_export_of_a_lane_context_model(tmp_path):
+    ort = pytest.importorskip("onnxruntime")
+    torch.manual_seed(0)
+    model = create_model("polar_vr", lane_context=True, maneuvers=True).eval()
+    session = ort.InferenceSession(str(export_model(model, "onnx", tmp_path / "m.onnx")),
+                                   providers=["CPUExecutionProvider"])
+    assert [i.name for i in session.get_inputs()] == list(input_names(model))
+    batch = with_context(random_batch(5, "polar_vr", "distance", seed=4), 4)
+    inputs = (batch.hist, batch.nbr_hist, batch.nbr_mask, batch.nbr_cell, batch.ego_context)
+    got = session.run(None, {n: t.numpy() for n, t in zip(input_names(model), inputs)})
+    with torch.no_grad():
+        want = model(batch, modes="all")
+    np.testing.assert_allclose(got[0], want.mean.numpy(), atol=1e-3, rtol=1e-4)

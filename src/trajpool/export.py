@@ -4,6 +4,7 @@ The exported graph takes plain tensors and returns plain tensors, for every mode
 
     inputs   hist (B, 16, F) float32 · nbr_hist (B, K, 16, F) float32 · nbr_mask (B, K) bool ·
              nbr_cell (B, K) int64 (grid cell col*13 + row, −1 outside the grid)
+             [· ego_context (B, 9) float32, for a model with ``lane_context``: ``data/lanes.py`` COLUMNS]
     outputs  mean (B, M, 25, D) · scale_tril (B, M, 25, D, D) · log_weights (B, M)
 
 in the model's own representation (``features``), M = 9 with maneuver recognition, else 1. Inputs are
@@ -23,6 +24,8 @@ from torch import nn
 
 from trajpool.constants import FUT_LEN, GRID_CELL_LEN, GRID_HALF_LEN, GRID_ROWS, HIST_LEN
 from trajpool.data.batch_types import Batch
+from trajpool.data.lanes import CONTEXT_DIM as LANE_CONTEXT_DIM
+from trajpool.data.lanes import MAX_LANES
 from trajpool.errors import CheckpointError, TrajpoolError
 from trajpool.features import input_dim, output_dim, to_cartesian
 from trajpool.models.protocol import TrajectoryPredictor
@@ -31,6 +34,12 @@ log = logging.getLogger(__name__)
 
 FORMATS = ("torchscript", "onnx")
 INPUT_NAMES = ("hist", "nbr_hist", "nbr_mask", "nbr_cell")
+CONTEXT_INPUT = "ego_context"  # a fifth input, only for models with the lane context
+
+
+def input_names(model: TrajectoryPredictor) -> tuple[str, ...]:
+    """The exported graph's inputs for ``model``."""
+    return INPUT_NAMES + ((CONTEXT_INPUT,) if getattr(model, "lane_context", False) else ())
 OUTPUT_NAMES = ("mean", "scale_tril", "log_weights")
 
 
@@ -53,7 +62,8 @@ class ExportWrapper(nn.Module):
         return to_cartesian(feats, self.representation)
 
     def forward(self, hist: torch.Tensor, nbr_hist: torch.Tensor, nbr_mask: torch.Tensor,
-                nbr_cell: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                nbr_cell: torch.Tensor, ego_context: torch.Tensor | None = None
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         d = output_dim(self.representation)
         # one extra, masked neighbour so that K = 0 (nobody around) takes the same graph as K > 0
         pad = hist[:, :1, 0]  # (B, 1): shapes taken from hist, so they hold for K = 0 too
@@ -69,6 +79,7 @@ class ExportWrapper(nn.Module):
             nbr_cell=nbr_cell, fut=fut, fut_mask=fut[..., 0] > 0.0, hist_xy=hist_xy,
             fut_xy=fut[..., :2], nbr_xy=self._xy(nbr_hist), ego_speed=zeros_b,
             ego_heading=zeros_b + math.pi / 2, lat=labels, lon=labels, cls=labels, index=labels,
+            ego_context=ego_context,
         )
         pred = self.model(batch, modes="all")
         return pred.mean, pred.scale_tril, pred.log_weights
@@ -101,7 +112,11 @@ def example_inputs(model: TrajectoryPredictor, batch: int = 4, neighbours: int =
     row = ((y[:, 1:, -1] + GRID_HALF_LEN) / GRID_CELL_LEN + 0.5).floor().clamp(0, GRID_ROWS - 1).to(torch.int64)
     nbr_cell = torch.where(nbr_mask, col * GRID_ROWS + row, torch.full_like(col, -1))
     nbr_hist = nbr_hist * nbr_mask[..., None, None]
-    return hist, nbr_hist, nbr_mask, nbr_cell
+    if not getattr(model, "lane_context", False):
+        return hist, nbr_hist, nbr_mask, nbr_cell
+    context = torch.randint(0, MAX_LANES + 1, (batch, LANE_CONTEXT_DIM), generator=g).float()
+    context[:, 0] = torch.rand(batch, generator=g) * 3.66 - 1.83  # offset within the lane, m
+    return hist, nbr_hist, nbr_mask, nbr_cell, context
 
 
 def export_model(model: TrajectoryPredictor, fmt: str, out: str | Path, angle_encoding: str = "raw") -> Path:
@@ -110,9 +125,6 @@ def export_model(model: TrajectoryPredictor, fmt: str, out: str | Path, angle_en
 
     if fmt not in FORMATS:
         raise TrajpoolError(f"unknown export format {fmt!r}; valid: {', '.join(FORMATS)}")
-    if getattr(model, "lane_context", False):
-        raise TrajpoolError(f"model {model.name!r} takes the lane context (lane_context=True), which the exported "
-                            "graph's inputs do not carry yet; export a model trained without it")
     out = Path(out)
     wrapper = ExportWrapper(model, angle_encoding).eval()
     example = example_inputs(model, angle_encoding=angle_encoding)
@@ -123,21 +135,22 @@ def export_model(model: TrajectoryPredictor, fmt: str, out: str | Path, angle_en
                 traced = torch.jit.trace(wrapper, example, check_trace=False)
             traced.save(str(tmp))
         else:
-            _export_onnx(wrapper, example, tmp)
+            _export_onnx(wrapper, example, tmp, input_names(model))
     log.debug("exported %s as %s to %s", model.name, fmt, out)
     return out
 
 
-def _export_onnx(wrapper: nn.Module, example: tuple[torch.Tensor, ...], path: Path) -> None:
+def _export_onnx(wrapper: nn.Module, example: tuple[torch.Tensor, ...], path: Path, names: tuple[str, ...]) -> None:
     """torch.export (batch and neighbour count dynamic) → the ONNX exporter → ``path``."""
     batch = torch.export.Dim("batch", min=1)
     nbrs = torch.export.Dim("neighbours", min=1)
     shapes = {"hist": {0: batch}, "nbr_hist": {0: batch, 1: nbrs}, "nbr_mask": {0: batch, 1: nbrs},
-              "nbr_cell": {0: batch, 1: nbrs}}
+              "nbr_cell": {0: batch, 1: nbrs}, CONTEXT_INPUT: {0: batch}}
+    shapes = {name: shapes[name] for name in names}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # LSTM flat-weight and deprecation notices of the exporter
         program = torch.export.export(wrapper, example, dynamic_shapes=shapes)
-        onnx_program = torch.onnx.export(program, dynamo=True, input_names=list(INPUT_NAMES),
+        onnx_program = torch.onnx.export(program, dynamo=True, input_names=list(names),
                                          output_names=list(OUTPUT_NAMES), verbose=False)
     if onnx_program is None:  # only when given a file to write (f=), which this call never is
         raise TrajpoolError("the ONNX exporter returned no program")

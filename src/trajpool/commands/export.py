@@ -13,8 +13,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from trajpool.export import INPUT_NAMES, OUTPUT_NAMES, export_checkpoint
+    from trajpool.export import OUTPUT_NAMES, export_checkpoint, input_names
+    from trajpool.train.run import open_run
 
     out = export_checkpoint(args.checkpoint, args.fmt, args.out)
-    print(f"wrote {out} ({args.fmt}): inputs {', '.join(INPUT_NAMES)} → outputs {', '.join(OUTPUT_NAMES)}")
+    inputs = input_names(open_run(args.checkpoint).model)
+    print(f"wrote {out} ({args.fmt}): inputs {', '.join(inputs)} → outputs {', '.join(OUTPUT_NAMES)}")
     return 0
