@@ -72,9 +72,13 @@ BENCHMARK = Budget(minutes=15.0, max_steps=1200, stride=50, epochs=2, eval_strid
 # 0.97 / 0.87 with this one; without any anchor, models trained for minutes do not beat CV); the
 # Cartesian models see positions in a frame moving with the ego's speed (``frame=moving``: CSP 0.68 /
 # 0.82 / 0.76, the relative velocity that Polar-Vr's Vr gives); and the maneuver heads also learn in
-# the MSE phase (``maneuvers_in_mse``: Polar-Vr 0.65 → 0.62 in distribution, lateral AUROC up). ``trajpool
-# benchmark`` and ``configs/*.toml`` keep the paper's recipe.
-MODEL_OVERRIDES = ("model_args.anchor=speed", "cartesian:frame=moving", "maneuvers_in_mse=true")
+# the MSE phase (``maneuvers_in_mse``: Polar-Vr 0.65 → 0.62 in distribution, lateral AUROC up); and the
+# models see the ego's lane context at t, estimated from the tracks' lane ids (``lane_context``, three
+# seeds: lateral AUROC left / right Polar-Vr 0.86 / 0.81 → 0.90 / 0.84, CSP 0.85 / 0.85 → 0.89 / 0.87;
+# CSP 0.72 / 0.89 / 0.78 → 0.68 / 0.85 / 0.74). ``trajpool benchmark`` and ``configs/*.toml`` keep the
+# paper's recipe.
+MODEL_OVERRIDES = ("model_args.anchor=speed", "cartesian:frame=moving", "maneuvers_in_mse=true",
+                   "model_args.lane_context=true")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
