@@ -21,7 +21,7 @@ import torch
 
 from trajpool.constants import DOWNSAMPLE, FUT_FRAMES, GRID_ROWS, HIST_FRAMES, RAW_RATE_HZ
 from trajpool.data.batch_types import Batch
-from trajpool.data.lanes import lane_context, mirror_context
+from trajpool.data.lanes import mirror_context
 from trajpool.errors import TrajpoolError
 from trajpool.features import FeatureConfig, polar_np  # defined in features.py; importable from here too
 
@@ -74,8 +74,7 @@ class BatchAssembler:
         else:
             pack[:] = 0
         self._pack = pack
-        # (N, CONTEXT_DIM) per row, only when asked for (a sort of all rows: about a second per million)
-        self._lane_context = lane_context(rec, np.asarray(tr["lane"]), x, y) if fc.lane_context else None
+        self._lane_context = dataset.lane_context if fc.lane_context else None  # (N, CONTEXT_DIM), per row
         s = dataset.samples
         self._rows = np.asarray(s["row"])
         self._fut_frames = np.asarray(s["fut_frames"])

@@ -37,11 +37,14 @@ def _keys(rec: np.ndarray, ybin: np.ndarray, lane: np.ndarray) -> np.ndarray:
     return (rec << 40) | ((ybin + (1 << 23)) << 16) | (lane + (1 << 15))
 
 
-def lane_centres(rec: np.ndarray, lane: np.ndarray, x: np.ndarray, y: np.ndarray, bin_m: float = BIN_M
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(unique keys sorted, median x of each key, rows of each key) over (recording, y bin, lane)."""
+def _row_keys(rec: np.ndarray, lane: np.ndarray, y: np.ndarray, bin_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(y bin, key) of every row."""
     ybin = np.floor(np.asarray(y, dtype=np.float64) / bin_m).astype(np.int64)
-    key = _keys(np.asarray(rec), ybin, np.asarray(lane))
+    return ybin, _keys(np.asarray(rec), ybin, np.asarray(lane))
+
+
+def _centres(key: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(unique keys sorted, median x of each key, rows of each key) of the rows' keys."""
     order = np.lexsort((np.asarray(x), key))
     k_sorted, x_sorted = key[order], np.asarray(x, dtype=np.float64)[order]
     starts = np.flatnonzero(np.r_[True, k_sorted[1:] != k_sorted[:-1]])
@@ -50,12 +53,20 @@ def lane_centres(rec: np.ndarray, lane: np.ndarray, x: np.ndarray, y: np.ndarray
     return k_sorted[starts], 0.5 * (x_sorted[lo] + x_sorted[hi]), counts
 
 
-def _lanes_in_bin(present: np.ndarray, rec: np.ndarray, ybin: np.ndarray, lane: np.ndarray):
+def lane_centres(rec: np.ndarray, lane: np.ndarray, x: np.ndarray, y: np.ndarray, bin_m: float = BIN_M
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(unique keys sorted, median x of each key, rows of each key) over (recording, y bin, lane)."""
+    return _centres(_row_keys(rec, lane, y, bin_m)[1], x)
+
+
+def _lanes_in_bin(present: np.ndarray, rec: np.ndarray, ybin: np.ndarray, lane: np.ndarray,
+                  key: np.ndarray | None = None):
     """Per row, among the lanes present in bin ``ybin``: (lanes left of ``lane``, lanes right of it,
-    whether ``lane`` itself is present, lanes in the bin)."""
+    whether ``lane`` itself is present, lanes in the bin). ``key``: the rows' (rec, ybin, lane) keys
+    when the caller has them."""
     first = np.full_like(lane, -(1 << 15))  # below every lane id: the bin's first key
     lo, hi = np.searchsorted(present, _keys(rec, ybin, first)), np.searchsorted(present, _keys(rec, ybin + 1, first))
-    key = _keys(rec, ybin, lane)
+    key = _keys(rec, ybin, lane) if key is None else key
     own = np.searchsorted(present, key)  # the first present lane with an id ≥ the row's
     own_present = (own < len(present)) & (present[np.minimum(own, len(present) - 1)] == key)
     return own - lo, hi - own - own_present, own_present, hi - lo
@@ -73,11 +84,11 @@ def lane_context(rec: np.ndarray, lane: np.ndarray, x: np.ndarray, y: np.ndarray
     if n == 0:
         return out
     rec, lane = np.asarray(rec).astype(np.int64), np.asarray(lane).astype(np.int64)
-    keys, centre, counts = lane_centres(rec, lane, x, y, bin_m)
-    ybin = np.floor(np.asarray(y, dtype=np.float64) / bin_m).astype(np.int64)
-    out[:, 0] = np.asarray(x, dtype=np.float64) - centre[np.searchsorted(keys, _keys(rec, ybin, lane))]
+    ybin, row_key = _row_keys(rec, lane, y, bin_m)
+    keys, centre, counts = _centres(row_key, x)
+    out[:, 0] = np.asarray(x, dtype=np.float64) - centre[np.searchsorted(keys, row_key)]
     present = keys[counts >= min_rows]
-    left, right, own, _ = _lanes_in_bin(present, rec, ybin, lane)
+    left, right, own, _ = _lanes_in_bin(present, rec, ybin, lane, row_key)
     out[:, 1], out[:, 2] = np.minimum(left, MAX_LANES), np.minimum(right, MAX_LANES)
     for k in range(1, AHEAD_BINS + 1):
         l_k, r_k, own_k, n_k = _lanes_in_bin(present, rec, ybin + k, lane)

@@ -31,6 +31,7 @@ import os
 import shlex
 import time
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any, Iterable, Literal, Sequence
 
@@ -39,6 +40,7 @@ import numpy as np
 from trajpool import __version__
 from trajpool.constants import CLASS_NAMES, D_LAT, D_LON, DOWNSAMPLE, FUT_FRAMES, HIST_FRAMES, LAT_NAMES, RAW_RATE_HZ
 from trajpool.data import labels as lab
+from trajpool.data.lanes import lane_context
 from trajpool.data.neighbours import find_neighbours
 from trajpool.data.splits import SPLIT_NAMES, assign_splits, split_code
 from trajpool.data.tracks import RecordingInfo, TrackTable
@@ -288,6 +290,14 @@ class Dataset:
         self.config = PrepareConfig.from_json(meta.get("config"))
 
     # --- the agreed API -------------------------------------------------------------------------
+    @cached_property
+    def lane_context(self) -> np.ndarray:
+        """(rows, ``lanes.CONTEXT_DIM``) float32: every row's lane context (``data/lanes.py``), computed
+        once per dataset (a sort of all rows, about a second per million) and shared by its assemblers."""
+        tr = self.tracks
+        return lane_context(np.asarray(tr["recording"]), np.asarray(tr["lane"]), np.asarray(tr["x"]),
+                            np.asarray(tr["y"]))
+
     @property
     def num_samples(self) -> int:
         return int(len(self.samples["row"]))
