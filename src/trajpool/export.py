@@ -18,6 +18,7 @@ import logging
 import math
 import warnings
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 from torch import nn
@@ -27,20 +28,23 @@ from trajpool.data.batch_types import Batch
 from trajpool.data.lanes import CONTEXT_DIM as LANE_CONTEXT_DIM
 from trajpool.data.lanes import MAX_LANES
 from trajpool.errors import CheckpointError, TrajpoolError
-from trajpool.features import input_dim, output_dim, to_cartesian
+from trajpool.features import input_dim, model_features, output_dim, to_cartesian
 from trajpool.models.protocol import TrajectoryPredictor
+
+if TYPE_CHECKING:
+    from trajpool.train.run import Run
 
 log = logging.getLogger(__name__)
 
 FORMATS = ("torchscript", "onnx")
 INPUT_NAMES = ("hist", "nbr_hist", "nbr_mask", "nbr_cell")
 CONTEXT_INPUT = "ego_context"  # a fifth input, only for models with the lane context
+OUTPUT_NAMES = ("mean", "scale_tril", "log_weights")
 
 
 def input_names(model: TrajectoryPredictor) -> tuple[str, ...]:
     """The exported graph's inputs for ``model``."""
-    return INPUT_NAMES + ((CONTEXT_INPUT,) if getattr(model, "lane_context", False) else ())
-OUTPUT_NAMES = ("mean", "scale_tril", "log_weights")
+    return INPUT_NAMES + ((CONTEXT_INPUT,) if model_features(model)["lane_context"] else ())
 
 
 class ExportWrapper(nn.Module):
@@ -112,7 +116,7 @@ def example_inputs(model: TrajectoryPredictor, batch: int = 4, neighbours: int =
     row = ((y[:, 1:, -1] + GRID_HALF_LEN) / GRID_CELL_LEN + 0.5).floor().clamp(0, GRID_ROWS - 1).to(torch.int64)
     nbr_cell = torch.where(nbr_mask, col * GRID_ROWS + row, torch.full_like(col, -1))
     nbr_hist = nbr_hist * nbr_mask[..., None, None]
-    if not getattr(model, "lane_context", False):
+    if CONTEXT_INPUT not in input_names(model):
         return hist, nbr_hist, nbr_mask, nbr_cell
     context = torch.randint(0, MAX_LANES + 1, (batch, LANE_CONTEXT_DIM), generator=g).float()
     context[:, 0] = torch.rand(batch, generator=g) * 3.66 - 1.83  # offset within the lane, m
@@ -161,7 +165,11 @@ def export_checkpoint(checkpoint: str | Path, fmt: str, out: str | Path | None =
     """A run folder or checkpoint → exported file (default: beside it, ``<model>.pt`` / ``<model>.onnx``)."""
     from trajpool.train.run import open_run
 
-    run = open_run(checkpoint)
+    return export_run(open_run(checkpoint), fmt, out)
+
+
+def export_run(run: Run, fmt: str, out: str | Path | None = None) -> Path:
+    """``export_checkpoint`` of a run already open (``train.run.open_run``)."""
     model, file = run.model, run.checkpoint
     if fmt not in FORMATS:
         raise TrajpoolError(f"unknown export format {fmt!r}; valid: {', '.join(FORMATS)}")

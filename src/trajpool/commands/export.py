@@ -13,10 +13,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from trajpool.export import OUTPUT_NAMES, export_checkpoint, input_names
+    from trajpool.export import OUTPUT_NAMES, export_run, input_names
     from trajpool.train.run import open_run
 
-    out = export_checkpoint(args.checkpoint, args.fmt, args.out)
-    inputs = input_names(open_run(args.checkpoint).model)
+    opened = open_run(args.checkpoint)
+    out = export_run(opened, args.fmt, args.out)
+    inputs = input_names(opened.model)
     print(f"wrote {out} ({args.fmt}): inputs {', '.join(inputs)} → outputs {', '.join(OUTPUT_NAMES)}")
     return 0
