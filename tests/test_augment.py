@@ -4,7 +4,8 @@ The mirror is checked against physics: the mirrored sample of a scene must be th
 mirrored scene (x columns reflected about the road, lanes renumbered from the other side), for every
 representation and both neighbourhoods, with left and right labels swapped; mirroring twice is the
 identity. The noise: σ = 0 is the default bit for bit, the perturbation has std σ, is independent per
-point, leaves the targets alone and reaches r and φ through the features.
+point, leaves the targets alone and reaches r and φ through the features; speed noise reaches the
+speed at t, the moving frame and Vr, with one σ per sample.
 """
 
 from __future__ import annotations
@@ -250,6 +251,40 @@ def test_noise_reaches_polar_features_consistently(ds):
     assert not torch.allclose(polar.nbr_hist[..., 2], clean.nbr_hist[..., 2])  # Vr sees the noisy φ
 
 
+def test_speed_noise_reaches_every_speed_reader_and_nothing_else(ds):
+    """The recorded speeds of the histories get σ ~ U(0, σ_max) per sample; positions, headings, labels
+    and targets stay; the moving frame and Vr are computed from the noisy speeds."""
+    sigma_max = 0.6
+    idx = np.arange(ds.num_samples)
+    fc = FeatureConfig("cartesian", "grid", frame="moving")
+    clean = BatchAssembler(ds, fc)(idx)
+    noisy = TrainingBatches(BatchAssembler(ds, fc), speed_noise=sigma_max, seed=3)((0, 2, idx))
+    for name in ("hist_xy", "fut", "fut_xy", "fut_mask", "nbr_xy", "nbr_mask", "ego_heading", "lat", "lon", "cls"):
+        assert torch.equal(getattr(noisy, name), getattr(clean, name)), name
+    fast = clean.ego_speed > 4 * sigma_max  # no clipping at 0 in these
+    dv = (noisy.ego_speed - clean.ego_speed)[fast].double()
+    assert fast.sum() > 500 and float(dv.mean()) == pytest.approx(0.0, abs=0.03)
+    assert float(dv.std()) == pytest.approx(sigma_max / math.sqrt(3), rel=0.1)  # E σ² = σ_max² / 3
+    assert torch.all(noisy.ego_speed >= 0)
+    # the moving frame subtracts the noisy speed at t: y_j − v(t)·sin h(t)·(t_j − t)
+    from trajpool.data.batch import HIST_TIMES
+
+    vy = (noisy.ego_speed * torch.sin(noisy.ego_heading)).unsqueeze(1) * torch.from_numpy(HIST_TIMES)
+    np.testing.assert_allclose(noisy.hist[..., 1].numpy(), (noisy.hist_xy[..., 1] - vy).numpy(), atol=1e-4)
+    # one σ per sample: some samples nearly clean, some near σ_max, and Vr of the sample's neighbours shares it
+    vr = FeatureConfig("polar_vr", "grid")
+    c2 = BatchAssembler(ds, vr)(idx)
+    n2 = TrainingBatches(BatchAssembler(ds, vr), speed_noise=sigma_max, seed=3)((0, 2, idx))
+    assert torch.equal(n2.ego_speed, noisy.ego_speed) and torch.equal(n2.fut, c2.fut)  # same draws; targets kept
+    assert torch.equal(n2.hist[..., :2], c2.hist[..., :2])  # r, φ from positions: untouched
+    ego_sd = (n2.hist[..., 2] - c2.hist[..., 2]).std(1)  # (B,) Vr noise per sample
+    assert float(ego_sd.min()) < 0.1 * sigma_max and float(ego_sd.max()) > 0.8 * sigma_max
+    nbr_d = (n2.nbr_hist[..., 2] - c2.nbr_hist[..., 2]).abs()  # (B, K, 16)
+    has = c2.nbr_mask.any(1)
+    nbr_sd = (nbr_d.sum((1, 2)) / (16 * c2.nbr_mask.sum(1)).clamp(min=1))[has]
+    assert float(torch.corrcoef(torch.stack((ego_sd[has], nbr_sd)).double())[0, 1]) > 0.5
+
+
 def test_draws_are_a_pure_function_of_seed_epoch_and_step(ds):
     asm = BatchAssembler(ds, FeatureConfig("polar", "distance"))
     idx = np.arange(0, ds.num_samples, 3)
@@ -269,13 +304,14 @@ def test_rank_shares_are_slices_of_the_one_process_batch(ds):
     """DDP: each rank's share of the global batch is augmented as the one-process batch's samples."""
     asm = BatchAssembler(ds, FeatureConfig("polar_vr", "distance"))
     idx = np.random.default_rng(5).permutation(ds.num_samples)[:300]
-    whole = TrainingBatches(asm, mirror=0.5, noise=0.2, seed=4)((2, 3, idx))
+    whole = TrainingBatches(asm, mirror=0.5, noise=0.2, speed_noise=1.0, seed=4)((2, 3, idx))
     world = 3
     for rank in range(world):
-        share = TrainingBatches(asm, mirror=0.5, noise=0.2, seed=4, rank=rank, world=world)((2, 3, idx))
+        share = TrainingBatches(asm, mirror=0.5, noise=0.2, speed_noise=1.0, seed=4, rank=rank,
+                                world=world)((2, 3, idx))
         sl = slice(rank * 100, (rank + 1) * 100)
         np.testing.assert_array_equal(share.index.numpy(), D.rank_slice(idx, D.DistInfo(rank, world)))
-        for name in ("hist", "fut", "hist_xy", "ego_heading", "lat", "cls"):
+        for name in ("hist", "fut", "hist_xy", "ego_speed", "ego_heading", "lat", "cls"):
             assert torch.equal(getattr(share, name), getattr(whole, name)[sl]), (rank, name)
         k = share.nbr_mask.shape[1]
         for name in ("nbr_hist", "nbr_xy", "nbr_mask", "nbr_cell"):
@@ -286,7 +322,7 @@ def test_augmented_assembly_keeps_shapes_dtypes_and_finite_values(ds):
     for fc in CONFIGS:
         asm = BatchAssembler(ds, fc)
         idx = np.arange(0, ds.num_samples, 5)
-        plain, aug = asm(idx), TrainingBatches(asm, mirror=0.5, noise=0.1, seed=0)((0, 0, idx))
+        plain, aug = asm(idx), TrainingBatches(asm, mirror=0.5, noise=0.1, speed_noise=1.0, seed=0)((0, 0, idx))
         for k, v in _fields(plain).items():
             got = getattr(aug, k)
             assert got.shape == v.shape and got.dtype == v.dtype, k

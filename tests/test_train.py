@@ -301,7 +301,8 @@ def test_runs_record_code_and_dataset_versions(dataset: Path, tmp_path: Path) ->
     assert summary["phases_run"] == ["mse"] and summary["nll_phase_ran"] is False and summary["finished"]
 
 
-OPTIONS = {"augment_mirror": 0.5, "augment_noise": 0.05, "maneuver_loss": "weighted", "oversample_lane_changes": 3.0}
+OPTIONS = {"augment_mirror": 0.5, "augment_noise": 0.05, "augment_speed_noise": 1.0, "maneuver_loss": "weighted",
+           "oversample_lane_changes": 3.0}
 
 
 def test_resume_with_every_option_on_equals_uninterrupted(dataset: Path, tmp_path: Path) -> None:
@@ -343,8 +344,8 @@ def test_class_weights_are_inverse_frequencies_of_the_mirrored_training_labels()
 
 def test_new_options_default_off_and_are_validated() -> None:
     cfg = TrainConfig()
-    assert (cfg.augment_mirror, cfg.augment_noise, cfg.maneuver_loss, cfg.focal_gamma,
-            cfg.oversample_lane_changes) == (0.0, 0.0, "ce", 2.0, 1.0)
+    assert (cfg.augment_mirror, cfg.augment_noise, cfg.augment_speed_noise, cfg.maneuver_loss, cfg.focal_gamma,
+            cfg.oversample_lane_changes) == (0.0, 0.0, 0.0, "ce", 2.0, 1.0)
     for name in sorted((REPO / "configs").glob("*.toml")):  # the paper's recipe as published
         shipped = load_train_config(str(name))
         assert all(getattr(shipped, k) == getattr(cfg, k) for k in (*OPTIONS, "focal_gamma")), name
@@ -352,7 +353,9 @@ def test_new_options_default_off_and_are_validated() -> None:
                                    "oversample_lane_changes=4"])
     assert (got.augment_mirror, got.augment_noise, got.maneuver_loss, got.focal_gamma,
             got.oversample_lane_changes) == (0.5, 0.3, "focal", 1.0, 4.0)
+    assert load_train_config(None, ["augment_speed_noise=2.5"]).augment_speed_noise == 2.5
     for bad, match in (("augment_mirror=1.5", "augment_mirror"), ("augment_noise=-1", "augment_noise"),
+                       ("augment_speed_noise=-0.5", "augment_speed_noise"),
                        ("maneuver_loss=hinge", "maneuver_loss"), ("focal_gamma=-1", "focal_gamma"),
                        ("oversample_lane_changes=0", "oversample_lane_changes")):
         with pytest.raises(ValueError, match=match):

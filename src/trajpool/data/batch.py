@@ -44,12 +44,17 @@ class Augment:
     ``nbr_noise`` (E, 16, 2): metres added to the ego's history t−30 … t−2 and to the neighbour
     histories t−30 … t, E being the batch's neighbour entries of the prepared range in order (before a
     narrower distance neighbourhood drops some). The ego's point at t is the origin O and stays exact,
-    so the targets, relative to O, are untouched.
+    so the targets, relative to O, are untouched. ``ego_speed_noise`` (B, 16) and ``nbr_speed_noise``
+    (E, 16): m/s added to the recorded speed at the ego's history points t−30 … t (its speed at t too,
+    which the speed anchor, the moving frame and Vr read) and at the neighbours' (clipped at 0); the
+    future's speeds (Vr's targets) are untouched.
     """
 
     mirror: np.ndarray | None = None
     ego_noise: np.ndarray | None = None
     nbr_noise: np.ndarray | None = None
+    ego_speed_noise: np.ndarray | None = None
+    nbr_speed_noise: np.ndarray | None = None
 
 
 class BatchAssembler:
@@ -124,11 +129,13 @@ class BatchAssembler:
         nrow = self._nbr_row[epos].astype(np.int64)
         ncell = self._nbr_cell[epos].astype(np.int64)
         nbr_noise = augment.nbr_noise if augment is not None else None
+        nbr_speed_noise = augment.nbr_speed_noise if augment is not None else None
         if self._narrow:  # narrower distance neighbourhood than prepared: judged at t
             d = np.take(self._pack, nrow, axis=0)[:, :2] - np.take(self._pack, rows[owner], axis=0)[:, :2]
             keep = (np.abs(d[:, 0]) <= self.config.d_lat + _TOL) & (np.abs(d[:, 1]) <= self.config.d_lon + _TOL)
             owner, flat, nrow, ncell = owner[keep], flat[keep], nrow[keep], ncell[keep]
             nbr_noise = nbr_noise[keep] if nbr_noise is not None else None
+            nbr_speed_noise = nbr_speed_noise[keep] if nbr_speed_noise is not None else None
             ne = len(nrow)
         fmask = FUT_OFFSETS <= self._fut_frames[idx][:, None]  # (B, 25)
         ego_rows = np.concatenate((rows[:, None] + HIST_OFFSETS,
@@ -143,6 +150,12 @@ class BatchAssembler:
             ge[..., 3] = np.where(mirror[:, None], mirror_heading(ge[..., 3]), ge[..., 3])
             gn[..., 3] = np.where(mirror[owner][:, None], mirror_heading(gn[..., 3]), gn[..., 3])
             ncell = np.where(mirror[owner], mirror_cell(ncell), ncell)
+        v0_true = None  # the targets' Vr stays relative to the true speed at t
+        if augment is not None and augment.ego_speed_noise is not None:  # before anything reads a speed
+            v0_true = ge[:, 15, 2].copy()
+            ge[:, :16, 2] = np.maximum(ge[:, :16, 2] + augment.ego_speed_noise, 0)
+        if nbr_speed_noise is not None:
+            gn[..., 2] = np.maximum(gn[..., 2] + nbr_speed_noise, 0)
         origin = ge[:, 15, :2]  # (B, 2) the ego at t
         v0, h0 = ge[:, 15, 2], ge[:, 15, 3]
         ego_xy = ge[..., :2] - origin[:, None]  # (B, 41, 2) history then future, relative to O
@@ -159,7 +172,9 @@ class BatchAssembler:
                 shift[..., 1] = (v0 * np.sin(h0))[:, None] * HIST_TIMES
                 hist, n_in = hist_xy - shift, n_xy - shift[owner]
         else:
-            ego_f = self._features(ego_xy, ge[..., 2], ge[..., 3], v0[:, None], h0[:, None])  # (B, 41, C)
+            v0_f = v0[:, None] if v0_true is None else np.concatenate((np.repeat(v0[:, None], 16, 1),
+                                                                        np.repeat(v0_true[:, None], 25, 1)), 1)
+            ego_f = self._features(ego_xy, ge[..., 2], ge[..., 3], v0_f, h0[:, None])  # (B, 41, C)
             n_f = self._features(n_xy, gn[..., 2], gn[..., 3], v0[owner][:, None], h0[owner][:, None])
             hist, n_in = self._encode(ego_f[:, :16]), self._encode(n_f)
             fut = ego_f[:, 16:] * fmask[..., None]
@@ -237,6 +252,11 @@ class TrainingBatches:
     of the more common one. ``noise``: σ (m) of Gaussian
     noise per axis and per history point of the ego and its neighbours (NGSIM's positions are noisy,
     the simulator's exact), so a model trained on simulated traffic does not rely on exact positions.
+    ``speed_noise``: the largest σ (m/s) of Gaussian noise on every recorded speed of the histories
+    (``Augment``), σ drawn per sample uniformly in [0, speed_noise]: a speed column derived from noisy
+    positions (Deo's .mat carries none, so it is their difference over one frame: metres per second
+    of noise) would otherwise reach the speed anchor and the moving frame unfiltered, and a model
+    that never saw a wrong speed trusts it (measured: 3–4× CV's error at 5 s).
 
     The draws are a pure function of (seed, epoch, pos) (``numpy.random.default_rng([seed, epoch,
     pos])``), so a resumed run augments exactly as an uninterrupted one. They are made for the whole
@@ -246,13 +266,14 @@ class TrainingBatches:
     """
 
     def __init__(self, assembler: BatchAssembler, *, mirror: float = 0.0, noise: float = 0.0, seed: int = 0,
-                 rank: int = 0, world: int = 1) -> None:
+                 rank: int = 0, world: int = 1, speed_noise: float = 0.0) -> None:
         self.assembler, self.mirror, self.noise, self.seed = assembler, float(mirror), float(noise), int(seed)
+        self.speed_noise = float(speed_noise)
         self.rank, self.world = int(rank), int(world)
 
     @property
     def augments(self) -> bool:
-        return self.mirror > 0 or self.noise > 0
+        return self.mirror > 0 or self.noise > 0 or self.speed_noise > 0
 
     def __call__(self, step: tuple[int, int, np.ndarray]) -> Batch:
         epoch, pos, global_idx = step
@@ -269,14 +290,21 @@ class TrainingBatches:
         rng = np.random.default_rng([self.seed, epoch, pos])
         n = len(global_idx)
         mirror = rng.random(n)[lo:hi] < self.mirror if self.mirror > 0 else None
-        if not self.noise > 0:
+        if not (self.noise > 0 or self.speed_noise > 0):
             return Augment(mirror=mirror)
         cnt = self.assembler.neighbour_counts(global_idx)
         first = np.concatenate(([0], np.cumsum(cnt)))
-        sigma = np.float32(self.noise)
-        ego = rng.standard_normal((n, 15, 2), dtype=np.float32)[lo:hi] * sigma
-        nbr = rng.standard_normal((int(first[-1]), 16, 2), dtype=np.float32)[first[lo]:first[hi]] * sigma
-        return Augment(mirror=mirror, ego_noise=ego, nbr_noise=nbr)
+        ego = nbr = ego_v = nbr_v = None
+        if self.noise > 0:
+            sigma = np.float32(self.noise)
+            ego = rng.standard_normal((n, 15, 2), dtype=np.float32)[lo:hi] * sigma
+            nbr = rng.standard_normal((int(first[-1]), 16, 2), dtype=np.float32)[first[lo]:first[hi]] * sigma
+        if self.speed_noise > 0:  # σ per sample in [0, speed_noise]: clean speeds are among the draws
+            sigma_v = rng.random(n, dtype=np.float32) * np.float32(self.speed_noise)
+            ego_v = (rng.standard_normal((n, 16), dtype=np.float32) * sigma_v[:, None])[lo:hi]
+            nbr_v = (rng.standard_normal((int(first[-1]), 16), dtype=np.float32)
+                     * np.repeat(sigma_v, cnt)[:, None])[first[lo]:first[hi]]
+        return Augment(mirror=mirror, ego_noise=ego, nbr_noise=nbr, ego_speed_noise=ego_v, nbr_speed_noise=nbr_v)
 
 
 def _augment_positions(ego_xy: np.ndarray, n_xy: np.ndarray, owner: np.ndarray, mirror: np.ndarray | None,

@@ -65,6 +65,9 @@ class TrainConfig:
     # ego (but its point at t, the origin) and of its neighbours in training batches, before the
     # features (r, φ, Vr) are computed; targets untouched (NGSIM's positions are noisy, the
     # simulator's exact); 0 = off, the paper
+    augment_speed_noise: float = 0.0  # the largest σ (m/s) of Gaussian noise added to every recorded
+    # speed of the histories (the ego's at t included: the speed anchor, the moving frame and Vr read
+    # it), σ drawn per sample in [0, this]: recorded speeds can be differenced noisy positions; 0 = off
     maneuver_loss: Literal["ce", "weighted", "focal"] = "ce"  # the maneuver heads' loss (models/losses.py):
     # "ce" the paper's cross-entropy; "weighted" with inverse-frequency class weights of the training
     # split (lateral counts after the expected mirroring; recorded as class_weights in config.json and
@@ -131,6 +134,7 @@ class TrainConfig:
             (0 <= self.min_future_s <= 5, "min_future_s must be within [0, 5] s"),
             (0 <= self.augment_mirror <= 1, "augment_mirror is a probability, within [0, 1]"),
             (self.augment_noise >= 0, "augment_noise (σ in m) must be ≥ 0"),
+            (self.augment_speed_noise >= 0, "augment_speed_noise (σ in m/s) must be ≥ 0"),
             (self.maneuver_loss in ("ce", "weighted", "focal"), "maneuver_loss must be ce, weighted or focal"),
             (self.focal_gamma >= 0, "focal_gamma must be ≥ 0"),
             (self.oversample_lane_changes > 0, "oversample_lane_changes must be > 0"),

@@ -728,7 +728,7 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
     cfg = replace(cfg, features=cfg.features_for(raw_model))  # what is written (config, checkpoints) names them
     assembler = BatchAssembler(data.dataset, cfg.features)
     batches = TrainingBatches(assembler, mirror=cfg.augment_mirror, noise=cfg.augment_noise, seed=cfg.seed,
-                              rank=info.rank, world=info.world)
+                              rank=info.rank, world=info.world, speed_noise=cfg.augment_speed_noise)
     if ckpt is None:  # normalisation statistics from training samples only
         normalise(raw_model, assembler, data.train_idx, cfg)
     raw_model.to(device)
