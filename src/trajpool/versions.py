@@ -11,6 +11,8 @@ Bump a number in the same commit as the change it describes:
 - ``cleaning``: which rows ``data/cleaning.py`` keeps, drops or fills;
 - ``labels``: the maneuver labels and evaluation classes (``data/labels.py``);
 - ``heading``: the stored per-row heading (``data/store.py``), an input of Polar and Polar-Vr;
+- ``speed``: the stored per-row speed (``data/speeds.py``: recorded, or fitted to the positions where
+  the recorded one is differenced noise) and the Deo reader's derived speed and accel;
 - ``features``: how ``data/batch.py`` turns tracks into model inputs and targets;
 - ``models``: the model code (``models/``), including the constant-velocity baseline;
 - ``training``: the training loop and its checkpoint choice (``train/``);
@@ -21,7 +23,7 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
-DATA_VERSIONS: dict[str, int] = {"format": 1, "cleaning": 2, "labels": 2, "heading": 2}
+DATA_VERSIONS: dict[str, int] = {"format": 1, "cleaning": 2, "labels": 2, "heading": 2, "speed": 1}
 CODE_VERSIONS: dict[str, int] = {"features": 2, "models": 2, "training": 2, "evaluation": 2}
 # what shapes a trained run's weights (``evaluation`` shapes only the results computed from them, so a
 # change of the metrics re-evaluates runs but never retrains them)

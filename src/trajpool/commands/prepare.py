@@ -53,7 +53,22 @@ def run(args: argparse.Namespace) -> int:
           f"lane changes: {s['lane_changes']['left']:,} left, {s['lane_changes']['right']:,} right"
           + ("; split is LEAKY (random samples)" if s["leaky"] else ""))
     print(f"longitudinal labels: {describe_lon_rule(s['lon_rule'])}")
+    print(f"speeds: {describe_speed_source(s['speed_source'])}")
     return 0
+
+
+def describe_speed_source(source: dict) -> str:
+    """One line: where the speeds came from, per recording where any was replaced by the positions'."""
+    recs = source.get("recordings") or []
+    replaced = [r for r in recs if r["source"] == "positions"]
+    line = {"recorded": "the recorded column", "positions": "fitted to the positions (data/speeds.py)",
+            "mixed": "mixed"}.get(str(source.get("used")), str(source.get("used")))
+    if source.get("requested"):
+        line += f" (speed_source={source['requested']})"
+    if replaced and source.get("requested") == "auto":
+        line += "; replaced where the recorded speed jitters like differenced noise: " + ", ".join(
+            f"{r['name']} ({r['jitter']:.2f} m/s)" if r.get("jitter") is not None else r["name"] for r in replaced)
+    return line
 
 
 def describe_lon_rule(rule: dict) -> str:

@@ -42,6 +42,7 @@ from trajpool.constants import CLASS_NAMES, D_LAT, D_LON, DOWNSAMPLE, FUT_FRAMES
 from trajpool.data import labels as lab
 from trajpool.data.lanes import lane_context
 from trajpool.data.neighbours import find_neighbours
+from trajpool.data.speeds import resolve_speed_sources, row_speeds, speed_jitter
 from trajpool.data.splits import SPLIT_NAMES, assign_splits, split_code
 from trajpool.data.tracks import RecordingInfo, TrackTable
 from trajpool.errors import InputError, TrajpoolError
@@ -78,6 +79,9 @@ class PrepareConfig:
     heading_window: int = 10  # frames back: the heading at t is the direction of the displacement t−10 → t
     heading_min_speed: float = 0.5  # m/s; slower than this the heading is held from the last moving frame
     max_gap: int = 3  # frames; cleaning interpolates gaps up to this, longer ones split the track
+    # "recorded": the speed column as read; "positions": a causal fit of the positions (data/speeds.py);
+    # "auto": positions for each recording whose recorded speed jitters like differenced noise
+    speed_source: Literal["auto", "recorded", "positions"] = "auto"
 
     @classmethod
     def from_json(cls, d: dict[str, Any] | None) -> "PrepareConfig":
@@ -236,6 +240,9 @@ def build_arrays(table: TrackTable, config: PrepareConfig | None = None,
     idx = lab.track_index(table.recording, table.vehicle, table.frame)
     rows, with_future = _resolve_samples(table, idx, samples)
     candidate = np.arange(len(table), dtype=np.int64) - idx.row_start >= HIST_FRAMES
+    jitter = speed_jitter(table.speed, idx, table.recording, len(table.recordings))
+    speed_sources = resolve_speed_sources(config.speed_source, jitter)
+    speed = row_speeds(table.speed, table.y, idx, table.recording, speed_sources)  # the model's input
     # The neighbours take most of the time; their serial steps leave a core idle, so they run in
     # the background while this thread labels (numpy releases the GIL in its array loops).
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="trajpool-build") as pool:
@@ -246,7 +253,7 @@ def build_arrays(table: TrackTable, config: PrepareConfig | None = None,
         recorded = [r.extra.get("accel_recorded", True) is not False for r in table.recordings]
         lon_rules = lab.resolve_lon_rules(config.lon_rule, table.accel, table.recording, len(table.recordings),
                                           recorded)
-        lon_all, acc_all = lab.longitudinal_by_rule(lon_rules, table.speed, table.accel, table.recording, idx,
+        lon_all, acc_all = lab.longitudinal_by_rule(lon_rules, speed, table.accel, table.recording, idx,
                                                     config.lon_threshold)
         cls_all = lab.evaluation_class(lat_all, from_lane, table.recording, table.recordings)
         del from_lane
@@ -258,7 +265,8 @@ def build_arrays(table: TrackTable, config: PrepareConfig | None = None,
         del acc_all
         changes = lab.lane_changes(table, idx)
         tracks = {**{c: getattr(table, c).astype(d, copy=False) for c, d in _TRACK_DTYPES.items()},
-                  "heading": heading, "track": idx.track.astype(np.int32 if len(idx.start) < 2**31 else np.int64)}
+                  "speed": speed.astype(np.float32, copy=False), "heading": heading,
+                  "track": idx.track.astype(np.int32 if len(idx.start) < 2**31 else np.int64)}
         nb = neighbours.result()
     row_dtype = np.int32 if len(table) < 2**31 else np.int64
     arrays = {
@@ -270,7 +278,8 @@ def build_arrays(table: TrackTable, config: PrepareConfig | None = None,
         "lane_changes": changes,
     }
     arrays["_info"] = {"leaky": np.array(leaky), "with_future": np.array(with_future),
-                       "lon_rules": np.array(lon_rules, dtype=str)}
+                       "lon_rules": np.array(lon_rules, dtype=str), "speed_sources": np.array(speed_sources, dtype=str),
+                       "speed_jitter": jitter}
     log.debug("build_arrays: %d rows, %d samples in %.2f s", len(table), len(rows), time.perf_counter() - t0)
     return arrays
 
@@ -331,7 +340,8 @@ class Dataset:
         arrays = build_arrays(table, config, samples)
         info = arrays.pop("_info")
         meta = _meta(config, table.recordings, inputs=[], cleaning=None, leaky=bool(info["leaky"]),
-                     lon_rules=info["lon_rules"].tolist())
+                     lon_rules=info["lon_rules"].tolist(),
+                     speed=(info["speed_sources"].tolist(), info["speed_jitter"].tolist()))
         ds = cls(meta, arrays)
         ds.meta["counts"] = ds.summary()
         return ds
@@ -382,6 +392,7 @@ class Dataset:
             "unique_vehicles": self._unique_vehicles(),
             "events": self.events(),
             "lon_rule": self.lon_rule(),
+            "speed_source": self.speed_source(),
         }
 
     def _unique_vehicles(self) -> int:
@@ -419,6 +430,15 @@ class Dataset:
             return rec
         return _lon_rule_meta(None, ["speed"] * len(self.recordings), self.recordings)
 
+    def speed_source(self) -> dict[str, Any]:
+        """Where the speed column came from (``data/speeds.py``): as configured, as used overall
+        ("recorded", "positions" or "mixed") and per recording with its jitter (m/s)."""
+        rec = self.meta.get("speed_source")
+        if isinstance(rec, dict):
+            return rec
+        return _speed_meta(None, ["recorded"] * len(self.recordings), [float("nan")] * len(self.recordings),
+                           self.recordings)
+
     def stale_versions(self) -> list[str]:
         """Names of ``versions.DATA_VERSIONS`` whose value this dataset did not record (all of them for a
         dataset made before versioning): its labels, headings or layout are not what this code makes."""
@@ -441,6 +461,15 @@ def _lon_rule_meta(requested: str | None, rules: Sequence[str], recordings: Sequ
     used = sorted(set(rules))
     return {"requested": requested, "used": used[0] if len(used) == 1 else ("mixed" if used else None),
             "recordings": [{"name": r.name, "rule": rule} for r, rule in zip(recordings, rules)]}
+
+
+def _speed_meta(requested: str | None, sources: Sequence[str], jitter: Sequence[float],
+                recordings: Sequence[RecordingInfo]) -> dict[str, Any]:
+    """meta.json's ``speed_source``: {"requested", "used", "recordings": [{"name", "source", "jitter"}, ...]}."""
+    used = sorted(set(sources))
+    return {"requested": requested, "used": used[0] if len(used) == 1 else ("mixed" if used else None),
+            "recordings": [{"name": r.name, "source": src, "jitter": round(float(j), 4) if math.isfinite(j) else None}
+                           for r, src, j in zip(recordings, sources, jitter)]}
 
 
 def rebuild_command(meta: dict[str, Any], path: str | Path | None) -> str:
@@ -492,12 +521,15 @@ def _jsonable(obj: Any) -> Any:
 
 def _meta(config: PrepareConfig, recordings: list[RecordingInfo], inputs: list[dict[str, Any]],
           cleaning: Any, leaky: bool, lon_rules: Sequence[str],
-          options: dict[str, Any] | None = None) -> dict[str, Any]:
+          options: dict[str, Any] | None = None,
+          speed: tuple[Sequence[str], Sequence[float]] | None = None) -> dict[str, Any]:
+    sources, jitter = speed or (["recorded"] * len(recordings), [float("nan")] * len(recordings))
     return {"format": FORMAT, "format_version": FORMAT_VERSION, "trajpool_version": __version__,
             "versions": dict(DATA_VERSIONS), "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             "config": dataclasses.asdict(config), "options": dict(options or {}), "inputs": inputs,
             "recordings": [r.to_json() for r in recordings],
             "lon_rule": _lon_rule_meta(config.lon_rule, list(lon_rules), recordings),
+            "speed_source": _speed_meta(config.speed_source, list(sources), list(jitter), recordings),
             "cleaning": _jsonable(cleaning), "leaky": leaky}
 
 
@@ -618,6 +650,8 @@ def write_units(units: Iterable[tuple[TrackTable, Any]], out_dir: str | Path, co
     recordings: list[RecordingInfo] = []
     reports: list[Any] = []
     lon_rules: list[str] = []
+    speed_sources: list[str] = []
+    speed_jitters: list[float] = []
     with atomic_dir(out_dir) as tmp:
         writer = _UnitWriter(tmp)
         # the number of units is known only once they are read: a count with its rate, no ETA
@@ -626,6 +660,8 @@ def write_units(units: Iterable[tuple[TrackTable, Any]], out_dir: str | Path, co
             arrays = build_arrays(table, config, "all")
             writer.add(arrays, len(table.recordings))
             lon_rules.extend(arrays["_info"]["lon_rules"].tolist())
+            speed_sources.extend(arrays["_info"]["speed_sources"].tolist())
+            speed_jitters.extend(arrays["_info"]["speed_jitter"].tolist())
             rows_done, samples_done = rows_done + len(table), samples_done + len(arrays["samples"]["row"])
             del arrays
             recordings.extend(table.recordings)
@@ -638,7 +674,7 @@ def write_units(units: Iterable[tuple[TrackTable, Any]], out_dir: str | Path, co
         specs = writer.finish()
         leaky = _assign_splits_on_disk(tmp, specs, len(recordings), config)
         meta = _meta(config, recordings, [_input_record(Path(p)) for p in inputs], _merge_reports(reports),
-                     leaky=leaky, lon_rules=lon_rules, options=options)
+                     leaky=leaky, lon_rules=lon_rules, options=options, speed=(speed_sources, speed_jitters))
         meta["arrays"] = specs
         ds = _open_arrays(tmp, meta)
         if ds.num_samples == 0:

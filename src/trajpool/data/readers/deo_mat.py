@@ -21,7 +21,12 @@ Reading builds the track table from ``tracks`` (the full tracks) and takes, per 
   track's first row takes the forward difference to its second, a row that precedes every
   sample's t); accel: ``v_Acc`` of the ``traj`` row when present, else (central) differences of
   speed — accel only feeds the labels, which may look ahead; ``extra["accel_recorded"]`` says
-  whether the file had ``v_Acc`` (the toolbox layout), which ``lon_rule="auto"`` needs;
+  whether the file had ``v_Acc`` (the toolbox layout), which ``lon_rule="auto"`` needs. A derived
+  speed is clipped at 0 and a derived accel into cleaning's valid range (±``MAX_ACCEL``): NGSIM's
+  positions are noisy, a difference of two of them 0.1 s apart is metres per second of noise, and
+  the rows (whose positions are fine) must not be dropped as "negative speed" or "absurd accel".
+  Such a speed then jitters, and ``prepare``'s ``speed_source=auto`` replaces it by a causal fit of
+  the positions (``data/speeds.py``);
 - length/width/class: not in the format: ``DEFAULT_LENGTH_FT`` × ``DEFAULT_WIDTH_FT`` (15 ft × 6 ft),
   class 2 (auto), recorded in ``RecordingInfo.extra["defaults"]``.
 Dataset ids 1–6 are Deo's order (us101 0750, 0805, 0820, i80 1600, 1700, 1715) → names, locations and
@@ -49,6 +54,7 @@ from typing import Any
 import numpy as np
 
 from trajpool.constants import FT, GRID_COLS, GRID_ROWS, RAW_RATE_HZ
+from trajpool.data.cleaning import MAX_ACCEL
 from trajpool.data.readers._ngsim import NGSIM_PERIODS
 from trajpool.data.readers.base import head_bytes, read_bytes
 from trajpool.data.tracks import RecordingInfo, TrackTable, lane_roles_for, normalise_location
@@ -311,11 +317,13 @@ def _build(loaded: list[dict[str, Any]], location: str | None) -> TrackTable:
         log.warning("%d rows of Deo tracks have no lane (no traj rows in their dataset): they will be dropped",
                     int(np.isnan(lane).sum()))
     speed = rows["vel"]
-    if np.isnan(speed).any():
-        speed = np.where(np.isnan(speed), _backward_derivative(rows["y"], frame, start), speed)
+    if np.isnan(speed).any():  # a difference of noisy positions: negative at rest, clipped (module docstring)
+        speed = np.where(np.isnan(speed), np.maximum(_backward_derivative(rows["y"], frame, start), 0.0), speed)
     accel = _derivative(speed, frame, start)
     tb = matched & toolbox[tr]
-    accel[tb] = traj[tr[tb], 6]  # v_Acc of the toolbox layout
+    limit = 0.999 * MAX_ACCEL / FT  # ft/s²: a derived accel stays inside cleaning's valid range
+    # v_Acc of the toolbox layout; elsewhere the clipped difference
+    accel = np.where(tb, traj[tr, 6] if len(traj) else accel, np.clip(accel, -limit, limit))
     # recordings: one per dataset id
     ds_ids = np.unique(ds)
     rec = np.searchsorted(ds_ids, ds).astype(np.int32)
