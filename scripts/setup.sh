@@ -18,4 +18,7 @@ echo "setting up $venv (one time)" >&2
 "$venv/bin/python" -m pip install -q --upgrade pip >/dev/null 2>&1 || true
 "$venv/bin/python" -m pip install -q "torch==2.13.0"
 "$venv/bin/python" -m pip install -q -e "$root[test,sim,dev]"
+# the fused LSTM kernel of CPU training (models/lstm_fused.cpp), built once here rather than in the
+# first training run; without a compiler training falls back to the Python recurrence
+"$venv/bin/python" -c "from trajpool.models.lstm import fused_kernel; fused_kernel()" >/dev/null 2>&1 || true
 echo "$want" > "$stamp"

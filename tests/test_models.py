@@ -148,6 +148,110 @@ def test_hand_written_lstm_passes_gradcheck():
     assert torch.autograd.gradcheck(lambda a, b: _Recurrence.apply(a, b, 4), (gx[0].detach().requires_grad_(), w))
 
 
+@pytest.fixture(scope="module")
+def fused():
+    """The compiled kernel (models/lstm_fused.cpp); built here once per machine if need be."""
+    from trajpool.models.lstm import fused_kernel
+
+    kernel = fused_kernel()
+    if kernel is None:
+        pytest.skip("no fused LSTM kernel here (no compiler, or TRAJPOOL_FUSED_LSTM=0): the Python path runs")
+    return kernel
+
+
+@pytest.mark.parametrize("steps", [1, 2, 16, 25])
+def test_fused_kernel_equals_nn_lstm_values_and_gradients_in_float32(fused, steps):
+    """The float32 training path (the fused kernel) against nn.LSTM: the last hidden state of a
+    sequence and every hidden state of a constant input, with the gradients of the input and all four
+    parameters, at the encoder's and the decoder's sizes."""
+    from trajpool.models.lstm import lstm_constant_input, lstm_last_hidden
+
+    torch.manual_seed(0)
+    for hidden, n in ((64, 300), (128, 40)):
+        lstm = torch.nn.LSTM(32, hidden, batch_first=True)
+        params = list(lstm.parameters())
+        x = torch.randn(n, steps, 32, requires_grad=True)
+        ref = lstm(x)[1][0][-1]
+        w = torch.randn_like(ref)
+        mine = lstm_last_hidden(lstm, x.permute(1, 2, 0))
+        assert torch.allclose(mine, ref, atol=2e-6)
+        for a, b in zip(_grads(mine, w, [x, *params]), _grads(ref, w, [x, *params])):
+            assert torch.allclose(a, b, atol=1e-4, rtol=1e-4)
+        xc = torch.randn(n, 32, requires_grad=True)
+        ref = lstm(xc.unsqueeze(1).expand(-1, steps, -1))[0]
+        w = torch.randn_like(ref)
+        mine = lstm_constant_input(lstm, xc, steps)
+        assert torch.allclose(mine, ref, atol=2e-6)
+        for a, b in zip(_grads(mine, w, [xc, *params]), _grads(ref, w, [xc, *params])):
+            assert torch.allclose(a, b, atol=1e-4, rtol=1e-4)
+
+
+def test_fused_kernel_equals_the_python_recurrence(fused, monkeypatch):
+    """Forward outputs, saved activations and gradients of the two implementations of one recurrence."""
+    from trajpool.models import lstm as L
+
+    torch.manual_seed(2)
+    for gx0 in (torch.randn(16, 256, 333), torch.randn(512, 70)):  # a sequence (H 64); a constant input (H 128)
+        hid = gx0.shape[-2] // 4
+        w0 = torch.randn(4 * hid, hid) * 0.2
+        steps = 16 if gx0.dim() == 3 else 25
+        py = L.recurrence(gx0, w0, steps, save=True)
+        fu = fused.forward(gx0, w0, steps, True)
+        for a, b in zip(py, fu):
+            assert a.shape == b.shape and torch.allclose(a, b, atol=2e-6)
+        grad_h = torch.randn(steps, hid, gx0.shape[-1])
+        got = {}
+        for name, use in (("fused", L._use_fused), ("python", lambda gx: None)):
+            monkeypatch.setattr(L, "_use_fused", use)
+            gx, w = gx0.clone().requires_grad_(), w0.clone().requires_grad_()
+            L._Recurrence.apply(gx, w, steps).backward(grad_h)
+            got[name] = (gx.grad, w.grad)
+        for a, b in zip(got["fused"], got["python"]):
+            assert torch.allclose(a, b, atol=1e-4 * float(b.abs().max()))
+    # an inf or NaN pre-activation: the kernel reports it and the exact path's IEEE result is returned
+    gx0 = torch.randn(4, 16, 9)
+    w0 = torch.randn(16, 4)
+    for bad in (float("nan"), float("inf")):
+        gx = gx0.clone()
+        gx[2, 5, 3] = bad
+        assert fused.forward(gx, w0, 4, True) == []
+        got, exact = L._Recurrence.apply(gx, w0, 4), L.recurrence(gx, w0, 4, save=True)[0]
+        assert torch.allclose(got, exact, atol=0, rtol=0, equal_nan=True)
+        assert torch.isnan(got).any() == (bad != bad)  # a NaN propagates as in IEEE math (σ(inf) is just 1)
+
+
+def test_fused_kernel_falls_back_to_the_python_path(monkeypatch, caplog):
+    """TRAJPOOL_FUSED_LSTM=0, or a build that fails (no compiler): None, said once, and training runs."""
+    import logging
+
+    import torch.utils.cpp_extension as cpp
+
+    from trajpool.models import lstm as L
+
+    L.fused_kernel.cache_clear()
+    try:
+        monkeypatch.setenv(L.FUSED_ENV, "0")
+        assert L.fused_kernel() is None
+        L.fused_kernel.cache_clear()
+        monkeypatch.delenv(L.FUSED_ENV)
+
+        def no_compiler(*args, **kwargs):
+            raise RuntimeError("Error checking compiler version for c++: [Errno 2] No such file or directory")
+
+        monkeypatch.setattr(cpp, "load", no_compiler)
+        with caplog.at_level(logging.INFO, logger="trajpool.models.lstm"):
+            assert L.fused_kernel() is None
+        assert "not available" in caplog.text and "Python recurrence" in caplog.text
+        lstm = torch.nn.LSTM(4, 8, batch_first=True)
+        x = torch.randn(5, 3, 4, requires_grad=True)
+        out = L.lstm_last_hidden(lstm, x.permute(1, 2, 0))
+        assert torch.allclose(out, lstm(x)[1][0][-1], atol=1e-6)
+        out.sum().backward()
+        assert x.grad is not None and torch.isfinite(x.grad).all()
+    finally:
+        L.fused_kernel.cache_clear()  # the next caller builds or loads the real one again
+
+
 @pytest.mark.parametrize("name", ["csp", "polar_vr"])
 def test_training_and_inference_decoders_agree(name):
     """With gradients encoder and decoder run models/lstm.py, without them the fused kernel."""

@@ -12,6 +12,12 @@ matrix products. Two choices make this one faster:
   recurrent weight gradient (accumulated while the step's data is in cache) and a dozen small
   element-wise ops; no autograd graph over the steps.
 
+The recurrence itself runs in ``lstm_fused.cpp`` where it can be built (``fused_kernel``: once per
+machine, by torch's extension builder, ~30 s): the same math with each step's element-wise work in
+one vectorised pass, 1.1–1.6× faster per training step (``benchmarks/bench_lstm.py``). Where no
+compiler is found, ``TRAJPOOL_FUSED_LSTM=0`` is set, the dtype is not float32 or an input is inf or
+NaN, the Python loops below run (the tests check both against ``nn.LSTM``).
+
 The input projection ``W_ih · x + b`` is left to the caller (ordinary autograd): computed for all
 steps at once, or once for a constant input (the decoder, whose input is the same at all 25 steps).
 Used on CPU only (on CUDA, cuDNN's fused LSTM is the fast path). Under bfloat16 autocast the
@@ -21,11 +27,58 @@ o), so checkpoints keep the standard names and inference can use the fused kerne
 
 from __future__ import annotations
 
-from typing import cast
+import hashlib
+import logging
+import os
+import platform
+from functools import lru_cache
+from pathlib import Path
+from typing import Any, cast
 
 import torch
 from torch import nn
 from torch.autograd.function import once_differentiable
+
+log = logging.getLogger(__name__)
+FUSED_SOURCE = Path(__file__).with_name("lstm_fused.cpp")
+FUSED_ENV = "TRAJPOOL_FUSED_LSTM"  # "0": never build or use the fused kernel (the Python path below)
+
+
+def _isa_tag() -> str:
+    """A short hash of this CPU's instruction-set flags: the kernel is built with -march=native, so a
+    build is only reused on a CPU with the same flags (a shared home on two kinds of machine)."""
+    flags = platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith(("flags", "Features")):
+                flags += line
+                break
+    except OSError:
+        pass
+    return hashlib.sha1(flags.encode()).hexdigest()[:8]
+
+
+@lru_cache(maxsize=1)
+def fused_kernel() -> Any | None:
+    """The compiled ``lstm_fused.cpp`` (built once per machine into torch's extension cache, ~1 min), or
+    None where it cannot be built (no compiler: the Python path runs, said once in the log) or
+    ``TRAJPOOL_FUSED_LSTM=0``."""
+    if os.environ.get(FUSED_ENV, "1") == "0":
+        return None
+    try:
+        from torch.utils.cpp_extension import load
+
+        return load(name=f"trajpool_lstm_fused_{_isa_tag()}", sources=[str(FUSED_SOURCE)],
+                    extra_cflags=["-O3", "-march=native", "-ffast-math", "-fopenmp"], extra_ldflags=["-fopenmp"],
+                    verbose=False)
+    except Exception as exc:  # no compiler, no ninja, a failed build: the Python recurrence instead
+        log.info("the fused LSTM kernel is not available (%s: %s); using the Python recurrence",
+                 type(exc).__name__, str(exc).splitlines()[0] if str(exc) else "")
+        return None
+
+
+def _use_fused(gx: torch.Tensor) -> Any | None:
+    return fused_kernel() if gx.dtype == torch.float32 and gx.device.type == "cpu" else None
 
 
 def recurrence(gx: torch.Tensor, w_hh: torch.Tensor, steps: int, save: bool = False):
@@ -66,8 +119,13 @@ class _Recurrence(torch.autograd.Function):
     @staticmethod
     @torch.amp.custom_fwd(device_type="cpu", cast_inputs=torch.float32)  # the recurrence stays float32
     def forward(ctx, gx: torch.Tensor, w_hh: torch.Tensor, steps: int) -> torch.Tensor:
-        hs, acts, cells, tanh_c = recurrence(gx, w_hh, steps, save=True)
+        kernel = _use_fused(gx)
+        out = kernel.forward(gx.contiguous(), w_hh.contiguous(), steps, True) if kernel is not None else []
+        if not out:  # no kernel, or an inf/NaN input (the kernel's fast math is exact for finite inputs only)
+            kernel, out = None, recurrence(gx, w_hh, steps, save=True)
+        hs, acts, cells, tanh_c = out
         ctx.constant = gx.dim() == 2
+        ctx.fused = kernel is not None
         ctx.save_for_backward(w_hh, acts, cells, tanh_c, hs)
         return hs
 
@@ -76,6 +134,10 @@ class _Recurrence(torch.autograd.Function):
     @torch.amp.custom_bwd(device_type="cpu")
     def backward(ctx, grad_h: torch.Tensor):  # type: ignore[override]  # one output: one gradient, not *grad_outputs
         w_hh, acts, cells, tanh_c, hs = ctx.saved_tensors
+        kernel = fused_kernel() if ctx.fused else None
+        if kernel is not None:
+            grad_gx, grad_w = kernel.backward(grad_h, w_hh.contiguous(), acts, cells, tanh_c, hs, ctx.constant)
+            return grad_gx, grad_w, None
         steps, hid, n = hs.shape
         grad_h = grad_h.contiguous()
         d_gates = acts.new_empty(steps, 4 * hid, n)
