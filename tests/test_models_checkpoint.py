@@ -279,3 +279,25 @@ def test_model_from_state_is_strict():
         model_from_state(s)
     with pytest.raises(CheckpointError, match="unknown model"):
         model_from_state({**model_state(m), "name": "transformer9000"})
+
+
+def test_hidden_maneuver_heads_are_an_option_that_round_trips(tmp_path):
+    """model_args.maneuver_hidden=H (beyond the paper): Linear → LeakyReLU → Linear heads; 0 is the
+    paper's Linear; recorded in the config, restored from a checkpoint, negative refused."""
+    paper = create_model("polar_vr", maneuvers=True)
+    assert isinstance(paper.lat_head, torch.nn.Linear) and paper.config["maneuver_hidden"] == 0
+    model = create_model("polar_vr", maneuvers=True, maneuver_hidden=24)
+    assert [m.out_features for m in model.lat_head if isinstance(m, torch.nn.Linear)] == [24, 3]
+    assert [m.out_features for m in model.lon_head if isinstance(m, torch.nn.Linear)] == [24, 3]
+    batch = random_batch(5, model.representation, model.neighbourhood, seed=4)
+    model.set_normalization(*feature_stats(batch))
+    model.eval()
+    save_model(model, tmp_path / "m.pt")
+    loaded = load_model(tmp_path / "m.pt")
+    assert loaded.config["maneuver_hidden"] == 24
+    with torch.no_grad():
+        a, b = model(batch, modes="all"), loaded(batch, modes="all")
+    assert torch.equal(a.log_weights, b.log_weights) and torch.equal(a.lat_logits, b.lat_logits)
+    assert torch.allclose(a.log_weights.exp().sum(1), torch.ones(5), atol=1e-5)  # still a mixture
+    with pytest.raises(ValueError, match="maneuver_hidden"):
+        create_model("csp", maneuvers=True, maneuver_hidden=-1)

@@ -60,6 +60,16 @@ def _all_mode_onehots() -> torch.Tensor:
     return torch.cat((F.one_hot(lat, len(LAT_NAMES)), F.one_hot(lon, len(LON_NAMES))), dim=1).float()
 
 
+def _head(in_dim: int, classes: int, hidden: int) -> nn.Module:
+    """A maneuver head: the paper's Linear, or (``hidden`` > 0, beyond the paper) Linear → LeakyReLU →
+    Linear, so that the classes need not be linearly separable in the encoding."""
+    if hidden < 0:
+        raise ValueError(f"maneuver_hidden must be ≥ 0, got {hidden}")
+    if hidden == 0:
+        return nn.Linear(in_dim, classes)
+    return nn.Sequential(nn.Linear(in_dim, hidden), nn.LeakyReLU(0.1), nn.Linear(hidden, classes))
+
+
 class TrajectoryModel(nn.Module):
     """One encoder–decoder; the pooling is chosen by name (``POOLINGS``)."""
 
@@ -78,7 +88,7 @@ class TrajectoryModel(nn.Module):
                  embed_dim: int = 32, enc_dim: int = 64, dyn_dim: int = 32, dec_dim: int = 128,
                  output_scale: list[float] | tuple[float, ...] | None = None,
                  pooling_args: dict[str, Any] | None = None, anchor: str = "none",
-                 lane_context: bool = False, context_dim: int = 16) -> None:
+                 lane_context: bool = False, context_dim: int = 16, maneuver_hidden: int = 0) -> None:
         super().__init__()
         if anchor not in ANCHORS:
             raise ValueError(f"unknown anchor {anchor!r}; valid: {', '.join(ANCHORS)}")
@@ -117,8 +127,8 @@ class TrajectoryModel(nn.Module):
             self.context = nn.Linear(LANE_CONTEXT_DIM, context_dim)
             enc_out += context_dim
         if self.maneuvers:
-            self.lat_head = nn.Linear(enc_out, len(LAT_NAMES))
-            self.lon_head = nn.Linear(enc_out, len(LON_NAMES))
+            self.lat_head = _head(enc_out, len(LAT_NAMES), maneuver_hidden)
+            self.lon_head = _head(enc_out, len(LON_NAMES), maneuver_hidden)
         dec_in = enc_out + (len(LAT_NAMES) + len(LON_NAMES) if self.maneuvers else 0)
         self.decoder = nn.LSTM(dec_in, dec_dim, batch_first=True)
         self.out = nn.Linear(dec_dim, dist.NUM_PARAMS[self.output_dim])
