@@ -37,6 +37,9 @@ def test_jitter_is_the_robust_spread_of_second_differences_within_tracks_per_rec
     # a triple that spans two tracks is not a second difference: one track 0 0 0 | 100 100 100
     idx2 = index([1, 1, 1, 2, 2, 2], [1, 2, 3, 1, 2, 3])
     assert speed_jitter(np.array([0, 0, 0, 100, 100, 100.0]), idx2, np.zeros(6, int), 1)[0] == 0.0
+    # recordings need not come in order: each gets its own rows' spread
+    got = speed_jitter(np.array([0, 1, 4, 5, 5, 5.0]), idx2, np.array([1, 1, 1, 0, 0, 0]), 2)
+    assert got[0] == 0.0 and got[1] == pytest.approx(1.4826 * 2)
 
 
 def test_causal_fit_is_exact_on_quadratic_motion_and_looks_back_only():

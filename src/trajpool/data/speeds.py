@@ -40,13 +40,17 @@ def speed_jitter(speed: np.ndarray, idx: TrackIndex, recording: np.ndarray, n_re
     v = np.asarray(speed, dtype=np.float64)
     d2 = v[2:] - 2 * v[1:-1] + v[:-2]
     same = idx.track[2:] == idx.track[:-2]  # frames are consecutive within a track
-    rec = np.asarray(recording)[2:][same]
+    rec = np.asarray(recording)[2:][same].astype(np.int64)
     d2 = np.abs(d2[same])
-    for r in np.unique(rec):
-        sel = d2[rec == r]
+    if len(rec) > 1 and (np.diff(rec) < 0).any():  # rows are sorted by recording in a prepared table
+        order = np.argsort(rec, kind="stable")
+        rec, d2 = rec[order], d2[order]
+    bounds = np.searchsorted(rec, np.arange(n_recordings + 1))  # one slice per recording, O(rows)
+    for r in range(n_recordings):
+        sel = d2[bounds[r]:bounds[r + 1]]
         sel = sel[np.isfinite(sel)]
         if len(sel):
-            out[int(r)] = 1.4826 * float(np.median(sel))  # d2 of noise is centred: MAD about 0
+            out[r] = 1.4826 * float(np.median(sel))  # d2 of noise is centred: MAD about 0
     return out
 
 
