@@ -78,7 +78,7 @@ BENCHMARK = Budget(minutes=15.0, max_steps=1200, stride=50, epochs=2, eval_strid
 # CSP 0.72 / 0.89 / 0.78 → 0.68 / 0.85 / 0.74). ``trajpool benchmark`` and ``configs/*.toml`` keep the
 # paper's recipe.
 MODEL_OVERRIDES = ("model_args.anchor=speed", "cartesian:frame=moving", "maneuvers_in_mse=true",
-                   "model_args.lane_context=true", "model_args.maneuver_hidden=32")
+                   "model_args.lane_context=true")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
