@@ -14,7 +14,7 @@ matrix products. Two choices make this one faster:
 
 The recurrence itself runs in ``lstm_fused.cpp`` where it can be built (``fused_kernel``: once per
 machine, by torch's extension builder, ~30 s): the same math with each step's element-wise work in
-one vectorised pass, 1.1–1.6× faster per training step (``benchmarks/bench_lstm.py``). Where no
+one vectorised pass, 1.2–1.4× faster per training step on 2 cores (``benchmarks/bench_lstm.py``). Where no
 compiler is found, ``TRAJPOOL_FUSED_LSTM=0`` is set, the dtype is not float32 or an input is inf or
 NaN, the Python loops below run (the tests check both against ``nn.LSTM``).
 
