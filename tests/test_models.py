@@ -220,7 +220,29 @@ def test_fused_kernel_equals_the_python_recurrence(fused, monkeypatch):
         assert torch.isnan(got).any() == (bad != bad)  # a NaN propagates as in IEEE math (σ(inf) is just 1)
 
 
-def test_fused_kernel_falls_back_to_the_python_path(monkeypatch, caplog):
+def test_a_built_kernel_is_imported_without_the_builder_or_its_lock(fused, monkeypatch):
+    """Once built, processes import the cached file: torch's builder (and its lock file, which a killed
+    process would leave behind for the next one to wait on forever) is never involved."""
+    import torch.utils.cpp_extension as cpp
+
+    from trajpool.models import lstm as L
+
+    name, path = L._kernel_path()
+    assert path.exists() and path.suffix == ".so"
+
+    def builder(*args, **kwargs):
+        raise AssertionError("the builder ran although the kernel is cached")
+
+    monkeypatch.setattr(cpp, "load", builder)
+    L.fused_kernel.cache_clear()
+    try:
+        kernel = L.fused_kernel()
+        assert kernel is not None and kernel.__name__ == name and hasattr(kernel, "forward")
+    finally:
+        L.fused_kernel.cache_clear()
+
+
+def test_fused_kernel_falls_back_to_the_python_path(monkeypatch, caplog, tmp_path):
     """TRAJPOOL_FUSED_LSTM=0, or a build that fails (no compiler): None, said once, and training runs."""
     import logging
 
@@ -234,6 +256,7 @@ def test_fused_kernel_falls_back_to_the_python_path(monkeypatch, caplog):
         assert L.fused_kernel() is None
         L.fused_kernel.cache_clear()
         monkeypatch.delenv(L.FUSED_ENV)
+        monkeypatch.setenv("TORCH_EXTENSIONS_DIR", str(tmp_path))  # an empty cache: it would build
 
         def no_compiler(*args, **kwargs):
             raise RuntimeError("Error checking compiler version for c++: [Errno 2] No such file or directory")
@@ -242,6 +265,7 @@ def test_fused_kernel_falls_back_to_the_python_path(monkeypatch, caplog):
         with caplog.at_level(logging.INFO, logger="trajpool.models.lstm"):
             assert L.fused_kernel() is None
         assert "not available" in caplog.text and "Python recurrence" in caplog.text
+        assert not any(tmp_path.iterdir())  # the failed build left nothing behind
         lstm = torch.nn.LSTM(4, 8, batch_first=True)
         x = torch.randn(5, 3, 4, requires_grad=True)
         out = L.lstm_last_hidden(lstm, x.permute(1, 2, 0))

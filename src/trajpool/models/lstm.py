@@ -13,7 +13,7 @@ matrix products. Two choices make this one faster:
   element-wise ops; no autograd graph over the steps.
 
 The recurrence itself runs in ``lstm_fused.cpp`` where it can be built (``fused_kernel``: once per
-machine, by torch's extension builder, ~30 s): the same math with each step's element-wise work in
+machine, by torch's extension builder in a private folder, ~30 s): the same math with each step's element-wise work in
 one vectorised pass, 1.2–1.4× faster per training step on 2 cores (``benchmarks/bench_lstm.py``). Where no
 compiler is found, ``TRAJPOOL_FUSED_LSTM=0`` is set, the dtype is not float32 or an input is inf or
 NaN, the Python loops below run (the tests check both against ``nn.LSTM``).
@@ -58,19 +58,61 @@ def _isa_tag() -> str:
     return hashlib.sha1(flags.encode()).hexdigest()[:8]
 
 
+FUSED_CFLAGS = ["-O3", "-march=native", "-ffast-math", "-fopenmp"]
+
+
+def _kernel_path() -> tuple[str, Path]:
+    """The module name and the cached ``.so`` of this source, these flags, this torch, this Python and
+    this CPU (``TORCH_EXTENSIONS_DIR``, else ``~/.cache/trajpool``)."""
+    import sys
+
+    key = hashlib.sha1()
+    for part in (FUSED_SOURCE.read_bytes(), " ".join(FUSED_CFLAGS).encode(), torch.__version__.encode(),
+                 sys.version.encode(), _isa_tag().encode()):
+        key.update(part)
+    name = f"trajpool_lstm_fused_{key.hexdigest()[:12]}"
+    root = Path(os.environ.get("TORCH_EXTENSIONS_DIR") or Path.home() / ".cache" / "trajpool")
+    return name, root / f"{name}.so"
+
+
+def _import_kernel(name: str, path: Path) -> Any:
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, path)
+    if spec is None or spec.loader is None:
+        raise ImportError(f"cannot load {path}")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 @lru_cache(maxsize=1)
 def fused_kernel() -> Any | None:
-    """The compiled ``lstm_fused.cpp`` (built once per machine into torch's extension cache, ~1 min), or
-    None where it cannot be built (no compiler: the Python path runs, said once in the log) or
-    ``TRAJPOOL_FUSED_LSTM=0``."""
+    """The compiled ``lstm_fused.cpp``, or None where it cannot be built (no compiler: the Python path
+    runs, said once in the log) or ``TRAJPOOL_FUSED_LSTM=0``.
+
+    Built once per machine (~30 s) in a private temporary folder and moved into the cache atomically;
+    later processes import the cached file directly. So no process ever waits on another's build
+    lock: a run killed while building (or loading) leaves nothing that makes the next one hang."""
     if os.environ.get(FUSED_ENV, "1") == "0":
         return None
     try:
+        name, path = _kernel_path()
+        if path.exists():
+            return _import_kernel(name, path)
+        import shutil
+        import tempfile
+
         from torch.utils.cpp_extension import load
 
-        return load(name=f"trajpool_lstm_fused_{_isa_tag()}", sources=[str(FUSED_SOURCE)],
-                    extra_cflags=["-O3", "-march=native", "-ffast-math", "-fopenmp"], extra_ldflags=["-fopenmp"],
-                    verbose=False)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(prefix="build-", dir=path.parent) as tmp:
+            module = load(name=name, sources=[str(FUSED_SOURCE)], extra_cflags=FUSED_CFLAGS,
+                          extra_ldflags=["-fopenmp"], build_directory=tmp, verbose=False)
+            staged = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+            shutil.copyfile(Path(tmp) / f"{name}.so", staged)
+            os.replace(staged, path)  # atomic: a reader sees no file or the whole file
+        return module
     except Exception as exc:  # no compiler, no ninja, a failed build: the Python recurrence instead
         log.info("the fused LSTM kernel is not available (%s: %s); using the Python recurrence",
                  type(exc).__name__, str(exc).splitlines()[0] if str(exc) else "")
