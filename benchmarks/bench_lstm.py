@@ -21,19 +21,15 @@ from typing import Any, Callable
 
 import torch
 
+from bench_models import MAX_NEIGHBOURS, _model  # the same models and batches as bench_models.py
 from trajpool.data.synthetic import random_batch
-from trajpool.models import MODELS, create_model
+from trajpool.models import MODELS
 from trajpool.models import lstm as L
 from trajpool.models.losses import maneuver_loss, nll_loss
-from trajpool.models.normalization import feature_stats
-
-MAX_NEIGHBOURS = 12
 
 
 def train_step(name: str, batch_size: int) -> Callable[[int], None]:
-    model = create_model(name, maneuvers=True)
-    model.set_normalization(*feature_stats(random_batch(256, model.representation, model.neighbourhood,
-                                                        MAX_NEIGHBOURS, seed=1)))
+    model = _model(name, maneuvers=True)
     model.train()
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
     batches = [random_batch(batch_size, model.representation, model.neighbourhood, MAX_NEIGHBOURS, seed=s)

@@ -23,8 +23,9 @@ from pathlib import Path
 import numpy as np
 import pyarrow.csv as pacsv
 
-from trajpool.constants import FT, RAW_RATE_HZ
+from trajpool.constants import FT
 from trajpool.data.readers._ngsim import NGSIM_COLUMNS
+from trajpool.data.readers.deo_mat import _backward_derivative
 from trajpool.data.writers import write_ngsim_text
 
 
@@ -38,13 +39,10 @@ def noisy_columns(cols: dict[str, np.ndarray], sigma: float, speed: str, seed: i
         noise = rng.normal(0.0, sigma / FT, n)
         out[f"Local_{axis}"] = out[f"Local_{axis}"] + noise
         out[f"Global_{axis}"] = out[f"Global_{axis}"] + noise
-    if speed == "differenced":
-        y, veh, frame = out["Local_Y"], out["Vehicle_ID"], out["Frame_ID"]
-        follows = np.r_[False, (veh[1:] == veh[:-1]) & (frame[1:] == frame[:-1] + 1)]  # a row before it
-        back = np.r_[0.0, np.diff(y)] * RAW_RATE_HZ
-        ahead = np.r_[back[1:], 0.0]  # a track's first row: the difference to its second
-        v = np.where(follows, back, np.where(np.r_[follows[1:], False], ahead, out["v_Vel"]))
-        out["v_Vel"] = np.maximum(v, 0.0)
+    if speed == "differenced":  # exactly the Deo reader's speed: the 1-frame difference, clipped at 0
+        veh = out["Vehicle_ID"]
+        start = np.r_[True, veh[1:] != veh[:-1]]
+        out["v_Vel"] = np.maximum(_backward_derivative(out["Local_Y"], out["Frame_ID"], start), 0.0)
     elif speed != "kept":
         raise ValueError(f"--speed must be kept or differenced, got {speed!r}")
     return out

@@ -15,6 +15,7 @@ import scenes
 from trajpool.constants import FT
 from trajpool.data.labels import track_index
 from trajpool.data.readers import read_tracks
+from trajpool.data.readers.deo_mat import _backward_derivative
 from trajpool.data.speeds import JITTER_LIMIT, causal_speed, resolve_speed_sources, row_speeds, speed_jitter
 from trajpool.data.store import Dataset, PrepareConfig
 
@@ -93,11 +94,9 @@ def noisy_speed_table(sigma: float = 0.15, seed: int = 0):
     noisy = dict(cols, Local_X=cols["Local_X"] + rng.normal(0, sigma / FT, len(cols["Local_X"])),
                  Local_Y=cols["Local_Y"] + rng.normal(0, sigma / FT, len(cols["Local_Y"])))
     table = scenes.to_table(noisy)
-    idx = track_index(table.recording, table.vehicle, table.frame)
-    d = np.r_[0.0, np.diff(table.y)] * 10.0
-    first = np.arange(len(d)) == idx.row_start
-    d = np.where(first, np.r_[d[1:], 0.0], d)
-    return clean, dataclasses.replace(table, speed=np.maximum(d, 0.0))
+    start = np.arange(len(table)) == track_index(table.recording, table.vehicle, table.frame).row_start
+    speed = np.maximum(_backward_derivative(table.y, table.frame, start), 0.0)  # as the Deo reader gives it
+    return clean, dataclasses.replace(table, speed=speed)
 
 
 def test_prepare_keeps_a_measured_speed_and_fits_a_differenced_one():

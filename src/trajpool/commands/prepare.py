@@ -67,7 +67,7 @@ def describe_speed_source(source: dict) -> str:
         line += f" (speed_source={source['requested']})"
     if replaced and source.get("requested") == "auto":
         line += "; replaced where the recorded speed jitters like differenced noise: " + ", ".join(
-            f"{r['name']} ({r['jitter']:.2f} m/s)" if r.get("jitter") is not None else r["name"] for r in replaced)
+            f"{r['name']} ({r['jitter']:.2f} m/s)" for r in replaced)  # auto replaces a finite jitter only
     return line
 
 

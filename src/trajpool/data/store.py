@@ -521,9 +521,8 @@ def _jsonable(obj: Any) -> Any:
 
 def _meta(config: PrepareConfig, recordings: list[RecordingInfo], inputs: list[dict[str, Any]],
           cleaning: Any, leaky: bool, lon_rules: Sequence[str],
-          options: dict[str, Any] | None = None,
-          speed: tuple[Sequence[str], Sequence[float]] | None = None) -> dict[str, Any]:
-    sources, jitter = speed or (["recorded"] * len(recordings), [float("nan")] * len(recordings))
+          speed: tuple[Sequence[str], Sequence[float]], options: dict[str, Any] | None = None) -> dict[str, Any]:
+    sources, jitter = speed  # per recording (build_arrays' speed_sources and speed_jitter)
     return {"format": FORMAT, "format_version": FORMAT_VERSION, "trajpool_version": __version__,
             "versions": dict(DATA_VERSIONS), "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             "config": dataclasses.asdict(config), "options": dict(options or {}), "inputs": inputs,

@@ -13,10 +13,11 @@ matrix products. Two choices make this one faster:
   element-wise ops; no autograd graph over the steps.
 
 The recurrence itself runs in ``lstm_fused.cpp`` where it can be built (``fused_kernel``: once per
-machine, by torch's extension builder in a private folder, ~30 s): the same math with each step's element-wise work in
-one vectorised pass, 1.2–1.4× faster per training step on 2 cores (``benchmarks/bench_lstm.py``). Where no
-compiler is found, ``TRAJPOOL_FUSED_LSTM=0`` is set, the dtype is not float32 or an input is inf or
-NaN, the Python loops below run (the tests check both against ``nn.LSTM``).
+machine, by torch's extension builder in a private folder, ~30 s): the same math with each step's
+element-wise work in one vectorised pass, 1.2–1.4× faster per training step on 2 cores
+(``benchmarks/bench_lstm.py``). Where no compiler is found, ``TRAJPOOL_FUSED_LSTM=0`` is set, the
+dtype is not float32 or an input is inf or NaN, the Python loops below run (the tests check both
+against ``nn.LSTM``).
 
 The input projection ``W_ih · x + b`` is left to the caller (ordinary autograd): computed for all
 steps at once, or once for a constant input (the decoder, whose input is the same at all 25 steps).
@@ -42,6 +43,7 @@ from torch.autograd.function import once_differentiable
 log = logging.getLogger(__name__)
 FUSED_SOURCE = Path(__file__).with_name("lstm_fused.cpp")
 FUSED_ENV = "TRAJPOOL_FUSED_LSTM"  # "0": never build or use the fused kernel (the Python path below)
+FUSED_CFLAGS = ["-O3", "-march=native", "-ffast-math", "-fopenmp"]
 
 
 def _isa_tag() -> str:
@@ -56,9 +58,6 @@ def _isa_tag() -> str:
     except OSError:
         pass
     return hashlib.sha1(flags.encode()).hexdigest()[:8]
-
-
-FUSED_CFLAGS = ["-O3", "-march=native", "-ffast-math", "-fopenmp"]
 
 
 def _kernel_path() -> tuple[str, Path]:

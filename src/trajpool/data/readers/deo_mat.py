@@ -319,11 +319,10 @@ def _build(loaded: list[dict[str, Any]], location: str | None) -> TrackTable:
     speed = rows["vel"]
     if np.isnan(speed).any():  # a difference of noisy positions: negative at rest, clipped (module docstring)
         speed = np.where(np.isnan(speed), np.maximum(_backward_derivative(rows["y"], frame, start), 0.0), speed)
-    accel = _derivative(speed, frame, start)
-    tb = matched & toolbox[tr]
     limit = 0.999 * MAX_ACCEL / FT  # ft/s²: a derived accel stays inside cleaning's valid range
-    # v_Acc of the toolbox layout; elsewhere the clipped difference
-    accel = np.where(tb, traj[tr, 6] if len(traj) else accel, np.clip(accel, -limit, limit))
+    accel = np.clip(_derivative(speed, frame, start), -limit, limit)
+    tb = matched & toolbox[tr]
+    accel[tb] = traj[tr[tb], 6]  # v_Acc of the toolbox layout
     # recordings: one per dataset id
     ds_ids = np.unique(ds)
     rec = np.searchsorted(ds_ids, ds).astype(np.int32)
