@@ -302,12 +302,13 @@ def test_runs_record_code_and_dataset_versions(dataset: Path, tmp_path: Path) ->
 
 
 OPTIONS = {"augment_mirror": 0.5, "augment_noise": 0.05, "augment_speed_noise": 1.0, "maneuver_loss": "weighted",
-           "oversample_lane_changes": 3.0}
+           "oversample_lane_changes": 3.0, "lr_schedule": "cosine", "ema_decay": 0.9}
 
 
 def test_resume_with_every_option_on_equals_uninterrupted(dataset: Path, tmp_path: Path) -> None:
-    """Mirroring, noise, the weighted maneuver loss and the oversampler draw from (seed, epoch, step):
-    a resumed run takes exactly the steps of an uninterrupted one, and the options do change the run."""
+    """Mirroring, noise, the weighted maneuver loss and the oversampler draw from (seed, epoch, step),
+    the learning rate is a function of the step and the weight average is checkpointed: a resumed run
+    takes exactly the steps of an uninterrupted one, and the options do change the run."""
     full = train(tiny(dataset, tmp_path / "full", **OPTIONS))
     part = train(tiny(dataset, tmp_path / "part", max_steps=17, **OPTIONS))
     train(tiny(dataset, tmp_path / "part", max_steps=None), resume=part)
@@ -357,9 +358,75 @@ def test_new_options_default_off_and_are_validated() -> None:
     for bad, match in (("augment_mirror=1.5", "augment_mirror"), ("augment_noise=-1", "augment_noise"),
                        ("augment_speed_noise=-0.5", "augment_speed_noise"),
                        ("maneuver_loss=hinge", "maneuver_loss"), ("focal_gamma=-1", "focal_gamma"),
-                       ("oversample_lane_changes=0", "oversample_lane_changes")):
+                       ("oversample_lane_changes=0", "oversample_lane_changes"),
+                       ("lr_schedule=linear", "lr_schedule"), ("lr_final=1.5", "lr_final"),
+                       ("ema_decay=1", "ema_decay"), ("ema_decay=-0.1", "ema_decay")):
         with pytest.raises(ValueError, match=match):
             load_train_config(None, [bad])
+    assert (cfg.lr_schedule, cfg.ema_decay) == ("constant", 0.0)
+
+
+def test_scheduled_lr_by_hand() -> None:
+    """Cosine from lr to lr × lr_final over each phase's epochs (or the run's); max_steps plans nothing."""
+    from trajpool.train.loop import LoopState, scheduled_lr
+
+    def lr(cfg: TrainConfig, **where) -> float:
+        return scheduled_lr(cfg, replace(LoopState(), **where), steps_per_epoch=10)
+
+    cfg = TrainConfig(lr=1e-3, lr_final=0.1, mse_epochs=2, nll_epochs=1, lr_schedule="cosine")
+    assert lr(replace(cfg, lr_schedule="constant"), step=13, phase="nll") == 1e-3
+    assert lr(cfg, step=0) == pytest.approx(1e-3)
+    assert lr(cfg, step=10, phase_epoch=1) == pytest.approx(1e-4 + 9e-4 * 0.5)  # half of the 20 MSE steps
+    assert lr(cfg, step=15, phase_epoch=1, epoch_pos=5) == pytest.approx(1e-4 + 9e-4 * 0.5 * (1 + np.cos(0.75 * np.pi)))
+    assert lr(cfg, step=20, epoch=2, phase="nll") == pytest.approx(1e-3)  # the NLL phase starts again at lr
+    assert lr(cfg, step=25, epoch=2, phase="nll", epoch_pos=5) == pytest.approx(5.5e-4)
+    run = replace(cfg, lr_schedule="cosine_run")
+    assert lr(run, step=15, phase_epoch=1, epoch_pos=5) == pytest.approx(5.5e-4)  # 15 of the run's 30 steps
+    late = 1e-4 + 9e-4 * 0.5 * (1 + np.cos(25 / 30 * np.pi))
+    assert lr(run, step=25, epoch=2, phase="nll", epoch_pos=5) == pytest.approx(late)
+    capped = replace(cfg, max_steps=22)  # a resume may change max_steps: the rates do not depend on it
+    assert lr(capped, step=25, epoch=2, phase="nll", epoch_pos=5) == pytest.approx(5.5e-4)
+    assert lr(cfg, step=40, epoch=2, phase="nll", epoch_pos=20) == pytest.approx(1e-4)  # past the plan: lr_final
+
+
+def test_weight_average_by_hand_and_swap_round_trip() -> None:
+    from trajpool.train.loop import WeightAverage
+
+    model = torch.nn.Linear(2, 1)
+    with torch.no_grad():
+        model.weight.copy_(torch.tensor([[1.0, 2.0]]))
+        model.bias.fill_(0.0)
+    ema = WeightAverage(model, 0.5)
+    with torch.no_grad():
+        model.weight.copy_(torch.tensor([[3.0, 6.0]]))
+    ema.update()  # 0.5·1 + 0.5·3
+    with torch.no_grad():
+        model.weight.copy_(torch.tensor([[5.0, 2.0]]))
+    ema.update()  # 0.5·2 + 0.5·5
+    assert torch.equal(ema.avg[0], torch.tensor([[3.5, 3.0]]))
+    ema.swap()
+    assert torch.equal(model.weight, torch.tensor([[3.5, 3.0]]))
+    ema.swap()
+    assert torch.equal(model.weight, torch.tensor([[5.0, 2.0]])) and torch.equal(ema.avg[0], torch.tensor([[3.5, 3.0]]))
+    restored = WeightAverage(model, 0.5, ema.state())
+    assert torch.equal(restored.avg[0], ema.avg[0])
+    with pytest.raises(TrajpoolError, match="weight average"):
+        WeightAverage(model, 0.5, ema.state()[:1])
+
+
+def test_best_checkpoint_holds_the_weight_average_and_last_the_raw_weights(dataset: Path, tmp_path: Path) -> None:
+    from trajpool.models.checkpoint import model_from_state
+
+    run = train(tiny(dataset, tmp_path / "ema", max_steps=17, ema_decay=0.8))  # both written at step 17
+    last, best = (torch.load(run / n, weights_only=True) for n in ("last.pt", "best.pt"))
+    assert best["ema"] is None
+    names = [n for n, p in model_from_state(last["model"]).named_parameters() if p.is_floating_point()]
+    assert len(names) == len(last["ema"]) > 0
+    for name, avg in zip(names, last["ema"]):
+        assert torch.equal(best["model"]["state_dict"][name], avg), name
+    assert any(not torch.equal(last["model"]["state_dict"][n], a) for n, a in zip(names, last["ema"]))
+    plain = train(tiny(dataset, tmp_path / "plain", max_steps=17))
+    assert epochs(run, partial=True)[0]["val_loss"] != epochs(plain, partial=True)[0]["val_loss"]
 
 
 # ---- faults: SIGKILL at random points, then resume (the driver forks real `trajpool train` runs) ----------

@@ -47,6 +47,13 @@ class TrainConfig:
     nll_epochs: int = 3  # phase 2: masked NLL + maneuver cross-entropy
     maneuver_weight: float = 1.0  # weight of the maneuver cross-entropy in phase 2
     max_steps: int | None = None  # stop after this many optimizer steps in total (smoke runs); None = no limit
+    lr_schedule: Literal["constant", "cosine", "cosine_run"] = "constant"  # the learning rate over the
+    # steps (train/loop.py scheduled_lr): "constant" the paper; "cosine" from lr down to lr × lr_final
+    # within each phase (each phase starts again at lr); "cosine_run" the same over the whole run
+    lr_final: float = 0.1  # the learning rate at the end of a cosine schedule, as a fraction of lr
+    ema_decay: float = 0.0  # the decay of an exponential moving average of the weights, which is what
+    # validation, best.pt and so evaluation use (last.pt keeps the raw weights too, for --resume);
+    # 0 = off, the paper (the weights as the last step left them)
 
     # --- data sampling -------------------------------------------------------------------------
     stride: int = 1  # use every k-th frame of the training split as a sample (histories stay at full rate)
@@ -138,6 +145,10 @@ class TrainConfig:
             (self.maneuver_loss in ("ce", "weighted", "focal"), "maneuver_loss must be ce, weighted or focal"),
             (self.focal_gamma >= 0, "focal_gamma must be ≥ 0"),
             (self.oversample_lane_changes > 0, "oversample_lane_changes must be > 0"),
+            (self.lr_schedule in ("constant", "cosine", "cosine_run"),
+             "lr_schedule must be constant, cosine or cosine_run"),
+            (0 <= self.lr_final <= 1, "lr_final is a fraction of lr, within [0, 1]"),
+            (0 <= self.ema_decay < 1, "ema_decay must be within [0, 1)"),
         ]
         for ok, message in checks:
             if not ok:

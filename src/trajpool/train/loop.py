@@ -26,7 +26,9 @@ batches (``data.batch.TrainingBatches``: left–right mirroring, position noise;
 function of (seed, epoch, step of the epoch)), a weighted or focal maneuver loss (``LossOptions``,
 class weights from ``maneuver_class_weights``), and a sampler that over-draws lane changes
 (``oversampled_order``, still a pure function of (seed, epoch)) with the losses reweighted by
-``oversampling_weights``.
+``oversampling_weights``, a cosine learning-rate schedule (``scheduled_lr``, a pure function of the
+loop position) and a moving average of the weights (``WeightAverage``: what validation and
+``best.pt`` see; ``last.pt`` stores it beside the raw weights).
 """
 
 from __future__ import annotations
@@ -185,6 +187,53 @@ def phase_loss(model: torch.nn.Module, batch, phase: str, options: LossOptions |
                                     gamma=opt.focal_gamma)
     fit = losses.mse_loss(pred, batch, weight) if phase == "mse" else losses.nll_loss(pred, batch, weight)
     return fit + opt.maneuver_weight * maneuver
+
+
+def scheduled_lr(cfg: TrainConfig, s: "LoopState", steps_per_epoch: int) -> float:
+    """The learning rate of the step the loop takes next, a pure function of where it stands and of
+    the epochs (not ``max_steps``, which a resume may change), so a resumed run takes the same rates.
+    ``cosine``: lr → lr × lr_final over the phase's epochs; ``cosine_run``: the same over the run's;
+    an early stop (patience) leaves the rest of the decay untaken."""
+    if cfg.lr_schedule == "constant":
+        return cfg.lr
+    if cfg.lr_schedule == "cosine_run":
+        done, total = s.step, cfg.epochs * steps_per_epoch
+    else:
+        done = s.phase_epoch * steps_per_epoch + s.epoch_pos
+        total = (cfg.mse_epochs if s.phase == "mse" else cfg.nll_epochs) * steps_per_epoch
+    frac = min(done / max(total, 1), 1.0)
+    return cfg.lr * (cfg.lr_final + (1 - cfg.lr_final) * 0.5 * (1 + math.cos(math.pi * frac)))
+
+
+class WeightAverage:
+    """An exponential moving average of a model's floating-point parameters (``ema_decay``): after
+    each step avg ← d·avg + (1 − d)·w. Validation and ``best.pt`` use the average (``swapped_in``);
+    training goes on from the raw weights."""
+
+    def __init__(self, model: torch.nn.Module, decay: float, state: list[torch.Tensor] | None = None):
+        self.decay = decay
+        self.params = [p for p in model.parameters() if p.dtype.is_floating_point]
+        src = state if state is not None else [p.detach() for p in self.params]
+        if len(src) != len(self.params):
+            raise TrajpoolError(f"the checkpoint's weight average holds {len(src)} tensors, the model "
+                                f"{len(self.params)}: not this model's")
+        self.avg = [t.detach().to(p.device, p.dtype, copy=True) for t, p in zip(src, self.params)]
+
+    @torch.no_grad()
+    def update(self) -> None:
+        torch._foreach_mul_(self.avg, self.decay)
+        torch._foreach_add_(self.avg, [p.detach() for p in self.params], alpha=1 - self.decay)
+
+    @torch.no_grad()
+    def swap(self) -> None:
+        """Exchange the model's weights and the average (twice: back as they were)."""
+        for p, a in zip(self.params, self.avg):
+            tmp = p.detach().clone()
+            p.copy_(a)
+            a.copy_(tmp)
+
+    def state(self) -> list[torch.Tensor]:
+        return [a.detach().cpu().clone() for a in self.avg]
 
 
 NO_BEST: dict[str, Any] = {"phase": None, "epoch": None, "step": None, "partial": False, "val_loss": math.inf}
@@ -512,6 +561,7 @@ class Training:
     optimizer: torch.optim.Optimizer
     state: LoopState
     recorded: dict[str, Any]  # versions and dataset_versions, in every file the run writes
+    ema: WeightAverage | None = None  # ``ema_decay``: the weights validation and best.pt use
 
     @property
     def out(self) -> Path:
@@ -620,6 +670,10 @@ class Training:
         if not math.isfinite(value):
             raise TrajpoolError(_nonfinite_message("loss", value, self.state.step + 1, epoch, phase, batch))
         self.optimizer.zero_grad(set_to_none=True)
+        if cfg.lr_schedule != "constant":
+            lr = scheduled_lr(cfg, self.state, self.data.steps_per_epoch)
+            for group in self.optimizer.param_groups:
+                group["lr"] = lr
         loss.backward()
         if cfg.grad_clip > 0:
             norm = float(torch.nn.utils.clip_grad_norm_(params(), cfg.grad_clip))
@@ -627,6 +681,8 @@ class Training:
                 raise TrajpoolError(_nonfinite_message("gradient norm", norm, self.state.step + 1, epoch, phase,
                                                        batch))
         self.optimizer.step()
+        if self.ema is not None:
+            self.ema.update()
         self.cpu_share.poll()
         return value
 
@@ -652,6 +708,8 @@ class Training:
         s, cfg = self.state, self.cfg
         steps_done = s.epoch_pos - start
         t1 = time.perf_counter()
+        if self.ema is not None:
+            self.ema.swap()  # the average is validated, and saved as best.pt
         val = self.validate()
         val_time = time.perf_counter() - t1
         best = take_best(s, phase, val["val_loss"], epoch + 1, partial)
@@ -664,7 +722,10 @@ class Training:
                   "best": best, "epoch_train_s": train_time, "val_s": val_time, "train_samples_per_s": rate}
         if self.info.is_main:
             if best:
-                self.save_checkpoint("best.pt", phase=phase)  # the loop may have moved to "nll"
+                self.save_checkpoint("best.pt", phase=phase, ema=None)  # the loop may have moved to "nll"
+        if self.ema is not None:
+            self.ema.swap()  # training goes on from the raw weights
+        if self.info.is_main:
             _append_jsonl(self.metrics_path, record)
             log.info("epoch %d (%s)%s: train loss %.4g, val loss %.4g, val RMSE %s m, %.1f s, %.0f samples/s%s",
                      epoch + 1, phase, f", stopped at step {s.step} ({s.epoch_pos} of {self.data.steps_per_epoch})"
@@ -680,7 +741,8 @@ class Training:
         return {"model": model_state(self.raw_model), "optimizer": self.optimizer.state_dict(), "scheduler": None,
                 **self.state.to_checkpoint(), "config": asdict(self.cfg), "feature_config": asdict(self.cfg.features),
                 "world_size": self.info.world, "rng": rng_state(self.device), "metrics_bytes": metrics_bytes,
-                "class_weights": self.data.class_weights, **self.recorded, **extra}
+                "class_weights": self.data.class_weights,
+                "ema": self.ema.state() if self.ema is not None else None, **self.recorded, **extra}
 
     def save_checkpoint(self, name: str, **extra: Any) -> None:
         save_checkpoint(self.out / name, self.checkpoint(**extra))
@@ -715,6 +777,7 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
     summary.json). ``resume``: a run folder whose ``last.pt`` is continued (its saved config is used,
     except ``max_steps``, which is taken from ``config``)."""
     from trajpool.data.batch import BatchAssembler, TrainingBatches
+    from trajpool.models.protocol import as_module
 
     cfg, ckpt, info = configure(config, resume)
     if ckpt is not None and ckpt.get("done"):
@@ -737,8 +800,11 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
     optimizer = torch.optim.Adam(raw_model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     state = LoopState.start(cfg) if ckpt is None else restore(ckpt, cfg, optimizer, device, data.steps_per_epoch)
 
+    ema = None
+    if cfg.ema_decay > 0:
+        ema = WeightAverage(as_module(raw_model), cfg.ema_decay, ckpt.get("ema") if ckpt is not None else None)
     run = Training(cfg, info, device, cpu_share, data, model, raw_model, assembler, batches, optimizer, state,
-                   recorded=run_versions(ckpt, data.dataset))
+                   recorded=run_versions(ckpt, data.dataset), ema=ema)
     run.prepare_folder(ckpt)
     while not run.state.done:
         if run.run_epoch():  # max_steps
