@@ -8,7 +8,9 @@ pre-built synthetic batches as ``bench_models.py``) with the kernel, then the sa
 recurrence, alternating which goes first; the table gives the median samples/s of each and the
 median (min–max) of the per-round ratio. Also the recurrence alone at the encoder's size (H 64,
 16 steps, ~1,300 sequences) and the decoder's (H 128, 25 steps of a constant input, batch), forward +
-backward. Prints Markdown; ``--json FILE`` also writes the figures.
+backward. And the roofline of these shapes (``--gemm``): GFLOP/s of one float32 matmul of each
+shape the LSTMs multiply, against a 4096² one, for what fraction of the machine's peak a step made
+of such products can reach at all. Prints Markdown; ``--json FILE`` also writes the figures.
 """
 
 from __future__ import annotations
@@ -81,6 +83,37 @@ def interleaved(step: Callable[[int], None], rounds: int, steps: int) -> dict[st
             "rounds": rounds}
 
 
+GEMM_SHAPES = (  # (what, M, K, N): an (M×K) @ (K×N) product of a training step at batch 128
+    ("4096² (the peak of run.py)", 4096, 4096, 4096),
+    ("encoder recurrence W_hh·h (H 64, ~1,300 seq)", 256, 64, 1300),
+    ("encoder input projection (16 steps × 1,300 seq, 32 → 4·64)", 20800, 32, 256),
+    ("encoder weight gradient Σ_t δ·hᵀ (4·64 × 1,300 × 64)", 256, 1300, 64),
+    ("decoder recurrence W_hh·h (H 128, 128 seq)", 512, 128, 128),
+    ("decoder weight gradient (4·128 × 128 × 128)", 512, 128, 128),
+    ("decoder output layer (25 steps × 128, 128 → 5)", 3200, 128, 5),
+)
+
+
+def gemm_rates(seconds: float = 0.5, repeats: int = 5) -> dict[str, Any]:
+    """Median (min–max) GFLOP/s of ``repeats`` timings of each GEMM_SHAPES product (out= preallocated)."""
+    rows: dict[str, Any] = {}
+    for what, m, k, n in GEMM_SHAPES:
+        a, b, out = torch.randn(m, k), torch.randn(k, n), torch.empty(m, n)
+        for _ in range(3):
+            torch.mm(a, b, out=out)
+        reps = max(1, int(seconds / max(_time_mm(a, b, out, 1), 1e-7)))
+        rates = [2 * m * k * n / _time_mm(a, b, out, reps) / 1e9 for _ in range(repeats)]
+        rows[what] = {"shape": [m, k, n], "gflops": statistics.median(rates), "min": min(rates), "max": max(rates)}
+    return rows
+
+
+def _time_mm(a: torch.Tensor, b: torch.Tensor, out: torch.Tensor, reps: int) -> float:
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        torch.mm(a, b, out=out)
+    return (time.perf_counter() - t0) / reps
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--rounds", type=int, default=7)
@@ -88,8 +121,22 @@ def main() -> None:
     p.add_argument("--batch", type=int, default=128)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--json", default=None)
+    p.add_argument("--gemm", action="store_true", help="only the GEMM roofline of the LSTMs' shapes")
     a = p.parse_args()
     torch.set_num_threads(a.threads)
+    if a.gemm:
+        gemm = gemm_rates()
+        peak = gemm[GEMM_SHAPES[0][0]]["gflops"]
+        print(f"| product ({a.threads} threads) | M × K × N | GFLOP/s, median (min–max) | of the 4096² rate |")
+        print("|---|---|---|---|")
+        for what, r in gemm.items():
+            shape = " × ".join(map(str, r["shape"]))
+            rate = f"{r['gflops']:.1f} ({r['min']:.1f}–{r['max']:.1f})"
+            print(f"| {what} | {shape} | {rate} | {r['gflops'] / peak:.0%} |")
+        if a.json:
+            with open(a.json, "w") as f:
+                json.dump({"threads": a.threads, "gemm": gemm}, f, indent=2)
+        return
     if L.fused_kernel() is None:
         raise SystemExit("no fused kernel on this machine (no compiler, or TRAJPOOL_FUSED_LSTM=0)")
     rows: dict[str, Any] = {}
