@@ -65,7 +65,7 @@ BENCHMARK = Budget(minutes=15.0, max_steps=1200, stride=50, epochs=2, eval_strid
 # stop-and-go; I-80 at 0.7×: free flow) and lane-change model (LC2013, lane-centred, against SL2015's
 # sub-lane motion in training); all their samples are test samples (``split=test``).
 
-# The demo's recipe: the paper's models and losses with three departures, each an option chosen by
+# The demo's recipe: the paper's models and losses with five departures, each an option chosen by
 # measurement (README, "Generalisation"; single seed, in distribution / stop-and-go US-101 / free-flow
 # I-80, RMSE at 5 s relative to CV): the models predict a correction to the extrapolation of the recorded
 # speed along the heading at t (``anchor=speed``; CSP 0.83 / 1.09 / 0.94 with the Kalman anchor, 0.75 /
@@ -75,10 +75,13 @@ BENCHMARK = Budget(minutes=15.0, max_steps=1200, stride=50, epochs=2, eval_strid
 # the MSE phase (``maneuvers_in_mse``: Polar-Vr 0.65 → 0.62 in distribution, lateral AUROC up); and the
 # models see the ego's lane context at t, estimated from the tracks' lane ids (``lane_context``, three
 # seeds: lateral AUROC left / right Polar-Vr 0.86 / 0.81 → 0.90 / 0.84, CSP 0.85 / 0.85 → 0.89 / 0.87;
-# CSP 0.72 / 0.89 / 0.78 → 0.68 / 0.85 / 0.74). ``trajpool benchmark`` and ``configs/*.toml`` keep the
-# paper's recipe.
+# CSP 0.72 / 0.89 / 0.78 → 0.68 / 0.85 / 0.74); and Adam's learning rate is 3e-3, not the paper's 1e-3
+# (``lr``: the budget is 1,104 steps, and at 1e-3 the models are still far from their flat part:
+# Polar-Vr seed 0 0.62 / 0.77 / 0.75 → 0.61 / 0.75 / 0.70, lateral AUROC 0.90 / 0.84 → 0.93 / 0.89;
+# a cosine decay or a weight average, which slow the last steps, made it worse). ``trajpool benchmark``
+# and ``configs/*.toml`` keep the paper's recipe.
 MODEL_OVERRIDES = ("model_args.anchor=speed", "cartesian:frame=moving", "maneuvers_in_mse=true",
-                   "model_args.lane_context=true")
+                   "model_args.lane_context=true", "lr=3e-3")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
