@@ -47,7 +47,8 @@ class Budget:
 
 
 # Sized for a 2-core laptop CPU so that the epochs end before ``max_steps`` (the NLL epoch, which
-# trains the maneuver heads, must run): quick ≈ 2 × 70 steps per model, full ≈ 2 × 360 (≈ 25 min in all).
+# trains the maneuver heads, must run): quick ≈ 2 × 70 steps per model, full ≈ 2 × 360 (11 min in all
+# on 2 cores, simulation included).
 QUICK = Budget(minutes=2.0, max_steps=200, stride=25, epochs=2, eval_stride=40, val_stride=60, bootstrap=200)
 FULL = Budget(minutes=10.0, max_steps=1000, stride=25, epochs=2, eval_stride=20, val_stride=40)
 # The built-in benchmark (``trajpool demo --benchmark``): four 15-minute scenes (US-101 and I-80, each
@@ -88,7 +89,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     mode = parser.add_mutually_exclusive_group()
     mode.add_argument("--quick", action="store_true",
                       help=f"a few minutes: {QUICK.minutes:g} simulated min per scene, {QUICK.epochs} short epochs "
-                           f"per model (default: {FULL.minutes:g} min per scene, {FULL.epochs} epochs, ~25 min)")
+                           f"per model (default: {FULL.minutes:g} min per scene, {FULL.epochs} epochs, ~11 min on 2 "
+                           "cores)")
     mode.add_argument("--benchmark", action="store_true",
                       help=f"the built-in benchmark: {len(BENCHMARK.scenes)} scenes of {BENCHMARK.minutes:g} min, "
                            f"training seeds {','.join(map(str, BENCHMARK.train_seeds))} (hours on a laptop CPU)")
