@@ -39,6 +39,7 @@ import math
 import random
 import time
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager, nullcontext
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Iterable, Iterator
@@ -231,6 +232,15 @@ class WeightAverage:
             tmp = p.detach().clone()
             p.copy_(a)
             a.copy_(tmp)
+
+    @contextmanager
+    def swapped_in(self) -> Iterator[None]:
+        """The average in the model for the block, the raw weights back after it."""
+        self.swap()
+        try:
+            yield
+        finally:
+            self.swap()
 
     def state(self) -> list[torch.Tensor]:
         return [a.detach().cpu().clone() for a in self.avg]
@@ -670,10 +680,9 @@ class Training:
         if not math.isfinite(value):
             raise TrajpoolError(_nonfinite_message("loss", value, self.state.step + 1, epoch, phase, batch))
         self.optimizer.zero_grad(set_to_none=True)
-        if cfg.lr_schedule != "constant":
-            lr = scheduled_lr(cfg, self.state, self.data.steps_per_epoch)
-            for group in self.optimizer.param_groups:
-                group["lr"] = lr
+        lr = scheduled_lr(cfg, self.state, self.data.steps_per_epoch)  # cfg.lr unless lr_schedule
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
         loss.backward()
         if cfg.grad_clip > 0:
             norm = float(torch.nn.utils.clip_grad_norm_(params(), cfg.grad_clip))
@@ -708,23 +717,19 @@ class Training:
         s, cfg = self.state, self.cfg
         steps_done = s.epoch_pos - start
         t1 = time.perf_counter()
-        if self.ema is not None:
-            self.ema.swap()  # the average is validated, and saved as best.pt
-        val = self.validate()
-        val_time = time.perf_counter() - t1
-        best = take_best(s, phase, val["val_loss"], epoch + 1, partial)
-        if not partial:
-            end_of_epoch(s, val["val_loss"], cfg)
+        with self.ema.swapped_in() if self.ema is not None else nullcontext():  # validated and saved as best.pt
+            val = self.validate()
+            val_time = time.perf_counter() - t1
+            best = take_best(s, phase, val["val_loss"], epoch + 1, partial)
+            if not partial:
+                end_of_epoch(s, val["val_loss"], cfg)
+            if best and self.info.is_main:
+                self.save_checkpoint("best.pt", phase=phase, ema=None)  # the loop may have moved to "nll"
         rate = steps_done * self.data.global_batch / max(train_time, 1e-9)
         record = {"event": "epoch", "epoch": epoch + 1, "phase": phase, "step": s.step, "partial": partial,
                   **({"epoch_pos": s.epoch_pos} if partial else {}),
                   "train_loss": _clean(train_loss), **{k: _clean(v) for k, v in val.items()},
                   "best": best, "epoch_train_s": train_time, "val_s": val_time, "train_samples_per_s": rate}
-        if self.info.is_main:
-            if best:
-                self.save_checkpoint("best.pt", phase=phase, ema=None)  # the loop may have moved to "nll"
-        if self.ema is not None:
-            self.ema.swap()  # training goes on from the raw weights
         if self.info.is_main:
             _append_jsonl(self.metrics_path, record)
             log.info("epoch %d (%s)%s: train loss %.4g, val loss %.4g, val RMSE %s m, %.1f s, %.0f samples/s%s",
