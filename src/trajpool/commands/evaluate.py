@@ -16,12 +16,14 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 from trajpool.errors import TrajpoolError
 
 if TYPE_CHECKING:
+    from trajpool.models.ensemble import Ensemble
     from trajpool.models.protocol import TrajectoryPredictor
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("target", metavar="RUN_DIR_or_CHECKPOINT",
-                        help="a run folder (its best.pt is used), a checkpoint file, or `cv`")
+    parser.add_argument("target", metavar="RUN_DIR_or_CHECKPOINT", nargs="+",
+                        help="a run folder (its best.pt is used), a checkpoint file, or `cv`; several runs of "
+                             "one model (other seeds) are evaluated as one deep ensemble (models/ensemble.py)")
     parser.add_argument("--data", required=True, help="prepared dataset folder")
     parser.add_argument("--split", default="test", choices=("train", "val", "test"))
     parser.add_argument("--horizon", default="deo", choices=("deo", "bucket"),
@@ -42,18 +44,27 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 class Target(NamedTuple):
-    model: TrajectoryPredictor
+    model: TrajectoryPredictor | Ensemble
     features: Any  # the run's FeatureConfig; None for a baseline (evaluated with the model's own)
     source: str  # checkpoint path or model name
     training: dict[str, Any] | None  # ``train.run.Run.training`` of a run, None for a baseline
 
 
-def load_target(target: str) -> Target:
+def load_target(target: str | list[str]) -> Target:
     """The model, its feature settings, a description and its training record for a run folder,
-    checkpoint or untrained model name."""
+    checkpoint or untrained model name; for several run folders or checkpoints, their ensemble (its
+    training record is the members' list)."""
     from trajpool.models import MODELS, create_model
     from trajpool.train.run import open_run
 
+    if isinstance(target, list):
+        if len(target) == 1:
+            return load_target(target[0])
+        from trajpool.models.ensemble import load_ensemble
+
+        ensemble, features, runs = load_ensemble(target)
+        return Target(ensemble, features, ", ".join(str(r.checkpoint) for r in runs),
+                      {"members": [r.training for r in runs]})
     path = Path(target)
     if not path.exists() and target in MODELS:
         model = create_model(target)
@@ -65,9 +76,15 @@ def load_target(target: str) -> Target:
     return Target(run.model, run.features, str(run.checkpoint), run.training)
 
 
-def training_warnings(model: TrajectoryPredictor, training: dict[str, Any] | None) -> list[str]:
+def training_warnings(model: TrajectoryPredictor | Ensemble, training: dict[str, Any] | None) -> list[str]:
     """A warning when the model learns maneuvers or its uncertainty in the NLL phase and that phase never
-    ran (``nll_phase_ran`` false, or unrecorded and the checkpoint is from the MSE phase)."""
+    ran (``nll_phase_ran`` false, or unrecorded and the checkpoint is from the MSE phase); for an
+    ensemble, one per member that never ran it."""
+    from trajpool.models.ensemble import Ensemble
+
+    if isinstance(model, Ensemble) and training is not None:
+        return [f"ensemble member {i}: {w}" for i, (m, t) in enumerate(zip(model.models, training["members"]))
+                for w in training_warnings(m, t)]
     if training is None or not model.trainable:
         return []
     ran = training.get("nll_phase_ran")
@@ -150,6 +167,7 @@ def run(args: argparse.Namespace) -> int:
                                     feature_config=target.features,
                                     bootstrap=args.bootstrap, ci_seed=args.ci_seed, return_errors=True)
     result["checkpoint"] = target.source
+    result["ensemble"] = args.target if len(args.target) > 1 else None
     result["data"] = str(args.data)
     result["training"] = target.training
     result["warnings"] = training_warnings(target.model, target.training)
