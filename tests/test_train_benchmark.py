@@ -53,7 +53,7 @@ def test_benchmark_seeds_cross_scene_and_stale_runs(tmp_path: Path, capsys) -> N
     data = make_dataset(tmp_path / "ds")
     other = make_dataset(tmp_path / "unseen", seed=3)
     out = tmp_path / "bench"
-    args = _tiny(data, out, "--models", "sgan,cv,cv_raw", "--seeds", "0,1", "--test-data", str(other))
+    args = _tiny(data, out, "--models", "sgan,cv,cv_raw", "--seeds", "0,1", "--ensemble", "--test-data", str(other))
     assert cli_main(args) == 0
     for seed in (0, 1):  # one run and one evaluation per seed
         assert (out / "runs" / "sgan" / f"seed{seed}" / "best.pt").exists()
@@ -93,6 +93,20 @@ def test_benchmark_seeds_cross_scene_and_stale_runs(tmp_path: Path, capsys) -> N
     assert ratio["cv"]["overall"] == [1.0] * 5
     text = capsys.readouterr().out
     assert "Cross-scene: unseen" in text
+    # --ensemble: the two seeds as one model, on every evaluated set, compared with its variant and cv
+    members = [str(out / "runs" / "sgan" / f"seed{s}" / "best.pt") for s in (0, 1)]
+    for where, src in ((out, data), (cross, other)):
+        ens = json.loads((where / "results" / "sgan_ens2.json").read_text())
+        assert ens["ensemble"] == members and ens["variant"] == ens["model"] == "sgan_ens2"
+        assert len(ens["training"]["members"]) == 2 and ens["data"] == str(src)
+        assert "sgan_ens2" in json.loads((where / "ratio_to_cv.json").read_text())
+        pairs = {(r["a"], r["b"]) for r in json.loads((where / "pairs.json").read_text())}
+        assert {("sgan_ens2", "sgan"), ("sgan_ens2", "cv")} <= pairs
+    assert cli_main(["evaluate", *members, "--data", str(other), "--stride", "4", "--json", "--bootstrap", "0"]) == 0
+    alone = json.loads(capsys.readouterr().out)
+    assert alone["subsets"]["overall"]["rmse"] == pytest.approx(
+        json.loads((cross / "results" / "sgan_ens2.json").read_text())["subsets"]["overall"]["rmse"], rel=1e-6)
+    ens_mtime = (out / "results" / "sgan_ens2.json").stat().st_mtime
     # a run recorded under another *evaluation* version is still current (the metrics never shape weights)
     cfg0 = out / "runs" / "sgan" / "seed0" / "config.json"
     rec = json.loads(cfg0.read_text())
@@ -101,7 +115,10 @@ def test_benchmark_seeds_cross_scene_and_stale_runs(tmp_path: Path, capsys) -> N
     mtime = (out / "runs" / "sgan" / "seed0" / "last.pt").stat().st_mtime
     assert cli_main(args) == 0
     assert (out / "runs" / "sgan" / "seed0" / "last.pt").stat().st_mtime == mtime
+    assert (out / "results" / "sgan_ens2.json").stat().st_mtime == ens_mtime  # the ensemble's evaluation reused
     capsys.readouterr()
+    assert cli_main(_tiny(data, tmp_path / "one", "--models", "sgan", "--ensemble")) == 2  # one seed: no ensemble
+    assert "at least 2 training seeds" in capsys.readouterr().err
     # a run made by other code versions is refused with the command that removes it, never reused
     cfg_path = out / "runs" / "sgan" / "seed1" / "config.json"
     cfg = json.loads(cfg_path.read_text())

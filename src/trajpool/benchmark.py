@@ -14,6 +14,9 @@ Layout of ``out``::
     table1..3.{md,csv,json,tex}, ratio_to_cv.{json,md}, tables.md, README.md, benchmark.json, commands.txt
     cross/<name>/                    the same results/ and tables for each ``test_data`` dataset
                                      (evaluated, never trained on: the cross-scene columns)
+    results/<variant>_ens<N>.json, .errors.npz   with ``ensemble`` and N ≥ 2 seeds: the seeds' runs as
+                                     one deep ensemble (``models.ensemble``), in ratio_to_cv and the
+                                     paired comparisons (not in the paper's Tables I–III)
 
 Reuse: a finished run with the same budget and the same code and dataset versions
 (``trajpool.versions``) is reused, an interrupted one resumed; a run with another budget is refused,
@@ -80,6 +83,7 @@ class BenchmarkSpec:
     test_data: tuple[str, ...] = ()  # other prepared datasets, evaluated but never trained on (cross/<name>/)
     bootstrap: int = 1000  # bootstrap resamples of the intervals and the paired tests
     ci_seed: int = 0
+    ensemble: bool = False  # also evaluate each trained variant's seeds as one deep ensemble (<variant>_ens<N>)
     on_stale: Literal["refuse", "rebuild"] = "refuse"
     command: str = field(default="(python API)", compare=False)
 
@@ -95,6 +99,8 @@ class BenchmarkSpec:
             raise TrajpoolError("strides must be ≥ 1")
         if len(self.seeds) > 1 and not self.seed_dirs:
             raise TrajpoolError("several seeds need one run folder each (seed_dirs=True)")
+        if self.ensemble and len(self.seeds) < 2:
+            raise TrajpoolError("an ensemble needs at least 2 training seeds (--seeds 0,1,2)")
 
 
 # --- training ----------------------------------------------------------------------------------------
@@ -219,9 +225,10 @@ def _reusable(result_path: Path, errors_path: Path, ckpt: Path | None, settings:
     return res, SampleErrors.load(errors_path)
 
 
-def evaluate_or_reuse(spec: BenchmarkSpec, dataset, variant: str, model_source: Path | None,
+def evaluate_or_reuse(spec: BenchmarkSpec, dataset, variant: str, model_source: Path | list[Path] | None,
                       result_path: Path, errors_path: Path):
-    """(result, errors) of one trained run (``model_source`` = its folder) or of a baseline (None)."""
+    """(result, errors) of one trained run (``model_source`` = its folder), of the ensemble of several
+    (a list of folders) or of a baseline (None)."""
     import torch
 
     from trajpool.evaluate.evaluate import evaluate_model
@@ -230,27 +237,48 @@ def evaluate_or_reuse(spec: BenchmarkSpec, dataset, variant: str, model_source: 
     from trajpool.threads import available_cpus
     from trajpool.train.run import find_checkpoint, open_run
 
-    ckpt = find_checkpoint(model_source) if model_source is not None else None
+    sources = model_source if isinstance(model_source, list) else [model_source] if model_source else []
+    ckpts = [find_checkpoint(p) for p in sources]
     settings = _eval_settings(spec, dataset)
-    previous = _reusable(result_path, errors_path, ckpt, settings, spec)
-    if previous is not None:  # before loading anything: a reused evaluation costs two file reads
-        log.info("%s: reusing the evaluation %s", variant, result_path)
+    newest = max(ckpts, key=lambda c: c.stat().st_mtime) if ckpts else None
+    previous = _reusable(result_path, errors_path, newest, settings, spec)
+    if previous is not None and (previous[0].get("ensemble") or None) == ([str(c) for c in ckpts] if len(ckpts) > 1
+                                                                           else None):
+        log.info("%s: reusing the evaluation %s", variant, result_path)  # before loading anything: two reads
         return previous
-    run = open_run(ckpt) if ckpt is not None else None
-    model = run.model if run is not None else create_model(VARIANTS[variant][0])
+    features = None
+    training: Any = None
+    model: Any  # a TrajectoryPredictor, or the Ensemble of several
+    if len(ckpts) > 1:
+        from trajpool.models.ensemble import load_ensemble
+
+        model, features, runs = load_ensemble([str(c) for c in ckpts], name=variant)
+        training = {"members": [r.training for r in runs]}
+    elif ckpts:
+        run = open_run(ckpts[0])
+        model, features, training = run.model, run.features, run.training
+    else:
+        model = create_model(VARIANTS[variant][0])
     t0 = time.perf_counter()
     # evaluation assembles its batches inline (no prefetch thread): every core for the model
     torch.set_num_threads(spec.threads or available_cpus())
     res, errors = evaluate_model(model, dataset, "test", "deo", stride=spec.eval_stride, device=spec.device,
-                                 feature_config=run.features if run is not None else None, bootstrap=spec.bootstrap,
+                                 feature_config=features, bootstrap=spec.bootstrap,
                                  ci_seed=spec.ci_seed, return_errors=True)
-    res.update(variant=variant, checkpoint=str(ckpt) if ckpt else None, eval_s=time.perf_counter() - t0,
-               **settings)
-    if run is not None:
-        res["training"] = run.training
+    res.update(variant=variant, checkpoint=", ".join(map(str, ckpts)) if ckpts else None,
+               eval_s=time.perf_counter() - t0, **settings)
+    if len(ckpts) > 1:
+        res["ensemble"] = [str(c) for c in ckpts]
+    if training is not None:
+        res["training"] = training
     errors.save(errors_path)
     write_json_atomic(result_path, res)  # after the errors: a result file implies its errors exist
     return res, errors
+
+
+def ensemble_name(variant: str, members: int) -> str:
+    """The result name of the ensemble of ``members`` seeds of ``variant``: ``polar_vr_ens3``."""
+    return f"{variant}_ens{members}"
 
 
 def train_variant(spec: BenchmarkSpec, variant: str, dataset_versions: dict[str, Any] | None) -> dict[int, Path]:
@@ -316,17 +344,23 @@ def ratio_markdown(ratios: dict[str, dict[str, list[float | None]]], title: str)
 
 def pairwise(results: dict[str, dict], errors: dict[str, list], n_boot: int, seed: int,
              horizons: tuple[int, ...] = (3, 5)) -> list[dict[str, Any]]:
-    """Every pair of the paper's five methods (and vlstm / cv / cv_raw when run), per subset and horizon:
-    RMSE(a) − RMSE(b) with its 95 % paired vehicle-bootstrap interval on the same test samples."""
+    """Every pair of the paper's five methods (and vlstm / cv / cv_raw when run), and each of their
+    ensembles (``<variant>_ens<N>``) against its variant and cv, per subset and horizon: RMSE(a) − RMSE(b)
+    with its 95 % paired vehicle-bootstrap interval on the same test samples."""
     from itertools import combinations
 
     from trajpool.evaluate.bootstrap import paired_difference_ci
     from trajpool.evaluate.tables import BASELINES, FIVE
 
     names = [v for v in (*FIVE, *BASELINES) if v in errors]
+    pairs = list(combinations(names, 2))
+    for variant in names:
+        ens = next((e for e in errors if e.startswith(f"{variant}_ens") and e[len(variant) + 4:].isdigit()), None)
+        if ens is not None:
+            pairs += [(ens, variant)] + ([(ens, "cv")] if "cv" in errors else [])
     rows = []
     for subset in results[names[0]]["subsets"] if names else ():
-        for a, b in combinations(names, 2):
+        for a, b in pairs:
             ci = paired_difference_ci(errors[a], errors[b], subset, n_boot=n_boot, seed=seed)
             for h in horizons:
                 ra, rb = results[a]["subsets"][subset]["rmse"][h - 1], results[b]["subsets"][subset]["rmse"][h - 1]
@@ -448,6 +482,15 @@ def run_benchmark(spec: BenchmarkSpec) -> dict[str, Any]:
         for name, other in test_sets.items():
             cross[name][variant], cross_errors[name][variant] = evaluate_variant(
                 spec, other, variant, runs, out / "cross" / name / "results")
+        if spec.ensemble and len(runs) > 1:  # the seeds as one model: after the variant's own evaluations
+            ens = ensemble_name(variant, len(runs))
+            sets = [(dataset, out / "results", results, errors)] + [
+                (other, out / "cross" / name / "results", cross[name], cross_errors[name])
+                for name, other in test_sets.items()]
+            for data, where, res_d, err_d in sets:
+                res_d[ens], err = evaluate_or_reuse(spec, data, ens, list(runs.values()), where / f"{ens}.json",
+                                                    where / f"{ens}.errors.npz")
+                err_d[ens] = [err]
         if runs:
             summaries = {seed: json.loads((run / "summary.json").read_text()) for seed, run in runs.items()}
             speed[variant] = next(iter(summaries.values())) if len(summaries) == 1 else _mean_speed(summaries)

@@ -36,6 +36,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", metavar="a,b,...",
                         help="train every variant once per seed (runs in runs/<variant>/seed<k>/); the tables "
                              "show the mean over seeds, results/<variant>.json adds seeds and rmse_std")
+    parser.add_argument("--ensemble", action="store_true",
+                        help="also evaluate each trained variant's seeds as one deep ensemble "
+                             "(results/<variant>_ens<N>.json; in ratio_to_cv and the paired comparisons against "
+                             "its variant and cv; needs --seeds with at least 2)")
     parser.add_argument("--bootstrap", type=int, default=1000, metavar="N",
                         help="bootstrap resamples (over vehicles) of the intervals and paired tests (0: none)")
     parser.add_argument("--ci-seed", type=int, default=0, metavar="S", help="seed of the bootstrap resamples")
@@ -57,7 +61,7 @@ def spec_from_args(args: argparse.Namespace) -> BenchmarkSpec:
                          epochs=args.epochs, max_steps=args.max_steps, stride=args.stride,
                          eval_stride=args.eval_stride, device=args.device, threads=args.threads,
                          overrides=tuple(args.overrides), test_data=tuple(args.test_data), bootstrap=args.bootstrap,
-                         ci_seed=args.ci_seed, command=command)
+                         ci_seed=args.ci_seed, ensemble=args.ensemble, command=command)
 
 
 def run(args: argparse.Namespace) -> int:
