@@ -16,8 +16,10 @@ def test_benchmark_spec_carries_the_budget():
     assert spec.eval_stride == demo.QUICK.eval_stride and spec.bootstrap == demo.QUICK.bootstrap
     assert spec.overrides == (f"val_stride={demo.QUICK.val_stride}", *demo.MODEL_OVERRIDES)
     assert spec.on_stale == "rebuild" and not spec.seed_dirs  # one seed: runs/<variant>/ as before
+    assert not spec.ensemble
     bench = demo.benchmark_spec(Path("d"), Path("b"), demo.BENCHMARK)
     assert bench.seed_dirs and len(bench.seeds) == 3  # the built-in benchmark: a run per seed
+    assert bench.ensemble  # … and their ensemble
 
 
 def test_the_builtin_benchmark_and_quick_flags_exclude_each_other(capsys):

@@ -151,11 +151,12 @@ def _prepare(files: list[Path], data_dir: Path, split: SplitMethod = "vehicle") 
 
 
 def benchmark_spec(data: Path, out: Path, budget: Budget, test_data: tuple[Path, ...] = ()):
-    """The benchmark of the demo's budget; the demo owns its folders, so stale runs are retrained."""
+    """The benchmark of the demo's budget; the demo owns its folders, so stale runs are retrained. With
+    several seeds it also evaluates each variant's seeds as one deep ensemble (``--ensemble``)."""
     from trajpool.benchmark import BenchmarkSpec
 
     seeds = budget.train_seeds
-    return BenchmarkSpec(data=str(data), out=str(out), seeds=seeds, seed_dirs=len(seeds) > 1,
+    return BenchmarkSpec(data=str(data), out=str(out), seeds=seeds, seed_dirs=len(seeds) > 1, ensemble=len(seeds) > 1,
                          epochs=budget.epochs, max_steps=budget.max_steps, stride=budget.stride,
                          eval_stride=budget.eval_stride, bootstrap=budget.bootstrap,
                          overrides=(f"val_stride={budget.val_stride}", *MODEL_OVERRIDES), on_stale="rebuild",
