@@ -141,8 +141,10 @@ def test_benchmark_parses_as_before(here: Path) -> None:
     kv = ["batch_size=32", "model_args.enc_dim=16", "model_args.dec_dim=16"]
     base = dict(data="D", out="B", variants=("sgan", "cv", "cv_raw"), seeds=(0, 1), seed_dirs=True, epochs=1,
                 max_steps=3, stride=5, eval_stride=4, device="cpu", threads=1, overrides=tuple(kv),
-                test_data=("U",), bootstrap=50, ci_seed=0, on_stale="refuse")
+                test_data=("U",), bootstrap=50, ci_seed=0, ensemble=False, on_stale="refuse")
     assert _spec(*tiny, "--models", "sgan,cv,cv_raw", "--seeds", "0,1", "--test-data", "U", *kv) == base
+    assert _spec(*tiny, "--models", "sgan,cv,cv_raw", "--seeds", "0,1", "--ensemble", "--test-data", "U", *kv) == \
+        dict(base, ensemble=True)
     assert _spec(*tiny, "--models", "sgan,cv,cv_raw", "--seeds", "0,1", *kv, "--test-data", "U") == base
     # overrides after the test sets (once taken by --test-data, split out by spec_from_args), scoped ones
     spec = _spec("--data", "D", "--out", "B", "--test-data", "U", "V", "lr=2", "cartesian:frame=moving",
