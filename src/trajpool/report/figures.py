@@ -122,8 +122,8 @@ def _finish_bars(fig: Figure, ax: Any, x: np.ndarray, groups: Sequence[str], lab
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.grid(axis="y", alpha=0.3)
-    if labels:
-        fig.legend(loc="outside right center", fontsize=8)
+    if labels:  # at most 14 entries a column: a benchmark with ensembles has 24, more than the height holds
+        fig.legend(loc="outside right center", fontsize=8, ncols=math.ceil(len(labels) / 14))
     return fig
 
 
