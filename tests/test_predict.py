@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -51,8 +52,8 @@ def scene_table() -> TrackTable:
     return TrackTable.from_columns(scene_columns(), [rec]).sort()
 
 
-def write_checkpoint(path, name: str, maneuvers: bool = True, features: dict | None = None):
-    torch.manual_seed(0)
+def write_checkpoint(path, name: str, maneuvers: bool = True, features: dict | None = None, seed: int = 0):
+    torch.manual_seed(seed)
     model = create_model(name, maneuvers=maneuvers) if name != "cv" else create_model(name)
     if getattr(model, "trainable", True):
         model.set_normalization(torch.zeros(model.input_dim), torch.full((model.input_dim,), 10.0))
@@ -182,8 +183,8 @@ def test_refuses_incompatible_checkpoint_and_empty_selection(tmp_path):
         Predictor.from_checkpoint(tmp_path / "ok.pt").predict(scene_table(), at=110)
 
 
-def test_cli_predict_reads_an_ngsim_file(tmp_path):
-    from trajpool.cli import main
+def write_ngsim_scene(folder: Path) -> Path:
+    """The scene as an NGSIM text file (named like a US-101 recording)."""
     from trajpool.data.writers import write_ngsim_text
 
     cols = scene_columns()
@@ -194,8 +195,15 @@ def test_cli_predict_reads_an_ngsim_file(tmp_path):
              "v_Width": cols["width"] / FT, "v_Class": cols["vclass"], "v_Vel": cols["speed"] / FT,
              "v_Acc": cols["accel"] / FT, "Lane_ID": cols["lane"], "Preceding": np.zeros(n), "Following": np.zeros(n),
              "Space_Headway": np.zeros(n), "Time_Headway": np.zeros(n)}
-    path = tmp_path / "trajectories-0750am-0805am.txt"
+    path = folder / "trajectories-0750am-0805am.txt"
     write_ngsim_text(path, ngsim)
+    return path
+
+
+def test_cli_predict_reads_an_ngsim_file(tmp_path):
+    from trajpool.cli import main
+
+    path = write_ngsim_scene(tmp_path)
     write_checkpoint(tmp_path / "run" / "best.pt", "cv")
     out = tmp_path / "pred.json"
     rc = main(["predict", str(tmp_path / "run"), "--tracks", str(path), "--at", "170", "--vehicles", "2,4",
@@ -206,3 +214,26 @@ def test_cli_predict_reads_an_ngsim_file(tmp_path):
     p = obj["predictions"][0]
     assert p["modes"][0]["mean"][-1][1] - p["origin"][1] == pytest.approx(18.0 * 5.0, abs=0.05)  # 5 s at 18 m/s
     assert main(["predict", str(tmp_path / "run"), "--tracks", str(path), "--out", str(tmp_path / "x.csv")]) == 2
+
+
+def test_several_checkpoints_predict_as_their_ensemble(tmp_path):
+    """Two runs of one model: the mode probabilities are the members' mean (the Gaussians' moment match
+    is tested in test_ensemble.py); one run twice is that run; the command line takes several runs."""
+    from trajpool.cli import main
+
+    for k in (0, 1):
+        write_checkpoint(tmp_path / f"r{k}" / "best.pt", "polar_vr", seed=k)
+    table = scene_table()
+    one = [Predictor.from_checkpoint(tmp_path / f"r{k}").predict(table) for k in (0, 1)]
+    ens = Predictor.from_checkpoint([tmp_path / "r0", tmp_path / "r1"]).predict(table)
+    assert ens.model == "polar_vr_ens2" and ens.probs.shape == one[0].probs.shape
+    np.testing.assert_allclose(ens.probs, (one[0].probs + one[1].probs) / 2, rtol=1e-5, atol=1e-7)
+    assert not np.allclose(one[0].probs, one[1].probs)  # the members differ
+    twice = Predictor.from_checkpoint([tmp_path / "r0", tmp_path / "r0"]).predict(table)
+    np.testing.assert_allclose(twice.probs, one[0].probs, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(twice.mean_rel, one[0].mean_rel, rtol=1e-5, atol=1e-4)
+    # the command line takes several run folders
+    path = write_ngsim_scene(tmp_path)
+    assert main(["predict", str(tmp_path / "r0"), str(tmp_path / "r1"), "--tracks", str(path), "--out",
+                 str(tmp_path / "p.json")]) == 0
+    assert json.loads((tmp_path / "p.json").read_text())["model"] == "polar_vr_ens2"

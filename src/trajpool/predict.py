@@ -199,8 +199,15 @@ class Predictor:
         self.bf16 = bool(bf16)
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, batch_size: int = 1024, bf16: bool = False) -> "Predictor":
-        model, features, _ = load_inference_model(path)
+    def from_checkpoint(cls, path: str | Path | Sequence[str | Path], batch_size: int = 1024,
+                        bf16: bool = False) -> "Predictor":
+        """The model of a run folder or checkpoint ``path``; several: their ensemble (``models.ensemble``)."""
+        if not isinstance(path, (str, Path)) and len(path) > 1:
+            from trajpool.models.ensemble import load_ensemble
+
+            ensemble, fc, _ = load_ensemble([str(p) for p in path])
+            return cls(ensemble, asdict(fc), batch_size=batch_size, bf16=bf16)
+        model, features, _ = load_inference_model(path if isinstance(path, (str, Path)) else path[0])
         return cls(model, features, batch_size=batch_size, bf16=bf16)
 
     def predict(self, tracks: Any, at: int | Sequence[int] | None = None,
@@ -269,8 +276,9 @@ class Predictor:
         return np.stack((table.recording[sel].astype(np.int64), table.vehicle[sel], table.frame[sel]), axis=1)
 
 
-def predict_file(checkpoint: str | Path, tracks_path: str | Path, out: str | Path, at=None, vehicles=None,
-                 fmt: str | None = None, location: str | None = None, bf16: bool = False) -> PredictionResult:
+def predict_file(checkpoint: str | Path | Sequence[str | Path], tracks_path: str | Path, out: str | Path, at=None,
+                 vehicles=None, fmt: str | None = None, location: str | None = None,
+                 bf16: bool = False) -> PredictionResult:
     """Read a track file with the data layer, predict, write ``out`` (.json or .parquet)."""
     from trajpool.data.readers import read_tracks
 

@@ -1,4 +1,4 @@
-"""``trajpool predict CHECKPOINT_OR_RUN_DIR --tracks FILE [--at FRAME] [--vehicles IDS] --out FILE``."""
+"""``trajpool predict CHECKPOINT_OR_RUN_DIR [MORE …] --tracks FILE [--at FRAME] [--vehicles IDS] --out FILE``."""
 
 from __future__ import annotations
 
@@ -16,7 +16,8 @@ def _ints(text: str, what: str) -> list[int]:
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("checkpoint", help="a run folder (its best.pt) or a checkpoint file")
+    parser.add_argument("checkpoint", nargs="+", help="a run folder (its best.pt) or a checkpoint file; several "
+                                                      "runs of one model (other seeds): their ensemble")
     parser.add_argument("--tracks", required=True, help="a track file any reader understands (NGSIM text/CSV, …)")
     parser.add_argument("--at", default=None,
                         help="frame(s) t to predict from, comma-separated (default: the last frame of each recording)")
