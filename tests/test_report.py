@@ -108,6 +108,17 @@ def test_figures_are_pngs():
         assert png.startswith(PNG_MAGIC) and len(png) > 5000
 
 
+def test_many_series_get_distinct_colours_and_a_legend_in_columns():
+    """A benchmark with its ensembles has 24 bars a group: 24 different colours, the legend in 2 columns."""
+    from matplotlib.colors import to_hex
+
+    for n in (5, 15, 24, 60):
+        assert len({to_hex(F.colour(j, n)) for j in range(n)}) == n
+    ratios = {"in distribution": {f"m{j}": 0.5 + j / 100 for j in range(24)}, "other": {"m0": 0.9}}
+    fig = F.ratio_bars(ratios, 5)
+    assert fig.legends[0]._ncols == 2 and len(fig.legends[0].get_texts()) == 24
+
+
 def test_metric_keys_prefers_known_names():
     losses, rmses = F.metric_keys([{"step": 1, "train_loss": 1.0, "lr": 1e-3}, {"val_loss": 2.0, "val_rmse": 1.0,
                                                                                "val_rmse_5s": 4.0}])

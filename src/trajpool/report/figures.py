@@ -36,10 +36,15 @@ def figure_png(fig: Figure, dpi: int = 100) -> bytes:
 
 
 def colour(j: int, n: int) -> Any:
-    """Distinct colours for up to 20 series (tab10, or tab20 when there are more than 10)."""
+    """Distinct colours for up to 60 series: tab10; tab20 above 10; tab20, tab20b and tab20c above 20
+    (a benchmark with its ensembles draws 24)."""
     from matplotlib import colormaps
 
-    return f"C{j % 10}" if n <= 10 else colormaps["tab20"](j % 20)
+    if n <= 10:
+        return f"C{j % 10}"
+    if n <= 20:
+        return colormaps["tab20"](j % 20)
+    return colormaps[("tab20", "tab20b", "tab20c")[(j // 20) % 3]](j % 20)
 
 
 def _finite(values: Any) -> np.ndarray:
