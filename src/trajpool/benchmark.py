@@ -240,19 +240,19 @@ def evaluate_or_reuse(spec: BenchmarkSpec, dataset, variant: str, model_source: 
     sources = model_source if isinstance(model_source, list) else [model_source] if model_source else []
     ckpts = [find_checkpoint(p) for p in sources]
     settings = _eval_settings(spec, dataset)
+    members = [str(c) for c in ckpts] if len(ckpts) > 1 else None  # an ensemble's, in its result's "ensemble"
     newest = max(ckpts, key=lambda c: c.stat().st_mtime) if ckpts else None
     previous = _reusable(result_path, errors_path, newest, settings, spec)
-    if previous is not None and (previous[0].get("ensemble") or None) == ([str(c) for c in ckpts] if len(ckpts) > 1
-                                                                           else None):
+    if previous is not None and previous[0].get("ensemble") == members:
         log.info("%s: reusing the evaluation %s", variant, result_path)  # before loading anything: two reads
         return previous
     features = None
     training: Any = None
     model: Any  # a TrajectoryPredictor, or the Ensemble of several
-    if len(ckpts) > 1:
+    if members is not None:
         from trajpool.models.ensemble import load_ensemble
 
-        model, features, runs = load_ensemble([str(c) for c in ckpts], name=variant)
+        model, features, runs = load_ensemble(members, name=variant)
         training = {"members": [r.training for r in runs]}
     elif ckpts:
         run = open_run(ckpts[0])
@@ -267,8 +267,8 @@ def evaluate_or_reuse(spec: BenchmarkSpec, dataset, variant: str, model_source: 
                                  ci_seed=spec.ci_seed, return_errors=True)
     res.update(variant=variant, checkpoint=", ".join(map(str, ckpts)) if ckpts else None,
                eval_s=time.perf_counter() - t0, **settings)
-    if len(ckpts) > 1:
-        res["ensemble"] = [str(c) for c in ckpts]
+    if members is not None:
+        res["ensemble"] = members
     if training is not None:
         res["training"] = training
     errors.save(errors_path)
