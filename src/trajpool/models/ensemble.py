@@ -16,6 +16,7 @@ their batches are assembled with (checked), since one batch feeds all of them.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, cast
 
@@ -62,7 +63,7 @@ class Ensemble(nn.Module):
 def _mean_log_prob(logits: Sequence[torch.Tensor]) -> torch.Tensor:
     """log of the mean of the softmax probabilities of ``logits`` (each (B, C))."""
     stacked = torch.stack([torch.log_softmax(x, dim=-1) for x in logits])  # (E, B, C)
-    return torch.logsumexp(stacked, dim=0) - torch.log(torch.tensor(float(len(logits))))
+    return torch.logsumexp(stacked, dim=0) - math.log(len(logits))
 
 
 def combine(preds: Sequence[Prediction]) -> Prediction:
@@ -75,7 +76,7 @@ def combine(preds: Sequence[Prediction]) -> Prediction:
                          + ", ".join(f"{p.representation} {tuple(p.mean.shape)}" for p in preds))
     n = len(preds)
     log_w = torch.stack([torch.log_softmax(p.log_weights, dim=1) for p in preds])  # (E, B, M), normalised
-    log_mix = torch.logsumexp(log_w, dim=0) - torch.log(torch.tensor(float(n)))  # (B, M)
+    log_mix = torch.logsumexp(log_w, dim=0) - math.log(n)  # (B, M)
     alpha = torch.softmax(log_w, dim=0)  # (E, B, M): P_e(m) / Σ_e P_e(m)
     a = alpha[..., None, None]  # (E, B, M, 1, 1)
     means = torch.stack([p.mean for p in preds])  # (E, B, M, 25, D)
