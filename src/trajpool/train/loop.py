@@ -743,11 +743,12 @@ class Training:
         from trajpool.models.checkpoint import model_state
 
         metrics_bytes = self.metrics_path.stat().st_size if self.metrics_path.exists() else 0  # resume truncates to it
+        if "ema" not in extra:  # best.pt passes ema=None: its weights already are the average, no copy made
+            extra["ema"] = self.ema.state() if self.ema is not None else None
         return {"model": model_state(self.raw_model), "optimizer": self.optimizer.state_dict(), "scheduler": None,
                 **self.state.to_checkpoint(), "config": asdict(self.cfg), "feature_config": asdict(self.cfg.features),
                 "world_size": self.info.world, "rng": rng_state(self.device), "metrics_bytes": metrics_bytes,
-                "class_weights": self.data.class_weights,
-                "ema": self.ema.state() if self.ema is not None else None, **self.recorded, **extra}
+                "class_weights": self.data.class_weights, **self.recorded, **extra}
 
     def save_checkpoint(self, name: str, **extra: Any) -> None:
         save_checkpoint(self.out / name, self.checkpoint(**extra))
