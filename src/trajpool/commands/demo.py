@@ -57,8 +57,10 @@ FULL = Budget(minutes=10.0, max_steps=1000, stride=25, epochs=2, eval_stride=20,
 # vehicles with a left, a right and a merge change each (measured: 105 / 173 / 165). Deo's split by
 # vehicle id puts the recordings' last vehicles in test, whose tracks the recording end cuts short: on
 # three of these scenes it held 44 left-change vehicles. Three training seeds per variant give the
-# spread; each model trains 2 epochs of ~550 steps (about 80 minutes in all on a 2-core laptop CPU).
-BENCHMARK = Budget(minutes=15.0, max_steps=1200, stride=50, epochs=2, eval_stride=50, val_stride=100,
+# spread; each model trains 2 epochs of ~1,100 steps (stride 25: at the recipe's lr 3e-3 twice the
+# steps of stride 50 made every model but the polar ones better off the training scenes, README "The
+# learning curve"; about 1 h 40 min of training and evaluation on a 2-core laptop CPU).
+BENCHMARK = Budget(minutes=15.0, max_steps=2400, stride=25, epochs=2, eval_stride=50, val_stride=100,
                    scenes=tuple((s, seed) for seed in (7, 8) for s in SCENES), train_seeds=(0, 1, 2),
                    split="random_vehicle",
                    cross_scenes=(("us101", 21, 1.3, "lc2013"), ("i80", 22, 0.7, "lc2013")))
@@ -77,7 +79,7 @@ BENCHMARK = Budget(minutes=15.0, max_steps=1200, stride=50, epochs=2, eval_strid
 # models see the ego's lane context at t, estimated from the tracks' lane ids (``lane_context``, three
 # seeds: lateral AUROC left / right Polar-Vr 0.86 / 0.81 → 0.90 / 0.84, CSP 0.85 / 0.85 → 0.89 / 0.87;
 # CSP 0.72 / 0.89 / 0.78 → 0.68 / 0.85 / 0.74); and Adam's learning rate is 3e-3, not the paper's 1e-3
-# (``lr``: the budget is 1,104 steps, and at 1e-3 the models are still far from their flat part:
+# (``lr``: at the benchmark's former 1,104 steps and 1e-3 the models were still far from their flat part:
 # Polar-Vr seed 0 0.62 / 0.77 / 0.75 → 0.61 / 0.75 / 0.70, lateral AUROC 0.90 / 0.84 → 0.93 / 0.89;
 # a cosine decay or a weight average, which slow the last steps, made it worse). ``trajpool benchmark``
 # and ``configs/*.toml`` keep the paper's recipe.
