@@ -249,3 +249,16 @@ def test_combine_seeds_averages_the_sample_metrics() -> None:
     assert out["subsets"]["merge"]["metrics"]["miss_rate_2m"] is None  # undefined for one seed
     del r1["subsets"]["overall"]["metrics"]  # a result written before the field
     assert "metrics" not in combine_seeds([r0, r1], [e0, e1], [0, 1], n_boot=0)["subsets"]["overall"]
+
+
+def test_combine_seeds_averages_the_axis_rmse_and_drops_it_when_a_seed_lacks_it() -> None:
+    e0, e1 = correlated(30), _scaled(correlated(30), 2.0)
+    r0, r1 = _result(e0, [1.0] * 5, 0), _result(e1, [2.0] * 5, 1)
+    for r, lat in ((r0, 0.5), (r1, 1.5)):
+        for entry in r["subsets"].values():
+            entry["rmse_lat"], entry["rmse_lon"] = [lat] * 5, [None] + [2 * lat] * 4
+    ov = combine_seeds([r0, r1], [e0, e1], [0, 1], n_boot=0)["subsets"]["overall"]
+    assert ov["rmse_lat"] == [1.0] * 5 and ov["rmse_lon"] == [None] + [2.0] * 4
+    del r1["subsets"]["overall"]["rmse_lat"]  # a seed evaluated before the field existed
+    ov = combine_seeds([r0, r1], [e0, e1], [0, 1], n_boot=0)["subsets"]["overall"]
+    assert "rmse_lat" not in ov and ov["rmse_lon"] == [None] + [2.0] * 4

@@ -18,7 +18,8 @@ from trajpool.evaluate.metrics import summarise
 from trajpool.models.prediction import Prediction
 
 SUBSETS = ("overall", "keep", "merge", "left", "right")
-ENTRY_KEYS = {"n", "rmse", "nll", "ade", "fde", "min_ade", "min_fde", "n_split", "vehicles", "rmse_ci", "metrics"}
+ENTRY_KEYS = {"n", "rmse", "nll", "ade", "fde", "min_ade", "min_fde", "rmse_lat", "rmse_lon", "n_split", "vehicles",
+              "rmse_ci", "metrics"}
 
 
 class StandIn(torch.nn.Module):

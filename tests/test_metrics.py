@@ -190,3 +190,29 @@ def test_by_horizon_vectorised_over_leading_axes() -> None:
     np.testing.assert_array_equal(bucket[0], [2, 7, 12, 17, 22])
     assert np.isnan(bucket[1, 1]) and bucket[1, 0] == 27
     np.testing.assert_array_equal(M._by_horizon(per_step[0], "bucket"), bucket[0])
+
+
+def test_lateral_and_longitudinal_rmse_by_hand_and_they_add_up() -> None:
+    # sample 0: 3 m off across the lanes, 4 m along the road; sample 1: exact; sample 2 (left): 1 m along
+    y = _truth(3)
+    pred = y.clone()
+    pred[0, :, 0] += 3.0
+    pred[0, :, 1] -= 4.0
+    pred[2, :, 1] += 1.0
+    mask = torch.ones(3, 25, dtype=torch.bool)
+    mask[1, 10:] = False  # sample 1 has no future from 2.2 s on: 3–5 s rest on samples 0 and 2
+    sums = M.SubsetSums()
+    sums.add(point_xy=pred, modes_xy=pred.unsqueeze(1), nll=torch.zeros(3, 25), fut_xy=y, fut_mask=mask,
+             cls=torch.tensor([0, 0, 2]))
+    subs = M.summarise(sums)["subsets"]
+    np.testing.assert_allclose(subs["keep"]["rmse_lat"], [math.sqrt(9 / 2)] * 2 + [3.0] * 3)
+    np.testing.assert_allclose(subs["keep"]["rmse_lon"], [math.sqrt(16 / 2)] * 2 + [4.0] * 3)
+    np.testing.assert_allclose(subs["left"]["rmse_lat"], [0.0] * 5)
+    np.testing.assert_allclose(subs["left"]["rmse_lon"], [1.0] * 5)
+    np.testing.assert_allclose(subs["overall"]["rmse_lon"][2:], [math.sqrt((16 + 1) / 2)] * 3)
+    for name in ("overall", "keep", "left"):  # the two axes add up to the RMSE at every horizon
+        e = subs[name]
+        np.testing.assert_allclose(np.hypot(e["rmse_lat"], e["rmse_lon"]), e["rmse"], rtol=1e-12)
+    assert subs["merge"]["rmse_lat"] == [None] * 5  # no merge sample: null, not 0
+    weighted = M.summarise(sums, class_weights=M.keep_class_weights(3.0))["subsets"]["overall"]
+    np.testing.assert_allclose(weighted["rmse_lat"][2:], [math.sqrt(3 * 9 / 4)] * 3)  # 3 × keep + 1 left

@@ -208,7 +208,7 @@ def interval_json(interval: np.ndarray, point: Sequence[float | None] | None = N
 
 # --- several training seeds of one variant -----------------------------------------------------------
 
-MEAN_KEYS = ("rmse", "nll", "ade", "fde", "min_ade", "min_fde")  # averaged over seeds, per subset
+MEAN_KEYS = ("rmse", "nll", "ade", "fde", "min_ade", "min_fde", "rmse_lat", "rmse_lon")  # seed means, per subset
 
 
 def _mean(values: Sequence[Any]) -> Any:
@@ -250,8 +250,8 @@ def combine_seeds(results: list[dict[str, Any]], errors: list[SampleErrors], see
                   n_boot: int = N_BOOT, ci_seed: int = 0) -> dict[str, Any]:
     """The per-variant result over training ``seeds`` (each ``results[i]`` with its ``errors[i]``).
 
-    Each subset: ``rmse`` (and nll, ade, fde, min_ade, min_fde) the mean over seeds, ``rmse_std`` [5] the
-    sample std over seeds, ``rmse_ci`` the vehicle-bootstrap interval of the seed-mean RMSE. Also
+    Each subset: ``rmse`` (and nll, ade, fde, min_ade, min_fde, rmse_lat, rmse_lon) the mean over seeds,
+    ``rmse_std`` [5] the sample std over seeds, ``rmse_ci`` the vehicle-bootstrap interval of the seed-mean RMSE. Also
     ``maneuver_accuracy``, ``confusion`` and ``maneuver_metrics`` (each precision, recall, AUROC and ECE)
     are means over seeds (so confusion entries may be fractional; a metric null for any seed stays null).
     The registered sample metrics (``subsets.*.metrics``) are means over seeds too.
@@ -268,7 +268,10 @@ def combine_seeds(results: list[dict[str, Any]], errors: list[SampleErrors], see
         entries = [r["subsets"][name] for r in results]
         entry = out["subsets"][name]
         for key in MEAN_KEYS:
-            entry[key] = _mean([e.get(key) for e in entries])
+            if all(key in e for e in entries):
+                entry[key] = _mean([e[key] for e in entries])
+            else:  # a seed evaluated before the key existed (``rmse_lat``): no seed mean to give
+                entry.pop(key, None)
         entry["rmse_std"] = [_std([e["rmse"][k] for e in entries]) for k in range(len(entry["rmse"]))]
         entry["rmse_ci"] = interval_json(rmse_ci(errors, name, horizon, n_boot, ci_seed), entry["rmse"])
         if all("metrics" in e for e in entries):  # the registered sample metrics, averaged like the rest

@@ -11,6 +11,10 @@ Conventions (all errors in Cartesian metres relative to O, after converting pola
   valid step (not necessarily 5 s: a track ending at 3 s contributes its 3 s error). Both are averaged
   over samples with at least one valid step. minADE / minFDE: the same per mode, minimised over the
   modes for each sample (ADE and FDE minimised separately), then averaged.
+- ``rmse_lat`` / ``rmse_lon``: the RMSE of the lateral (x, across the lanes) and the longitudinal (y,
+  along the road) error alone, same convention, so that rmse² = rmse_lat² + rmse_lon² per step: where a
+  model's gain over another comes from (a lane change is a lateral error, a speed change a longitudinal
+  one). Beyond the paper.
 A horizon (or subset) without any valid sample is ``nan`` here and ``null`` in JSON.
 
 Streaming form: ``SubsetSums`` holds float64 per-step sums and counts per evaluation class, so a whole
@@ -140,6 +144,8 @@ class SubsetSums:
     """Sufficient statistics per evaluation class (rows follow ``CLASS_NAMES``); add batches with ``add``."""
 
     sq_sum: np.ndarray = field(default_factory=lambda: _zeros(len(CLASS_NAMES), FUT_LEN))
+    # the same per axis: [..., 0] lateral (x), [..., 1] longitudinal (y); sums to ``sq_sum``
+    sq_axis_sum: np.ndarray = field(default_factory=lambda: _zeros(len(CLASS_NAMES), FUT_LEN, 2))
     nll_sum: np.ndarray = field(default_factory=lambda: _zeros(len(CLASS_NAMES), FUT_LEN))
     step_count: np.ndarray = field(default_factory=lambda: _zeros(len(CLASS_NAMES), FUT_LEN))
     n: np.ndarray = field(default_factory=lambda: _zeros(len(CLASS_NAMES)))  # samples per class
@@ -176,6 +182,8 @@ class SubsetSums:
         sq = squared_error(point_xy, fut_xy, fut_mask).double().cpu()
         nl = torch.where(fut_mask, nll, torch.zeros_like(nll)).double().cpu()
         self.sq_sum += (onehot.T @ sq).numpy()
+        sq_axis = torch.where(fut_mask.unsqueeze(-1), (point_xy - fut_xy) ** 2, 0.0).double().cpu()  # (B, 25, 2)
+        self.sq_axis_sum += (onehot.T @ sq_axis.flatten(1)).numpy().reshape(self.sq_axis_sum.shape)
         self.nll_sum += (onehot.T @ nl).numpy()
         self.step_count += (onehot.T @ maskd).numpy()
         self.n += onehot.sum(0).numpy()
@@ -207,7 +215,7 @@ class SubsetSums:
 
     @staticmethod
     def array_names() -> tuple[str, ...]:
-        return ("sq_sum", "nll_sum", "step_count", "n", "n_valid", "ade_sum", "fde_sum", "min_ade_sum",
+        return ("sq_sum", "sq_axis_sum", "nll_sum", "step_count", "n", "n_valid", "ade_sum", "fde_sum", "min_ade_sum",
                 "min_fde_sum", "lat_confusion", "lon_confusion", "metric_sum", "metric_n")
 
     def subset(self, rows: list[int], weights: np.ndarray | None = None) -> dict:
@@ -221,7 +229,8 @@ class SubsetSums:
         mean = lambda s: float(pick(s) / n_valid) if n_valid > 0 else math.nan  # noqa: E731
         m_sum, m_n = pick(self.metric_sum), pick(self.metric_n)
         extra = {name: float(m_sum[k] / m_n[k]) if m_n[k] > 0 else math.nan for k, name in enumerate(self.metric_names)}
-        return {"n": int(self.n[rows].sum()), "sq_sum": pick(self.sq_sum), "nll_sum": pick(self.nll_sum),
+        return {"n": int(self.n[rows].sum()), "sq_sum": pick(self.sq_sum), "sq_axis_sum": pick(self.sq_axis_sum),
+                "nll_sum": pick(self.nll_sum),
                 "count": pick(self.step_count), "ade": mean(self.ade_sum), "fde": mean(self.fde_sum),
                 "min_ade": mean(self.min_ade_sum), "min_fde": mean(self.min_fde_sum), "metrics": extra}
 
@@ -265,6 +274,9 @@ def summarise(sums: SubsetSums, horizon: str = "deo", class_weights: np.ndarray 
             "n": s["n"],
             "rmse": [None if empty else finite_or_none(v) for v in rmse_from_sums(s["sq_sum"], s["count"], horizon)],
             "nll": [None if empty else finite_or_none(v) for v in nll_from_sums(s["nll_sum"], s["count"], horizon)],
+            **{key: [None if empty else finite_or_none(v) for v in rmse_from_sums(s["sq_axis_sum"][:, axis], s["count"],
+                                                                                  horizon)]
+               for axis, key in enumerate(("rmse_lat", "rmse_lon"))},
             **{k: None if empty else finite_or_none(s[k]) for k in ("ade", "fde", "min_ade", "min_fde")},
         }
         if sums.metric_names:
