@@ -47,10 +47,12 @@ class Budget:
 
 
 # Sized for a 2-core laptop CPU so that the epochs end before ``max_steps`` (the NLL epoch, which
-# trains the maneuver heads, must run): quick ≈ 2 × 70 steps per model, full ≈ 2 × 360 (11 min in all
-# on 2 cores, simulation included).
+# trains the maneuver heads, must run): quick ≈ 2 × 70 steps per model, full 2 × 611 at stride 12
+# (at lr 3e-3 twice stride 25's 2 × 292 steps paid on every set, three seeds: CSP × CV at 5 s 0.70 /
+# 0.91 / 0.82 → 0.64 / 0.86 / 0.73 in distribution / stop-and-go US-101 / free-flow I-80, Polar-Vr
+# 0.61 / 0.83 / 0.75 → 0.59 / 0.80 / 0.75; README "The learning curve").
 QUICK = Budget(minutes=2.0, max_steps=200, stride=25, epochs=2, eval_stride=40, val_stride=60, bootstrap=200)
-FULL = Budget(minutes=10.0, max_steps=1000, stride=25, epochs=2, eval_stride=20, val_stride=40)
+FULL = Budget(minutes=10.0, max_steps=2000, stride=12, epochs=2, eval_stride=20, val_stride=40)
 # The built-in benchmark (``trajpool demo --benchmark``): four 15-minute scenes (US-101 and I-80, each
 # with simulation seeds 7 and 8) and the random-vehicle split (72/10/18 of the vehicles, no vehicle in
 # two splits: the paper's protocol without its leak), so that the test split holds over 100 distinct
