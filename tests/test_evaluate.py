@@ -131,6 +131,10 @@ def test_evaluate_command_cv_and_run(dataset: Path, tmp_path: Path, capsys) -> N
     assert cli_main(["evaluate", "cv", "--data", str(dataset), "--stride", "2", "--bootstrap", "50"]) == 0
     text = capsys.readouterr().out
     assert "stride 2 on keep samples" in text and "RMSE 95 % interval" in text and "warning" not in text
+    axis_line = next(line for line in text.splitlines() if line.startswith("overall  ") and "|" in line)
+    lat, lon = (np.array(part.split(), float) for part in axis_line[9:].split("|"))
+    np.testing.assert_allclose(lat, res["subsets"]["overall"]["rmse_lat"], atol=0.006)  # as printed, 2 decimals
+    np.testing.assert_allclose(lon, res["subsets"]["overall"]["rmse_lon"], atol=0.006)
     rc = cli_main(["train", "--data", str(dataset), "--model", "polar_vr", "--out", str(tmp_path / "run"),
                    "--max-steps", "3", "--stride", "5", "batch_size=32", "threads=1",
                    "model_args.enc_dim=16", "model_args.dec_dim=16"])

@@ -115,6 +115,11 @@ def render(result: dict[str, Any]) -> str:
         lines.append(f"{name:<8} {s['n']:>8}  " + " ".join(f"{fmt(v):>5}" for v in s["rmse"]) + "   "
                      + " ".join(f"{fmt(v):>5}" for v in s["nll"]) + "   "
                      + " ".join(f"{fmt(s[k]):>5}" for k in ("ade", "fde", "min_ade", "min_fde")))
+    axes = [(name, e) for name, e in result["subsets"].items() if e["n"] and "rmse_lat" in e]
+    if axes:  # results written before the field have no such lines
+        lines.append("RMSE lateral (x) | longitudinal (y), m, 1 2 3 4 5 s:")
+        lines += [f"{name:<8} " + " ".join(f"{fmt(v):>5}" for v in e["rmse_lat"]) + "  | "
+                  + " ".join(f"{fmt(v):>5}" for v in e["rmse_lon"]) for name, e in axes]
     boot = result.get("bootstrap") or {}
     if boot.get("resamples"):
         lines.append(f"RMSE 95 % interval (± half-width; {boot['resamples']} vehicle resamples, seed {boot['seed']}):")
