@@ -33,6 +33,7 @@ loop position) and a moving average of the weights (``WeightAverage``: what vali
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import math
@@ -816,6 +817,10 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
         if run.run_epoch():  # max_steps
             break
     run.finish()
+    out = run.out
     D.barrier(info)
+    if info.enabled:  # the DDP wrapper holds the process group (gloo's worker threads): free it, and any
+        del run, model  # reference cycle through it, while the interpreter is fully alive; torn down at
+        gc.collect()  # interpreter exit instead, a rank could abort (SIGABRT) after a finished run
     D.teardown(info)
-    return run.out
+    return out
