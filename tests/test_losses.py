@@ -115,6 +115,25 @@ def test_nll_loss_is_the_mixture_over_modes_and_ignores_masked_steps():
     assert nll_loss(pred, noisy).item() == pytest.approx(nll_loss(pred, b).item())
 
 
+def test_mse_loss_in_cartesian_metres_for_a_polar_prediction_by_hand():
+    # the truth 60 m ahead on the lane centre; the prediction at the same range, 0.05 rad to the side:
+    # 60 sin(0.05) ≈ 3.0 m off across the lanes. In model space that is 0.05² / 2 (φ in radians); in
+    # metres the distance between the two points, squared, over the two channels
+    truth = torch.tensor([[0.0, 60.0]])
+    b = _polar_batch_at(truth)
+    phi = math.pi / 2 + 0.05
+    mean = torch.tensor([60.0, phi]).expand(1, 1, 25, 2).clone()
+    pred = _pred("polar", mean, torch.eye(2).expand(1, 1, 25, 2, 2) * 0.1)
+    assert mse_loss(pred, b).item() == pytest.approx(0.05 ** 2 / 2, rel=1e-4)
+    dist2 = (60 * math.cos(phi)) ** 2 + (60 * math.sin(phi) - 60) ** 2
+    assert mse_loss(pred, b, space="cartesian").item() == pytest.approx(dist2 / 2, rel=1e-4)
+    cart = random_batch(2, "cartesian", seed=3)  # a Cartesian model: the two spaces are the same
+    cpred = _pred("cartesian", torch.randn(2, 1, 25, 2), torch.eye(2).expand(2, 1, 25, 2, 2))
+    assert mse_loss(cpred, cart, space="cartesian").item() == pytest.approx(mse_loss(cpred, cart).item())
+    with pytest.raises(ValueError, match="MSE space"):
+        mse_loss(pred, b, space="polar")
+
+
 def test_angle_differences_are_wrapped():
     b = random_batch(1, "polar", seed=0)
     fut = b.fut.clone()

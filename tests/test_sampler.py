@@ -158,3 +158,18 @@ def test_maneuvers_in_mse_adds_the_heads_cross_entropy_to_the_mse_phase():
     torch.testing.assert_close(phase_loss(model, batch, "mse", opt), expected)
     assert torch.equal(phase_loss(model, batch, "nll", opt), phase_loss(model, batch, "nll", 0.5))  # NLL as before
     assert loss_options(TrainConfig(maneuvers_in_mse=True), None, np.zeros(4, bool)).maneuvers_in_mse
+
+
+def test_mse_space_reaches_the_mse_phase_and_bad_values_are_refused():
+    from trajpool.models import create_model, losses
+
+    torch.manual_seed(0)
+    model = create_model("polar", maneuvers=False, enc_dim=16, dec_dim=16)
+    batch = random_batch(8, "polar", seed=2)
+    opt = loss_options(TrainConfig(mse_space="cartesian"), None, np.zeros(4, bool))
+    assert opt.mse_space == "cartesian"
+    pred = model(batch, modes="true")
+    torch.testing.assert_close(phase_loss(model, batch, "mse", opt), losses.mse_loss(pred, batch, space="cartesian"))
+    assert not torch.equal(phase_loss(model, batch, "mse", opt), phase_loss(model, batch, "mse", LossOptions()))
+    with pytest.raises(ValueError, match="mse_space"):
+        TrainConfig(mse_space="polar").validate()

@@ -57,9 +57,20 @@ def _masked_mean(values: torch.Tensor, mask: torch.Tensor, weight: torch.Tensor 
     return (values * w).sum() / w.sum().clamp_min(torch.finfo(w.dtype).tiny)
 
 
-def mse_loss(pred: Prediction, batch: Batch, weight: torch.Tensor | None = None) -> torch.Tensor:
-    """Masked MSE of the position channels of mode 0, model space (mean over valid steps and the two
-    channels, as Deo's maskedMSE); ``weight`` (B,) per-sample weights (see the module docstring)."""
+MSE_SPACES = ("model", "cartesian")
+
+
+def mse_loss(pred: Prediction, batch: Batch, weight: torch.Tensor | None = None,
+             space: str = "model") -> torch.Tensor:
+    """Masked MSE of the position channels of mode 0 (mean over valid steps and the two channels, as
+    Deo's maskedMSE); ``weight`` (B,) per-sample weights (see the module docstring). ``space``: "model"
+    (the paper: the prediction's own space, (r, φ) for the polar models) or "cartesian" (metres after
+    converting the prediction, the space of the evaluation; the same for a Cartesian model)."""
+    if space not in MSE_SPACES:
+        raise ValueError(f"unknown MSE space {space!r}; valid: {', '.join(MSE_SPACES)}")
+    if space == "cartesian":
+        sq = ((pred.mean_xy[:, 0] - batch.fut_xy) ** 2).sum(-1) / 2.0  # (B, 25)
+        return _masked_mean(sq, batch.fut_mask, weight)
     mean = pred.mean[:, :1, :, :2]
     tgt = _align(_target(pred, batch, 2), mean, pred.representation)
     sq = ((mean - tgt) ** 2).sum(-1).squeeze(1) / 2.0  # (B, 25)

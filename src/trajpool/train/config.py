@@ -80,6 +80,9 @@ class TrainConfig:
     # split (lateral counts after the expected mirroring; recorded as class_weights in config.json and
     # in every checkpoint); "focal" −(1 − p_t)^γ log p_t
     focal_gamma: float = 2.0  # γ of maneuver_loss = "focal" (0 = plain cross-entropy)
+    mse_space: Literal["model", "cartesian"] = "model"  # where the MSE phase measures the error: "model"
+    # the prediction's own space (the paper; for the polar models (r m, φ rad), where φ's squared error
+    # is ~10⁻³ of r's and the lateral motion barely trains); "cartesian" metres (x, y), as evaluated
     maneuvers_in_mse: bool = False  # train the maneuver heads in the MSE phase too (the recipe trains
     # them in the NLL phase only, so a short budget gives them one epoch); false = the paper
     oversample_lane_changes: float = 1.0  # lane-change training samples (lateral label left/right) are
@@ -144,6 +147,7 @@ class TrainConfig:
             (self.augment_speed_noise >= 0, "augment_speed_noise (σ in m/s) must be ≥ 0"),
             (self.maneuver_loss in ("ce", "weighted", "focal"), "maneuver_loss must be ce, weighted or focal"),
             (self.focal_gamma >= 0, "focal_gamma must be ≥ 0"),
+            (self.mse_space in ("model", "cartesian"), "mse_space must be model or cartesian"),
             (self.oversample_lane_changes > 0, "oversample_lane_changes must be > 0"),
             (self.lr_schedule in ("constant", "cosine", "cosine_run"),
              "lr_schedule must be constant, cosine or cosine_run"),

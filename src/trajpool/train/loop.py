@@ -154,6 +154,7 @@ class LossOptions:
     class_weights: tuple[tuple[float, ...], tuple[float, ...]] | None = None  # (lat, lon), "weighted"
     sample_weights: tuple[float, float] | None = None  # (keep, lane change), ``oversampling_weights``
     maneuvers_in_mse: bool = False  # the maneuver loss in the MSE phase too (``TrainConfig``)
+    mse_space: str = "model"  # the MSE phase's space (``TrainConfig.mse_space``)
 
     def weight(self, lat: torch.Tensor) -> torch.Tensor | None:
         """(B,) per-sample loss weights of a batch with lateral labels ``lat``; None without oversampling."""
@@ -171,7 +172,7 @@ def loss_options(cfg: TrainConfig, class_weights: dict[str, list[float]] | None,
         maneuver_weight=cfg.maneuver_weight, maneuver_loss=cfg.maneuver_loss, focal_gamma=cfg.focal_gamma,
         class_weights=(tuple(class_weights["lat"]), tuple(class_weights["lon"])) if class_weights else None,
         sample_weights=oversampling_weights(lane_change, over) if over != 1 else None,
-        maneuvers_in_mse=cfg.maneuvers_in_mse)
+        maneuvers_in_mse=cfg.maneuvers_in_mse, mse_space=cfg.mse_space)
 
 
 def phase_loss(model: torch.nn.Module, batch, phase: str, options: LossOptions | float) -> torch.Tensor:
@@ -184,10 +185,11 @@ def phase_loss(model: torch.nn.Module, batch, phase: str, options: LossOptions |
     pred = model(batch, modes="true")
     weight = opt.weight(batch.lat)
     if phase == "mse" and not opt.maneuvers_in_mse:
-        return losses.mse_loss(pred, batch, weight)
+        return losses.mse_loss(pred, batch, weight, space=opt.mse_space)
     maneuver = losses.maneuver_loss(pred, batch, weight, kind=opt.maneuver_loss, class_weights=opt.class_weights,
                                     gamma=opt.focal_gamma)
-    fit = losses.mse_loss(pred, batch, weight) if phase == "mse" else losses.nll_loss(pred, batch, weight)
+    fit = (losses.mse_loss(pred, batch, weight, space=opt.mse_space) if phase == "mse"
+           else losses.nll_loss(pred, batch, weight))
     return fit + opt.maneuver_weight * maneuver
 
 
