@@ -44,10 +44,15 @@ STEPS_PER_SECOND = 5  # model steps (0.2 s) per second
 NUM_SECONDS = FUT_LEN // STEPS_PER_SECOND  # 5
 
 
+def squared_error_xy(point_xy: torch.Tensor, fut_xy: torch.Tensor, fut_mask: torch.Tensor) -> torch.Tensor:
+    """(B, 25, 2), (B, 25, 2), (B, 25) bool → (B, 25, 2) squared lateral and longitudinal error in m²,
+    0 where masked."""
+    return torch.where(fut_mask.unsqueeze(-1), (point_xy - fut_xy) ** 2, 0.0)
+
+
 def squared_error(point_xy: torch.Tensor, fut_xy: torch.Tensor, fut_mask: torch.Tensor) -> torch.Tensor:
     """(B, 25, 2), (B, 25, 2), (B, 25) bool → (B, 25) ‖ŷ − y‖² in m², 0 where masked."""
-    err = ((point_xy - fut_xy) ** 2).sum(-1)
-    return torch.where(fut_mask, err, torch.zeros_like(err))
+    return squared_error_xy(point_xy, fut_xy, fut_mask).sum(-1)
 
 
 def per_step_mean(values: np.ndarray, counts: np.ndarray) -> np.ndarray:
@@ -179,11 +184,11 @@ class SubsetSums:
         ncls = len(CLASS_NAMES)
         onehot = torch.nn.functional.one_hot(cls.long(), ncls).double().cpu()  # (B, 4)
         maskd = fut_mask.double().cpu()
-        sq = squared_error(point_xy, fut_xy, fut_mask).double().cpu()
+        sq_xy = squared_error_xy(point_xy, fut_xy, fut_mask)  # (B, 25, 2), once for both sums
+        sq = sq_xy.sum(-1).double().cpu()  # = squared_error
         nl = torch.where(fut_mask, nll, torch.zeros_like(nll)).double().cpu()
         self.sq_sum += (onehot.T @ sq).numpy()
-        sq_axis = torch.where(fut_mask.unsqueeze(-1), (point_xy - fut_xy) ** 2, 0.0).double().cpu()  # (B, 25, 2)
-        self.sq_axis_sum += (onehot.T @ sq_axis.flatten(1)).numpy().reshape(self.sq_axis_sum.shape)
+        self.sq_axis_sum += (onehot.T @ sq_xy.double().cpu().flatten(1)).numpy().reshape(self.sq_axis_sum.shape)
         self.nll_sum += (onehot.T @ nl).numpy()
         self.step_count += (onehot.T @ maskd).numpy()
         self.n += onehot.sum(0).numpy()

@@ -81,8 +81,9 @@ class TrainConfig:
     # in every checkpoint); "focal" −(1 − p_t)^γ log p_t
     focal_gamma: float = 2.0  # γ of maneuver_loss = "focal" (0 = plain cross-entropy)
     mse_space: Literal["model", "cartesian"] = "model"  # where the MSE phase measures the error: "model"
-    # the prediction's own space (the paper; for the polar models (r m, φ rad), where φ's squared error
-    # is ~10⁻³ of r's and the lateral motion barely trains); "cartesian" metres (x, y), as evaluated
+    # the prediction's own space (the paper; for the polar models (r m, φ rad), which adds m² to rad²);
+    # "cartesian" metres (x, y), as evaluated (README "Measured and not adopted": a small gain for
+    # Polar-Vr within the seeds' spread; its lateral modes stay collapsed)
     maneuvers_in_mse: bool = False  # train the maneuver heads in the MSE phase too (the recipe trains
     # them in the NLL phase only, so a short budget gives them one epoch); false = the paper
     oversample_lane_changes: float = 1.0  # lane-change training samples (lateral label left/right) are
