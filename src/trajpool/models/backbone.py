@@ -24,6 +24,14 @@ the paper's parameterisation.
 offset from its lane centre, the lanes to its left and right, here and in the next 100 m;
 ``data/lanes.py``) to the encoding, through Linear 9→16 + LeakyReLU: the maneuver heads and the decoder
 then see where on the road the ego is, which the ego-relative inputs cannot show.
+
+``ego_input="cartesian"`` (beyond the paper; polar models only) feeds the ego's own history to the shared
+encoder in Cartesian metres about O (``"moving"``: in the frame moving with its longitudinal speed at t,
+``FeatureConfig``'s ``frame="moving"``), through its own embedding and normalisation; the neighbours
+stay in (r, φ[, Vr]).
+Why: about O every ego history point lies behind (φ ≈ −π/2), so a lateral drift of 0.5 m moves φ by
+~0.01 rad against a per-channel std of ~1.6 rad set by the neighbours all around: the ego's lateral
+motion is all but invisible to the polar encoder (measured in the README's generalisation section).
 """
 
 from __future__ import annotations
@@ -35,7 +43,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from trajpool.constants import FUT_LEN, LAT_NAMES, LON_NAMES, MODEL_DT, NUM_MODES
+from trajpool.constants import FUT_LEN, HIST_LEN, LAT_NAMES, LON_NAMES, MODEL_DT, NUM_MODES
 from trajpool.data.batch_types import Batch
 from trajpool.data.lanes import CONTEXT_DIM as LANE_CONTEXT_DIM
 from trajpool.features import cart_to_polar, input_dim, output_dim
@@ -50,6 +58,7 @@ DEFAULT_OUTPUT_SCALE = {"cartesian": (1.0, 10.0), "polar": (10.0, 0.1), "polar_v
 DEFAULT_OUTPUT_OFFSET = {"cartesian": (0.0, 0.0), "polar": (0.0, math.pi / 2), "polar_vr": (0.0, math.pi / 2, 0.0)}
 NEIGHBOURHOODS = ("grid", "distance")
 ANCHORS = ("none", "cv", "speed")
+EGO_INPUTS = ("native", "cartesian", "moving")
 MODE_SELECTIONS = ("true", "all")
 
 
@@ -81,6 +90,9 @@ class TrajectoryModel(nn.Module):
     out_offset: torch.Tensor
     mode_onehots: torch.Tensor
     fut_t: torch.Tensor
+    hist_t: torch.Tensor
+    ego_mean: torch.Tensor  # ego_input="cartesian" only
+    ego_std: torch.Tensor
     cv_weights: torch.Tensor
 
     def __init__(self, name: str, pooling: str, representation: str = "cartesian",
@@ -88,11 +100,18 @@ class TrajectoryModel(nn.Module):
                  embed_dim: int = 32, enc_dim: int = 64, dyn_dim: int = 32, dec_dim: int = 128,
                  output_scale: list[float] | tuple[float, ...] | None = None,
                  pooling_args: dict[str, Any] | None = None, anchor: str = "none",
-                 lane_context: bool = False, context_dim: int = 16, maneuver_hidden: int = 0) -> None:
+                 lane_context: bool = False, context_dim: int = 16, maneuver_hidden: int = 0,
+                 ego_input: str = "native") -> None:
         super().__init__()
         if anchor not in ANCHORS:
             raise ValueError(f"unknown anchor {anchor!r}; valid: {', '.join(ANCHORS)}")
+        if ego_input not in EGO_INPUTS:
+            raise ValueError(f"unknown ego_input {ego_input!r}; valid: {', '.join(EGO_INPUTS)}")
+        if ego_input != "native" and representation == "cartesian":
+            raise ValueError(f"ego_input={ego_input!r} is for the polar models: a Cartesian model sees the ego's "
+                             "history in Cartesian metres already (its frame: FeatureConfig.frame)")
         self.anchor = anchor
+        self.ego_input = ego_input
         if neighbourhood not in NEIGHBOURHOODS:
             raise ValueError(f"unknown neighbourhood {neighbourhood!r}; valid: {', '.join(NEIGHBOURHOODS)}")
         if angle_encoding not in ("raw", "sincos"):
@@ -116,9 +135,15 @@ class TrajectoryModel(nn.Module):
         self.register_buffer("out_offset", torch.tensor(DEFAULT_OUTPUT_OFFSET[representation]))
         self.register_buffer("mode_onehots", _all_mode_onehots(), persistent=False)
         self.register_buffer("fut_t", torch.arange(1, FUT_LEN + 1, dtype=torch.float32) * MODEL_DT, persistent=False)
+        self.register_buffer("hist_t", torch.arange(1 - HIST_LEN, 1, dtype=torch.float32) * MODEL_DT,
+                             persistent=False)  # (16,) s, −3.0 … 0
         self.register_buffer("cv_weights", cv_weights(DEFAULT_METHOD), persistent=False)  # anchor="cv"
 
         self.embed = nn.Linear(self.input_dim, embed_dim)
+        if self.ego_input != "native":  # the ego's own embedding of its (x, y) history (see ego_input)
+            self.register_buffer("ego_mean", torch.zeros(2))
+            self.register_buffer("ego_std", torch.ones(2))
+            self.ego_embed = nn.Linear(2, embed_dim)
         self.encoder = nn.LSTM(embed_dim, enc_dim, batch_first=True)
         self.dyn = nn.Linear(enc_dim, dyn_dim)
         self.pooling = POOLINGS.get(pooling)(enc_dim, self.input_dim, **(pooling_args or {}))
@@ -140,6 +165,23 @@ class TrajectoryModel(nn.Module):
         self.in_mean.copy_(mean)
         self.in_std.copy_(std)
 
+    def ego_xy(self, batch: Batch) -> torch.Tensor:
+        """(B, 16, 2) the ego's history in metres about O (``ego_input="cartesian"``), or with y in the frame
+        moving with its longitudinal speed at t (``"moving"``): y_j − v_y(t)·(t_j − t), x unchanged."""
+        if self.ego_input == "cartesian":
+            return batch.hist_xy
+        v_y = batch.ego_speed * torch.sin(batch.ego_heading)  # (B,)
+        shift = torch.stack((torch.zeros_like(self.hist_t).expand(v_y.shape[0], -1),
+                             v_y.unsqueeze(1) * self.hist_t), dim=2)
+        return batch.hist_xy - shift
+
+    def set_ego_normalization(self, batch: Batch) -> None:
+        """The ego inputs' statistics from a training batch (``ego_input`` "cartesian" or "moving" only)."""
+        xy = self.ego_xy(batch).reshape(-1, 2).double()
+        mean, std = check_stats(xy.mean(0), xy.std(0, unbiased=False).clamp_min(1e-3), 2)
+        self.ego_mean.copy_(mean)
+        self.ego_std.copy_(std)
+
     # -- forward ---------------------------------------------------------------------------------
     def _check(self, batch: Batch) -> None:
         if batch.representation != self.representation or batch.hist.shape[-1] != self.input_dim:
@@ -153,21 +195,29 @@ class TrajectoryModel(nn.Module):
         b = batch.hist.shape[0]
         k = batch.nbr_mask.shape[1]
         uses_nbrs = self.pooling.uses_neighbours and k > 0
+        # (sequences, embedding): the ego's first, then the valid neighbours' (B + N, 16, F)
+        if self.ego_input != "native":
+            parts = [((self.ego_xy(batch) - self.ego_mean) / self.ego_std, self.ego_embed)]
+            seqs = []
+        else:
+            parts, seqs = [], [batch.hist]
         if uses_nbrs:
             flat_idx = batch.nbr_mask.reshape(-1).nonzero().squeeze(1)  # (N,) valid neighbour slots
-            nbr_seq = batch.nbr_hist.reshape(b * k, *batch.nbr_hist.shape[2:]).index_select(0, flat_idx)
-            seq = torch.cat((batch.hist, nbr_seq), dim=0)  # (B + N, 16, F)
-        else:
-            seq = batch.hist
-        x = (seq - self.in_mean) / self.in_std
-        if torch.is_grad_enabled() and x.device.type == "cpu" and not torch.is_autocast_enabled("cpu"):
-            # CPU training: models/lstm.py's hand-written backward
-            x_t = x.permute(1, 2, 0)  # (16, F, B + N)
-            w = self.embed.weight.unsqueeze(0).expand(x_t.shape[0], -1, -1)
-            emb_t = F.leaky_relu(torch.baddbmm(self.embed.bias.view(1, -1, 1), w, x_t), 0.1)
-            h = lstm_last_hidden(self.encoder, emb_t)  # (B + N, H)
+            seqs.append(batch.nbr_hist.reshape(b * k, *batch.nbr_hist.shape[2:]).index_select(0, flat_idx))
+        if seqs:
+            seq = torch.cat(seqs, dim=0) if len(seqs) > 1 else seqs[0]
+            parts.append(((seq - self.in_mean) / self.in_std, self.embed))
+        cpu_train = torch.is_grad_enabled() and batch.hist.device.type == "cpu" and not torch.is_autocast_enabled("cpu")
+        if cpu_train:  # CPU training: models/lstm.py's hand-written backward, on (16, E, B + N)
+            embs = []
+            for x, layer in parts:
+                x_t = x.permute(1, 2, 0)  # (16, F, n)
+                w = layer.weight.unsqueeze(0).expand(x_t.shape[0], -1, -1)
+                embs.append(F.leaky_relu(torch.baddbmm(layer.bias.view(1, -1, 1), w, x_t), 0.1))
+            h = lstm_last_hidden(self.encoder, torch.cat(embs, dim=2) if len(embs) > 1 else embs[0])  # (B + N, H)
         else:  # inference (oneDNN's forward is 2× faster here), CUDA, bf16 autocast: the fused kernel
-            h = self.encoder(F.leaky_relu(self.embed(x), 0.1))[1][0][-1]
+            embs = [F.leaky_relu(layer(x), 0.1) for x, layer in parts]
+            h = self.encoder(torch.cat(embs, dim=0) if len(embs) > 1 else embs[0])[1][0][-1]
         ego_dyn = F.leaky_relu(self.dyn(h[:b]), 0.1)
         if uses_nbrs:
             hid = h.shape[1]

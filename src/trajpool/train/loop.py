@@ -43,7 +43,7 @@ from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager, nullcontext
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Iterable, Iterator
+from typing import TYPE_CHECKING, Any, Iterable, Iterator, cast
 
 import numpy as np
 import torch
@@ -532,7 +532,10 @@ def normalise(model: TrajectoryPredictor, assembler, train_idx: np.ndarray, cfg:
     from trajpool.models.normalization import feature_stats
 
     pick = np.random.default_rng([cfg.seed, 2**31]).permutation(len(train_idx))[:cfg.norm_samples]
-    model.set_normalization(*feature_stats(assembler(np.sort(train_idx[pick]))))
+    batch = assembler(np.sort(train_idx[pick]))
+    model.set_normalization(*feature_stats(batch))
+    if getattr(model, "ego_input", "native") != "native":  # the ego's own inputs (models/backbone.py)
+        cast(Any, model).set_ego_normalization(batch)
 
 
 def parallel(model: TrajectoryPredictor, info: D.DistInfo, device: torch.device) -> torch.nn.Module:
