@@ -9,7 +9,7 @@ import torch
 
 from trajpool.data.synthetic import random_batch
 from trajpool.errors import CheckpointError
-from trajpool.export import ExportWrapper, example_inputs, export_checkpoint, export_model
+from trajpool.export import ExportWrapper, example_inputs, export_checkpoint, export_model, input_names
 from trajpool.models import MODELS, create_model
 from trajpool.models.checkpoint import model_state
 from trajpool.train.checkpoint import save_checkpoint
@@ -114,3 +114,69 @@ def test_cli_export_torchscript(tmp_path, capsys):
         pred = model(batch, modes="all")
         assert _close(loaded(*_inputs(batch)), (pred.mean, pred.scale_tril, pred.log_weights)) < ATOL
     assert main(["export", str(tmp_path / "nope"), "--format", "onnx"]) == 2  # one-line error, exit 2
+
+
+def _moving(batch):
+    """``batch`` with Cartesian histories in the moving frame (``FeatureConfig.frame="moving"``)."""
+    from dataclasses import replace
+
+    tau = (torch.arange(16, dtype=torch.float32) - 15) * 0.2
+    shift = torch.zeros(batch.hist.shape[0], 16, 2)
+    shift[..., 1] = (batch.ego_speed * torch.sin(batch.ego_heading))[:, None] * tau
+    nbr_shift = shift[:, None] * batch.nbr_mask[..., None, None]
+    return replace(batch, hist=batch.hist - shift, nbr_hist=batch.nbr_hist - nbr_shift)
+
+
+@pytest.mark.parametrize("name,kwargs,frame", [
+    ("polar_vr", {"anchor": "speed", "lane_context": True}, "fixed"),  # the demo's recipe
+    ("polar", {"ego_input": "moving"}, "fixed"),
+    ("csp", {"anchor": "cv"}, "moving"),  # hist_xy comes back from moving-frame histories with the speed
+    ("csp", {"anchor": "speed"}, "moving"),
+])
+def test_models_that_read_the_ego_motion_take_it_as_an_input(name, kwargs, frame, tmp_path):
+    """A speed anchor, the Cartesian ego input or a CV anchor on moving-frame histories need the ego's
+    speed and heading at t: the export takes them as ``ego_motion`` and equals the model (before, it
+    predicted as if the ego stood still)."""
+    torch.manual_seed(0)
+    model = create_model(name, maneuvers=True, **kwargs).eval()
+    assert input_names(model, frame)[-1] == "ego_motion"
+    batch = random_batch(6, representation=model.representation, neighbourhood=model.neighbourhood, seed=4)
+    batch = _moving(batch) if frame == "moving" else batch
+    motion = torch.stack((batch.ego_speed, batch.ego_heading), dim=1)
+    extra = (batch.ego_context,) if kwargs.get("lane_context") else ()
+    if extra and extra[0] is None:
+        from dataclasses import replace
+
+        batch = replace(batch, ego_context=torch.rand(6, 9))
+        extra = (batch.ego_context,)
+    inputs = _inputs(batch) + extra + (motion,)
+    with torch.no_grad():
+        pred = model(batch, modes="all")
+        wrapper = ExportWrapper(model, frame=frame)
+        assert _close(wrapper(*inputs), (pred.mean, pred.scale_tril, pred.log_weights)) < ATOL
+        still = inputs[:-1] + (torch.stack((torch.zeros(6), batch.ego_heading), 1),)
+        assert _close(wrapper(*still), (pred.mean, pred.scale_tril, pred.log_weights)) > 1e-2  # the motion matters
+    with pytest.raises(TypeError, match="ego_motion"):
+        wrapper(*inputs[:-1])
+    path = export_model(model, "torchscript", tmp_path / "m.pt", frame=frame)
+    with warnings.catch_warnings(), torch.no_grad():
+        warnings.simplefilter("ignore")
+        # positions reach ~100 m with the anchors: float32's relative precision, not ATOL's absolute 1e-5
+        assert _close(torch.jit.load(str(path))(*inputs), (pred.mean, pred.scale_tril, pred.log_weights)) < 1e-4
+
+
+def test_models_that_do_not_read_the_motion_keep_their_inputs():
+    assert "ego_motion" not in input_names(create_model("csp", anchor="cv"))  # fixed frame: hist_xy is hist
+    assert "ego_motion" not in input_names(create_model("polar_vr"))
+    assert "ego_motion" not in input_names(create_model("csp"), "moving")
+    assert "ego_motion" not in input_names(create_model("polar", ego_input="cartesian"))  # hist_xy from hist
+
+
+def test_the_cartesian_ego_input_exports_from_the_polar_history():
+    """ego_input="cartesian" reads hist_xy, which the wrapper recovers from the (r, φ) history itself."""
+    torch.manual_seed(0)
+    model = create_model("polar_vr", maneuvers=True, ego_input="cartesian").eval()
+    batch = random_batch(5, representation="polar_vr", neighbourhood="distance", seed=6)
+    with torch.no_grad():
+        pred = model(batch, modes="all")
+        assert _close(ExportWrapper(model)(*_inputs(batch)), (pred.mean, pred.scale_tril, pred.log_weights)) < 1e-4

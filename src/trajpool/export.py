@@ -5,6 +5,9 @@ The exported graph takes plain tensors and returns plain tensors, for every mode
     inputs   hist (B, 16, F) float32 · nbr_hist (B, K, 16, F) float32 · nbr_mask (B, K) bool ·
              nbr_cell (B, K) int64 (grid cell col*13 + row, −1 outside the grid)
              [· ego_context (B, 9) float32, for a model with ``lane_context``: ``data/lanes.py`` COLUMNS]
+             [· ego_motion (B, 2) float32, the ego's speed (m/s) and heading (rad, π/2 along +y) at t,
+               for a model that reads them: ``anchor="speed"``, ``ego_input="moving"``, or
+               ``anchor="cv"`` on histories in the moving frame (``needs_ego_motion``)]
     outputs  mean (B, M, 25, D) · scale_tril (B, M, 25, D, D) · log_weights (B, M)
 
 in the model's own representation (``features``), M = 9 with maneuver recognition, else 1. Inputs are
@@ -18,12 +21,12 @@ import logging
 import math
 import warnings
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import torch
 from torch import nn
 
-from trajpool.constants import FUT_LEN, GRID_CELL_LEN, GRID_HALF_LEN, GRID_ROWS, HIST_LEN
+from trajpool.constants import FUT_LEN, GRID_CELL_LEN, GRID_HALF_LEN, GRID_ROWS, HIST_LEN, MODEL_DT
 from trajpool.data.batch_types import Batch
 from trajpool.data.lanes import CONTEXT_DIM as LANE_CONTEXT_DIM
 from trajpool.data.lanes import MAX_LANES
@@ -38,23 +41,41 @@ log = logging.getLogger(__name__)
 
 FORMATS = ("torchscript", "onnx")
 INPUT_NAMES = ("hist", "nbr_hist", "nbr_mask", "nbr_cell")
-CONTEXT_INPUT = "ego_context"  # a fifth input, only for models with the lane context
+CONTEXT_INPUT = "ego_context"  # an input only for models with the lane context
+MOTION_INPUT = "ego_motion"  # an input only for models that read the ego's speed and heading at t
 OUTPUT_NAMES = ("mean", "scale_tril", "log_weights")
 
 
-def input_names(model: TrajectoryPredictor) -> tuple[str, ...]:
-    """The exported graph's inputs for ``model``."""
-    return INPUT_NAMES + ((CONTEXT_INPUT,) if model_features(model)["lane_context"] else ())
+def needs_ego_motion(model: TrajectoryPredictor, frame: str = "fixed") -> bool:
+    """Whether ``model``'s prediction depends on the ego's speed and heading at t, which the history
+    features alone do not give: the speed anchor, the moving-frame ego input, and the constant-velocity
+    anchor on moving-frame histories (whose fixed-frame positions need the speed back)."""
+    anchor = getattr(model, "anchor", "none")
+    return anchor == "speed" or getattr(model, "ego_input", "native") == "moving" or \
+        (anchor == "cv" and frame == "moving" and model.representation == "cartesian")
+
+
+def input_names(model: TrajectoryPredictor, frame: str = "fixed") -> tuple[str, ...]:
+    """The exported graph's inputs for ``model`` (``frame``: the features' ``FeatureConfig.frame``)."""
+    return INPUT_NAMES + ((CONTEXT_INPUT,) if model_features(model)["lane_context"] else ()) + \
+        ((MOTION_INPUT,) if needs_ego_motion(model, frame) else ())
 
 
 class ExportWrapper(nn.Module):
-    """``model(batch, modes="all")`` as a function of the four input tensors."""
+    """``model(batch, modes="all")`` as a function of the input tensors (``input_names``)."""
 
-    def __init__(self, model: TrajectoryPredictor, angle_encoding: str = "raw"):
+    hist_t: torch.Tensor
+
+    def __init__(self, model: TrajectoryPredictor, angle_encoding: str = "raw", frame: str = "fixed"):
         super().__init__()
         self.model = model.eval()
         self.representation = str(model.representation)
         self.angle_encoding = angle_encoding
+        self.frame = frame
+        self.context = model_features(model)["lane_context"]
+        self.motion = needs_ego_motion(model, frame)
+        self.register_buffer("hist_t", torch.arange(1 - HIST_LEN, 1, dtype=torch.float32) * MODEL_DT,
+                             persistent=False)
 
     def _xy(self, feats: torch.Tensor) -> torch.Tensor:
         """Cartesian metres of history features (for models that look at ``hist_xy``, e.g. ``cv``)."""
@@ -66,8 +87,13 @@ class ExportWrapper(nn.Module):
         return to_cartesian(feats, self.representation)
 
     def forward(self, hist: torch.Tensor, nbr_hist: torch.Tensor, nbr_mask: torch.Tensor,
-                nbr_cell: torch.Tensor, ego_context: torch.Tensor | None = None
-                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                nbr_cell: torch.Tensor, *extra: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``extra``: ``ego_context`` then ``ego_motion``, each where the model takes it."""
+        if len(extra) != self.context + self.motion:
+            names = INPUT_NAMES + ((CONTEXT_INPUT,) if self.context else ()) + ((MOTION_INPUT,) if self.motion else ())
+            raise TypeError(f"the exported model takes {', '.join(names)}; got {4 + len(extra)} inputs")
+        ego_context = extra[0] if self.context else None
+        motion = extra[-1] if self.motion else None
         d = output_dim(self.representation)
         # one extra, masked neighbour so that K = 0 (nobody around) takes the same graph as K > 0
         pad = hist[:, :1, 0]  # (B, 1): shapes taken from hist, so they hold for K = 0 too
@@ -77,12 +103,16 @@ class ExportWrapper(nn.Module):
         fut = hist.new_zeros((hist.shape[0], FUT_LEN, d))
         zeros_b = hist[:, 0, 0] * 0.0
         labels = torch.zeros_like(hist[:, 0, 0], dtype=torch.int64)
+        speed, heading = (motion[:, 0], motion[:, 1]) if motion is not None else (zeros_b, zeros_b + math.pi / 2)
         hist_xy = self._xy(hist)
+        if self.frame == "moving" and self.representation == "cartesian":  # back to the fixed frame about O
+            v_y = (speed * torch.sin(heading)).unsqueeze(1) * self.hist_t  # (B, 16)
+            hist_xy = torch.stack((hist_xy[..., 0], hist_xy[..., 1] + v_y), dim=-1)
         batch = Batch(
             representation=self.representation, hist=hist, nbr_hist=nbr_hist, nbr_mask=nbr_mask,
             nbr_cell=nbr_cell, fut=fut, fut_mask=fut[..., 0] > 0.0, hist_xy=hist_xy,
-            fut_xy=fut[..., :2], nbr_xy=self._xy(nbr_hist), ego_speed=zeros_b,
-            ego_heading=zeros_b + math.pi / 2, lat=labels, lon=labels, cls=labels, index=labels,
+            fut_xy=fut[..., :2], nbr_xy=self._xy(nbr_hist), ego_speed=speed,
+            ego_heading=heading, lat=labels, lon=labels, cls=labels, index=labels,
             ego_context=ego_context,
         )
         pred = self.model(batch, modes="all")
@@ -90,7 +120,7 @@ class ExportWrapper(nn.Module):
 
 
 def example_inputs(model: TrajectoryPredictor, batch: int = 4, neighbours: int = 6, angle_encoding: str = "raw",
-                   seed: int = 0) -> tuple[torch.Tensor, ...]:
+                   seed: int = 0, frame: str = "fixed") -> tuple[torch.Tensor, ...]:
     """Plausible random inputs (metres, radians) of the shapes the exported graph takes."""
     g = torch.Generator().manual_seed(seed)
     rep = str(model.representation)
@@ -116,22 +146,29 @@ def example_inputs(model: TrajectoryPredictor, batch: int = 4, neighbours: int =
     row = ((y[:, 1:, -1] + GRID_HALF_LEN) / GRID_CELL_LEN + 0.5).floor().clamp(0, GRID_ROWS - 1).to(torch.int64)
     nbr_cell = torch.where(nbr_mask, col * GRID_ROWS + row, torch.full_like(col, -1))
     nbr_hist = nbr_hist * nbr_mask[..., None, None]
-    if CONTEXT_INPUT not in input_names(model):
-        return hist, nbr_hist, nbr_mask, nbr_cell
-    context = torch.randint(0, MAX_LANES + 1, (batch, LANE_CONTEXT_DIM), generator=g).float()
-    context[:, 0] = torch.rand(batch, generator=g) * 3.66 - 1.83  # offset within the lane, m
-    return hist, nbr_hist, nbr_mask, nbr_cell, context
+    names = input_names(model, frame)
+    inputs: tuple[torch.Tensor, ...] = (hist, nbr_hist, nbr_mask, nbr_cell)
+    if CONTEXT_INPUT in names:
+        context = torch.randint(0, MAX_LANES + 1, (batch, LANE_CONTEXT_DIM), generator=g).float()
+        context[:, 0] = torch.rand(batch, generator=g) * 3.66 - 1.83  # offset within the lane, m
+        inputs += (context,)
+    if MOTION_INPUT in names:  # speed 5–30 m/s, heading within 0.05 rad of +y
+        inputs += (torch.stack((5.0 + 25.0 * torch.rand(batch, generator=g),
+                                math.pi / 2 + 0.1 * torch.rand(batch, generator=g) - 0.05), dim=1),)
+    return inputs
 
 
-def export_model(model: TrajectoryPredictor, fmt: str, out: str | Path, angle_encoding: str = "raw") -> Path:
-    """Write ``model`` as TorchScript (``.pt``) or ONNX (``.onnx``) to ``out``; returns the path."""
+def export_model(model: TrajectoryPredictor, fmt: str, out: str | Path, angle_encoding: str = "raw",
+                 frame: str = "fixed") -> Path:
+    """Write ``model`` as TorchScript (``.pt``) or ONNX (``.onnx``) to ``out``; returns the path.
+    ``angle_encoding`` and ``frame``: the features it was trained on (``FeatureConfig``)."""
     from trajpool.io import atomic_path
 
     if fmt not in FORMATS:
         raise TrajpoolError(f"unknown export format {fmt!r}; valid: {', '.join(FORMATS)}")
     out = Path(out)
-    wrapper = ExportWrapper(model, angle_encoding).eval()
-    example = example_inputs(model, angle_encoding=angle_encoding)
+    wrapper = ExportWrapper(model, angle_encoding, frame).eval()
+    example = example_inputs(model, angle_encoding=angle_encoding, frame=frame)
     with torch.no_grad(), atomic_path(out) as tmp:
         if fmt == "torchscript":
             with warnings.catch_warnings():  # shape branches (K == 0) are safe: the wrapper pads K ≥ 1
@@ -139,7 +176,7 @@ def export_model(model: TrajectoryPredictor, fmt: str, out: str | Path, angle_en
                 traced = torch.jit.trace(wrapper, example, check_trace=False)
             traced.save(str(tmp))
         else:
-            _export_onnx(wrapper, example, tmp, input_names(model))
+            _export_onnx(wrapper, example, tmp, input_names(model, frame))
     log.debug("exported %s as %s to %s", model.name, fmt, out)
     return out
 
@@ -149,11 +186,14 @@ def _export_onnx(wrapper: nn.Module, example: tuple[torch.Tensor, ...], path: Pa
     batch = torch.export.Dim("batch", min=1)
     nbrs = torch.export.Dim("neighbours", min=1)
     shapes = {"hist": {0: batch}, "nbr_hist": {0: batch, 1: nbrs}, "nbr_mask": {0: batch, 1: nbrs},
-              "nbr_cell": {0: batch, 1: nbrs}, CONTEXT_INPUT: {0: batch}}
-    shapes = {name: shapes[name] for name in names}
+              "nbr_cell": {0: batch, 1: nbrs}, CONTEXT_INPUT: {0: batch}, MOTION_INPUT: {0: batch}}
+    # positional, the optional inputs as one tuple: the wrapper takes them as *extra
+    dynamic: tuple[Any, ...] = tuple(shapes[name] for name in names[:4])
+    if names[4:]:
+        dynamic += (tuple(shapes[name] for name in names[4:]),)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # LSTM flat-weight and deprecation notices of the exporter
-        program = torch.export.export(wrapper, example, dynamic_shapes=shapes)
+        program = torch.export.export(wrapper, example, dynamic_shapes=dynamic)
         onnx_program = torch.onnx.export(program, dynamo=True, input_names=list(names),
                                          output_names=list(OUTPUT_NAMES), verbose=False)
     if onnx_program is None:  # only when given a file to write (f=), which this call never is
@@ -177,4 +217,4 @@ def export_run(run: Run, fmt: str, out: str | Path | None = None) -> Path:
         out = file.with_name(f"{model.name}.{'pt' if fmt == 'torchscript' else 'onnx'}")
     if Path(out).resolve() == Path(file).resolve():
         raise CheckpointError(f"{out}: refusing to overwrite the checkpoint itself")
-    return export_model(model, fmt, out, angle_encoding=run.features.angle_encoding)
+    return export_model(model, fmt, out, angle_encoding=run.features.angle_encoding, frame=run.features.frame)

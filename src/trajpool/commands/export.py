@@ -18,6 +18,6 @@ def run(args: argparse.Namespace) -> int:
 
     opened = open_run(args.checkpoint)
     out = export_run(opened, args.fmt, args.out)
-    inputs = input_names(opened.model)
+    inputs = input_names(opened.model, opened.features.frame)
     print(f"wrote {out} ({args.fmt}): inputs {', '.join(inputs)} → outputs {', '.join(OUTPUT_NAMES)}")
     return 0
