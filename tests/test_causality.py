@@ -58,10 +58,17 @@ ALL_CONFIGS = {**{f"model-{k}": v for k, v in model_feature_configs().items()},
                   for c in OPTION_CONFIGS}}
 
 
-def dataset_of(cols: dict[str, np.ndarray]) -> Dataset:
-    """The real path from raw columns: SI table, cleaning, samples/labels/neighbours/headings."""
+def dataset_of(cols: dict[str, np.ndarray], speed_source: str = "recorded") -> Dataset:
+    """The real path from raw columns: SI table, cleaning, samples/labels/neighbours/headings.
+
+    The speed source is fixed: ``speed_source="auto"`` chooses it per recording from the jitter of all
+    its rows (data/speeds.py), a choice about the recording's sensor made once at prepare time, like
+    the lane map; the perturbed future rows here are noisy enough to flip it
+    (``test_the_auto_speed_source_is_chosen_per_recording``)."""
+    from trajpool.data.store import PrepareConfig
+
     table, _ = clean(scenes.to_table(cols))
-    return Dataset.from_tracks(table)
+    return Dataset.from_tracks(table, PrepareConfig(speed_source=speed_source))  # type: ignore[arg-type]
 
 
 def samples_at(ds: Dataset, t: int) -> tuple[np.ndarray, np.ndarray]:
@@ -252,3 +259,20 @@ def test_gaps_filled_before_t_use_rows_up_to_t_only(scene_pair):
     for fc in (FeatureConfig("polar_vr", "distance"), FeatureConfig("cartesian", "grid")):
         assert_inputs_equal(BatchAssembler(full, fc)(samples_at(full, T)[0]),
                             BatchAssembler(pert, fc)(samples_at(pert, T)[0]), f"{fc.representation}: ")
+
+
+def test_the_auto_speed_source_is_chosen_per_recording(scene_pair):
+    """"auto" keeps the recorded speeds of a smooth recording and replaces a jittery one's by the
+    causal estimate from positions: a per-recording choice over all its rows (so the rows after t can
+    flip it, as here, where they are noise), not a per-row input."""
+    full, pert = (dataset_of(cols, speed_source="auto") for cols in scene_pair)
+    assert full.speed_source()["used"] == "recorded" and pert.speed_source()["used"] == "positions"
+
+
+def test_the_speed_from_positions_is_causal(scene_pair):
+    """With the speed from positions (``causal_speed``), the ego's speed at t is unchanged by the rows
+    after t (every input: the test above, for the recorded speed)."""
+    full, pert = (dataset_of(cols, speed_source="positions") for cols in scene_pair)
+    fc = feature_config_for(create_model("polar_vr"))
+    a, b = BatchAssembler(full, fc)(samples_at(full, T)[0]), BatchAssembler(pert, fc)(samples_at(pert, T)[0])
+    assert_inputs_equal(a, b)
