@@ -172,10 +172,13 @@ def test_models_that_do_not_read_the_motion_keep_their_inputs():
     assert "ego_motion" not in input_names(create_model("polar", ego_input="cartesian"))  # hist_xy from hist
 
 
-def test_the_cartesian_ego_input_exports_from_the_polar_history():
-    """ego_input="cartesian" reads hist_xy, which the wrapper recovers from the (r, φ) history itself."""
+@pytest.mark.parametrize("ego_input", ["cartesian", "lateral"])
+def test_the_cartesian_ego_input_exports_from_the_polar_history(ego_input):
+    """ego_input "cartesian" and "lateral" read hist_xy, which the wrapper recovers from the (r, φ)
+    history itself."""
     torch.manual_seed(0)
-    model = create_model("polar_vr", maneuvers=True, ego_input="cartesian").eval()
+    model = create_model("polar_vr", maneuvers=True, ego_input=ego_input).eval()
+    assert "ego_motion" not in input_names(model)
     batch = random_batch(5, representation="polar_vr", neighbourhood="distance", seed=6)
     with torch.no_grad():
         pred = model(batch, modes="all")

@@ -29,6 +29,9 @@ def test_ego_xy_is_the_moving_frame_by_hand():
     torch.testing.assert_close(xy[..., 1], torch.zeros(2, 16), atol=1e-5, rtol=0)
     torch.testing.assert_close(xy[..., 0], -0.5 * tau.expand(2, -1))
     assert torch.equal(create_model("polar_vr", ego_input="cartesian").ego_xy(batch), hist_xy)
+    lateral = create_model("polar_vr", ego_input="lateral").ego_xy(batch)  # (r, φ, Vr, x)
+    assert lateral.shape == (2, 16, 4)
+    assert torch.equal(lateral[..., :3], batch.hist) and torch.equal(lateral[..., 3], hist_xy[..., 0])
 
 
 def test_the_ego_input_reaches_the_prediction_and_the_native_one_does_not_change():
@@ -43,7 +46,7 @@ def test_the_ego_input_reaches_the_prediction_and_the_native_one_does_not_change
         assert not torch.allclose(ego(batch, modes="all").mean, ego(moved, modes="all").mean)
 
 
-@pytest.mark.parametrize("name,ego_input", [("polar", "cartesian"), ("polar_vr", "moving")])
+@pytest.mark.parametrize("name,ego_input", [("polar", "cartesian"), ("polar_vr", "moving"), ("polar", "lateral")])
 def test_training_and_inference_paths_agree(name, ego_input):
     """The CPU training path (hand-written LSTM backward) and inference (oneDNN) give the same encoding."""
     model = create_model(name, maneuvers=True, ego_input=ego_input)
@@ -72,7 +75,7 @@ def test_normalisation_from_a_batch_and_the_round_trip():
 
 
 def test_refused_where_it_means_nothing_and_old_configs_load():
-    for ego_input in ("cartesian", "moving"):
+    for ego_input in ("cartesian", "moving", "lateral"):
         with pytest.raises(ValueError, match="for the polar models"):
             create_model("csp", ego_input=ego_input)
     with pytest.raises(ValueError, match="unknown ego_input"):

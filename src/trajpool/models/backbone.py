@@ -27,10 +27,10 @@ then see where on the road the ego is, which the ego-relative inputs cannot show
 
 ``ego_input="cartesian"`` (beyond the paper; polar models only) feeds the ego's own history to the shared
 encoder in Cartesian metres about O (``"moving"``: in the frame moving with its longitudinal speed at t,
-``FeatureConfig``'s ``frame="moving"``), through its own embedding and normalisation; the neighbours
-stay in (r, φ[, Vr]).
+``FeatureConfig``'s ``frame="moving"``; ``"lateral"``: its own (r, φ[, Vr]) and its lateral position x),
+through its own embedding and normalisation; the neighbours stay in (r, φ[, Vr]).
 Why: about O every ego history point lies behind (φ ≈ −π/2), so a lateral drift of 0.5 m moves φ by
-~0.01 rad against a per-channel std of ~1.6 rad set by the neighbours all around: the ego's lateral
+~0.01 rad against a per-channel std of 1.5 rad set by the neighbours all around: the ego's lateral
 motion is all but invisible to the polar encoder (measured in the README's generalisation section).
 """
 
@@ -58,7 +58,7 @@ DEFAULT_OUTPUT_SCALE = {"cartesian": (1.0, 10.0), "polar": (10.0, 0.1), "polar_v
 DEFAULT_OUTPUT_OFFSET = {"cartesian": (0.0, 0.0), "polar": (0.0, math.pi / 2), "polar_vr": (0.0, math.pi / 2, 0.0)}
 NEIGHBOURHOODS = ("grid", "distance")
 ANCHORS = ("none", "cv", "speed")
-EGO_INPUTS = ("native", "cartesian", "moving")
+EGO_INPUTS = ("native", "cartesian", "moving", "lateral")
 MODE_SELECTIONS = ("true", "all")
 
 
@@ -140,10 +140,11 @@ class TrajectoryModel(nn.Module):
         self.register_buffer("cv_weights", cv_weights(DEFAULT_METHOD), persistent=False)  # anchor="cv"
 
         self.embed = nn.Linear(self.input_dim, embed_dim)
-        if self.ego_input != "native":  # the ego's own embedding of its (x, y) history (see ego_input)
-            self.register_buffer("ego_mean", torch.zeros(2))
-            self.register_buffer("ego_std", torch.ones(2))
-            self.ego_embed = nn.Linear(2, embed_dim)
+        if self.ego_input != "native":  # the ego's own embedding of its history (see ego_input)
+            ego_dim = self.input_dim + 1 if self.ego_input == "lateral" else 2
+            self.register_buffer("ego_mean", torch.zeros(ego_dim))
+            self.register_buffer("ego_std", torch.ones(ego_dim))
+            self.ego_embed = nn.Linear(ego_dim, embed_dim)
         self.encoder = nn.LSTM(embed_dim, enc_dim, batch_first=True)
         self.dyn = nn.Linear(enc_dim, dyn_dim)
         self.pooling = POOLINGS.get(pooling)(enc_dim, self.input_dim, **(pooling_args or {}))
@@ -166,10 +167,13 @@ class TrajectoryModel(nn.Module):
         self.in_std.copy_(std)
 
     def ego_xy(self, batch: Batch) -> torch.Tensor:
-        """(B, 16, 2) the ego's history in metres about O (``ego_input="cartesian"``), or with y in the frame
-        moving with its longitudinal speed at t (``"moving"``): y_j − v_y(t)·(t_j − t), x unchanged."""
+        """The ego's history as its own embedding reads it: (B, 16, 2) metres about O (``ego_input=
+        "cartesian"``), or with y in the frame moving with its longitudinal speed at t (``"moving"``:
+        y_j − v_y(t)·(t_j − t), x unchanged); (B, 16, F + 1) its features and x (``"lateral"``)."""
         if self.ego_input == "cartesian":
             return batch.hist_xy
+        if self.ego_input == "lateral":
+            return torch.cat((batch.hist, batch.hist_xy[..., :1]), dim=2)
         v_y = batch.ego_speed * torch.sin(batch.ego_heading)  # (B,)
         shift = torch.stack((torch.zeros_like(self.hist_t).expand(v_y.shape[0], -1),
                              v_y.unsqueeze(1) * self.hist_t), dim=2)
@@ -177,8 +181,9 @@ class TrajectoryModel(nn.Module):
 
     def set_ego_normalization(self, batch: Batch) -> None:
         """The ego inputs' statistics from a training batch (``ego_input`` "cartesian" or "moving" only)."""
-        xy = self.ego_xy(batch).reshape(-1, 2).double()
-        mean, std = check_stats(xy.mean(0), xy.std(0, unbiased=False).clamp_min(1e-3), 2)
+        xy = self.ego_xy(batch)
+        xy = xy.reshape(-1, xy.shape[-1]).double()
+        mean, std = check_stats(xy.mean(0), xy.std(0, unbiased=False).clamp_min(1e-3), xy.shape[-1])
         self.ego_mean.copy_(mean)
         self.ego_std.copy_(std)
 
