@@ -183,3 +183,19 @@ def test_the_cartesian_ego_input_exports_from_the_polar_history(ego_input):
     with torch.no_grad():
         pred = model(batch, modes="all")
         assert _close(ExportWrapper(model)(*_inputs(batch)), (pred.mean, pred.scale_tril, pred.log_weights)) < 1e-4
+
+
+def test_onnx_of_the_recipe_takes_the_ego_motion(tmp_path):
+    """The recipe's Polar-Vr (speed anchor, lane context) as ONNX: six inputs, the same outputs."""
+    ort = pytest.importorskip("onnxruntime")
+    torch.manual_seed(0)
+    model = create_model("polar_vr", maneuvers=True, anchor="speed", lane_context=True).eval()
+    path = export_model(model, "onnx", tmp_path / "recipe.onnx")
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    names = [i.name for i in session.get_inputs()]
+    assert names == ["hist", "nbr_hist", "nbr_mask", "nbr_cell", "ego_context", "ego_motion"]
+    inputs = example_inputs(model, batch=3, neighbours=2, seed=5)
+    got = session.run(None, {n: t.numpy() for n, t in zip(names, inputs)})
+    with torch.no_grad():
+        ref = ExportWrapper(model)(*inputs)
+    assert _close([torch.from_numpy(g) for g in got], ref) < 1e-4
