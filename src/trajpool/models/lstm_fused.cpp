@@ -31,31 +31,36 @@ inline uint32_t non_finite(float x) {
   return (bits & 0x7f800000u) == 0x7f800000u;
 }
 
+// One chunk [lo, hi) of a forward step. A plain function of raw pointers rather than the body of the
+// parallel_for lambda: inside the lambda GCC 12 left this loop scalar (the built kernel called libm's
+// scalar expf), here it vectorises with the vector expf of glibc's libmvec (-ffast-math, omp simd).
+uint32_t forward_chunk(float* __restrict ai, float* __restrict af, float* __restrict ag, float* __restrict ao,
+                       const float* __restrict c_prev, float* __restrict c, float* __restrict tc,
+                       float* __restrict h, int64_t lo, int64_t hi) {
+  uint32_t chunk_bad = 0;
+#pragma omp simd reduction(| : chunk_bad)
+  for (int64_t k = lo; k < hi; ++k) {
+    chunk_bad |= non_finite(ai[k]) | non_finite(af[k]) | non_finite(ag[k]) | non_finite(ao[k]);
+    const float i = sigmoid(ai[k]), f = sigmoid(af[k]), g = tanh_fast(ag[k]), o = sigmoid(ao[k]);
+    ai[k] = i;
+    af[k] = f;
+    ag[k] = g;
+    ao[k] = o;
+    const float cc = (c_prev ? f * c_prev[k] : 0.0f) + i * g;
+    const float t = tanh_fast(cc);
+    c[k] = cc;
+    tc[k] = t;
+    h[k] = o * t;
+  }
+  return chunk_bad;
+}
+
 // a (4H·N, pre-activations in, activations out), c_prev (H·N or null at t = 0) → c, tanh(c), h;
-// returns whether any pre-activation was inf or NaN
+// true where a pre-activation was inf or NaN
 bool step_forward(float* a, const float* c_prev, float* c, float* tc, float* h, int64_t hn) {
   std::atomic<uint32_t> bad{0};
   at::parallel_for(0, hn, kGrain, [&](int64_t lo, int64_t hi) {
-    float* ai = a;
-    float* af = a + hn;
-    float* ag = a + 2 * hn;
-    float* ao = a + 3 * hn;
-    uint32_t chunk_bad = 0;
-#pragma omp simd reduction(| : chunk_bad)
-    for (int64_t k = lo; k < hi; ++k) {
-      chunk_bad |= non_finite(ai[k]) | non_finite(af[k]) | non_finite(ag[k]) | non_finite(ao[k]);
-      const float i = sigmoid(ai[k]), f = sigmoid(af[k]), g = tanh_fast(ag[k]), o = sigmoid(ao[k]);
-      ai[k] = i;
-      af[k] = f;
-      ag[k] = g;
-      ao[k] = o;
-      const float cc = (c_prev ? f * c_prev[k] : 0.0f) + i * g;
-      const float t = tanh_fast(cc);
-      c[k] = cc;
-      tc[k] = t;
-      h[k] = o * t;
-    }
-    bad |= chunk_bad;
+    bad |= forward_chunk(a, a + hn, a + 2 * hn, a + 3 * hn, c_prev, c, tc, h, lo, hi);
   });
   return bad.load() != 0;
 }
