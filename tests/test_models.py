@@ -148,6 +148,39 @@ def test_hand_written_lstm_passes_gradcheck():
     assert torch.autograd.gradcheck(lambda a, b: _Recurrence.apply(a, b, 4), (gx[0].detach().requires_grad_(), w))
 
 
+def test_csp_products_equal_the_convolutions_values_and_gradients():
+    """CSP's row-window products against F.conv2d on the (B, H, 13, 3) social tensor (Deo's soc_enc),
+    float64: the pooled vector and the gradients of the neighbour states and of all four parameters."""
+    from trajpool.models.pooling import POOLINGS, PoolingInput
+
+    torch.manual_seed(3)
+    pool = POOLINGS.get("csp")(16, 2).double()
+    b, k = 9, 10
+    h = torch.randn(b, k, 16, dtype=torch.float64, requires_grad=True)
+    mask = torch.rand(b, k) < 0.8
+    cell = torch.randint(-1, 39, (b, k))
+    cell[0, :4] = torch.tensor([0, 12, 26, 38])  # the four corners of the grid
+    inp = PoolingInput(h, mask | (torch.arange(k) < 4), cell, torch.zeros(b, k, 2, dtype=torch.float64))
+    mine, ref = pool(inp), pool.conv2d_reference(inp)
+    assert mine.shape == ref.shape == (b, 80) and torch.allclose(mine, ref, atol=1e-12)
+    w = torch.randn_like(ref)
+    params = [h, pool.conv1.weight, pool.conv1.bias, pool.conv2.weight, pool.conv2.bias]
+    for a, r in zip(_grads(mine, w, params), _grads(ref, w, params)):
+        assert torch.allclose(a, r, atol=1e-12)
+
+
+def test_social_tensor_rows_first_is_the_transposed_grid():
+    from trajpool.models.pooling.grid import social_tensor
+
+    torch.manual_seed(4)
+    values = torch.randn(5, 7, 3)
+    mask = torch.rand(5, 7) < 0.7
+    cell = torch.randint(-2, 42, (5, 7))  # some outside the grid
+    cols_first = social_tensor(values, mask, cell)  # (B, 3, 13, C)
+    rows_first = social_tensor(values, mask, cell, rows_first=True)  # (B, 13, 3, C)
+    assert rows_first.shape == (5, 13, 3, 3) and torch.equal(rows_first, cols_first.transpose(1, 2))
+
+
 @pytest.fixture(scope="module")
 def fused():
     """The compiled kernel (models/lstm_fused.cpp); built here once per machine if need be."""

@@ -6,13 +6,21 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from trajpool.constants import GRID_COLS, GRID_ROWS
 from trajpool.models.pooling.base import Pooling, PoolingInput
 from trajpool.models.pooling.grid import social_tensor
 
 
 class ConvSocialPooling(Pooling):
     """(B, H, 13, 3) → Conv2d(H→64, 3×3) → Conv2d(64→16, (3,1)) (LeakyReLU 0.1 after each) →
-    MaxPool2d((2,1), padding (1,0)) → (B, 16 × 5) = 80."""
+    MaxPool2d((2,1), padding (1,0)) → (B, 16 × 5) = 80.
+
+    The parameters are the two ``nn.Conv2d``'s (checkpoints keep their names), but the convolutions
+    run as matrix products over row windows: the first kernel spans all 3 lanes, so each output row
+    is one product of the 3 input rows × 3 lanes × H channels, and the grid, laid out rows first, has
+    those 3·3·H numbers side by side (``Tensor.unfold``). Why: on CPU oneDNN's convolution (and its
+    backward) on an 11 × 1 output ran at ~13 GFLOP/s on one core, the same products at ~4× that; the
+    numbers are those of ``F.conv2d`` (``conv2d_reference``, tested)."""
 
     def __init__(self, hidden_dim: int, pos_dim: int, conv_dim: int = 64, out_channels: int = 16) -> None:
         super().__init__()
@@ -21,8 +29,24 @@ class ConvSocialPooling(Pooling):
         self.out_dim = out_channels * 5
 
     def forward(self, inp: PoolingInput) -> torch.Tensor:
+        grid = social_tensor(inp.nbr_h, inp.nbr_mask, inp.nbr_cell, rows_first=True)  # (B, 13, 3, H)
+        b = grid.shape[0]
+        w1 = self.conv1.weight  # (64, H, 3 rows, 3 lanes)
+        rows = grid.reshape(b, GRID_ROWS, GRID_COLS * grid.shape[3])  # (B, 13, [lane, channel])
+        win = rows.unfold(1, w1.shape[2], 1)  # (B, 11, [lane, channel], row offset)
+        k1 = w1.permute(0, 3, 1, 2).reshape(w1.shape[0], -1)  # (64, [lane, channel, row offset])
+        x = F.leaky_relu(F.linear(win.reshape(b, win.shape[1], -1), k1, self.conv1.bias), 0.1)  # (B, 11, 64)
+        w2 = self.conv2.weight  # (16, 64, 3, 1)
+        win2 = x.unfold(1, w2.shape[2], 1)  # (B, 9, 64, 3)
+        x = F.leaky_relu(F.linear(win2.reshape(b, win2.shape[1], -1), w2.reshape(w2.shape[0], -1),
+                                  self.conv2.bias), 0.1)  # (B, 9, 16)
+        x = F.max_pool1d(x.transpose(1, 2), 2, padding=1)  # (B, 16, 5)
+        return x.flatten(1)  # channel-major, as Deo's (B, 16, 5, 1).flatten
+
+    def conv2d_reference(self, inp: PoolingInput) -> torch.Tensor:
+        """The same pooling with ``F.conv2d`` as in Deo's soc_enc (for the tests)."""
         grid = social_tensor(inp.nbr_h, inp.nbr_mask, inp.nbr_cell)  # (B, 3, 13, H)
-        x = grid.permute(0, 3, 2, 1)  # (B, H, 13 rows, 3 lanes), as Deo's soc_enc
+        x = grid.permute(0, 3, 2, 1)  # (B, H, 13 rows, 3 lanes)
         x = F.leaky_relu(self.conv1(x), 0.1)  # (B, 64, 11, 1)
         x = F.leaky_relu(self.conv2(x), 0.1)  # (B, 16, 9, 1)
         x = F.max_pool2d(x, (2, 1), padding=(1, 0))  # (B, 16, 5, 1)
