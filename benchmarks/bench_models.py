@@ -81,10 +81,12 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results"))
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--no-flush-denormal", action="store_true")
+    ap.add_argument("--no-keep-memory", action="store_true", help="leave glibc's malloc thresholds as they are")
     ap.add_argument("--quick", action="store_true", help="fewer repeats")
     ap.add_argument("--models", nargs="*", default=None)
     args = ap.parse_args()
-    configure_cpu(num_threads=args.threads, flush_denormal=not args.no_flush_denormal)
+    configure_cpu(num_threads=args.threads, flush_denormal=not args.no_flush_denormal,
+                  keep_memory=not args.no_keep_memory)
     steps, repeats = (5, 5) if args.quick else (20, 20)
     rows = []
     for name in args.models or MODELS.names():
@@ -100,7 +102,8 @@ def main() -> None:
         rows.append(row)
         print(json.dumps(row))
     meta = {"load_average_1min": os.getloadavg()[0], "torch": torch.__version__, "threads": args.threads,
-            "flush_denormal": not args.no_flush_denormal, "machine": platform.processor() or platform.machine(),
+            "flush_denormal": not args.no_flush_denormal,
+            "keep_memory": not args.no_keep_memory, "machine": platform.processor() or platform.machine(),
             "max_neighbours": MAX_NEIGHBOURS}
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "bench_models.json").write_text(json.dumps({"meta": meta, "results": rows}, indent=2) + "\n")

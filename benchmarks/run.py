@@ -443,6 +443,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--models", nargs="+", default=None, help="restrict training/inference to these models")
     p.add_argument("--dataset", type=Path, default=None, help="use this prepared dataset (skips prepare's output)")
     p.add_argument("--no-bf16", action="store_true", help="skip the bfloat16-autocast training measurements")
+    p.add_argument("--no-keep-memory", action="store_true", help="leave glibc's malloc thresholds as they are")
     p.add_argument("--phase", nargs="+", help=argparse.SUPPRESS)  # internal: one prepare in a child process
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
@@ -455,10 +456,10 @@ def main(argv: list[str] | None = None) -> int:
 
     quick, repeats = args.quick, args.repeats or (1 if args.quick else 3)
     args.work.mkdir(parents=True, exist_ok=True)
-    configure_cpu(flush_denormal=True)
+    configure_cpu(flush_denormal=True, keep_memory=not args.no_keep_memory)
     res: dict[str, Any] = {"machine": machine(),
                            "settings": {"quick": quick, "repeats": repeats, "threads": args.threads, "batch": 128,
-                                        "flush_denormal": True}}
+                                        "flush_denormal": True, "keep_memory": not args.no_keep_memory}}
     dataset = args.dataset
     if "prepare" in args.sections:
         res["prepare"], made = bench_prepare(args.work, quick, repeats)

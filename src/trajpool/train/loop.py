@@ -54,6 +54,7 @@ from trajpool.errors import TrajpoolError
 from trajpool.evaluate.evaluate import accumulate, autocast
 from trajpool.evaluate.metrics import finite_or_none, summarise
 from trajpool.io import read_jsonl, write_json_atomic, write_text_atomic
+from trajpool.models.runtime import configure_cpu
 from trajpool.progress import StepProgress
 from trajpool.threads import CpuShare, available_cpus
 from trajpool.train import distributed as D
@@ -462,7 +463,7 @@ def setup(cfg: TrainConfig, info: D.DistInfo) -> tuple[torch.device, CpuShare]:
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed % 2**32)
     random.seed(cfg.seed)
-    torch.set_flush_denormal(True)
+    configure_cpu()  # denormals flushed, freed memory kept for the next step (models/runtime.py)
     device = torch.device(cfg.device)
     # CPU: the cores other processes leave free, re-checked every few seconds (trajpool/threads.py);
     # an explicit ``threads`` is kept as given
