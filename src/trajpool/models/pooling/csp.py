@@ -18,9 +18,9 @@ class ConvSocialPooling(Pooling):
     The parameters are the two ``nn.Conv2d``'s (checkpoints keep their names), but the convolutions
     run as matrix products over row windows: the first kernel spans all 3 lanes, so each output row
     is one product of the 3 input rows × 3 lanes × H channels, and the grid, laid out rows first, has
-    those 3·3·H numbers side by side (``Tensor.unfold``). Why: on CPU oneDNN's convolution (and its
-    backward) on an 11 × 1 output ran at ~13 GFLOP/s on one core, the same products at ~4× that; the
-    numbers are those of ``F.conv2d`` (``conv2d_reference``, tested)."""
+    those 3·3·H numbers side by side (``Tensor.unfold``). Why: on CPU oneDNN's convolutions on an 11 × 1
+    output are slow; the pooling's forward and backward took 19.8 → 13.4 ms at batch 128 and 156 → 96 ms
+    at 1024 (2 threads, AMD EPYC). The numbers are those of ``F.conv2d`` (``conv2d_reference``, tested)."""
 
     def __init__(self, hidden_dim: int, pos_dim: int, conv_dim: int = 64, out_channels: int = 16) -> None:
         super().__init__()
