@@ -111,8 +111,11 @@ def accumulate(model: PredictingModule, assembler: Callable, indices: np.ndarray
     ``progress``: passed to ``predictions`` (off for validation).
     """
     from trajpool.models.losses import nll_xy
+    from trajpool.models.runtime import keep_freed_memory
 
     device = torch.device(device)
+    if device.type == "cpu":  # each batch's 9-mode buffers reused, not faulted in again (+5-10 % here)
+        keep_freed_memory()
     sums, loss_sum, n = SubsetSums(metric_names=tuple(SAMPLE_METRICS.names())), 0.0, 0
     # at most the threads set now, fewer while other processes hold cores (trajpool/threads.py)
     cpu_share = CpuShare(torch.get_num_threads(), enabled=device.type == "cpu")
