@@ -1,5 +1,6 @@
 """models/runtime.py: glibc keeps freed memory for the next allocation (no page faults per step)."""
 
+import os
 import platform
 import subprocess
 import sys
@@ -24,7 +25,8 @@ print(faults() - before)
 
 
 def _faults(mode: str) -> int:
-    out = subprocess.run([sys.executable, "-c", FAULTS, mode], capture_output=True, text=True, check=True)
+    env = {k: v for k, v in os.environ.items() if k != runtime.KEEP_MEMORY_ENV}
+    out = subprocess.run([sys.executable, "-c", FAULTS, mode], capture_output=True, text=True, check=True, env=env)
     return int(out.stdout.split()[-1])
 
 
@@ -36,7 +38,10 @@ def test_kept_memory_is_not_faulted_in_again():
     assert kept < 2 * pages  # the first one only: the later ones reuse it
 
 
-def test_elsewhere_nothing_is_changed(monkeypatch):
+def test_elsewhere_or_when_asked_nothing_is_changed(monkeypatch):
+    monkeypatch.setenv(runtime.KEEP_MEMORY_ENV, "0")
+    assert runtime.keep_freed_memory() is False
+    monkeypatch.delenv(runtime.KEEP_MEMORY_ENV)
     monkeypatch.setattr(runtime.platform, "libc_ver", lambda: ("", ""))
     assert runtime.keep_freed_memory() is False
     monkeypatch.setattr(runtime.platform, "system", lambda: "Darwin")
