@@ -32,10 +32,10 @@ def _faults(mode: str) -> int:
 
 @pytest.mark.skipif(platform.system() != "Linux" or platform.libc_ver()[0] != "glibc", reason="glibc only")
 def test_kept_memory_is_not_faulted_in_again():
-    pages = 64 * 1024 * 1024 // 4096
+    """By default each of the 8 buffers is a fresh mapping, faulted in page by page (4 KB pages, or
+    2 MB ones where transparent huge pages are always on); kept, only the first one is."""
     default, kept = _faults("default"), _faults("keep")
-    assert default > 6 * pages  # each 64 MB buffer is a fresh mapping, faulted in page by page
-    assert kept < 2 * pages  # the first one only: the later ones reuse it
+    assert default > 0 and kept * 4 < default
 
 
 def test_elsewhere_or_when_asked_nothing_is_changed(monkeypatch):
