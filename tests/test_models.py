@@ -151,7 +151,15 @@ def test_hand_written_lstm_passes_gradcheck():
 def test_csp_products_equal_the_convolutions_values_and_gradients():
     """CSP's row-window products against F.conv2d on the (B, H, 13, 3) social tensor (Deo's soc_enc),
     float64: the pooled vector and the gradients of the neighbour states and of all four parameters."""
+    import torch.nn.functional as F
+
     from trajpool.models.pooling import POOLINGS, PoolingInput
+    from trajpool.models.pooling.grid import social_tensor
+
+    def conv2d_reference(pool, inp):  # Deo's soc_enc on the (B, H, 13 rows, 3 lanes) social tensor
+        x = social_tensor(inp.nbr_h, inp.nbr_mask, inp.nbr_cell).permute(0, 3, 2, 1)
+        x = F.leaky_relu(pool.conv2(F.leaky_relu(pool.conv1(x), 0.1)), 0.1)  # (B, 16, 9, 1)
+        return F.max_pool2d(x, (2, 1), padding=(1, 0)).flatten(1)  # (B, 16, 5, 1) → (B, 80)
 
     torch.manual_seed(3)
     pool = POOLINGS.get("csp")(16, 2).double()
@@ -161,7 +169,7 @@ def test_csp_products_equal_the_convolutions_values_and_gradients():
     cell = torch.randint(-1, 39, (b, k))
     cell[0, :4] = torch.tensor([0, 12, 26, 38])  # the four corners of the grid
     inp = PoolingInput(h, mask | (torch.arange(k) < 4), cell, torch.zeros(b, k, 2, dtype=torch.float64))
-    mine, ref = pool(inp), pool.conv2d_reference(inp)
+    mine, ref = pool(inp), conv2d_reference(pool, inp)
     assert mine.shape == ref.shape == (b, 80) and torch.allclose(mine, ref, atol=1e-12)
     w = torch.randn_like(ref)
     params = [h, pool.conv1.weight, pool.conv1.bias, pool.conv2.weight, pool.conv2.bias]

@@ -91,7 +91,7 @@ class TrajectoryModel(nn.Module):
     mode_onehots: torch.Tensor
     fut_t: torch.Tensor
     hist_t: torch.Tensor
-    ego_mean: torch.Tensor  # ego_input="cartesian" only
+    ego_mean: torch.Tensor  # ego_input other than "native" only
     ego_std: torch.Tensor
     cv_weights: torch.Tensor
 
@@ -180,7 +180,7 @@ class TrajectoryModel(nn.Module):
         return batch.hist_xy - shift
 
     def set_ego_normalization(self, batch: Batch) -> None:
-        """The ego inputs' statistics from a training batch (``ego_input`` "cartesian" or "moving" only)."""
+        """The ego inputs' statistics from a training batch (any ``ego_input`` but "native")."""
         xy = self.ego_xy(batch)
         xy = xy.reshape(-1, xy.shape[-1]).double()
         mean, std = check_stats(xy.mean(0), xy.std(0, unbiased=False).clamp_min(1e-3), xy.shape[-1])

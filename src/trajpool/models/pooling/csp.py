@@ -20,7 +20,7 @@ class ConvSocialPooling(Pooling):
     is one product of the 3 input rows × 3 lanes × H channels, and the grid, laid out rows first, has
     those 3·3·H numbers side by side (``Tensor.unfold``). Why: on CPU oneDNN's convolutions on an 11 × 1
     output are slow; the pooling's forward and backward took 19.8 → 13.4 ms at batch 128 and 156 → 96 ms
-    at 1024 (2 threads, AMD EPYC). The numbers are those of ``F.conv2d`` (``conv2d_reference``, tested)."""
+    at 1024 (2 threads, AMD EPYC). The numbers are those of ``F.conv2d`` (tested)."""
 
     def __init__(self, hidden_dim: int, pos_dim: int, conv_dim: int = 64, out_channels: int = 16) -> None:
         super().__init__()
@@ -42,12 +42,3 @@ class ConvSocialPooling(Pooling):
                                   self.conv2.bias), 0.1)  # (B, 9, 16)
         x = F.max_pool1d(x.transpose(1, 2), 2, padding=1)  # (B, 16, 5)
         return x.flatten(1)  # channel-major, as Deo's (B, 16, 5, 1).flatten
-
-    def conv2d_reference(self, inp: PoolingInput) -> torch.Tensor:
-        """The same pooling with ``F.conv2d`` as in Deo's soc_enc (for the tests)."""
-        grid = social_tensor(inp.nbr_h, inp.nbr_mask, inp.nbr_cell)  # (B, 3, 13, H)
-        x = grid.permute(0, 3, 2, 1)  # (B, H, 13 rows, 3 lanes)
-        x = F.leaky_relu(self.conv1(x), 0.1)  # (B, 64, 11, 1)
-        x = F.leaky_relu(self.conv2(x), 0.1)  # (B, 16, 9, 1)
-        x = F.max_pool2d(x, (2, 1), padding=(1, 0))  # (B, 16, 5, 1)
-        return x.flatten(1)
