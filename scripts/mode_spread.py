@@ -1,10 +1,11 @@
 """Where each lateral mode puts the vehicle: the maneuver-conditioned decoder, read on lane changes.
 
-For the samples of one lateral class (left or right changes) of a split, the mean lateral position x
-at 5 s of the keep, left and right modes (each with the sample's true longitudinal maneuver) against
-the truth's, overall and by the ego's speed at t. A decoder that uses the maneuver moves its left
-mode left of its keep mode and its right mode right of it; one that ignores it puts all three
-together. On the training split this measures what training taught (not what transfers).
+For the samples of one lateral class (left or right changes) of a split whose track reaches t + 5 s,
+the mean lateral position x at 5 s of the keep, left and right modes (each with the sample's true
+longitudinal maneuver) against the truth's, overall and by the ego's speed at t. A decoder that uses
+the maneuver moves its left mode left of its keep mode and its right mode right of it; one that
+ignores it puts all three together. On the training split this measures what training taught (not
+what transfers).
 
     .venv/bin/python scripts/mode_spread.py RUN [RUN …] --data out/benchmark/data-15minx4 \\
         [--split train] [--samples 3000] [--json OUT.json]
@@ -22,7 +23,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from trajpool.constants import LAT_NAMES
+from trajpool.constants import FUT_LEN, LAT_NAMES, LON_NAMES
 from trajpool.data.batch import BatchAssembler
 from trajpool.data.store import open_dataset
 from trajpool.evaluate.evaluate import predictions
@@ -31,14 +32,15 @@ from trajpool.io import write_json_atomic
 from trajpool.models.checkpoint import load_model
 
 SPEED_BANDS = ((0.0, 8.0), (8.0, 16.0), (16.0, float("inf")))  # m/s: stop-and-go, slow, free flow
-STEP_5S = 24  # the 25th future step: t + 5 s
+STEP_5S = FUT_LEN - 1  # the last future step: t + 5 s
 
 
 def mode_spread(model: Any, dataset: Any, split: str = "train", samples: int = 3000,
                 seed: int = 0) -> dict[str, Any]:
     """{class: {"n", "truth", "modes": {lat name: mean x at 5 s}, "bands": [{"speed", "n", "truth",
     "modes"}]}} for the left and right samples of ``split`` (at most ``samples`` of each, drawn with
-    ``seed``); x in metres about O, positive to the right."""
+    ``seed``; "n" counts those whose track reaches t + 5 s, the only ones averaged); x in metres about O,
+    positive to the right."""
     if not getattr(model, "maneuvers", False):
         raise ValueError(f"model {getattr(model, 'name', model)!r} has no maneuver module: it has one mode, "
                          "there is no spread to measure")
@@ -56,11 +58,15 @@ def mode_spread(model: Any, dataset: Any, split: str = "train", samples: int = 3
         for _, batch, pred in predictions(model, assembler, chosen, batch_size=512):
             mean = to_cartesian(pred.mean, pred.representation)  # (B, 9, 25, 2), mode = lat * 3 + lon
             rows = torch.arange(len(batch.lon))
-            xs.append(torch.stack([mean[rows, m * 3 + batch.lon, STEP_5S, 0] for m in range(3)], 1).numpy())
-            valid = batch.fut_mask[:, STEP_5S].numpy()
-            truth.append(np.where(valid, batch.fut_xy[:, STEP_5S, 0].numpy(), np.nan))
-            speed.append(batch.ego_speed.numpy())
+            lon = len(LON_NAMES)
+            x_5s = torch.stack([mean[rows, m * lon + batch.lon, STEP_5S, 0] for m in range(len(LAT_NAMES))], 1)
+            valid = batch.fut_mask[:, STEP_5S]
+            xs.append(x_5s[valid].numpy())
+            truth.append(batch.fut_xy[valid, STEP_5S, 0].numpy())
+            speed.append(batch.ego_speed[valid].numpy())
         x, t, v = np.concatenate(xs), np.concatenate(truth), np.concatenate(speed)
+        if len(x) == 0:
+            continue
         entry = _summary(x, t, np.ones(len(x), bool))
         entry["bands"] = [{"speed": [lo, hi], **_summary(x, t, (v >= lo) & (v < hi))}
                           for lo, hi in SPEED_BANDS if ((v >= lo) & (v < hi)).any()]
@@ -70,7 +76,7 @@ def mode_spread(model: Any, dataset: Any, split: str = "train", samples: int = 3
 
 def _summary(x: np.ndarray, truth: np.ndarray, sel: np.ndarray) -> dict[str, Any]:
     """The samples ``sel``: their number, the truth's mean x and each lateral mode's mean x."""
-    return {"n": int(sel.sum()), "truth": float(np.nanmean(truth[sel])),
+    return {"n": int(sel.sum()), "truth": float(truth[sel].mean()),
             "modes": {name: float(x[sel, m].mean()) for m, name in enumerate(LAT_NAMES)}}
 
 

@@ -5,7 +5,8 @@
 - ``table``: the hand-built maneuver scene (scenes.maneuver_scene) as a track table;
 - ``ds``: the hand-built neighbour scene (scenes.neighbour_scene) as an in-memory dataset;
 - ``dataset``: the synthetic training highway (train_data.make_dataset) prepared on disk;
-- ``small_dataset``: a smaller one (2 vehicles a lane, 12 s), for tests that only need a valid dataset.
+- ``small_dataset``: a smaller one (2 vehicles a lane, 12 s), for tests that only need a valid dataset;
+- ``load_script``: ``load_script("name")`` imports ``scripts/name.py`` (not a package) as a module.
 
 All are module-scoped: built once for each module that uses them. The package is imported inside the
 fixtures, so a module that uses none of them does not import it through this file.
@@ -32,6 +33,20 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def load_script():
+    """The measurement scripts live outside the package: import one by its file name."""
+    import importlib.util
+
+    def load(name: str):
+        spec = importlib.util.spec_from_file_location(name, Path(__file__).parents[1] / "scripts" / f"{name}.py")
+        module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+        spec.loader.exec_module(module)  # type: ignore[union-attr]
+        return module
+
+    return load
 
 
 @pytest.fixture(scope="module")

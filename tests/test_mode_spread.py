@@ -1,13 +1,12 @@
 """scripts/mode_spread.py: the lateral modes' positions at 5 s on lane changes."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from trajpool.constants import FUT_FRAMES
 from trajpool.data.store import open_dataset
 from trajpool.models import create_model
 from trajpool.models.checkpoint import save_model
@@ -15,12 +14,11 @@ from trajpool.models.checkpoint import save_model
 pytestmark = pytest.mark.usefixtures("one_thread")
 
 
-def _script():
-    path = Path(__file__).parents[1] / "scripts" / "mode_spread.py"
-    spec = importlib.util.spec_from_file_location("mode_spread", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)  # type: ignore[union-attr]
-    return mod
+def _reaching_5s(ds, rows: np.ndarray) -> np.ndarray:
+    """Which track rows have a row of the same vehicle 5 s (FUT_FRAMES) later, from the tracks alone."""
+    veh, frame = np.asarray(ds.tracks["vehicle"]), np.asarray(ds.tracks["frame"])
+    ahead = np.minimum(rows + FUT_FRAMES, len(veh) - 1)
+    return (veh[ahead] == veh[rows]) & (frame[ahead] == frame[rows] + FUT_FRAMES)
 
 
 def _model(onehot_gain: float):
@@ -34,40 +32,41 @@ def _model(onehot_gain: float):
     return model
 
 
-def test_a_decoder_that_ignores_the_maneuver_has_no_spread_and_one_that_reads_it_has(dataset):
-    mod = _script()
+def test_a_decoder_that_ignores_the_maneuver_has_no_spread_and_one_that_reads_it_has(dataset, load_script):
+    mod = load_script("mode_spread")
     ds = open_dataset(dataset)
-    lat = np.asarray(ds.samples["lat"])[ds.split_indices("train")]
-    assert (lat == 1).any() and (lat == 2).any()
+    idx = ds.split_indices("train")
+    lat = np.asarray(ds.samples["lat"])[idx]
+    assert 0 < (lat == 1).sum() < 3000 and 0 < (lat == 2).sum() < 3000  # every lane-change sample is used
     blind = mod.mode_spread(_model(0.0), ds, "train")
-    for cls in ("left", "right"):
+    for code, cls in ((1, "left"), (2, "right")):
         m = blind[cls]["modes"]
         assert m["left"] == pytest.approx(m["keep"], abs=1e-6) and m["right"] == pytest.approx(m["keep"], abs=1e-6)
-        assert blind[cls]["n"] == min(int((lat == ("left", "right").index(cls) + 1).sum()), 3000)
+        rows = np.asarray(ds.samples["row"])[idx[lat == code]]
+        assert blind[cls]["n"] == int(_reaching_5s(ds, rows).sum()) > 0  # only samples with a 5 s future count
         assert sum(b["n"] for b in blind[cls]["bands"]) == blind[cls]["n"]
     reading = mod.mode_spread(_model(20.0), ds, "train")
     assert abs(reading["left"]["modes"]["left"] - reading["left"]["modes"]["keep"]) > 1e-3
     assert reading["left"]["truth"] == pytest.approx(blind["left"]["truth"])  # the truth is the data's
 
 
-def test_the_truth_is_the_mean_future_x_of_the_class(dataset):
+def test_the_truth_is_the_mean_future_x_of_the_class(dataset, load_script):
     """Independently of the batch assembly: x at t + 5 s from the dataset's tracks, about the ego at t."""
-    mod = _script()
+    mod = load_script("mode_spread")
     ds = open_dataset(dataset)
     spread = mod.mode_spread(_model(1.0), ds, "train", samples=10**9)
     idx = ds.split_indices("train")
     lat = np.asarray(ds.samples["lat"])[idx]
     rows = np.asarray(ds.samples["row"])[idx[lat == 1]]
+    rows = rows[_reaching_5s(ds, rows)]
     x = np.asarray(ds.tracks["x"])
-    veh = np.asarray(ds.tracks["vehicle"])
-    ahead = np.minimum(rows + 50, len(x) - 1)
-    ok = veh[ahead] == veh[rows]
-    assert ok.any()
-    assert spread["left"]["truth"] == pytest.approx(float(np.mean(x[ahead[ok]] - x[rows[ok]])), abs=1e-3)
+    assert len(rows) and spread["left"]["n"] == len(rows)
+    assert spread["left"]["truth"] == pytest.approx(float(np.mean(x[rows + FUT_FRAMES] - x[rows])), abs=1e-3)
 
 
-def test_the_command_line_writes_the_table_and_json_and_refuses_a_model_without_maneuvers(dataset, tmp_path, capsys):
-    mod = _script()
+def test_the_command_line_writes_the_table_and_json_and_refuses_a_model_without_maneuvers(dataset, tmp_path, capsys,
+                                                                                           load_script):
+    mod = load_script("mode_spread")
     ckpt = tmp_path / "m.pt"
     save_model(_model(1.0), ckpt)
     assert mod.main([str(ckpt), "--data", str(dataset), "--json", str(tmp_path / "s.json")]) == 0

@@ -156,14 +156,8 @@ def test_deo_file_with_noisy_positions_keeps_its_rows_and_gets_fitted_speeds(tmp
     assert np.sqrt(np.mean(err ** 2)) < 0.3
 
 
-def test_noisy_recording_script_adds_position_noise_and_differences_the_speed(tmp_path):
-    import importlib.util
-    from pathlib import Path
-
-    spec = importlib.util.spec_from_file_location("noisy_recording",
-                                                  Path(__file__).parents[1] / "scripts" / "noisy_recording.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)  # type: ignore[union-attr]
+def test_noisy_recording_script_adds_position_noise_and_differences_the_speed(tmp_path, load_script):
+    mod = load_script("noisy_recording")
     src = scenes.neighbour_scene().write(tmp_path / "scene.txt")
     clean = read_tracks(src)
     kept = read_tracks(mod.main([str(src), str(tmp_path / "kept" / "scene.txt"), "--sigma", "0.2"]))
