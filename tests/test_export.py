@@ -129,6 +129,7 @@ def _moving(batch):
 
 @pytest.mark.parametrize("name,kwargs,frame", [
     ("polar_vr", {"anchor": "speed", "lane_context": True}, "fixed"),  # the demo's recipe
+    ("polar_vr", {"anchor": "speed", "lane_context": True, "output_space": "cartesian"}, "fixed"),
     ("polar", {"ego_input": "moving"}, "fixed"),
     ("csp", {"anchor": "cv"}, "moving"),  # hist_xy comes back from moving-frame histories with the speed
     ("csp", {"anchor": "speed"}, "moving"),

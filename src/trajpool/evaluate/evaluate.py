@@ -220,6 +220,7 @@ def evaluate_model(model: PredictingModule, dataset, split: str = "test", horizo
     add_intervals(out, errors, bootstrap, ci_seed)
     out["maneuvers"] = bool(getattr(model, "maneuvers", False))
     out["representation"] = model.representation
+    out["output_space"] = str(getattr(model, "output_space", "native"))
     out["neighbourhood"] = model.neighbourhood
     out["versions"] = all_versions()
     return (out, errors) if return_errors else out

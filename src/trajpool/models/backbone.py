@@ -32,6 +32,12 @@ through its own embedding and normalisation; the neighbours stay in (r, φ[, Vr]
 Why: about O every ego history point lies behind (φ ≈ −π/2), so a lateral drift of 0.5 m moves φ by
 ~0.01 rad against a per-channel std of 1.5 rad set by the neighbours all around: the ego's lateral
 motion is all but invisible to the polar encoder (measured in the README's generalisation section).
+
+``output_space="cartesian"`` (beyond the paper; changes only the polar models) predicts the mixture in
+Cartesian metres about O, as the Cartesian models do, while the inputs and the pooling stay polar. Why: a
+mode's lateral offset in (r, φ) is an angle, so the same lane change is a φ shift that shrinks as 1/r with
+the range the vehicle covers, and both training losses weigh it in rad (the paper's MSE adds m² to rad²);
+in metres a lane change is about one lane width sideways at every speed.
 """
 
 from __future__ import annotations
@@ -59,6 +65,7 @@ DEFAULT_OUTPUT_OFFSET = {"cartesian": (0.0, 0.0), "polar": (0.0, math.pi / 2), "
 NEIGHBOURHOODS = ("grid", "distance")
 ANCHORS = ("none", "cv", "speed")
 EGO_INPUTS = ("native", "cartesian", "moving", "lateral")
+OUTPUT_SPACES = ("native", "cartesian")
 MODE_SELECTIONS = ("true", "all")
 
 
@@ -101,8 +108,10 @@ class TrajectoryModel(nn.Module):
                  output_scale: list[float] | tuple[float, ...] | None = None,
                  pooling_args: dict[str, Any] | None = None, anchor: str = "none",
                  lane_context: bool = False, context_dim: int = 16, maneuver_hidden: int = 0,
-                 ego_input: str = "native") -> None:
+                 ego_input: str = "native", output_space: str = "native") -> None:
         super().__init__()
+        if output_space not in OUTPUT_SPACES:
+            raise ValueError(f"unknown output_space {output_space!r}; valid: {', '.join(OUTPUT_SPACES)}")
         if anchor not in ANCHORS:
             raise ValueError(f"unknown anchor {anchor!r}; valid: {', '.join(ANCHORS)}")
         if ego_input not in EGO_INPUTS:
@@ -123,16 +132,20 @@ class TrajectoryModel(nn.Module):
         self.angle_encoding = angle_encoding
         self.lane_context = bool(lane_context)
         self.input_dim = input_dim(representation, angle_encoding)
-        self.output_dim = output_dim(representation)
+        self.output_space = output_space
+        # the space of the predicted distribution: the inputs' (the paper) or Cartesian metres (see output_space)
+        self.output_representation = representation if output_space == "native" else "cartesian"
+        self.output_dim = output_dim(self.output_representation)
         self.config: dict[str, Any] = {}  # set by the registry entry (the constructor arguments)
 
-        scale = tuple(output_scale) if output_scale is not None else DEFAULT_OUTPUT_SCALE[representation]
+        out_rep = self.output_representation
+        scale = tuple(output_scale) if output_scale is not None else DEFAULT_OUTPUT_SCALE[out_rep]
         if len(scale) != self.output_dim or any(s <= 0 for s in scale):
             raise ValueError(f"output_scale needs {self.output_dim} positive numbers, got {list(scale)}")
         self.register_buffer("in_mean", torch.zeros(self.input_dim))
         self.register_buffer("in_std", torch.ones(self.input_dim))
         self.register_buffer("out_scale", torch.tensor(scale, dtype=torch.float32))
-        self.register_buffer("out_offset", torch.tensor(DEFAULT_OUTPUT_OFFSET[representation]))
+        self.register_buffer("out_offset", torch.tensor(DEFAULT_OUTPUT_OFFSET[out_rep]))
         self.register_buffer("mode_onehots", _all_mode_onehots(), persistent=False)
         self.register_buffer("fut_t", torch.arange(1, FUT_LEN + 1, dtype=torch.float32) * MODEL_DT, persistent=False)
         self.register_buffer("hist_t", torch.arange(1 - HIST_LEN, 1, dtype=torch.float32) * MODEL_DT,
@@ -250,7 +263,7 @@ class TrajectoryModel(nn.Module):
             cv_xy = batch.ego_speed.view(-1, 1, 1) * self.fut_t.view(1, -1, 1) * direction  # (B, 25, 2) m
         else:
             cv_xy = constant_velocity_xy(batch.hist_xy, self.fut_t, self.cv_weights)  # (B, 25, 2) m
-        if self.representation == "cartesian":
+        if self.output_representation == "cartesian":
             return cv_xy
         off = cart_to_polar(cv_xy, batch.ego_heading.view(-1, 1))  # (B, 25, 2) (r, φ)
         if self.output_dim == 3:
@@ -303,5 +316,5 @@ class TrajectoryModel(nn.Module):
                 lp_lon = F.log_softmax(lon_logits, dim=1)
                 log_w = (lp_lat.unsqueeze(2) + lp_lon.unsqueeze(1)).reshape(b, m)  # lat*3 + lon
         d = self.output_dim
-        return Prediction(self.representation, mean.view(b, m, FUT_LEN, d), tril.view(b, m, FUT_LEN, d, d),
+        return Prediction(self.output_representation, mean.view(b, m, FUT_LEN, d), tril.view(b, m, FUT_LEN, d, d),
                           log_w, lat_logits, lon_logits)

@@ -17,7 +17,7 @@ from trajpool.models.registry import MODELS
 COMMON = {"neighbourhood": "distance", "maneuvers": False, "angle_encoding": "raw", "embed_dim": 32,
           "enc_dim": 64, "dyn_dim": 32, "dec_dim": 128, "output_scale": None,
           "anchor": "none", "lane_context": False, "context_dim": 16, "maneuver_hidden": 0,
-          "ego_input": "native"}
+          "ego_input": "native", "output_space": "native"}
 
 
 def _plain(value: Any) -> Any:
