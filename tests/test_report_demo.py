@@ -64,7 +64,7 @@ def test_prepare_is_reused_only_when_current(tmp_path, caplog):
             raise AssertionError("a stale dataset was reused")
         except InputError as exc:
             assert "missing.txt" in str(exc)
-    assert "other versions (heading)" in caplog.text
+    assert "out of date (heading)" in caplog.text
 
 
 def test_cross_scene_sets_are_prepared_all_test_and_passed_to_the_benchmark(tmp_path, monkeypatch):
@@ -98,3 +98,54 @@ def test_cross_scene_sets_are_prepared_all_test_and_passed_to_the_benchmark(tmp_
     spec = demo.benchmark_spec(Path("d"), Path("b"), budget, tuple(sets))
     assert spec.test_data == (str(sets[0]),)
     assert demo.BENCHMARK.cross_scenes and all(lc == "lc2013" for *_, lc in demo.BENCHMARK.cross_scenes)
+
+
+def test_a_scene_simulated_again_is_prepared_again(tmp_path, monkeypatch):
+    """The demo reuses a prepared dataset only while its input files are as they were when it was made
+    (size, modification time): a cross-scene file simulated again (e.g. with the LC2013 lane-change
+    ramp) is prepared again, and an LC2013 file from before the ramp is simulated again."""
+    import json
+    import os
+
+    import trajpool.data.store as store
+    from train_data import make_tracks
+    from trajpool.data.store import _input_record, open_dataset, write_dataset
+
+    src = tmp_path / "scene.txt"
+    src.write_text("rows\n")
+    data = tmp_path / "data"
+    write_dataset(make_tracks(per_lane=3, frames=120), data)
+    meta = json.loads((data / "meta.json").read_text())
+    meta["inputs"] = [_input_record(src)]
+    (data / "meta.json").write_text(json.dumps(meta))
+    assert open_dataset(data).changed_inputs() == []
+    prepared = []
+    monkeypatch.setattr(store, "prepare", lambda files, out, config=None: prepared.append(out) or out)
+    split = open_dataset(data).config.split
+    assert demo._prepare([src], data, split=split) == data and prepared == []  # reused
+    src.write_text("other rows\n")
+    os.utime(src, (1e9, 1e9))
+    assert open_dataset(data).changed_inputs() == [str(src.resolve())]
+    demo._prepare([src], data, split=split)
+    assert prepared == [data]
+    src.unlink()
+    assert open_dataset(data).changed_inputs() == [str(src.resolve())]
+
+    sims = []
+    import trajpool.sim.simulate as sim
+
+    class Result:
+        path = tmp_path / "sim" / "us101-sim-s21.txt"
+
+    monkeypatch.setattr(sim, "simulate", lambda *a, **kw: sims.append(kw) or Result())
+    sim_dir = tmp_path / "sim"
+    sim_dir.mkdir()
+    (sim_dir / "us101-sim-s21.txt").write_text("x")
+    sidecar = sim_dir / "us101-sim-s21.json"
+    old = {"minutes": 10.0, "seed": 21, "demand_scale": 1.3, "lc_model": "lc2013", "warmup_s": 180.0}
+    sidecar.write_text(json.dumps({"options": old}))  # from before the ramp: instantaneous changes
+    demo._simulate_scene("us101", 21, 10.0, sim_dir, 1.3, "lc2013")
+    assert len(sims) == 1
+    sidecar.write_text(json.dumps({"options": {**old, "lc_duration_s": 3.0}}))
+    assert demo._simulate_scene("us101", 21, 10.0, sim_dir, 1.3, "lc2013") == sim_dir / "us101-sim-s21.txt"
+    assert len(sims) == 1  # reused

@@ -66,7 +66,7 @@ def test_file_names_and_sidecar(us101):
     assert meta["scene"] == "us101" and meta["location"] == "us101"
     assert meta["lane_roles"] == {str(k): v for k, v in US101_LANE_ROLES.items()}
     assert meta["options"] == {"minutes": 1.0, "seed": 3, "demand_scale": 1.0, "lc_model": "sl2015",
-                               "warmup_s": WARMUP}
+                               "lc_duration_s": None, "warmup_s": WARMUP}
     assert meta["sumo_version"][0].isdigit()
     cols = load(result.path)
     assert meta["counts"]["rows"] == len(cols["Vehicle_ID"])
@@ -201,6 +201,45 @@ def test_same_seed_same_bytes_other_seed_differs(tmp_path):
     cols = load(a.path)
     off = np.abs(cols["Local_X"] * FT - (cols["Lane_ID"] - 0.5) * 3.66)
     assert np.median(off) < 0.01
+
+
+def _lateral_steps(cols: dict) -> tuple[np.ndarray, np.ndarray]:
+    """(|Δx| m between consecutive frames of a vehicle, whether its lane id changed there)."""
+    order = np.lexsort((cols["Frame_ID"], cols["Vehicle_ID"]))
+    veh, frame = cols["Vehicle_ID"][order], cols["Frame_ID"][order]
+    x, lane = cols["Local_X"][order] * FT, cols["Lane_ID"][order]
+    same = (veh[1:] == veh[:-1]) & (frame[1:] == frame[:-1] + 1)
+    return np.abs(np.diff(x))[same], (np.diff(lane) != 0)[same]
+
+
+def test_lc2013_lane_changes_are_a_lateral_ramp_not_a_jump(tmp_path):
+    """By default an LC2013 change moves the vehicle 3.66 m sideways in 3 s (1.22 m/s: 0.122 m a frame),
+    the lane id switching on the way; lc_duration=0 is SUMO's own one-step jump to the next lane centre,
+    which no recorded vehicle makes. The sidecar says which."""
+    from trajpool.sim.simulate import simulate
+
+    ramp = simulate("i80", tmp_path / "ramp", minutes=0.5, seed=11, warmup=30.0, lc_model="lc2013")
+    jump = simulate("i80", tmp_path / "jump", minutes=0.5, seed=11, warmup=30.0, lc_model="lc2013", lc_duration=0)
+    assert ramp.meta["options"]["lc_duration_s"] == 3.0 and jump.meta["options"]["lc_duration_s"] == 0.0
+    dx, changed = _lateral_steps(load(ramp.path))
+    assert changed.sum() >= 5
+    assert dx.max() < 3.66 / 3.0 * 0.1 * 1.05  # never faster than the ramp
+    np.testing.assert_allclose(np.median(dx[changed]), 0.122, atol=0.01)  # mid-ramp where the lane id switches
+    dx, changed = _lateral_steps(load(jump.path))
+    assert changed.sum() >= 5 and np.all(dx[changed] > 3.5)  # the whole lane width within one frame
+
+
+def test_lc_duration_is_checked():
+    from trajpool.errors import TrajpoolError
+    from trajpool.sim.run import LC_DURATION, lane_change_duration
+
+    assert lane_change_duration("lc2013") == LC_DURATION == 3.0
+    assert lane_change_duration("lc2013", 1.5) == 1.5 and lane_change_duration("sl2015") is None
+    with pytest.raises(TrajpoolError, match="for --lc-model lc2013"):
+        lane_change_duration("sl2015", 2.0)
+    for bad in (-1.0, float("nan"), 90.0):
+        with pytest.raises(TrajpoolError, match="must be in"):
+            lane_change_duration("lc2013", bad)
 
 
 def test_lane_numbering_matches_geometry(tmp_path):

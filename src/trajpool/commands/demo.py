@@ -106,14 +106,18 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def _simulate_scene(scene: str, seed: int, minutes: float, sim_dir: Path, demand_scale: float = 1.0,
                     lc_model: str = "sl2015") -> Path:
     """The NGSIM text file of one scene, simulated unless a file with the same options exists."""
+    from trajpool.sim.run import lane_change_duration
     from trajpool.sim.simulate import output_stem, simulate
 
     stem = output_stem(scene, seed)
     path, sidecar = sim_dir / f"{stem}.txt", sim_dir / f"{stem}.json"
     if path.exists() and sidecar.exists():
         opts = json.loads(sidecar.read_text()).get("options", {})
-        if (float(opts.get("minutes", -1)), float(opts.get("demand_scale", 1.0)), opts.get("lc_model", "sl2015")) \
-                == (minutes, demand_scale, lc_model):
+        # an LC2013 file from before lc_duration was simulated with instantaneous lane changes (0 s)
+        old_duration = None if opts.get("lc_model", "sl2015") == "sl2015" else 0.0
+        if (float(opts.get("minutes", -1)), float(opts.get("demand_scale", 1.0)), opts.get("lc_model", "sl2015"),
+                opts.get("lc_duration_s", old_duration)) == (minutes, demand_scale, lc_model,
+                                                             lane_change_duration(lc_model)):
             log.info("demo: reusing %s", path)
             return path
     log.info("demo: simulating %s for %g min (seed %d, demand ×%g, %s)", scene, minutes, seed, demand_scale, lc_model)
@@ -136,20 +140,21 @@ def _cross_sets(budget: Budget, out: Path) -> list[Path]:
 
 def _prepare(files: list[Path], data_dir: Path, split: SplitMethod = "vehicle") -> Path:
     """The dataset of ``files``: reused when it was made by the current data versions with the same
-    split, else rebuilt."""
+    split from the files as they are now, else rebuilt."""
     from trajpool.data.store import PrepareConfig, open_dataset, prepare
     from trajpool.errors import InputError
 
     if (data_dir / "meta.json").exists():
         try:
             ds = open_dataset(data_dir)
-            stale = ds.stale_versions() + ([f"split {ds.config.split}"] if ds.config.split != split else [])
+            stale = ds.stale_versions() + ([f"split {ds.config.split}"] if ds.config.split != split else []) \
+                + [f"input {p} changed" for p in ds.changed_inputs()]
         except InputError as exc:  # an older format or a damaged folder: the demo owns it, rebuild
             stale = [str(exc)]
         if not stale:
             log.info("demo: reusing dataset %s", data_dir)
             return data_dir
-        log.info("demo: dataset %s was made by other versions (%s); preparing it again", data_dir, ", ".join(stale))
+        log.info("demo: dataset %s is out of date (%s); preparing it again", data_dir, ", ".join(stale))
     log.info("demo: preparing %s", data_dir)
     return prepare(files, data_dir, config=PrepareConfig(split=split))
 

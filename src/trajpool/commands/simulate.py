@@ -22,6 +22,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lc-model", default="sl2015", choices=("sl2015", "lc2013"),
                         help="sl2015: sub-lane model, realistic lateral motion (default); "
                              "lc2013: lane-centred, about 3x faster")
+    parser.add_argument("--lc-duration", type=float, default=None, metavar="S",
+                        help="lc2013 only: seconds a lane change takes, a straight lateral ramp (default 3; "
+                             "0: SUMO's instantaneous change, a one-step jump to the next lane)")
     parser.add_argument("--warmup", type=float, default=None, metavar="S",
                         help="unrecorded warm-up in seconds (default: the scene's, 180 s)")
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
@@ -33,7 +36,8 @@ def run(args: argparse.Namespace) -> int:
     from trajpool.sim.simulate import simulate
 
     result = simulate(args.scene, args.out, minutes=args.minutes, seed=args.seed, demand_scale=args.demand_scale,
-                      lc_model=args.lc_model, warmup=args.warmup, keep_work=args.keep_work)
+                      lc_model=args.lc_model, warmup=args.warmup, keep_work=args.keep_work,
+                      lc_duration=args.lc_duration)
     if args.json:
         print(json.dumps(result.meta, indent=2))
     else:

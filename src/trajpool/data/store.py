@@ -444,6 +444,19 @@ class Dataset:
         dataset made before versioning): its labels, headings or layout are not what this code makes."""
         return stale_keys(self.meta.get("versions"), DATA_VERSIONS)
 
+    def changed_inputs(self) -> list[str]:
+        """The recorded input files that are gone or differ in size or modification time from when this
+        dataset was made: it no longer shows what they hold (e.g. a scene simulated again)."""
+        changed = []
+        for rec in self.meta.get("inputs", []):
+            if not isinstance(rec, dict) or "path" not in rec:
+                continue
+            path = Path(rec["path"])
+            now = _input_record(path) if path.exists() else None
+            if now is None or now["size"] != rec.get("size") or now["mtime"] != rec.get("mtime"):
+                changed.append(str(path))
+        return changed
+
     def rebuild_command(self) -> str:
         """The one ``trajpool prepare`` command that makes this dataset again with the current code."""
         return rebuild_command(self.meta, self.path)

@@ -29,6 +29,11 @@ INSTALL_HINT = "Eclipse SUMO is not installed; install it with: pip install 'tra
 STEP = 0.1  # s, NGSIM's 10 Hz
 LC_MODELS = ("sl2015", "lc2013")
 LATERAL_RESOLUTION = 0.4  # m, switches SUMO to the sub-lane model SL2015
+# s, how long an LC2013 lane change takes (SUMO's --lanechange.duration: a straight lateral ramp, 3.66 m in
+# 3 s = 1.2 m/s). SUMO's own default, 0, moves the vehicle to the next lane centre within one 0.1 s step:
+# a 3.66 m lateral jump that no recorded vehicle makes, which broke the heading and every constant-velocity
+# estimate of the samples after it (README, "Generalisation"). 0 keeps that behaviour.
+LC_DURATION = 3.0
 
 
 class SumoMissingError(TrajpoolError):
@@ -84,6 +89,7 @@ class SumoRun:
     duration: float
     vehicles_scheduled: int
     version: str
+    lc_duration: float | None = None  # s, LC2013's lane-change duration (None for SL2015)
 
 
 STEP_LOG = re.compile(rb"Step #([0-9]+(?:\.[0-9]+)?)[\r\n]")
@@ -119,10 +125,13 @@ def run_with_progress(cmd: list[str], work: Path, end: float, desc: str) -> tupl
 
 
 def run_sumo(scene: Scene, work: Path, *, minutes: float, seed: int, demand_scale: float = 1.0,
-             lc_model: str = "sl2015", warmup: float | None = None) -> SumoRun:
-    """Build the network and routes in ``work`` and simulate warm-up + ``minutes`` recorded minutes."""
+             lc_model: str = "sl2015", warmup: float | None = None, lc_duration: float | None = None) -> SumoRun:
+    """Build the network and routes in ``work`` and simulate warm-up + ``minutes`` recorded minutes.
+
+    ``lc_duration`` (s, LC2013 only; default ``LC_DURATION``): how long a lane change takes."""
     if lc_model not in LC_MODELS:
         raise TrajpoolError(f"unknown lane-change model {lc_model!r}; valid: {', '.join(LC_MODELS)}")
+    lc_duration = lane_change_duration(lc_model, lc_duration)
     if minutes <= 0:
         raise TrajpoolError(f"--minutes must be positive, got {minutes}")
     if demand_scale <= 0:
@@ -151,6 +160,8 @@ def run_sumo(scene: Scene, work: Path, *, minutes: float, seed: int, demand_scal
            "--no-warnings", "true"]
     if sublane:
         cmd += ["--lateral-resolution", f"{LATERAL_RESOLUTION}"]
+    elif lc_duration:
+        cmd += ["--lanechange.duration", f"{lc_duration:g}"]
     if not binaries.parquet:  # XML writes 2 decimals by default; keep millimetres like parquet's doubles
         cmd += ["--precision", "4"]
     log.info("sumo: %s, %.0f s warm-up + %.0f s recorded, %d vehicles scheduled, %s",
@@ -158,4 +169,18 @@ def run_sumo(scene: Scene, work: Path, *, minutes: float, seed: int, demand_scal
     returncode, stderr = run_with_progress(cmd, work, end, f"simulate {scene.name}")
     if returncode != 0:
         raise TrajpoolError(f"sumo failed ({returncode}): {stderr.strip()[-2000:]}")
-    return SumoRun(network, fcd, lc, warmup, duration, n, binaries.version)
+    return SumoRun(network, fcd, lc, warmup, duration, n, binaries.version, lc_duration)
+
+
+def lane_change_duration(lc_model: str, lc_duration: float | None = None) -> float | None:
+    """The lane-change duration (s) a run of ``lc_model`` uses: ``LC_DURATION`` unless given for LC2013;
+    None for SL2015, whose sub-lane model moves vehicles sideways at its own lateral speeds."""
+    if lc_model == "sl2015":
+        if lc_duration is not None:
+            raise TrajpoolError("--lc-duration is for --lc-model lc2013: the sub-lane model SL2015 sets its own "
+                                "lateral speeds")
+        return None
+    value = LC_DURATION if lc_duration is None else float(lc_duration)
+    if not (value >= 0 and value < 60):  # also refuses NaN
+        raise TrajpoolError(f"--lc-duration must be in [0, 60) s, got {lc_duration}")
+    return value

@@ -40,9 +40,11 @@ def output_stem(scene: str, seed: int) -> str:
 
 
 def simulate(scene: str, out_dir: str | Path, *, minutes: float = 15.0, seed: int = 0, demand_scale: float = 1.0,
-             lc_model: str = "sl2015", warmup: float | None = None, keep_work: str | Path | None = None) -> SimResult:
+             lc_model: str = "sl2015", warmup: float | None = None, keep_work: str | Path | None = None,
+             lc_duration: float | None = None) -> SimResult:
     """Simulate ``minutes`` recorded minutes of ``scene`` and write the NGSIM file and its sidecar.
 
+    ``lc_duration`` (s, LC2013 only): how long a lane change takes (``run.LC_DURATION`` by default).
     ``warmup`` (s, unrecorded) defaults to the scene's; ``keep_work`` keeps SUMO's files (network,
     routes, FCD, lane-change log) in that folder instead of a temporary one.
     """
@@ -54,7 +56,7 @@ def simulate(scene: str, out_dir: str | Path, *, minutes: float = 15.0, seed: in
     with tempfile.TemporaryDirectory(prefix="trajpool-sim-") as tmp:
         work = Path(keep_work) if keep_work is not None else Path(tmp)
         run = run_sumo(sc, work, minutes=minutes, seed=seed, demand_scale=demand_scale, lc_model=lc_model,
-                       warmup=warmup)
+                       warmup=warmup, lc_duration=lc_duration)
         conv = fcd_to_ngsim(run.fcd_file, run.network, sc, run.warmup)
         sumo_lc = sumo_lane_changes(run.lanechange_file, run.network, run.warmup, run.warmup + run.duration)
     cols = conv.columns
@@ -70,7 +72,7 @@ def simulate(scene: str, out_dir: str | Path, *, minutes: float = 15.0, seed: in
         "format": "trajpool-sim", "trajpool_version": __version__, "scene": scene, "location": sc.location,
         "lane_roles": {str(k): v for k, v in sorted(sc.lane_roles.items())},
         "options": {"minutes": minutes, "seed": int(seed), "demand_scale": demand_scale, "lc_model": lc_model,
-                    "warmup_s": run.warmup},
+                    "lc_duration_s": run.lc_duration, "warmup_s": run.warmup},
         "sumo_version": run.version, "frame_rate": 10.0,
         "study_area": {"length_m": sc.study_length, "lane_width_m": sc.lane_width},
         "conventions": {
