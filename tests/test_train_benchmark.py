@@ -185,3 +185,26 @@ def test_scoped_overrides_apply_by_variant_or_representation() -> None:
     spec = BenchmarkSpec(data="d", out="o", overrides=("cartesian:frame=moving",))
     assert variant_config(spec, "csp", 0).features.frame == "moving"
     assert variant_config(spec, "polar_vr", 0).features.frame == "fixed"
+
+
+def test_a_dataset_prepared_again_in_the_same_folder_is_evaluated_again(tmp_path: Path) -> None:
+    """An evaluation is reused only for the dataset it was made on: a cross-scene set prepared again at
+    the same path (say, simulated again) is another dataset, and its results are computed again."""
+    import time
+
+    data = make_dataset(tmp_path / "ds")
+    other = make_dataset(tmp_path / "unseen", seed=3)
+    out = tmp_path / "bench"
+    args = _tiny(data, out, "--models", "cv", "--test-data", str(other))
+    assert cli_main(args) == 0
+    result = out / "cross" / "unseen" / "results" / "cv.json"
+    first = json.loads(result.read_text())
+    main_mtime = (out / "results" / "cv.json").stat().st_mtime
+    assert cli_main(args) == 0 and json.loads(result.read_text()) == first  # the same dataset: reused
+    time.sleep(1.1)  # "created" has a resolution of one second
+    make_dataset(tmp_path / "unseen", seed=4)
+    assert cli_main(args) == 0
+    again = json.loads(result.read_text())
+    assert again["data_created"] != first["data_created"]
+    assert again["subsets"]["overall"]["rmse"] != first["subsets"]["overall"]["rmse"]
+    assert (out / "results" / "cv.json").stat().st_mtime == main_mtime  # the training scenes' results kept

@@ -201,8 +201,10 @@ def train_or_reuse(spec: BenchmarkSpec, variant: str, seed: int, dataset_version
 # --- evaluation --------------------------------------------------------------------------------------
 
 def _eval_settings(spec: BenchmarkSpec, dataset) -> dict[str, Any]:
-    """What an evaluation's numbers depend on besides the checkpoint (compared before reusing one)."""
-    return {"data": str(dataset.path), "stride": spec.eval_stride, "versions": all_versions()}
+    """What an evaluation's numbers depend on besides the checkpoint (compared before reusing one): the
+    dataset by path and by when it was made (one prepared again in the same folder is another dataset)."""
+    return {"data": str(dataset.path), "data_created": dataset.meta.get("created"), "stride": spec.eval_stride,
+            "versions": all_versions()}
 
 
 def _same_bootstrap(res: dict[str, Any], spec: BenchmarkSpec) -> bool:
