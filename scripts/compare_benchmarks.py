@@ -5,13 +5,14 @@ option (``trajpool benchmark … --out B key=value``) and once without (``--out 
 and seeds, then
 
     .venv/bin/python scripts/compare_benchmarks.py A B [--variant polar_vr] [--variant-b NAME] \\
-        [--bootstrap 1000] [--json OUT.json]
+        [--bootstrap 1000] [--seconds 3,5] [--json OUT.json]
 
 For the test split and every cross-scene set that both folders evaluated (``cross/<set>/``), and every
-subset (overall, keep, merge, left, right), it prints the RMSE at 3 s and 5 s of each folder's variant
+subset (overall, keep, merge, left, right), it prints the RMSE at 3 s and 5 s (`--seconds`) of each folder's variant
 × CV (A's ``cv``; the mean over the training seeds ± their sd) and the paired difference B − A of the
 seed-mean RMSE in metres with its 95 % vehicle-bootstrap interval (``paired_difference_ci``: both on
-the same resamples of vehicles). An interval that holds 0 is a tie.
+the same resamples of vehicles). An interval that holds 0 is a tie. ``A A --variant cv --variant-b
+polar_vr`` pairs a variant with CV in one folder.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from trajpool.evaluate.bootstrap import check_same_samples, paired_difference_ci
 from trajpool.evaluate.samples import SUBSETS, SampleErrors
 from trajpool.io import write_json_atomic
 
-SECONDS = (3, 5)  # the horizons reported (the paper's tables stop at 5 s)
+SECONDS = (3, 5)  # the horizons reported by default (the paper's tables stop at 5 s)
 
 
 def variant_errors(results: Path, variant: str) -> list[SampleErrors]:
@@ -52,16 +53,19 @@ def result_sets(bench: Path) -> dict[str, Path]:
 
 
 def compare(a: Path, b: Path, variant: str, variant_b: str | None = None, n_boot: int = 1000,
-            seed: int = 0) -> dict[str, Any]:
+            seed: int = 0, seconds: tuple[int, ...] = SECONDS) -> dict[str, Any]:
     """{set: {subset: {"vehicles", "samples", "a": {"rmse", "sd", "ratio"}, "b": {…}, "diff", "ci"}}} at
-    ``SECONDS`` (lists of 2), for the sets both folders evaluated; ratios to A's ``cv``."""
+    ``seconds`` (a list per horizon), for the sets both folders evaluated; ratios to A's ``cv``. With
+    ``a == b`` and ``variant="cv"`` it pairs ``variant_b`` with CV."""
+    if not seconds or any(not 1 <= t <= 5 for t in seconds):
+        raise ValueError(f"seconds must be within 1–5, got {list(seconds)}")
     variant_b = variant_b or variant
     sets_a, sets_b = result_sets(a), result_sets(b)
     common = [s for s in sets_a if s in sets_b]
     if not common:
         raise ValueError(f"{a} and {b} share no evaluated set")
-    cols = np.asarray(SECONDS) - 1
-    out: dict[str, Any] = {}
+    cols = np.asarray(seconds) - 1
+    out: dict[str, Any] = {"seconds": list(seconds)}
     for name in common:
         ea, eb = variant_errors(sets_a[name], variant), variant_errors(sets_b[name], variant_b)
         cv = variant_errors(sets_a[name], "cv")
@@ -99,18 +103,23 @@ def _verdict(lo: float, hi: float) -> str:
 
 
 def markdown(table: dict[str, Any], a: str, b: str) -> str:
-    lines = [f"A = {a}, B = {b}; × CV at 3 s / 5 s (mean ± sd over seeds); B − A in m with its paired 95 % "
-             "vehicle-bootstrap interval", ""]
+    secs = table["seconds"]
+    at = " / ".join(f"{t} s" for t in secs)
+    lines = [f"A = {a}, B = {b}; × CV at {at} (mean over seeds; ± the seeds' sd at {secs[-1]} s); B − A in m "
+             "with its paired 95 % vehicle-bootstrap interval", ""]
     for name, rows in table.items():
-        lines += [f"### {name}", "", "| subset | vehicles | A × CV | B × CV | B − A at 3 s | B − A at 5 s | at 5 s |",
-                  "|---|---|---|---|---|---|---|"]
+        if name == "seconds":
+            continue
+        lines += [f"### {name}", "",
+                  "| subset | vehicles | A × CV | B × CV | " + " | ".join(f"B − A at {t} s" for t in secs)
+                  + f" | at {secs[-1]} s |", "|---|---|---|---|" + "---|" * len(secs) + "---|"]
         for subset, r in rows.items():
             def ratio(s: dict[str, Any]) -> str:
-                sd = s["sd"][1] / s["rmse"][1] * s["ratio"][1] if np.isfinite(s["sd"][1]) else float("nan")
-                return f"{s['ratio'][0]:.3f} / {s['ratio'][1]:.3f} ± {sd:.3f}"
+                sd = s["sd"][-1] / s["rmse"][-1] * s["ratio"][-1] if np.isfinite(s["sd"][-1]) else float("nan")
+                return " / ".join(f"{v:.3f}" for v in s["ratio"]) + f" ± {sd:.3f}"
             diffs = [f"{d:+.2f} [{lo:+.2f}, {hi:+.2f}]" for d, (lo, hi) in zip(r["diff"], r["ci"])]
-            lines.append(f"| {subset} | {r['vehicles']} | {ratio(r['a'])} | {ratio(r['b'])} | {diffs[0]} | "
-                         f"{diffs[1]} | {_verdict(*r['ci'][1])} |")
+            lines.append(f"| {subset} | {r['vehicles']} | {ratio(r['a'])} | {ratio(r['b'])} | " + " | ".join(diffs)
+                         + f" | {_verdict(*r['ci'][-1])} |")
         lines.append("")
     return "\n".join(lines)
 
@@ -123,10 +132,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--variant-b", default=None, help="B's variant, when it has another name")
     parser.add_argument("--bootstrap", type=int, default=1000, help="vehicle resamples (default 1000)")
     parser.add_argument("--ci-seed", type=int, default=0)
+    parser.add_argument("--seconds", default="3,5", help="horizons in s, comma-separated (default 3,5)")
     parser.add_argument("--json", type=Path, default=None, help="also write the numbers here")
     args = parser.parse_args(argv)
     try:
-        table = compare(args.a, args.b, args.variant, args.variant_b, args.bootstrap, args.ci_seed)
+        seconds = tuple(int(t) for t in args.seconds.split(","))
+        table = compare(args.a, args.b, args.variant, args.variant_b, args.bootstrap, args.ci_seed, seconds)
     except (FileNotFoundError, ValueError) as exc:
         parser.exit(2, f"compare_benchmarks: {exc}\n")
     print(markdown(table, str(args.a), str(args.b)))

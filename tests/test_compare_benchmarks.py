@@ -41,7 +41,7 @@ def test_a_uniformly_better_option_is_measured_exactly(cmp, tmp_path):
     a = _bench(tmp_path / "a", {"polar_vr": [1.0, 1.0], "cv": [4.0]}, cross=("us101",))
     b = _bench(tmp_path / "b", {"polar_vr": [0.81, 0.81]}, cross=("us101", "only-in-b"))
     table = cmp.compare(a, b, "polar_vr", n_boot=200)
-    assert list(table) == ["test", "us101"]  # the sets both evaluated
+    assert list(table) == ["seconds", "test", "us101"] and table["seconds"] == [3, 5]  # the sets both evaluated
     e = _errors()
     for subset in ("overall", "keep", "left"):
         rows = e.rows(subset)
@@ -84,3 +84,20 @@ def test_errors_name_what_is_missing_or_different(cmp, tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         cmp.main([str(a), str(tmp_path / "nothing")])
     assert exc.value.code == 2 and "no errors of 'polar_vr'" in capsys.readouterr().err
+    for bad in ("0,5", "3,six"):
+        with pytest.raises(SystemExit) as exc:
+            cmp.main([str(a), str(a), "--seconds", bad])
+        assert exc.value.code == 2
+
+
+def test_a_variant_against_cv_at_every_second(cmp, tmp_path, capsys):
+    """``A A --variant cv --variant-b X``: X paired with CV in one folder, at the horizons asked for."""
+    a = _bench(tmp_path / "a", {"polar_vr": [0.25, 0.25], "cv": [1.0]})
+    assert cmp.main([str(a), str(a), "--variant", "cv", "--variant-b", "polar_vr", "--seconds", "3,4,5",
+                     "--bootstrap", "100"]) == 0
+    out = capsys.readouterr().out
+    assert "B − A at 4 s" in out and "B better" in out
+    table = cmp.compare(a, a, "cv", "polar_vr", n_boot=0, seconds=(1, 4))
+    r = table["test"]["overall"]
+    np.testing.assert_allclose(r["b"]["ratio"], [0.5, 0.5], rtol=1e-6)  # √0.25 of CV's RMSE
+    np.testing.assert_allclose(r["diff"], np.multiply(r["a"]["rmse"], -0.5), rtol=1e-6)
