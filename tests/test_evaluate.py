@@ -338,3 +338,25 @@ def test_maneuver_metrics_end_to_end_layout_weights_and_strict_json(dataset: Pat
     assert set(real["maneuver_metrics"]) == {"lat", "lon"} and real["maneuver_accuracy"] is not None
     json.dumps(real, allow_nan=False)
     assert evaluate_model(create_model("cv"), ds, "test", bootstrap=0)["maneuver_metrics"] is None
+
+
+def test_a_polar_model_in_metres_is_evaluated_like_the_others(dataset: Path) -> None:
+    """output_space="cartesian": the JSON says so, and its errors are those of the same point reached
+    through the native (r, φ) output (a zero last layer: both predict the speed anchor)."""
+    from trajpool.data.store import open_dataset
+    from trajpool.models import create_model
+
+    ds = open_dataset(dataset)
+    results = []
+    for space in ("cartesian", "native"):
+        model = create_model("polar", maneuvers=True, anchor="speed", output_space=space)
+        with torch.no_grad():
+            model.out.weight.zero_()
+            model.out.bias.zero_()
+        results.append(evaluate_model(model, ds, split="test", bootstrap=0))
+    metres, native = results
+    assert metres["output_space"] == "cartesian" and metres["representation"] == "polar"
+    assert native["output_space"] == "native"
+    assert all(v is not None and v > 0 for v in metres["subsets"]["overall"]["rmse"])
+    np.testing.assert_allclose(metres["subsets"]["overall"]["rmse"], native["subsets"]["overall"]["rmse"],
+                               rtol=1e-4)
