@@ -89,6 +89,26 @@ def test_errors() -> None:
         Ensemble([create_model("polar_vr"), create_model("csp")])
     with pytest.raises(ValueError, match="member 1 has maneuvers=False"):
         Ensemble([create_model("polar_vr"), create_model("polar_vr", maneuvers=False)])
+    # Gaussians in (r, φ) and in metres cannot be averaged
+    with pytest.raises(ValueError, match="member 1 has output_space='cartesian', member 0 'native'"):
+        Ensemble([create_model("polar"), create_model("polar", output_space="cartesian")])
+
+
+def test_members_in_metres_predict_in_metres() -> None:
+    """An ensemble of polar models predicting in metres reports that space, and predicts in it."""
+    from trajpool.data.synthetic import random_batch
+    from trajpool.models import create_model
+
+    torch.manual_seed(0)
+    members = [create_model("polar", output_space="cartesian", enc_dim=16, dec_dim=16) for _ in range(2)]
+    ens = Ensemble(members).eval()
+    assert ens.output_space == "cartesian" and ens.representation == "polar"
+    assert Ensemble([create_model("polar"), create_model("polar")]).output_space == "native"
+    batch = random_batch(3, "polar", members[0].neighbourhood, seed=0)
+    with torch.no_grad():
+        pred, own = ens(batch), [m.eval()(batch) for m in members]
+    assert pred.representation == "cartesian" and pred.mean.shape == own[0].mean.shape
+    torch.testing.assert_close(pred.log_weights.exp(), (own[0].log_weights.exp() + own[1].log_weights.exp()) / 2)
 
 
 def test_evaluate_command_takes_several_runs_as_one_ensemble(dataset: Path, tmp_path: Path, capsys) -> None:

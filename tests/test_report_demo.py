@@ -149,3 +149,22 @@ def test_a_scene_simulated_again_is_prepared_again(tmp_path, monkeypatch):
     sidecar.write_text(json.dumps({"options": {**old, "lc_duration_s": 3.0}}))
     assert demo._simulate_scene("us101", 21, 10.0, sim_dir, 1.3, "lc2013") == sim_dir / "us101-sim-s21.txt"
     assert len(sims) == 1  # reused
+
+
+def test_the_recipe_reaches_each_variant_as_scoped():
+    """The recipe's scoped options resolve to the variants they name: the moving frame for the Cartesian
+    models only, the output in metres for Polar (with and without maneuvers) and not for Polar-Vr."""
+    from trajpool.benchmark import variant_config
+
+    spec = demo.benchmark_spec(Path("d"), Path("b"), demo.BENCHMARK)
+    seen = {}
+    for variant in ("polar", "polar_nomaneuver", "polar_vr", "polar_vr_nomaneuver", "csp", "slstm", "sgan", "vlstm"):
+        cfg = variant_config(spec, variant, 0)
+        seen[variant] = (cfg.model_args.get("output_space", "native"), cfg.features.frame, cfg.model_args["anchor"],
+                         cfg.lr)
+    assert {v: s[0] for v, s in seen.items()} == {
+        "polar": "cartesian", "polar_nomaneuver": "cartesian", "polar_vr": "native", "polar_vr_nomaneuver": "native",
+        "csp": "native", "slstm": "native", "sgan": "native", "vlstm": "native"}
+    assert {v: s[1] for v, s in seen.items() if s[1] == "moving"} == {"csp": "moving", "slstm": "moving",
+                                                                      "sgan": "moving", "vlstm": "moving"}
+    assert all(s[2] == "speed" and s[3] == 3e-3 for s in seen.values())

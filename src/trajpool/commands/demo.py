@@ -70,7 +70,7 @@ BENCHMARK = Budget(minutes=15.0, max_steps=2400, stride=25, epochs=2, eval_strid
 # stop-and-go; I-80 at 0.7×: free flow) and lane-change model (LC2013, lane-centred, against SL2015's
 # sub-lane motion in training); all their samples are test samples (``split=test``).
 
-# The demo's recipe: the paper's models and losses with five departures, each an option chosen by
+# The demo's recipe: the paper's models and losses with six departures, each an option chosen by
 # measurement (README, "Generalisation"; single seed, in distribution / stop-and-go US-101 / free-flow
 # I-80, RMSE at 5 s relative to CV): the models predict a correction to the extrapolation of the recorded
 # speed along the heading at t (``anchor=speed``; CSP 0.83 / 1.09 / 0.94 with the Kalman anchor, 0.75 /
@@ -83,10 +83,13 @@ BENCHMARK = Budget(minutes=15.0, max_steps=2400, stride=25, epochs=2, eval_strid
 # CSP 0.72 / 0.89 / 0.78 → 0.68 / 0.85 / 0.74); and Adam's learning rate is 3e-3, not the paper's 1e-3
 # (``lr``: at the benchmark's former 1,104 steps and 1e-3 the models were still far from their flat part:
 # Polar-Vr seed 0 0.62 / 0.77 / 0.75 → 0.61 / 0.75 / 0.70, lateral AUROC 0.90 / 0.84 → 0.93 / 0.89;
-# a cosine decay or a weight average, which slow the last steps, made it worse). ``trajpool benchmark``
-# and ``configs/*.toml`` keep the paper's recipe.
+# a cosine decay or a weight average, which slow the last steps, made it worse); and Polar (not Polar-Vr)
+# predicts its mixture in metres about O instead of (r, φ) (``polar:model_args.output_space=cartesian``,
+# three seeds at the benchmark's budget, × CV at 3 / 4 / 5 s on stop-and-go US-101: 0.99 / 1.00 / 0.98
+# → 0.96 / 0.98 / 0.96, better on all three sets; for Polar-Vr a tie at 5 s and worse at 3 s).
+# ``trajpool benchmark`` and ``configs/*.toml`` keep the paper's recipe.
 MODEL_OVERRIDES = ("model_args.anchor=speed", "cartesian:frame=moving", "maneuvers_in_mse=true",
-                   "model_args.lane_context=true", "lr=3e-3")
+                   "model_args.lane_context=true", "lr=3e-3", "polar:model_args.output_space=cartesian")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

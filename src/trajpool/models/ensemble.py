@@ -10,8 +10,9 @@ What the ensemble predicts, per maneuver combination m (the members' modes are t
   the ensemble believes, given the maneuver); the ensemble's Gaussian for m is that mixture's exact
   mean Σ α_e μ_e and covariance Σ α_e (Σ_e + (μ_e − μ)(μ_e − μ)ᵀ), in the members' output space —
   the moment match, so the NLL, the point prediction and minADE all read one Gaussian per mode.
-Members must share the representation, the neighbourhood, the maneuver module and the features
-their batches are assembled with (checked), since one batch feeds all of them.
+Members must share the representation, the output space, the neighbourhood, the maneuver module and
+the features their batches are assembled with (checked), since one batch feeds all of them and their
+Gaussians are averaged in one space.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ class Ensemble(nn.Module):
             raise ValueError(f"an ensemble needs at least 2 members, got {len(members)}")
         first = members[0]
         for i, member in enumerate(members[1:], start=1):
-            for attr in ("representation", "neighbourhood", "maneuvers"):
+            for attr in ("representation", "neighbourhood", "maneuvers", "output_space"):
                 if getattr(member, attr, None) != getattr(first, attr, None):
                     raise ValueError(f"ensemble member {i} has {attr}={getattr(member, attr, None)!r}, member 0 "
                                      f"{getattr(first, attr, None)!r}: the members must predict alike")
@@ -47,6 +48,7 @@ class Ensemble(nn.Module):
         self.representation: str = first.representation
         self.neighbourhood: str = first.neighbourhood
         self.maneuvers: bool = bool(getattr(first, "maneuvers", False))
+        self.output_space: str = str(getattr(first, "output_space", "native"))  # evaluate --json reports it
         base = str(getattr(first, "name", "model"))
         self.name = name if name is not None else f"{base}_ens{len(members)}"
         self.trainable = False
