@@ -23,33 +23,13 @@ from typing import Any
 
 import numpy as np
 
+from trajpool.benchmark import results_folders, variant_errors
+from trajpool.errors import TrajpoolError
 from trajpool.evaluate.bootstrap import check_same_samples, paired_difference_ci, resampled_rmse
-from trajpool.evaluate.samples import SUBSETS, SampleErrors
+from trajpool.evaluate.samples import SUBSETS
 from trajpool.io import write_json_atomic
 
 SECONDS = (3, 5)  # the horizons reported by default (the paper's tables stop at 5 s)
-
-
-def variant_errors(results: Path, variant: str) -> list[SampleErrors]:
-    """The per-seed errors of ``variant`` in one ``results/`` folder of a benchmark (one file for a
-    single seed or a baseline)."""
-    per_seed = sorted((results / "per_seed" / variant).glob("seed*.errors.npz"))
-    if per_seed:
-        return [SampleErrors.load(p) for p in per_seed]
-    single = results / f"{variant}.errors.npz"
-    if single.is_file():
-        return [SampleErrors.load(single)]
-    raise FileNotFoundError(f"{results}: no errors of {variant!r} (per_seed/{variant}/seed*.errors.npz or "
-                            f"{variant}.errors.npz); was it in the benchmark's --models?")
-
-
-def result_sets(bench: Path) -> dict[str, Path]:
-    """{set name: results folder}: "test" (the benchmark's own test split) and each ``cross/<set>``."""
-    sets = {"test": bench / "results"}
-    cross = bench / "cross"
-    if cross.is_dir():
-        sets.update({d.name: d / "results" for d in sorted(cross.iterdir()) if (d / "results").is_dir()})
-    return sets
 
 
 def compare(a: Path, b: Path, variant: str, variant_b: str | None = None, n_boot: int = 1000,
@@ -60,7 +40,7 @@ def compare(a: Path, b: Path, variant: str, variant_b: str | None = None, n_boot
     if not seconds or any(not 1 <= t <= 5 for t in seconds):
         raise ValueError(f"seconds must be within 1–5, got {list(seconds)}")
     variant_b = variant_b or variant
-    sets_a, sets_b = result_sets(a), result_sets(b)
+    sets_a, sets_b = results_folders(a), results_folders(b)
     common = [s for s in sets_a if s in sets_b]
     if not common:
         raise ValueError(f"{a} and {b} share no evaluated set")
@@ -138,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         seconds = tuple(int(t) for t in args.seconds.split(","))
         table = compare(args.a, args.b, args.variant, args.variant_b, args.bootstrap, args.ci_seed, seconds)
-    except (FileNotFoundError, ValueError) as exc:
+    except (TrajpoolError, FileNotFoundError, ValueError) as exc:
         parser.exit(2, f"compare_benchmarks: {exc}\n")
     print(markdown(table, str(args.a), str(args.b)))
     if args.json is not None:

@@ -6,6 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from trajpool.benchmark import result_paths, variant_errors
+from trajpool.errors import TrajpoolError
 from trajpool.evaluate.samples import SampleErrors
 
 
@@ -24,15 +26,23 @@ def _errors(scale: float = 1.0, n: int = 60, index_shift: int = 0) -> SampleErro
     return SampleErrors(np.arange(n) + index_shift, cls, group, sq * scale, 1.0, np.array([30, 0, 30, 0]))
 
 
-def _bench(root: Path, variant_scales: dict[str, list[float]], cross: tuple[str, ...] = ()) -> Path:
+def _bench(root: Path, variant_scales: dict[str, list[float]], cross: tuple[str, ...] = (),
+           seeds: tuple[int, ...] | None = None) -> Path:
     for results in [root / "results"] + [root / "cross" / c / "results" for c in cross]:
         for variant, scales in variant_scales.items():
             if variant == "cv":
-                _errors(scales[0]).save(results / "cv.errors.npz")
+                _errors(scales[0]).save(result_paths(results, "cv")[1])
                 continue
-            for seed, s in enumerate(scales):
-                _errors(s).save(results / "per_seed" / variant / f"seed{seed}.errors.npz")
+            for seed, s in zip(seeds or range(len(scales)), scales):
+                _errors(s).save(result_paths(results, variant, seed)[1])
     return root
+
+
+def test_seeds_are_read_in_seed_order(tmp_path):
+    """seed10 after seed2 (not by name), whatever order the files were written in."""
+    root = _bench(tmp_path / "a", {"polar_vr": [10.0, 2.0, 1.0]}, seeds=(10, 2, 1))
+    got = [float(e.sq_err[0, 0] / _errors().sq_err[0, 0]) for e in variant_errors(root / "results", "polar_vr")]
+    assert got == pytest.approx([1.0, 2.0, 10.0])
 
 
 def test_a_uniformly_better_option_is_measured_exactly(cmp, tmp_path):
@@ -74,7 +84,7 @@ def test_the_same_runs_tie_and_the_cli_writes_its_json(cmp, tmp_path, capsys):
 def test_errors_name_what_is_missing_or_different(cmp, tmp_path, capsys):
     a = _bench(tmp_path / "a", {"polar_vr": [1.0], "cv": [1.0]})
     b = _bench(tmp_path / "b", {"csp": [1.0]})
-    with pytest.raises(FileNotFoundError, match="no errors of 'polar_vr'"):
+    with pytest.raises(TrajpoolError, match="no errors of 'polar_vr'"):
         cmp.compare(a, b, "polar_vr")
     assert cmp.compare(a, b, "polar_vr", variant_b="csp", n_boot=0)["test"]["overall"]["diff"] == [0.0, 0.0]
     other = tmp_path / "c"

@@ -91,6 +91,19 @@ def test_benchmark_seeds_cross_scene_and_stale_runs(tmp_path: Path, capsys) -> N
     want = cres["subsets"]["overall"]["rmse"][4] / ccv["subsets"]["overall"]["rmse"][4]
     assert abs(ratio["sgan"]["overall"][4] - want) < 1e-9
     assert ratio["cv"]["overall"] == [1.0] * 5
+    # the layout's readers (the report, scripts/compare_benchmarks.py) find what was written
+    from trajpool.benchmark import result_paths, results_folders, variant_errors
+    from trajpool.errors import TrajpoolError
+
+    assert results_folders(out) == {"test": out / "results", "unseen": cross / "results"}
+    assert result_paths(cross / "results", "sgan", 1) == (cross / "results" / "per_seed" / "sgan" / "seed1.json",
+                                                          cross / "results" / "per_seed" / "sgan" / "seed1.errors.npz")
+    assert result_paths(out / "results", "cv") == (out / "results" / "cv.json", out / "results" / "cv.errors.npz")
+    seeds = variant_errors(out / "results", "sgan")
+    assert len(seeds) == 2 and np.array_equal(seeds[0].sq_err, errors.sq_err, equal_nan=True)
+    assert len(variant_errors(out / "results", "cv")) == 1
+    with pytest.raises(TrajpoolError, match="no errors of 'csp'"):
+        variant_errors(out / "results", "csp")
     text = capsys.readouterr().out
     assert "Cross-scene: unseen" in text
     # --ensemble: the two seeds as one model, on every evaluated set, compared with its variant and cv

@@ -290,6 +290,42 @@ def train_variant(spec: BenchmarkSpec, variant: str, dataset_versions: dict[str,
     return {seed: train_or_reuse(spec, variant, seed, dataset_versions) for seed in spec.seeds}
 
 
+# --- the folder layout (written here; read by the report and scripts/compare_benchmarks.py) ------
+
+def results_folders(out: str | Path) -> dict[str, Path]:
+    """{set: results folder} of a benchmark folder: "test" (its own test split, ``results/``) and
+    each cross-scene set (``cross/<set>/results/``) that exists."""
+    out = Path(out)
+    sets = {"test": out / "results"}
+    cross = out / "cross"
+    if cross.is_dir():
+        sets.update({d.name: d / "results" for d in sorted(cross.iterdir()) if (d / "results").is_dir()})
+    return sets
+
+
+def result_paths(results_dir: Path, variant: str, seed: int | None = None) -> tuple[Path, Path]:
+    """(evaluation JSON, per-sample errors) of ``variant`` in one results folder: the variant's own
+    (a baseline, a single seed, or the seeds combined), or one training seed's (``per_seed/``)."""
+    stem = results_dir / "per_seed" / variant / f"seed{seed}" if seed is not None else results_dir / variant
+    return Path(f"{stem}.json"), Path(f"{stem}.errors.npz")
+
+
+def variant_errors(results_dir: Path, variant: str) -> list:
+    """The per-sample errors (``SampleErrors``) of each training seed of ``variant`` in one results
+    folder, in seed order; one for a baseline or a single seed."""
+    from trajpool.evaluate.samples import SampleErrors
+
+    per_seed = sorted((results_dir / "per_seed" / variant).glob("seed*.errors.npz"),
+                      key=lambda p: int(p.name[len("seed"):].split(".")[0]))
+    if per_seed:
+        return [SampleErrors.load(p) for p in per_seed]
+    single = result_paths(results_dir, variant)[1]
+    if single.is_file():
+        return [SampleErrors.load(single)]
+    raise TrajpoolError(f"{results_dir}: no errors of {variant!r} (per_seed/{variant}/seed*.errors.npz or "
+                        f"{variant}.errors.npz); was it in the benchmark's --models?")
+
+
 def evaluate_variant(spec: BenchmarkSpec, dataset, variant: str, runs: dict[int, Path], results_dir: Path):
     """(result, [errors per seed]) of one variant on ``dataset``, written under ``results_dir``: one
     evaluation for a baseline or a single seed, else one per seed combined by ``combine_seeds``."""
@@ -298,16 +334,13 @@ def evaluate_variant(spec: BenchmarkSpec, dataset, variant: str, runs: dict[int,
 
     if not runs or not spec.seed_dirs:
         source = next(iter(runs.values())) if runs else None
-        res, err = evaluate_or_reuse(spec, dataset, variant, source, results_dir / f"{variant}.json",
-                                     results_dir / f"{variant}.errors.npz")
+        res, err = evaluate_or_reuse(spec, dataset, variant, source, *result_paths(results_dir, variant))
         if runs:
             res["seeds"] = list(runs)
         return res, [err]
     per_seed, errors = [], []
     for seed, run in runs.items():
-        per = results_dir / "per_seed" / variant
-        res, err = evaluate_or_reuse(spec, dataset, variant, run, per / f"seed{seed}.json",
-                                     per / f"seed{seed}.errors.npz")
+        res, err = evaluate_or_reuse(spec, dataset, variant, run, *result_paths(results_dir, variant, seed))
         per_seed.append(res)
         errors.append(err)
     combined = combine_seeds(per_seed, errors, list(runs), n_boot=spec.bootstrap, ci_seed=spec.ci_seed)
@@ -490,8 +523,7 @@ def run_benchmark(spec: BenchmarkSpec) -> dict[str, Any]:
                 (other, out / "cross" / name / "results", cross[name], cross_errors[name])
                 for name, other in test_sets.items()]
             for data, where, res_d, err_d in sets:
-                res_d[ens], err = evaluate_or_reuse(spec, data, ens, list(runs.values()), where / f"{ens}.json",
-                                                    where / f"{ens}.errors.npz")
+                res_d[ens], err = evaluate_or_reuse(spec, data, ens, list(runs.values()), *result_paths(where, ens))
                 err_d[ens] = [err]
         if runs:
             summaries = {seed: json.loads((run / "summary.json").read_text()) for seed, run in runs.items()}

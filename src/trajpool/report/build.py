@@ -369,11 +369,9 @@ def generalisation_table(root: str | Path) -> tuple[list[str], list[list[str]], 
     (``trajpool benchmark --test-data``): per model and data set the overall RMSE at 5 s (± the
     half-width of its interval) and its ratio to CV at 3 s / 5 s. Returns (header, rows, {set:
     {model: ratio at 5 s}}), or None for a folder without cross-scene sets."""
-    root = Path(root)
-    cross = root / "cross"
-    sets = [("in distribution", root / "results")]
-    if cross.is_dir():
-        sets += [(p.name, p / "results") for p in sorted(cross.iterdir()) if (p / "results").is_dir()]
+    from trajpool.benchmark import results_folders
+
+    sets = [("in distribution" if name == "test" else name, folder) for name, folder in results_folders(root).items()]
     if len(sets) < 2:
         return None
     results = {name: _set_results(folder) for name, folder in sets}
