@@ -168,3 +168,20 @@ def test_the_recipe_reaches_each_variant_as_scoped():
     assert {v: s[1] for v, s in seen.items() if s[1] == "moving"} == {"csp": "moving", "slstm": "moving",
                                                                       "sgan": "moving", "vlstm": "moving"}
     assert all(s[2] == "speed" and s[3] == 3e-3 for s in seen.values())
+
+
+def test_the_command_line_overrides_the_budget(capsys):
+    """--stride / --max-steps / --minutes replace the budget's; the rest stays; a bad stride is refused
+    before anything is simulated."""
+    from trajpool.cli import build_parser
+    from trajpool.cli import main as cli_main
+
+    args = build_parser("demo").parse_args(["demo", "--benchmark", "--stride", "12", "--max-steps", "5000"])
+    budget = demo.budget_from_args(args)
+    assert (budget.stride, budget.max_steps) == (12, 5000)
+    assert budget.scenes == demo.BENCHMARK.scenes and budget.train_seeds == demo.BENCHMARK.train_seeds
+    assert demo.budget_from_args(build_parser("demo").parse_args(["demo", "--quick"])) == demo.QUICK
+    assert demo.budget_from_args(build_parser("demo").parse_args(["demo", "--minutes", "2"])).minutes == 2
+    assert cli_main(["demo", "--quick", "--stride", "0", "--out", "never-made"]) == 2
+    assert "--stride must be ≥ 1, got 0" in capsys.readouterr().err
+    assert not Path("never-made").exists()

@@ -61,7 +61,9 @@ FULL = Budget(minutes=10.0, max_steps=2000, stride=12, epochs=2, eval_stride=20,
 # three of these scenes it held 44 left-change vehicles. Three training seeds per variant give the
 # spread; each model trains 2 epochs of ~1,100 steps (stride 25: at the recipe's lr 3e-3 twice the
 # steps of stride 50 made every model but the polar ones better off the training scenes, README "The
-# learning curve"; about 1 h 40 min of training and evaluation on a 2-core laptop CPU).
+# learning curve"; about 1 h 40 min of training and evaluation on a 2-core laptop CPU). Twice that
+# again (stride 12, --max-steps 5000) is still better for Polar-Vr and CSP on every set, but doubles
+# the training: the budget is held to a few CPU-hours, so that is a flag, not the default.
 BENCHMARK = Budget(minutes=15.0, max_steps=2400, stride=25, epochs=2, eval_stride=50, val_stride=100,
                    scenes=tuple((s, seed) for seed in (7, 8) for s in SCENES), train_seeds=(0, 1, 2),
                    split="random_vehicle",
@@ -103,6 +105,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                            f"training seeds {','.join(map(str, BENCHMARK.train_seeds))} (hours on a laptop CPU)")
     parser.add_argument("--out", default=None, help="output folder (default out/demo; out/benchmark with --benchmark)")
     parser.add_argument("--max-steps", type=int, default=None, help="override the optimizer steps per model")
+    parser.add_argument("--stride", type=int, default=None, metavar="K",
+                        help="override the training sample stride (e.g. --benchmark --stride 12 --max-steps 5000: "
+                             "twice the benchmark's steps, README \"The learning curve\")")
     parser.add_argument("--minutes", type=float, default=None, help="override the simulated minutes per scene")
 
 
@@ -212,12 +217,24 @@ def screenshot(html: Path, png: Path) -> Path | None:
     return png if png.exists() else None
 
 
+def budget_from_args(args: argparse.Namespace) -> Budget:
+    """The budget of ``--quick`` / ``--benchmark`` / the default, with the command line's overrides;
+    checked before anything is simulated."""
+    from trajpool.errors import TrajpoolError
+
+    base = QUICK if args.quick else BENCHMARK if args.benchmark else FULL
+    stride = base.stride if args.stride is None else args.stride
+    if stride < 1:
+        raise TrajpoolError(f"--stride must be ≥ 1, got {stride}")
+    return replace(base, minutes=args.minutes or base.minutes, max_steps=args.max_steps or base.max_steps,
+                   stride=stride)
+
+
 def run(args: argparse.Namespace) -> int:
     from trajpool.benchmark import run_benchmark
     from trajpool.report.build import write_report
 
-    base = QUICK if args.quick else BENCHMARK if args.benchmark else FULL
-    budget = replace(base, minutes=args.minutes or base.minutes, max_steps=args.max_steps or base.max_steps)
+    budget = budget_from_args(args)
     out = Path(args.out or ("out/benchmark" if args.benchmark else "out/demo"))
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
