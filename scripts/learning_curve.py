@@ -22,16 +22,16 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from trajpool.benchmark import BenchmarkSpec, run_benchmark
+from trajpool.benchmark import BenchmarkSpec, run_benchmark, run_dir
 from trajpool.cli import CommandParser, accept_overrides
 from trajpool.io import write_json_atomic
 
 log = logging.getLogger("learning_curve")
 
 
-def point(bench: dict[str, Any], model: str, results: dict[str, Any], out: Path) -> dict[str, Any]:
+def point(spec: BenchmarkSpec, model: str, results: dict[str, Any]) -> dict[str, Any]:
     """One curve point of ``model`` on one data set (``results``: that set's {variant: evaluation})."""
-    summary = json.loads((out / "runs" / model / "summary.json").read_text())
+    summary = json.loads((run_dir(spec, model, spec.seeds[0]) / "summary.json").read_text())
     ev, cv = results[model]["subsets"]["overall"], results["cv"]["subsets"]["overall"]
     return {"steps": summary["steps"], "samples_seen": summary.get("samples_seen"),
             "train_samples": summary.get("train_samples"), "n": ev["n"],
@@ -97,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
         sets.update({name: c["results"] for name, c in bench["cross"].items()})
         for model in models:
             for name, results in sets.items():
-                curve[model].setdefault(name, []).append(point(bench, model, results, folder))
+                curve[model].setdefault(name, []).append(point(spec, model, results))
         log.info("stride %d done", stride)
     write_json_atomic(out / "curve.json", {"models": list(models), "strides": args.strides,
                                           "overrides": list(overrides), "curve": curve})

@@ -36,7 +36,7 @@ import shutil
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Sequence
+from typing import TYPE_CHECKING, Any, Literal, Sequence
 
 import numpy as np
 
@@ -44,6 +44,9 @@ from trajpool.errors import TrajpoolError
 from trajpool.features import REPRESENTATIONS
 from trajpool.progress import Progress
 from trajpool.versions import RUN_VERSIONS, all_versions, describe_stale, stale_keys
+
+if TYPE_CHECKING:
+    from trajpool.evaluate.samples import SampleErrors
 
 log = logging.getLogger(__name__)
 
@@ -310,8 +313,8 @@ def result_paths(results_dir: Path, variant: str, seed: int | None = None) -> tu
     return Path(f"{stem}.json"), Path(f"{stem}.errors.npz")
 
 
-def variant_errors(results_dir: Path, variant: str) -> list:
-    """The per-sample errors (``SampleErrors``) of each training seed of ``variant`` in one results
+def variant_errors(results_dir: Path, variant: str) -> list[SampleErrors]:
+    """The per-sample errors of each training seed of ``variant`` in one results
     folder, in seed order; one for a baseline or a single seed."""
     from trajpool.evaluate.samples import SampleErrors
 
