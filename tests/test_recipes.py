@@ -1,0 +1,107 @@
+"""Recipes as files (``configs/<recipe>/``): their variants, each variant's resolved config, the errors."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, replace
+from pathlib import Path
+
+import pytest
+
+from trajpool.errors import TrajpoolError
+from trajpool.recipes import CONFIGS, find_recipe, known_recipes
+from trajpool.train.config import TrainConfig
+
+VARIANTS = ("slstm", "slstm_nomaneuver", "csp", "csp_nomaneuver", "sgan", "sgan_nomaneuver", "polar",
+            "polar_nomaneuver", "polar_vr", "polar_vr_nomaneuver", "vlstm", "cv", "cv_raw")
+CARTESIAN = ("slstm", "slstm_nomaneuver", "csp", "csp_nomaneuver", "sgan", "sgan_nomaneuver", "vlstm")
+
+
+def test_both_recipes_list_the_same_13_variants_in_table_order() -> None:
+    assert CONFIGS == Path(__file__).resolve().parents[1] / "configs"
+    assert {"paper", "trajpool"} <= set(known_recipes())
+    for name in ("paper", "trajpool"):
+        recipe = find_recipe(name)
+        assert recipe.variants() == VARIANTS
+        assert [v for v in VARIANTS if recipe.is_baseline(v)] == ["cv", "cv_raw"]
+        for variant in VARIANTS:
+            cfg = recipe.config(variant)
+            assert cfg.model == variant.removesuffix("_nomaneuver")
+            assert cfg.maneuvers is (not variant.endswith("_nomaneuver") and variant not in ("cv", "cv_raw"))
+
+
+def test_the_paper_recipe_is_trainconfigs_defaults() -> None:
+    paper = find_recipe("paper")
+    for variant in VARIANTS:
+        cfg = paper.config(variant)
+        assert asdict(cfg) == asdict(replace(TrainConfig(), model=cfg.model, maneuvers=cfg.maneuvers)), variant
+    polar_vr = paper.config("polar_vr")
+    assert (polar_vr.lr, polar_vr.maneuvers, polar_vr.model_args, polar_vr.features.frame) == (1e-3, True, {}, "fixed")
+
+
+def test_trajpools_recipe_resolves_per_variant() -> None:
+    trajpool = find_recipe("trajpool")
+    csp = trajpool.config("csp")
+    assert csp.features.frame == "moving" and csp.lr == 3e-3 and csp.maneuvers_in_mse is True
+    assert csp.model_args == {"anchor": "speed", "lane_context": True}
+    polar = trajpool.config("polar")
+    assert polar.model_args == {"anchor": "speed", "lane_context": True, "output_space": "cartesian"}
+    assert polar.features.frame == "fixed" and polar.lr == 3e-3
+    assert trajpool.config("polar_nomaneuver").model_args["output_space"] == "cartesian"
+    assert "output_space" not in trajpool.config("polar_vr").model_args
+    assert [v for v in VARIANTS if trajpool.config(v).features.frame == "moving"] == list(CARTESIAN)
+
+
+def test_overrides_come_last_and_merge_into_tables() -> None:
+    polar = find_recipe("trajpool").config("polar", ["model_args.enc_dim=16", "lr=5e-4", "features.frame=fixed"])
+    assert polar.model_args == {"anchor": "speed", "lane_context": True, "output_space": "cartesian", "enc_dim": "16"}
+    assert polar.lr == 5e-4
+    assert find_recipe("trajpool").config("csp", ["frame=fixed"]).features.frame == "fixed"  # the flat alias
+    assert find_recipe("paper").config("csp", ["maneuvers=false"]).maneuvers is False
+
+
+def test_errors_name_the_recipe_and_what_is_valid(tmp_path: Path) -> None:
+    with pytest.raises(TrajpoolError, match=r"no recipe 'papr'.*known: .*paper.*trajpool"):
+        find_recipe("papr")
+    with pytest.raises(TrajpoolError, match=r"recipe trajpool .* has no variant 'polar_rv'; its variants: slstm, "):
+        find_recipe("trajpool").config("polar_rv")
+    with pytest.raises(TrajpoolError, match="has no variant 'recipe'"):
+        find_recipe("paper").file("recipe")
+    with pytest.raises(TrajpoolError, match="recipe trajpool, variant csp: .*unknown config key"):
+        find_recipe("trajpool").config("csp", ["learning_rate=1"])
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    with pytest.raises(TrajpoolError, match="no variant files"):
+        find_recipe(mine).variants()
+    (mine / "recipe.toml").write_text("learning_rate = 1\n")
+    (mine / "fast.toml").write_text('model = "csp"\n')
+    with pytest.raises(TrajpoolError, match=r"recipe mine \(.*recipe.toml\): unknown config key\(s\) learning_rate"):
+        find_recipe(mine).config("fast")
+    (mine / "recipe.toml").write_text("lr = [\n")
+    with pytest.raises(TrajpoolError, match="recipe mine: .*recipe.toml: invalid TOML"):
+        find_recipe(mine).config("fast")
+
+
+def test_a_folder_or_a_single_file_is_a_recipe(tmp_path: Path) -> None:
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "fast.toml").write_text('model = "csp"\nmaneuvers = true\n')  # no recipe.toml: TrainConfig's defaults
+    (mine / "slow.toml").write_text('model = "csp"\nlr = 1e-4\n')
+    recipe = find_recipe(str(mine))
+    assert recipe.name == "mine" and recipe.variants() == ("fast", "slow") and recipe.shared is None
+    assert (recipe.config("fast").maneuvers, recipe.config("slow").lr) == (True, 1e-4)
+    one = find_recipe(mine / "slow.toml")
+    assert one.name == "slow" and one.variants() == ("slow",) and one.config("slow").lr == 1e-4
+    with pytest.raises(TrajpoolError, match="its variants: slow"):
+        one.config("fast")
+
+
+def test_the_digest_follows_the_settings_not_the_comments(tmp_path: Path) -> None:
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "a.toml").write_text('model = "csp"\n')
+    before = find_recipe(mine).digest()
+    (mine / "a.toml").write_text('# a comment\nmodel = "csp"\n')
+    assert find_recipe(mine).digest() == before
+    (mine / "recipe.toml").write_text("lr = 3e-3\n")
+    assert find_recipe(mine).digest() != before
+    assert find_recipe("paper").digest() != find_recipe("trajpool").digest()
