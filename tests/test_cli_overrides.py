@@ -80,7 +80,8 @@ def _parse(*argv: str) -> dict:
     return args
 
 
-TRAIN_DEFAULTS = dict(command="train", verbose=False, quiet=False, data=None, model=None, config=None, out=None,
+TRAIN_DEFAULTS = dict(command="train", verbose=False, quiet=False, data=None, model=None, recipe=None, config=None,
+                      out=None,
                       epochs=None, max_steps=None, resume=None, device=None, amp=False, stride=None, seed=None,
                       overrides=[])
 
@@ -133,14 +134,14 @@ def _spec(*argv: str) -> dict:
 
 
 def test_benchmark_parses_as_before(here: Path) -> None:
-    from trajpool.benchmark import VARIANTS
+    from trajpool.recipes import find_recipe
 
     # tests/test_train_benchmark.py's command lines
     tiny = ["--data", "D", "--out", "B", "--epochs", "1", "--max-steps", "3", "--stride", "5", "--eval-stride", "4",
             "--threads", "1", "--bootstrap", "50"]
     kv = ["batch_size=32", "model_args.enc_dim=16", "model_args.dec_dim=16"]
-    base = dict(data="D", out="B", variants=("sgan", "cv", "cv_raw"), seeds=(0, 1), seed_dirs=True, epochs=1,
-                max_steps=3, stride=5, eval_stride=4, device="cpu", threads=1, overrides=tuple(kv),
+    base = dict(data="D", out="B", recipe="paper", variants=("sgan", "cv", "cv_raw"), seeds=(0, 1), seed_dirs=True,
+                epochs=1, max_steps=3, stride=5, eval_stride=4, device="cpu", threads=1, overrides=tuple(kv),
                 test_data=("U",), bootstrap=50, ci_seed=0, ensemble=False, on_stale="refuse")
     assert _spec(*tiny, "--models", "sgan,cv,cv_raw", "--seeds", "0,1", "--test-data", "U", *kv) == base
     assert _spec(*tiny, "--models", "sgan,cv,cv_raw", "--seeds", "0,1", "--ensemble", "--test-data", "U", *kv) == \
@@ -149,8 +150,13 @@ def test_benchmark_parses_as_before(here: Path) -> None:
     # overrides after the test sets (once taken by --test-data, split out by spec_from_args), scoped ones
     spec = _spec("--data", "D", "--out", "B", "--test-data", "U", "V", "lr=2", "cartesian:frame=moving",
                  "--seed", "2", "csp,sgan:lr=3")
-    assert spec == dict(base, variants=tuple(VARIANTS), seeds=(2,), seed_dirs=False, epochs=None, max_steps=None,
-                        stride=1, eval_stride=1, threads=None, bootstrap=1000, test_data=("U", "V"),
+    assert spec == dict(base, variants=find_recipe("paper").variants(), seeds=(2,), seed_dirs=False, epochs=None,
+                        max_steps=None, stride=1, eval_stride=1, threads=None, bootstrap=1000, test_data=("U", "V"),
                         overrides=("lr=2", "cartesian:frame=moving", "csp,sgan:lr=3"))
     # a test set in a folder named like an override stays a test set
     assert _spec("--data", "D", "--out", "B", "--test-data", "U", "lr=1", "lr=2")["test_data"] == ("U", "lr=1")
+    # another recipe: its variants, and --models chooses among them
+    trajpool = _spec("--data", "D", "--out", "B", "--recipe", "trajpool")
+    assert trajpool["recipe"] == "trajpool" and trajpool["variants"] == find_recipe("trajpool").variants()
+    chosen = _spec("--data", "D", "--out", "B", "--recipe", "trajpool", "--models", "polar_vr_nomaneuver,cv")
+    assert chosen["variants"] == ("polar_vr_nomaneuver", "cv")

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from trajpool.errors import TrajpoolError
+from trajpool.models import MODELS
 from trajpool.recipes import CONFIGS, find_recipe, known_recipes
 from trajpool.train.config import TrainConfig
 
@@ -105,3 +106,48 @@ def test_the_digest_follows_the_settings_not_the_comments(tmp_path: Path) -> Non
     (mine / "recipe.toml").write_text("lr = 3e-3\n")
     assert find_recipe(mine).digest() != before
     assert find_recipe("paper").digest() != find_recipe("trajpool").digest()
+
+
+def _train_config(*argv: str) -> TrainConfig:
+    from trajpool.cli import build_parser
+    from trajpool.commands.train import build_config
+
+    return build_config(build_parser("train").parse_args(["train", "--data", "D", "--out", "O", *argv]))
+
+
+def test_train_takes_every_variant_that_benchmark_takes(tmp_path: Path) -> None:
+    """``--model`` names a model as before, or a variant of ``--recipe`` (default paper)."""
+    from trajpool.benchmark import BenchmarkSpec, variant_config
+
+    assert (_train_config("--model", "csp").model, _train_config("--model", "csp").maneuvers) == ("csp", None)
+    for recipe in ("paper", "trajpool"):
+        spec = BenchmarkSpec(data="D", out="O", recipe=recipe)
+        for variant in find_recipe(recipe).variants():
+            if find_recipe(recipe).is_baseline(variant):
+                continue
+            cfg = _train_config("--recipe", recipe, "--model", variant)
+            assert asdict(replace(cfg, out="")) == asdict(replace(variant_config(spec, variant, 0), out="")), variant
+            if variant not in MODELS.names():  # no model of that name: the paper's variant without --recipe
+                assert _train_config("--model", variant) == _train_config("--recipe", "paper", "--model", variant)
+    vr = _train_config("--model", "polar_vr_nomaneuver", "--epochs", "2", "lr=5e-4")
+    assert (vr.model, vr.maneuvers, vr.lr, vr.mse_epochs, vr.nll_epochs) == ("polar_vr", False, 5e-4, 1, 1)
+    ours = _train_config("--recipe", "trajpool", "--model", "polar_vr", "--seed", "3")
+    assert (ours.model, ours.lr, ours.model_args["anchor"], ours.seed) == ("polar_vr", 3e-3, "speed", 3)
+    one = tmp_path / "fast.toml"
+    one.write_text('model = "csp"\nlr = 2e-3\n')
+    assert _train_config("--recipe", str(one)) == _train_config("--config", str(one))  # a file: as --config
+    assert _train_config("--recipe", str(one), "--model", "sgan").model == "sgan"
+
+
+def test_train_names_what_is_valid() -> None:
+    with pytest.raises(TrajpoolError, match=r"--model polar_rv: neither a model \(csp, .*\) nor a variant of recipe "
+                                            r"paper \(slstm, "):
+        _train_config("--model", "polar_rv")
+    with pytest.raises(TrajpoolError, match=r"--model csp_vr: a variant of recipe trajpool \(slstm, "):
+        _train_config("--recipe", "trajpool", "--model", "csp_vr")
+    with pytest.raises(TrajpoolError, match="name the variant with --model"):
+        _train_config("--recipe", "trajpool")
+    with pytest.raises(TrajpoolError, match="not both"):
+        _train_config("--recipe", "trajpool", "--config", "x.toml", "--model", "csp")
+    with pytest.raises(TrajpoolError, match="no recipe 'nope'"):
+        _train_config("--recipe", "nope", "--model", "csp")

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 from trajpool.commands import demo
+from trajpool.recipes import find_recipe
 
 
 def test_benchmark_spec_carries_the_budget():
@@ -14,7 +15,8 @@ def test_benchmark_spec_carries_the_budget():
     assert spec.epochs == demo.QUICK.epochs and spec.stride == demo.QUICK.stride
     assert spec.max_steps == demo.QUICK.max_steps and spec.seeds == demo.QUICK.train_seeds
     assert spec.eval_stride == demo.QUICK.eval_stride and spec.bootstrap == demo.QUICK.bootstrap
-    assert spec.overrides == (f"val_stride={demo.QUICK.val_stride}", *demo.MODEL_OVERRIDES)
+    assert spec.recipe == "trajpool" and spec.overrides == (f"val_stride={demo.QUICK.val_stride}",)
+    assert spec.variants == find_recipe("trajpool").variants()  # every variant of the demo's recipe
     assert spec.on_stale == "rebuild" and not spec.seed_dirs  # one seed: runs/<variant>/ as before
     assert not spec.ensemble
     bench = demo.benchmark_spec(Path("d"), Path("b"), demo.BENCHMARK)

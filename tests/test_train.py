@@ -118,15 +118,13 @@ def test_split_epochs_keeps_ratio_with_one_nll_epoch() -> None:
         split_epochs(0)
 
 
-def test_shipped_configs_match_benchmark_variants() -> None:
-    from trajpool.benchmark import BASELINE_VARIANTS, VARIANTS
+def test_the_paper_recipe_keeps_the_reference_settings() -> None:
+    from trajpool.recipes import find_recipe
 
-    files = sorted(p.stem for p in (REPO / "configs").glob("*.toml"))
-    assert files == sorted(v for v in VARIANTS if v not in BASELINE_VARIANTS)
-    for name in files:
-        cfg = load_train_config(str(REPO / "configs" / f"{name}.toml"))
-        model, maneuvers = VARIANTS[name]
-        assert (cfg.model, cfg.maneuvers) == (model, maneuvers)
+    paper = find_recipe("paper")
+    for name in paper.variants():  # configs/paper/<variant>.toml read alone, as --config reads it
+        cfg = load_train_config(str(REPO / "configs" / "paper" / f"{name}.toml"))
+        assert cfg == paper.config(name)
         recipe = TrainConfig()
         assert (cfg.lr, cfg.batch_size, cfg.grad_clip, cfg.mse_epochs, cfg.nll_epochs) == \
                (recipe.lr, recipe.batch_size, recipe.grad_clip, 5, 3)
@@ -145,7 +143,8 @@ def test_config_errors_are_clear(dataset: Path, tmp_path: Path) -> None:
 
 def test_cli_train_epochs_and_overrides(dataset: Path, tmp_path: Path, capsys) -> None:
     out = tmp_path / "cli"
-    rc = cli_main(["train", "--data", str(dataset), "--config", str(REPO / "configs" / "sgan_nomaneuver.toml"),
+    config = REPO / "configs" / "paper" / "sgan_nomaneuver.toml"
+    rc = cli_main(["train", "--data", str(dataset), "--config", str(config),
                    "--out", str(out), "--epochs", "1", "--stride", "6", "batch_size=64", "threads=1",
                    "val_stride=12", "model_args.enc_dim=16", "model_args.dec_dim=16"])
     assert rc == 0
@@ -347,9 +346,12 @@ def test_new_options_default_off_and_are_validated() -> None:
     cfg = TrainConfig()
     assert (cfg.augment_mirror, cfg.augment_noise, cfg.augment_speed_noise, cfg.maneuver_loss, cfg.focal_gamma,
             cfg.oversample_lane_changes) == (0.0, 0.0, 0.0, "ce", 2.0, 1.0)
-    for name in sorted((REPO / "configs").glob("*.toml")):  # the paper's recipe as published
-        shipped = load_train_config(str(name))
-        assert all(getattr(shipped, k) == getattr(cfg, k) for k in (*OPTIONS, "focal_gamma")), name
+    from trajpool.recipes import find_recipe
+
+    for recipe in (find_recipe("paper"), find_recipe("trajpool")):  # the recipes as published
+        for variant in recipe.variants():
+            shipped = recipe.config(variant)
+            assert all(getattr(shipped, k) == getattr(cfg, k) for k in (*OPTIONS, "focal_gamma")), variant
     got = load_train_config(None, ["augment_mirror=0.5", "augment_noise=0.3", "maneuver_loss=focal", "focal_gamma=1",
                                    "oversample_lane_changes=4"])
     assert (got.augment_mirror, got.augment_noise, got.maneuver_loss, got.focal_gamma,

@@ -142,6 +142,22 @@ def test_benchmark_seeds_cross_scene_and_stale_runs(tmp_path: Path, capsys) -> N
     assert "other versions" in err and "rm -r" in err and "seed1" in err
 
 
+def test_benchmark_trains_another_recipes_variants(tmp_path: Path, capsys) -> None:
+    """``--recipe trajpool``: its files reach the runs; the folder records which recipe made them."""
+    data = make_dataset(tmp_path / "ds")
+    out = tmp_path / "bench"
+    assert cli_main(_tiny(data, out, "--recipe", "trajpool", "--models", "csp_nomaneuver,cv")) == 0
+    train = json.loads((out / "runs" / "csp_nomaneuver" / "config.json").read_text())["train"]
+    assert (train["model"], train["maneuvers"], train["lr"]) == ("csp", False, 3e-3)
+    assert train["features"]["frame"] == "moving"
+    assert train["model_args"] == {"anchor": "speed", "lane_context": True, "enc_dim": "16", "dec_dim": "16"}
+    assert json.loads((out / "benchmark.json").read_text())["spec"]["recipe"] == "trajpool"
+    assert "recipe trajpool, overrides batch_size=32" in (out / "README.md").read_text()
+    capsys.readouterr()
+    assert cli_main(_tiny(data, out, "--recipe", "trajpool", "--models", "csp_vr")) == 2
+    assert "unknown variant(s) csp_vr of recipe trajpool; valid: slstm, slstm_nomaneuver" in capsys.readouterr().err
+
+
 def test_benchmark_refuses_a_stale_dataset(tmp_path: Path, capsys) -> None:
     data = make_dataset(tmp_path / "ds")
     meta = json.loads((data / "meta.json").read_text())
@@ -187,17 +203,22 @@ def test_scoped_overrides_apply_by_variant_or_representation() -> None:
     from trajpool.benchmark import BenchmarkSpec, scoped_overrides, variant_config
     from trajpool.errors import TrajpoolError
 
+    variants = ("csp", "polar", "polar_vr", "polar_vr_nomaneuver", "slstm")
     over = ["lr=0.002", "cartesian:frame=moving", "polar_vr,slstm:augment_mirror=0.5"]
-    assert scoped_overrides(over, "csp", "cartesian") == ["lr=0.002", "frame=moving"]
-    assert scoped_overrides(over, "polar_vr_nomaneuver", "polar_vr") == ["lr=0.002", "augment_mirror=0.5"]
-    assert scoped_overrides(over, "slstm", "cartesian") == ["lr=0.002", "frame=moving", "augment_mirror=0.5"]
-    assert scoped_overrides(over, "polar", "polar") == ["lr=0.002"]
-    assert scoped_overrides(["data=C:/x=y"], "csp", "cartesian") == ["data=C:/x=y"]  # a colon in the value
+    assert scoped_overrides(over, "csp", "cartesian", variants) == ["lr=0.002", "frame=moving"]
+    assert scoped_overrides(over, "polar_vr_nomaneuver", "polar_vr", variants) == ["lr=0.002", "augment_mirror=0.5"]
+    assert scoped_overrides(over, "slstm", "cartesian", variants) == ["lr=0.002", "frame=moving", "augment_mirror=0.5"]
+    assert scoped_overrides(over, "polar", "polar", variants) == ["lr=0.002"]
+    assert scoped_overrides(["data=C:/x=y"], "csp", "cartesian", variants) == ["data=C:/x=y"]  # a colon in the value
     with pytest.raises(TrajpoolError, match="unknown scope cartesan"):
-        scoped_overrides(["cartesan:frame=moving"], "csp", "cartesian")
+        scoped_overrides(["cartesan:frame=moving"], "csp", "cartesian", variants)
+    with pytest.raises(TrajpoolError, match="unknown scope sgan.*variants \\(csp, polar"):
+        scoped_overrides(["sgan:lr=1"], "csp", "cartesian", variants)  # a scope names the recipe's variants
     spec = BenchmarkSpec(data="d", out="o", overrides=("cartesian:frame=moving",))
     assert variant_config(spec, "csp", 0).features.frame == "moving"
     assert variant_config(spec, "polar_vr", 0).features.frame == "fixed"
+    with pytest.raises(TrajpoolError, match="unknown variant\\(s\\) csp_vr of recipe paper; valid: slstm, "):
+        BenchmarkSpec(data="d", out="o", variants=("csp", "csp_vr"))
 
 
 def test_a_dataset_prepared_again_in_the_same_folder_is_evaluated_again(tmp_path: Path) -> None:

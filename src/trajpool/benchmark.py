@@ -1,7 +1,7 @@
-"""The benchmark stage: train (or reuse) every paper variant plus vlstm and cv on one dataset with the
-same budget, once per training seed; evaluate each on the test split (every lane-change sample, keep
-samples thinned by ``eval_stride`` and reweighted); write the paper's Tables I–III with bootstrap
-intervals, seed spread and significance-tested winners.
+"""The benchmark stage: train (or reuse) every variant of a recipe (``trajpool.recipes``: the paper's
+variants plus vlstm and cv) on one dataset with the same budget, once per training seed; evaluate each
+on the test split (every lane-change sample, keep samples thinned by ``eval_stride`` and reweighted);
+write the paper's Tables I–III with bootstrap intervals, seed spread and significance-tested winners.
 
 Layout of ``out``::
 
@@ -35,6 +35,7 @@ import shlex
 import shutil
 import time
 from dataclasses import asdict, dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, Sequence
 
@@ -43,6 +44,7 @@ import numpy as np
 from trajpool.errors import TrajpoolError
 from trajpool.features import REPRESENTATIONS
 from trajpool.progress import Progress
+from trajpool.recipes import DEFAULT, Recipe, find_recipe
 from trajpool.versions import RUN_VERSIONS, all_versions, describe_stale, stale_keys
 
 if TYPE_CHECKING:
@@ -50,18 +52,6 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-# variant → (model, maneuver recognition). configs/<variant>.toml ship the same (checked by a test).
-VARIANTS: dict[str, tuple[str, bool]] = {
-    "slstm": ("slstm", True), "slstm_nomaneuver": ("slstm", False),
-    "csp": ("csp", True), "csp_nomaneuver": ("csp", False),
-    "sgan": ("sgan", True), "sgan_nomaneuver": ("sgan", False),
-    "polar": ("polar", True), "polar_nomaneuver": ("polar", False),
-    "polar_vr": ("polar_vr", True), "polar_vr_nomaneuver": ("polar_vr", False),
-    "vlstm": ("vlstm", True),
-    "cv": ("cv", False),  # velocity filtered against position noise (Kalman)
-    "cv_raw": ("cv_raw", False),  # the two-point velocity: the stronger floor on noise-free simulated tracks
-}
-BASELINE_VARIANTS = ("cv", "cv_raw")  # untrained: evaluated once, whatever the seeds
 BUDGET_KEYS = ("data", "model", "maneuvers", "seed", "stride", "mse_epochs", "nll_epochs", "max_steps",
                "batch_size", "lr", "model_args")
 
@@ -72,7 +62,8 @@ class BenchmarkSpec:
 
     data: str
     out: str
-    variants: tuple[str, ...] = tuple(VARIANTS)
+    recipe: str = DEFAULT  # a recipe's name (configs/<name>/) or a folder or TOML file (``trajpool.recipes``)
+    variants: tuple[str, ...] = ()  # variants of the recipe; () = all of them (filled in)
     seeds: tuple[int, ...] = (0,)
     seed_dirs: bool = False  # runs/<variant>/seed<k>/ (``--seeds``) instead of runs/<variant>/ (``--seed``)
     epochs: int | None = None  # per model, split MSE:NLL 5:3 (None: the recipe's 8)
@@ -91,9 +82,13 @@ class BenchmarkSpec:
     command: str = field(default="(python API)", compare=False)
 
     def __post_init__(self) -> None:
-        unknown = [v for v in self.variants if v not in VARIANTS]
+        known = self.resolved_recipe.variants()
+        if not self.variants:
+            object.__setattr__(self, "variants", known)  # frozen: filled in once, as if given
+        unknown = [v for v in self.variants if v not in known]
         if unknown:
-            raise TrajpoolError(f"unknown variant(s) {', '.join(unknown)}; valid: {', '.join(VARIANTS)}")
+            raise TrajpoolError(f"unknown variant(s) {', '.join(unknown)} of recipe {self.recipe}; "
+                                f"valid: {', '.join(known)}")
         if not self.seeds:
             raise TrajpoolError("give at least one training seed")
         if len(set(self.seeds)) != len(self.seeds):
@@ -105,6 +100,11 @@ class BenchmarkSpec:
         if self.ensemble and len(self.seeds) < 2:
             raise TrajpoolError("an ensemble needs at least 2 training seeds (--seeds 0,1,2)")
 
+    @cached_property
+    def resolved_recipe(self) -> Recipe:
+        """The recipe's files (not a field: ``asdict`` and ``benchmark.json`` hold ``recipe`` as given)."""
+        return find_recipe(self.recipe)
+
 
 # --- training ----------------------------------------------------------------------------------------
 
@@ -113,11 +113,12 @@ def run_dir(spec: BenchmarkSpec, variant: str, seed: int) -> Path:
     return base / f"seed{seed}" if spec.seed_dirs else base
 
 
-def scoped_overrides(overrides: Sequence[str], variant: str, representation: str) -> list[str]:
+def scoped_overrides(overrides: Sequence[str], variant: str, representation: str,
+                     variants: Sequence[str]) -> list[str]:
     """The overrides that apply to ``variant``: ``key=value`` applies to every variant,
     ``SCOPE:key=value`` only to those named in the comma-separated SCOPE, by variant name (``csp``) or
     by representation (``cartesian``, ``polar``, ``polar_vr``): e.g. ``cartesian:frame=moving``, an
-    input option that only Cartesian models have."""
+    input option that only Cartesian models have. ``variants``: the names a scope may give (the recipe's)."""
     out = []
     for item in overrides:
         key = item.split("=", 1)[0]
@@ -126,25 +127,24 @@ def scoped_overrides(overrides: Sequence[str], variant: str, representation: str
             continue
         scope, setting = item.split(":", 1)
         names = {s.strip() for s in scope.split(",") if s.strip()}
-        unknown = names - set(VARIANTS) - set(BASELINE_VARIANTS) - set(REPRESENTATIONS)
+        unknown = names - set(variants) - set(REPRESENTATIONS)
         if unknown:
             raise TrajpoolError(f"override {item!r}: unknown scope {', '.join(sorted(unknown))}; a scope names "
-                                f"variants ({', '.join(VARIANTS)}) or representations ({', '.join(REPRESENTATIONS)})")
+                                f"variants ({', '.join(variants)}) or representations ({', '.join(REPRESENTATIONS)})")
         if variant in names or representation in names:
             out.append(setting)
     return out
 
 
 def variant_config(spec: BenchmarkSpec, variant: str, seed: int):
-    """The ``TrainConfig`` of one variant and seed: the paper's recipe, the spec's budget and overrides."""
+    """The ``TrainConfig`` of one variant and seed: its recipe's files, the spec's budget and overrides."""
     from trajpool.models import create_model
-    from trajpool.train.config import load_train_config, split_epochs
+    from trajpool.train.config import split_epochs
 
-    model, maneuvers = VARIANTS[variant]
-    representation = create_model(model).representation
-    over = [f"data={spec.data}", f"model={model}", f"maneuvers={str(maneuvers).lower()}",
-            f"out={run_dir(spec, variant, seed)}", f"seed={seed}", f"stride={spec.stride}",
-            f"device={spec.device}"] + scoped_overrides(spec.overrides, variant, representation)
+    recipe = spec.resolved_recipe
+    representation = create_model(recipe.config(variant).model).representation
+    over = [f"data={spec.data}", f"out={run_dir(spec, variant, seed)}", f"seed={seed}", f"stride={spec.stride}",
+            f"device={spec.device}"] + scoped_overrides(spec.overrides, variant, representation, recipe.variants())
     if spec.max_steps is not None:
         over.append(f"max_steps={spec.max_steps}")
     if spec.threads is not None:
@@ -152,10 +152,7 @@ def variant_config(spec: BenchmarkSpec, variant: str, seed: int):
     if spec.epochs is not None:
         mse, nll = split_epochs(spec.epochs)
         over += [f"mse_epochs={mse}", f"nll_epochs={nll}"]
-    try:
-        return load_train_config(None, over)
-    except ValueError as exc:
-        raise TrajpoolError(str(exc)) from None
+    return recipe.config(variant, over)
 
 
 def stale_run(run: Path, dataset_versions: dict[str, Any] | None) -> str | None:
@@ -263,7 +260,7 @@ def evaluate_or_reuse(spec: BenchmarkSpec, dataset, variant: str, model_source: 
         run = open_run(ckpts[0])
         model, features, training = run.model, run.features, run.training
     else:
-        model = create_model(VARIANTS[variant][0])
+        model = create_model(spec.resolved_recipe.config(variant).model)
     t0 = time.perf_counter()
     # evaluation assembles its batches inline (no prefetch thread): every core for the model
     torch.set_num_threads(spec.threads or available_cpus())
@@ -288,7 +285,7 @@ def ensemble_name(variant: str, members: int) -> str:
 
 def train_variant(spec: BenchmarkSpec, variant: str, dataset_versions: dict[str, Any] | None) -> dict[int, Path]:
     """{seed: run folder} of one variant, trained or reused ({} for an untrained baseline)."""
-    if variant in BASELINE_VARIANTS:
+    if spec.resolved_recipe.is_baseline(variant):
         return {}
     return {seed: train_or_reuse(spec, variant, seed, dataset_versions) for seed in spec.seeds}
 
@@ -510,7 +507,7 @@ def run_benchmark(spec: BenchmarkSpec) -> dict[str, Any]:
     cross: dict[str, dict[str, dict]] = {name: {} for name in test_sets}
     cross_errors: dict[str, dict[str, list]] = {name: {} for name in test_sets}
     speed: dict[str, dict] = {}
-    weight = {v: 1 if v in BASELINE_VARIANTS else len(spec.seeds) for v in spec.variants}  # runs per variant
+    weight = {v: 1 if spec.resolved_recipe.is_baseline(v) else len(spec.seeds) for v in spec.variants}  # runs
     progress = Progress(sum(weight.values()), "benchmark", "run")
     for variant in spec.variants:
         t0 = time.perf_counter()
@@ -621,7 +618,8 @@ def readme_markdown(report: dict[str, Any], dataset, main: Tabulated, history: S
                  f"{events.get('right')} / {events.get('merge')}" if events else "") + ").  ",
               f"Budget per model: epochs {spec['epochs'] or 8} (MSE:NLL 5:3, at least one NLL epoch), max steps "
               f"{spec['max_steps'] or '—'}, training stride {spec['stride']}, training seeds "
-              f"{', '.join(map(str, spec['seeds']))}, torch threads {spec['threads'] or 'default'}, overrides "
+              f"{', '.join(map(str, spec['seeds']))}, torch threads {spec['threads'] or 'default'}, recipe "
+              f"{spec['recipe']}, overrides "
               f"{' '.join(spec['overrides']) or '—'}.  ",
               f"Test split: every merge / left / right sample; keep samples every {spec['eval_stride']}-th frame, "
               "reweighted in *overall*. Intervals: 95 % bootstrap over vehicles "

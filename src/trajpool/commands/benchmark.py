@@ -1,7 +1,8 @@
 """``trajpool benchmark``: the benchmark stage (``trajpool.benchmark.run_benchmark``) from the command line.
 
-Every paper variant plus vlstm and cv on one dataset with the same budget, once per training seed;
-Tables I–III with intervals. The layout of DIR is described in ``trajpool.benchmark``.
+Every variant of a recipe (``--recipe``, default the paper's: its variants plus vlstm and cv) on one
+dataset with the same budget, once per training seed; Tables I–III with intervals. The layout of DIR
+is described in ``trajpool.benchmark``.
 """
 
 from __future__ import annotations
@@ -10,9 +11,10 @@ import argparse
 import shlex
 import sys
 
-from trajpool.benchmark import VARIANTS, BenchmarkSpec, run_benchmark  # noqa: F401  (VARIANTS: tests, configs)
+from trajpool.benchmark import BenchmarkSpec, run_benchmark
 from trajpool.cli import accept_overrides
 from trajpool.errors import TrajpoolError
+from trajpool.recipes import DEFAULT
 
 
 def _seeds(text: str) -> tuple[int, ...]:
@@ -31,7 +33,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--eval-stride", type=int, default=1, metavar="K",
                         help="keep samples of the test split every K-th frame (reweighted in 'overall'); "
                              "every merge, left and right sample is always evaluated (default 1: all)")
-    parser.add_argument("--models", metavar="a,b,...", help=f"variants to run (default all: {','.join(VARIANTS)})")
+    parser.add_argument("--recipe", default=DEFAULT, metavar="NAME|FOLDER",
+                        help="the variants and their settings: configs/NAME/ (paper: the paper's recipe; trajpool: "
+                             f"the demo's) or a folder of <variant>.toml files over a recipe.toml (default {DEFAULT})")
+    parser.add_argument("--models", metavar="a,b,...",
+                        help="variants of the recipe to run (default all: the stems of its <variant>.toml files)")
     parser.add_argument("--seed", type=int, default=0, help="one training seed (runs in runs/<variant>/)")
     parser.add_argument("--seeds", metavar="a,b,...",
                         help="train every variant once per seed (runs in runs/<variant>/seed<k>/); the tables "
@@ -49,16 +55,18 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--threads", type=int,
                         help="torch threads per model (default: as train, all cores on a CPU)")
-    parser.add_argument("overrides", nargs="*", metavar="key=value", help="TrainConfig overrides for every model")
+    parser.add_argument("overrides", nargs="*", metavar="key=value",
+                        help="TrainConfig overrides for every model, after the recipe's files; SCOPE:key=value for the "
+                             "variants or representations in SCOPE (cartesian:frame=moving, csp,sgan:lr=1e-3)")
     accept_overrides(parser)  # also after --test-data A B: its list ends at the first override
 
 
 def spec_from_args(args: argparse.Namespace) -> BenchmarkSpec:
-    variants = tuple(VARIANTS) if not args.models else tuple(m.strip() for m in args.models.split(",") if m.strip())
+    variants = tuple(m.strip() for m in (args.models or "").split(",") if m.strip())  # (): every variant
     seeds = _seeds(args.seeds) if args.seeds else (args.seed,)
     command = "trajpool " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:] else "(python API)"
-    return BenchmarkSpec(data=args.data, out=args.out, variants=variants, seeds=seeds, seed_dirs=bool(args.seeds),
-                         epochs=args.epochs, max_steps=args.max_steps, stride=args.stride,
+    return BenchmarkSpec(data=args.data, out=args.out, recipe=args.recipe, variants=variants, seeds=seeds,
+                         seed_dirs=bool(args.seeds), epochs=args.epochs, max_steps=args.max_steps, stride=args.stride,
                          eval_stride=args.eval_stride, device=args.device, threads=args.threads,
                          overrides=tuple(args.overrides), test_data=tuple(args.test_data), bootstrap=args.bootstrap,
                          ci_seed=args.ci_seed, ensemble=args.ensemble, command=command)

@@ -1,7 +1,8 @@
 """``trajpool demo [--quick] [--out DIR]``: from nothing to results on the built-in simulated data.
 
-simulate the scenes (SUMO) → prepare one dataset → benchmark (every paper variant + baselines, same
-budget, ``trajpool.benchmark.run_benchmark``) → report. ``--benchmark`` is the built-in benchmark:
+simulate the scenes (SUMO) → prepare one dataset → benchmark (every variant of trajpool's recipe,
+``configs/trajpool/``: the paper's variants + baselines, same budget, ``trajpool.benchmark.run_benchmark``)
+→ report. ``--benchmark`` is the built-in benchmark:
 more scene minutes and three training seeds, for tables with enough lane changes and a spread. Each
 stage is skipped when its output already exists for the same settings and was made by the current
 code and data versions (``trajpool.versions``; anything older is rebuilt), so a re-run (or a run after
@@ -72,26 +73,9 @@ BENCHMARK = Budget(minutes=15.0, max_steps=2400, stride=25, epochs=2, eval_strid
 # stop-and-go; I-80 at 0.7×: free flow) and lane-change model (LC2013, lane-centred, against SL2015's
 # sub-lane motion in training); all their samples are test samples (``split=test``).
 
-# The demo's recipe: the paper's models and losses with six departures, each an option chosen by
-# measurement (README, "Generalisation"; single seed, in distribution / stop-and-go US-101 / free-flow
-# I-80, RMSE at 5 s relative to CV): the models predict a correction to the extrapolation of the recorded
-# speed along the heading at t (``anchor=speed``; CSP 0.83 / 1.09 / 0.94 with the Kalman anchor, 0.75 /
-# 0.97 / 0.87 with this one; without any anchor, models trained for minutes do not beat CV); the
-# Cartesian models see positions in a frame moving with the ego's speed (``frame=moving``: CSP 0.68 /
-# 0.82 / 0.76, the relative velocity that Polar-Vr's Vr gives); and the maneuver heads also learn in
-# the MSE phase (``maneuvers_in_mse``: Polar-Vr 0.65 → 0.62 in distribution, lateral AUROC up); and the
-# models see the ego's lane context at t, estimated from the tracks' lane ids (``lane_context``, three
-# seeds: lateral AUROC left / right Polar-Vr 0.86 / 0.81 → 0.90 / 0.84, CSP 0.85 / 0.85 → 0.89 / 0.87;
-# CSP 0.72 / 0.89 / 0.78 → 0.68 / 0.85 / 0.74); and Adam's learning rate is 3e-3, not the paper's 1e-3
-# (``lr``: at the benchmark's former 1,104 steps and 1e-3 the models were still far from their flat part:
-# Polar-Vr seed 0 0.62 / 0.77 / 0.75 → 0.61 / 0.75 / 0.70, lateral AUROC 0.90 / 0.84 → 0.93 / 0.89;
-# a cosine decay or a weight average, which slow the last steps, made it worse); and Polar (not Polar-Vr)
-# predicts its mixture in metres about O instead of (r, φ) (``polar:model_args.output_space=cartesian``,
-# three seeds at the benchmark's budget, × CV at 3 / 4 / 5 s on stop-and-go US-101: 0.99 / 1.00 / 0.98
-# → 0.96 / 0.98 / 0.96, better on all three sets; for Polar-Vr a tie at 5 s and worse at 3 s).
-# ``trajpool benchmark`` and ``configs/*.toml`` keep the paper's recipe.
-MODEL_OVERRIDES = ("model_args.anchor=speed", "cartesian:frame=moving", "maneuvers_in_mse=true",
-                   "model_args.lane_context=true", "lr=3e-3", "polar:model_args.output_space=cartesian")
+# The demo's recipe: the paper's models and losses with six departures, each chosen by measurement
+# (configs/trajpool/: recipe.toml says why each one). ``trajpool benchmark`` keeps the paper's (configs/paper/).
+RECIPE = "trajpool"
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -173,10 +157,10 @@ def benchmark_spec(data: Path, out: Path, budget: Budget, test_data: tuple[Path,
     from trajpool.benchmark import BenchmarkSpec
 
     seeds = budget.train_seeds
-    return BenchmarkSpec(data=str(data), out=str(out), seeds=seeds, seed_dirs=len(seeds) > 1, ensemble=len(seeds) > 1,
-                         epochs=budget.epochs, max_steps=budget.max_steps, stride=budget.stride,
-                         eval_stride=budget.eval_stride, bootstrap=budget.bootstrap,
-                         overrides=(f"val_stride={budget.val_stride}", *MODEL_OVERRIDES), on_stale="rebuild",
+    return BenchmarkSpec(data=str(data), out=str(out), recipe=RECIPE, seeds=seeds, seed_dirs=len(seeds) > 1,
+                         ensemble=len(seeds) > 1, epochs=budget.epochs, max_steps=budget.max_steps,
+                         stride=budget.stride, eval_stride=budget.eval_stride, bootstrap=budget.bootstrap,
+                         overrides=(f"val_stride={budget.val_stride}",), on_stale="rebuild",
                          test_data=tuple(str(p) for p in test_data),
                          command="trajpool " + " ".join(sys.argv[1:]) if len(sys.argv) > 1 else "(python API)")
 
@@ -232,6 +216,7 @@ def budget_from_args(args: argparse.Namespace) -> Budget:
 
 def run(args: argparse.Namespace) -> int:
     from trajpool.benchmark import run_benchmark
+    from trajpool.recipes import find_recipe
     from trajpool.report.build import write_report
 
     budget = budget_from_args(args)
@@ -242,10 +227,11 @@ def run(args: argparse.Namespace) -> int:
     files = _simulate(budget, out / f"sim-{budget.minutes:g}min")
     data = _prepare(files, out / f"data-{tag}", budget.split)
     cross = _cross_sets(budget, out)
-    overrides = "".join("-" + o.rsplit(".", 1)[-1].replace("=", "-").replace(":", "_").replace(",", "_")
-                        for o in MODEL_OVERRIDES)  # -anchor-speed-cartesian_frame-moving-…
+    # named by the recipe's settings too: a run of a former recipe is never reused (the reuse check compares
+    # the budget, not every setting)
+    recipe = f"-{RECIPE}-{find_recipe(RECIPE).digest()}"
     seeds = f"-seeds{len(budget.train_seeds)}" if len(budget.train_seeds) > 1 else ""
-    bench = out / f"bench-{tag}-s{budget.stride}e{budget.epochs}m{budget.max_steps}{overrides}{seeds}"
+    bench = out / f"bench-{tag}-s{budget.stride}e{budget.epochs}m{budget.max_steps}{recipe}{seeds}"
     spec = benchmark_spec(data, bench, budget, tuple(cross))
     log.info("demo: benchmark into %s", bench)
     run_benchmark(spec)

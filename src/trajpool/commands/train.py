@@ -1,4 +1,11 @@
-"""``trajpool train``: train one model on a prepared dataset (``trajpool.train.train``)."""
+"""``trajpool train``: train one model on a prepared dataset (``trajpool.train.train``).
+
+Its settings: TrainConfig's defaults ← a recipe's files (``--recipe NAME --model VARIANT``:
+``configs/NAME/recipe.toml`` ← ``VARIANT.toml``) or one TOML file (``--config``, or ``--recipe FILE``)
+← ``key=value`` overrides ← explicit flags. ``--model`` is a model's name (slstm, …), or without
+``--config`` a variant of the recipe (``--recipe``, default paper): every variant that ``trajpool
+benchmark`` trains, ``trajpool train`` trains alike.
+"""
 
 from __future__ import annotations
 
@@ -7,12 +14,19 @@ import sys
 
 from trajpool.cli import accept_overrides
 from trajpool.errors import TrajpoolError
+from trajpool.models import MODELS
+from trajpool.recipes import DEFAULT, Recipe, find_recipe
+from trajpool.train.config import TrainConfig, load_train_config, split_epochs
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", help="prepared dataset folder (trajpool prepare)")
-    parser.add_argument("--model", help="model name (slstm, csp, sgan, polar, polar_vr, vlstm)")
-    parser.add_argument("--config", metavar="FILE", help="TOML config, e.g. configs/polar_vr.toml")
+    parser.add_argument("--model", help="a model name (slstm, csp, sgan, polar, polar_vr, vlstm) or a variant of the "
+                                         f"recipe (polar_vr_nomaneuver: --recipe, default {DEFAULT})")
+    parser.add_argument("--recipe", metavar="NAME|FILE",
+                        help="with --model VARIANT: configs/NAME/recipe.toml ← VARIANT.toml (paper, trajpool; or a "
+                             "folder); a .toml file: that file, as --config")
+    parser.add_argument("--config", metavar="FILE", help="TOML config, e.g. configs/paper/polar_vr.toml")
     parser.add_argument("overrides", nargs="*", metavar="key=value",
                         help="config overrides (fields of trajpool.train.config.TrainConfig), e.g. lr=5e-4 stride=5")
     parser.add_argument("--out", metavar="RUN_DIR", help="run folder to create")
@@ -28,25 +42,55 @@ def configure(parser: argparse.ArgumentParser) -> None:
     accept_overrides(parser)
 
 
-def build_config(args: argparse.Namespace):
-    """Defaults ← --config file ← key=value overrides ← explicit flags."""
-    from trajpool.train.config import load_train_config, split_epochs
+def recipe_variant(args: argparse.Namespace) -> tuple[Recipe, str] | None:
+    """The recipe and variant that ``--recipe`` / ``--model`` name, or None where ``--model`` is a plain
+    model name (as with ``--config``, and without ``--recipe`` for a registered model)."""
+    if args.recipe and args.config:
+        raise TrajpoolError("give --recipe or --config, not both")
+    if args.config or (not args.recipe and (args.model is None or args.model in MODELS.names())):
+        return None
+    recipe = find_recipe(args.recipe or DEFAULT)
+    if not recipe.path.is_dir():  # one TOML file: read as --config, --model a plain model name
+        return recipe, recipe.path.stem
+    if args.model is None:
+        raise TrajpoolError(f"--recipe {args.recipe}: name the variant with --model "
+                            f"(one of {', '.join(recipe.variants())})")
+    if args.model not in recipe.variants():
+        models = "" if args.recipe else f"neither a model ({', '.join(MODELS.names())}) nor "
+        raise TrajpoolError(f"--model {args.model}: {models}a variant of recipe {recipe.name} "
+                            f"({', '.join(recipe.variants())})")
+    return recipe, args.model
 
+
+def build_config(args: argparse.Namespace) -> TrainConfig:
+    """Defaults ← the recipe's files or --config file ← key=value overrides ← explicit flags."""
+    chosen = recipe_variant(args)
+    named_variant = chosen is not None and chosen[0].path.is_dir()  # --model named the variant, not a model
     flags: list[str] = []
-    for key, value in (("data", args.data), ("model", args.model), ("out", args.out), ("device", args.device),
-                       ("max_steps", args.max_steps), ("stride", args.stride), ("seed", args.seed)):
+    for key, value in (("data", args.data), ("model", None if named_variant else args.model), ("out", args.out),
+                       ("device", args.device), ("max_steps", args.max_steps), ("stride", args.stride),
+                       ("seed", args.seed)):
         if value is not None:
             flags.append(f"{key}={value}")
     if args.amp:
         flags.append("amp=true")
-    try:
-        cfg = load_train_config(args.config, list(args.overrides) + flags)
-        if args.epochs is not None:
+
+    def load(extra: list[str]) -> TrainConfig:
+        overrides = list(args.overrides) + flags + extra
+        if chosen is not None:
+            return chosen[0].config(chosen[1], overrides)
+        try:
+            return load_train_config(args.config, overrides)
+        except (ValueError, FileNotFoundError) as exc:
+            raise TrajpoolError(str(exc)) from None
+
+    cfg = load([])
+    if args.epochs is not None:
+        try:
             mse, nll = split_epochs(args.epochs, cfg.mse_epochs, cfg.nll_epochs)
-            cfg = load_train_config(args.config, list(args.overrides) + flags +
-                                    [f"mse_epochs={mse}", f"nll_epochs={nll}"])
-    except (ValueError, FileNotFoundError) as exc:
-        raise TrajpoolError(str(exc)) from None
+        except ValueError as exc:
+            raise TrajpoolError(str(exc)) from None
+        cfg = load([f"mse_epochs={mse}", f"nll_epochs={nll}"])
     if not cfg.data:
         raise TrajpoolError("--data DATASET is required (or give data=… in the config)")
     if args.out is None and not any(o.startswith("out=") for o in args.overrides):
@@ -55,10 +99,10 @@ def build_config(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from trajpool.train import TrainConfig, train
+    from trajpool.train import train
 
     if args.resume:
-        if args.data or args.model or args.config or args.overrides or args.epochs:
+        if args.data or args.model or args.recipe or args.config or args.overrides or args.epochs:
             raise TrajpoolError("--resume continues a run with its saved config; only --max-steps may be given")
         out = train(TrainConfig(max_steps=args.max_steps), resume=args.resume)
     else:
