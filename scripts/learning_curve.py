@@ -8,7 +8,10 @@ samples, as a larger budget would. Every point is evaluated on the same test sam
 
     .venv/bin/python scripts/learning_curve.py --data out/benchmark/data-15minx4 \\
         --test-data out/benchmark/cross-us101-s21-d1.3-lc2013 out/benchmark/cross-i80-s22-d0.7-lc2013 \\
-        --models polar_vr,csp --strides 200,100,50,25 --out out/curve model_args.anchor=speed
+        --models polar_vr,csp --strides 200,100,50,25 --out out/curve --recipe trajpool
+
+(``--recipe``: the variants' settings, ``configs/<recipe>/``; default the paper's; ``key=value`` overrides
+apply after it, as in ``trajpool benchmark``.)
 
 Writes ``OUT/stride<k>/`` (benchmark folders, reused when run again), ``OUT/curve.json`` (per model,
 data set and stride: steps, samples seen, RMSE at 3 s and 5 s overall with its interval, ratio to CV)
@@ -25,6 +28,7 @@ from typing import Any
 from trajpool.benchmark import BenchmarkSpec, run_benchmark, run_dir
 from trajpool.cli import CommandParser, accept_overrides
 from trajpool.io import write_json_atomic
+from trajpool.recipes import DEFAULT
 
 log = logging.getLogger("learning_curve")
 
@@ -71,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     accept_overrides(parser)  # key=value anywhere, as ``trajpool benchmark`` takes them
     parser.add_argument("--data", required=True)
     parser.add_argument("--test-data", nargs="*", default=[])
+    parser.add_argument("--recipe", default=DEFAULT)
     parser.add_argument("--models", default="polar_vr,csp")
     parser.add_argument("--strides", default="200,100,50,25")
     parser.add_argument("--epochs", type=int, default=2)
@@ -87,7 +92,8 @@ def main(argv: list[str] | None = None) -> int:
     curve: dict[str, dict[str, list[dict[str, Any]]]] = {m: {} for m in models}
     for stride in (int(s) for s in args.strides.split(",")):
         folder = out / f"stride{stride}"
-        spec = BenchmarkSpec(data=args.data, out=str(folder), variants=models + ("cv",), seeds=(args.seed,),
+        spec = BenchmarkSpec(data=args.data, out=str(folder), recipe=args.recipe, variants=models + ("cv",),
+                             seeds=(args.seed,),
                              epochs=args.epochs, stride=stride, eval_stride=args.eval_stride,
                              overrides=(f"val_stride={max(2 * stride, 100)}", *overrides),
                              test_data=tuple(test_data), bootstrap=args.bootstrap,
@@ -99,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
             for name, results in sets.items():
                 curve[model].setdefault(name, []).append(point(spec, model, results))
         log.info("stride %d done", stride)
-    write_json_atomic(out / "curve.json", {"models": list(models), "strides": args.strides,
+    write_json_atomic(out / "curve.json", {"models": list(models), "strides": args.strides, "recipe": args.recipe,
                                           "overrides": list(overrides), "curve": curve})
     from trajpool.report.figures import figure_png
 

@@ -113,8 +113,9 @@ def test_read_jsonl(tmp_path: Path) -> None:
 
 def test_runs_are_loaded_in_one_place() -> None:
     """No consumer reads checkpoints, rebuilds models or reads JSON lines on its own."""
-    consumers = [SRC / "predict.py", SRC / "export.py", SRC / "benchmark.py", SRC / "commands" / "evaluate.py",
-                 SRC / "report" / "build.py", SRC.parents[1] / "scripts" / "heading_effect.py"]
+    consumers = [SRC / "predict.py", SRC / "export.py", *sorted((SRC / "benchmark").glob("*.py")),
+                 SRC / "commands" / "evaluate.py", SRC / "report" / "build.py",
+                 SRC.parents[1] / "scripts" / "heading_effect.py"]
     for path in consumers:
         text = path.read_text()
         for call in ("load_checkpoint(", "model_from_state(", "check_features(", "json.loads(line"):

@@ -1,0 +1,156 @@
+"""Every Markdown table and README of a benchmark folder, and ``tabulate``, which writes one evaluated
+dataset's tables (Tables I–III, the ratio to CV, the paired comparisons) into it. Numbers come from
+``stats``; this module only formats and writes them."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+from trajpool.benchmark.stats import pairwise, ratio_to_cv
+from trajpool.data.store import Dataset
+from trajpool.evaluate.samples import SampleErrors
+from trajpool.evaluate.tables import DISPLAY, Table, paper_tables, to_markdown, write_tables
+from trajpool.io import write_json_atomic, write_text_atomic
+
+
+def fmt(v: float | None, digits: int = 2) -> str:
+    return "—" if v is None else f"{v:.{digits}f}"
+
+
+def ratio_markdown(ratios: dict[str, dict[str, list[float | None]]], title: str) -> str:
+    """RMSE / CV at 3 s and 5 s per variant and subset: < 1 beats constant velocity."""
+    if not ratios:
+        return ""
+    subsets = list(next(iter(ratios.values())))
+    lines = [f"**{title}** RMSE relative to constant velocity at 3 s / 5 s (below 1: better than CV).", "",
+             "| variant | " + " | ".join(subsets) + " |", "|---|" + "---:|" * len(subsets)]
+    for variant, per in ratios.items():
+        cells = [f"{fmt(per[s][2])} / {fmt(per[s][4])}" for s in subsets]
+        lines.append(f"| {variant} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def pairwise_markdown(rows: list[dict[str, Any]], horizon: int = 5) -> str:
+    """The significant pairs per subset at ``horizon`` s, then how many pairs were ties."""
+    lines = [f"**Paired comparisons at {horizon} s** (RMSE difference, 95 % paired vehicle-bootstrap interval; "
+             "only pairs whose interval excludes zero are listed).", ""]
+    for subset in dict.fromkeys(r["subset"] for r in rows):
+        sel = [r for r in rows if r["subset"] == subset and r["horizon_s"] == horizon]
+        sig = [r for r in sel if r["verdict"] != "tie"]
+        parts = []
+        for r in sorted(sig, key=lambda r: -abs(r["difference_m"])):
+            win, lose = (r["a"], r["b"]) if r["verdict"] == "a better" else (r["b"], r["a"])
+            d = abs(r["difference_m"])
+            lo, hi = sorted(abs(v) for v in r["ci"])
+            parts.append(f"{DISPLAY.get(win, win)} < {DISPLAY.get(lose, lose)} by {d:.2f} [{lo:.2f}, {hi:.2f}]")
+        lines.append(f"- *{subset}*: " + ("; ".join(parts) if parts else "no significant difference")
+                     + f" ({len(sel) - len(sig)} of {len(sel)} pairs tie).")
+    return "\n".join(lines) + "\n"
+
+
+@dataclass
+class Tabulated:
+    """What ``tabulate`` wrote for one evaluated dataset, for the benchmark's README."""
+
+    tables: list[Table]
+    ratios: dict[str, dict[str, list[float | None]]]
+    ratio_md: str  # "" without cv
+    pairs_md: str  # "" without bootstrap
+
+
+def tabulate(results: dict[str, dict], errors: dict[str, list[SampleErrors]], out: Path, title: str,
+             bootstrap: int = 1000, ci_seed: int = 0) -> Tabulated:
+    """Tables I–III, the ratio to CV and the paired comparisons of one evaluated dataset, into ``out``."""
+    tables = paper_tables(results, errors)
+    write_tables(tables, out)
+    ratios = ratio_to_cv(results)
+    ratio_md = ratio_markdown(ratios, title)
+    if ratios:
+        write_json_atomic(out / "ratio_to_cv.json", ratios)
+        write_text_atomic(out / "ratio_to_cv.md", ratio_md)
+    pairs_md = ""
+    if bootstrap > 0:
+        pairs = pairwise(results, errors, bootstrap, ci_seed)
+        pairs_md = pairwise_markdown(pairs, 3) + "\n" + pairwise_markdown(pairs, 5)
+        write_json_atomic(out / "pairs.json", pairs)
+        write_text_atomic(out / "pairs.md", pairs_md)
+    return Tabulated(tables, ratios, ratio_md, pairs_md)
+
+
+def details_markdown(results: dict[str, dict], speed: dict[str, dict]) -> str:
+    """Per-variant full metrics (overall) and training speed."""
+    lines = ["| variant | seeds | n test | RMSE 1–5 s (m) | NLL 1–5 s (nats) | ADE | FDE | minADE | minFDE | "
+             "lat acc | lon acc | train samples/s | epoch wall (s) | epochs | steps |",
+             "|---|---|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for v, r in results.items():
+        o = r["subsets"]["overall"]
+        acc = r.get("maneuver_accuracy") or {}
+        s = speed.get(v, {})
+        seeds = ",".join(str(x) for x in r.get("seeds", [])) or "—"
+        lines.append(f"| {v} | {seeds} | {o['n']} | {' '.join(fmt(x) for x in o['rmse'])} | "
+                     f"{' '.join(fmt(x) for x in o['nll'])} | {fmt(o['ade'])} | {fmt(o['fde'])} | "
+                     f"{fmt(o['min_ade'])} | {fmt(o['min_fde'])} | {fmt(acc.get('lat'))} | {fmt(acc.get('lon'))} | "
+                     f"{fmt(s.get('train_samples_per_s'), 0)} | {fmt(s.get('epoch_train_s'), 1)} | "
+                     f"{fmt(s.get('epochs'), 0) if s.get('epochs') is not None else '—'} | "
+                     f"{fmt(s.get('steps'), 0) if s.get('steps') is not None else '—'} |")
+    return "\n".join(lines) + "\n"
+
+
+def _training_records(result: dict[str, Any]) -> list[dict[str, Any]]:
+    """The training record(s) of a result: one per seed (a combined result holds a list)."""
+    training = result.get("training")
+    records = training if isinstance(training, list) else [training]
+    return [t for t in records if isinstance(t, dict)]
+
+
+def readme_markdown(report: dict[str, Any], dataset: Dataset, main: Tabulated, history: Sequence[str]) -> str:
+    """The benchmark folder's README: how the numbers were made, the tables, the full metrics."""
+    spec = report["spec"]
+    counts = dataset.meta.get("counts", {})
+    events = counts.get("events", {}).get("test") if isinstance(counts.get("events"), dict) else None
+    warnings = [f"- **{v}** (seed {t.get('seed')}): its NLL phase never ran (stopped by {t.get('stop_reason')}); "
+                "its maneuver heads and variances are untrained."
+                for v, r in report["results"].items() for t in _training_records(r) if t.get("nll_phase_ran") is False]
+    header = ["# trajpool benchmark", "",
+              f"Command: `{report['command']}`  ",
+              f"Started {report['started']}, finished {report['finished']}.", "",
+              f"Data: `{report['data']}` ({dataset.num_samples} samples; test split "
+              f"{counts.get('samples', {}).get('test', '—')} samples"
+              + (f"; distinct test vehicles with a left / right / merge change: {events.get('left')} / "
+                 f"{events.get('right')} / {events.get('merge')}" if events else "") + ").  ",
+              f"Budget per model: epochs {spec['epochs'] or 8} (MSE:NLL 5:3, at least one NLL epoch), max steps "
+              f"{spec['max_steps'] or '—'}, training stride {spec['stride']}, training seeds "
+              f"{', '.join(map(str, spec['seeds']))}, torch threads {spec['threads'] or 'default'}, recipe "
+              f"{spec['recipe']}, overrides {' '.join(spec['overrides']) or '—'}.  ",
+              f"Test split: every merge / left / right sample; keep samples every {spec['eval_stride']}-th frame, "
+              "reweighted in *overall*. Intervals: 95 % bootstrap over vehicles "
+              f"({spec['bootstrap']} resamples, seed {spec['ci_seed']}); with several seeds the value is the mean "
+              "over seeds. Bold: better than every other column of its group by a paired bootstrap "
+              "(the 95 % interval of the difference excludes zero); ties stay plain.", "",
+              *(["Warnings:", "", *warnings, ""] if warnings else []),
+              "Commands run into this folder (runs and evaluations are reused across them):", "",
+              *[f"    {line}" for line in history], "",
+              "RMSE in metres at exactly 1–5 s (Deo convention), Cartesian, point = mean of the most probable "
+              "maneuver mode; Tables II–III use the variants with maneuver recognition. — = no samples / not run.", "",
+              "Versions: " + ", ".join(f"{k} {v}" for k, v in report["machine"].items())
+              + "; code " + json.dumps(report["versions"]), ""]
+    body = [to_markdown(t) for t in main.tables]
+    ratio = main.ratio_md + ("\n" + main.pairs_md if main.pairs_md else "")
+    return "\n".join(header) + "\n" + "\n".join(body) + ("\n" + ratio if ratio else "") + \
+        "\n## All variants (overall test set)\n\n" + details_markdown(report["results"], report["speed"])
+
+
+def write_readme(out: Path, report: dict[str, Any], dataset: Dataset, main: Tabulated,
+                 cross: dict[str, Tabulated], history: Sequence[str]) -> str:
+    """The README (and its copy tables.md) of the benchmark folder ``out``, with a section per
+    cross-scene set; returns its text."""
+    text = readme_markdown(report, dataset, main, history)
+    for name, tab in cross.items():
+        text += f"\n## Cross-scene: {name} (not trained on; `cross/{name}/`)\n\n" + tab.ratio_md + "\n" + \
+            "\n".join(to_markdown(t) for t in tab.tables)
+    write_text_atomic(out / "tables.md", text)
+    write_text_atomic(out / "README.md", text)
+    return text
