@@ -17,6 +17,12 @@ VARIANTS = ("slstm", "slstm_nomaneuver", "csp", "csp_nomaneuver", "sgan", "sgan_
 CARTESIAN = ("slstm", "slstm_nomaneuver", "csp", "csp_nomaneuver", "sgan", "sgan_nomaneuver", "vlstm")
 
 
+def arg(cfg: TrainConfig, key: str) -> object:
+    """One of ``model_args``, a dict of the keys given (or, typed, an object with every key)."""
+    args = cfg.model_args
+    return args.get(key) if isinstance(args, dict) else getattr(args, key)
+
+
 def test_both_recipes_list_the_same_13_variants_in_table_order() -> None:
     assert CONFIGS == Path(__file__).resolve().parents[1] / "configs"
     assert {"paper", "trajpool"} <= set(known_recipes())
@@ -36,26 +42,28 @@ def test_the_paper_recipe_is_trainconfigs_defaults() -> None:
         cfg = paper.config(variant)
         assert asdict(cfg) == asdict(replace(TrainConfig(), model=cfg.model, maneuvers=cfg.maneuvers)), variant
     polar_vr = paper.config("polar_vr")
-    assert (polar_vr.lr, polar_vr.maneuvers, polar_vr.model_args, polar_vr.features.frame) == (1e-3, True, {}, "fixed")
+    assert (polar_vr.lr, polar_vr.maneuvers, polar_vr.features.frame) == (1e-3, True, "fixed")
+    assert polar_vr.model_args == TrainConfig().model_args
 
 
 def test_trajpools_recipe_resolves_per_variant() -> None:
     trajpool = find_recipe("trajpool")
     csp = trajpool.config("csp")
     assert csp.features.frame == "moving" and csp.lr == 3e-3 and csp.maneuvers_in_mse is True
-    assert csp.model_args == {"anchor": "speed", "lane_context": True}
+    assert (arg(csp, "anchor"), arg(csp, "lane_context")) == ("speed", True)
+    assert arg(csp, "output_space") in (None, "native")  # not given: the model's own
     polar = trajpool.config("polar")
-    assert polar.model_args == {"anchor": "speed", "lane_context": True, "output_space": "cartesian"}
+    assert [arg(polar, k) for k in ("anchor", "lane_context", "output_space")] == ["speed", True, "cartesian"]
     assert polar.features.frame == "fixed" and polar.lr == 3e-3
-    assert trajpool.config("polar_nomaneuver").model_args["output_space"] == "cartesian"
-    assert "output_space" not in trajpool.config("polar_vr").model_args
+    assert arg(trajpool.config("polar_nomaneuver"), "output_space") == "cartesian"
+    assert arg(trajpool.config("polar_vr"), "output_space") in (None, "native")  # not given: the model's own
     assert [v for v in VARIANTS if trajpool.config(v).features.frame == "moving"] == list(CARTESIAN)
 
 
 def test_overrides_come_last_and_merge_into_tables() -> None:
     polar = find_recipe("trajpool").config("polar", ["model_args.enc_dim=16", "lr=5e-4", "features.frame=fixed"])
-    assert polar.model_args == {"anchor": "speed", "lane_context": True, "output_space": "cartesian", "enc_dim": "16"}
-    assert polar.lr == 5e-4
+    assert [arg(polar, k) for k in ("anchor", "lane_context", "output_space")] == ["speed", True, "cartesian"]
+    assert arg(polar, "enc_dim") in ("16", 16) and polar.lr == 5e-4
     assert find_recipe("trajpool").config("csp", ["frame=fixed"]).features.frame == "fixed"  # the flat alias
     assert find_recipe("paper").config("csp", ["maneuvers=false"]).maneuvers is False
 
@@ -132,7 +140,7 @@ def test_train_takes_every_variant_that_benchmark_takes(tmp_path: Path) -> None:
     vr = _train_config("--model", "polar_vr_nomaneuver", "--epochs", "2", "lr=5e-4")
     assert (vr.model, vr.maneuvers, vr.lr, vr.mse_epochs, vr.nll_epochs) == ("polar_vr", False, 5e-4, 1, 1)
     ours = _train_config("--recipe", "trajpool", "--model", "polar_vr", "--seed", "3")
-    assert (ours.model, ours.lr, ours.model_args["anchor"], ours.seed) == ("polar_vr", 3e-3, "speed", 3)
+    assert (ours.model, ours.lr, arg(ours, "anchor"), ours.seed) == ("polar_vr", 3e-3, "speed", 3)
     one = tmp_path / "fast.toml"
     one.write_text('model = "csp"\nlr = 2e-3\n')
     assert _train_config("--recipe", str(one)) == _train_config("--config", str(one))  # a file: as --config

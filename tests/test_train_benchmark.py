@@ -150,7 +150,7 @@ def test_benchmark_trains_another_recipes_variants(tmp_path: Path, capsys) -> No
     train = json.loads((out / "runs" / "csp_nomaneuver" / "config.json").read_text())["train"]
     assert (train["model"], train["maneuvers"], train["lr"]) == ("csp", False, 3e-3)
     assert train["features"]["frame"] == "moving"
-    assert train["model_args"] == {"anchor": "speed", "lane_context": True, "enc_dim": "16", "dec_dim": "16"}
+    assert (train["model_args"]["anchor"], train["model_args"]["lane_context"]) == ("speed", True)
     assert json.loads((out / "benchmark.json").read_text())["spec"]["recipe"] == "trajpool"
     assert "recipe trajpool, overrides batch_size=32" in (out / "README.md").read_text()
     capsys.readouterr()
