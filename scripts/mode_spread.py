@@ -27,7 +27,7 @@ from trajpool.constants import FUT_LEN, LAT_NAMES, LON_NAMES
 from trajpool.data.batch import BatchAssembler
 from trajpool.data.store import open_dataset
 from trajpool.evaluate.evaluate import predictions
-from trajpool.features import feature_config_for, to_cartesian
+from trajpool.features import feature_config_for
 from trajpool.io import write_json_atomic
 from trajpool.models.checkpoint import load_model
 
@@ -56,7 +56,7 @@ def mode_spread(model: Any, dataset: Any, split: str = "train", samples: int = 3
         chosen = np.sort(rng.choice(chosen, min(len(chosen), samples), replace=False))
         xs, truth, speed = [], [], []
         for _, batch, pred in predictions(model, assembler, chosen, batch_size=512):
-            mean = to_cartesian(pred.mean, pred.representation)  # (B, 9, 25, 2), mode = lat * 3 + lon
+            mean = pred.mean_xy  # (B, 9, 25, 2), mode = lat * 3 + lon
             rows = torch.arange(len(batch.lon))
             lon = len(LON_NAMES)
             x_5s = torch.stack([mean[rows, m * lon + batch.lon, STEP_5S, 0] for m in range(len(LAT_NAMES))], 1)

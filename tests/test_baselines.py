@@ -14,7 +14,7 @@ from trajpool.models import create_model
 
 T = torch.arange(1, 26, dtype=torch.float32) * 0.2  # (25,) s, the future steps
 TAU = (torch.arange(16, dtype=torch.float32) - 15) * 0.2  # (16,) s, the history, 0 at t
-METHODS = ("kalman", "lsq", "two_point")
+METHODS = ("kalman", "two_point")
 
 
 def straight_histories(b: int = 7, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -46,19 +46,11 @@ def test_translating_the_history_translates_the_prediction(method):
     torch.testing.assert_close(pos2, pos + shift, atol=1e-4, rtol=0)
 
 
-def test_least_squares_line_over_the_last_second_by_hand():
-    """y at τ = −1.0 … 0 s: 0 2 2 6 6 7 m (the ten earlier points are ignored). τ̄ = −0.5, ȳ = 23/6,
-    Σ(τ−τ̄)² = 0.7, Σ(τ−τ̄)(y−ȳ) = 5.1 → slope 51/7 m/s, fitted y at t = 23/6 + 0.5 · 51/7 = 157/21 m
-    (not the last raw point, 7 m)."""
+def test_two_point_rule_by_hand():
+    """y at τ = −1.0 … 0 s: 0 2 2 6 6 7 m: the last point plus (7 − 6) m / 0.2 s, so 12 m at 1 s."""
     hist = torch.zeros(1, 16, 2)
-    hist[0, :10, 1] = 100.0  # outside the window
+    hist[0, :10, 1] = 100.0
     hist[0, 10:, 1] = torch.tensor([0.0, 2.0, 2.0, 6.0, 6.0, 7.0])
-    pos, vel = B.constant_velocity_state(hist, B.cv_weights("lsq"))
-    assert vel[0].tolist() == pytest.approx([0.0, 51 / 7], abs=1e-5)
-    assert pos[0].tolist() == pytest.approx([0.0, 157 / 21], abs=1e-5)
-    pred = create_model("cv", method="lsq")(_batch(hist)).mean[0, 0]  # (25, 2)
-    assert pred[4, 1].item() == pytest.approx(157 / 21 + 51 / 7, abs=1e-4)  # at 1 s: 310/21 m
-    # the two-point rule on the same history: 7 m + (7 − 6) / 0.2 s · 1 s
     assert create_model("cv_raw")(_batch(hist)).mean[0, 0, 4, 1].item() == pytest.approx(12.0, abs=1e-5)
 
 
@@ -66,7 +58,10 @@ def test_kalman_filter_limits():
     """No process noise → the least-squares line through all 16 points (a filter started from two
     points is the recursive least-squares fit); huge process noise (measurements trusted completely)
     → the position at t is the last point."""
-    np.testing.assert_allclose(B.kalman_weights(accel_psd=0.0), B.lsq_weights(points=16), atol=1e-9)
+    tau = np.arange(-15, 1) * 0.2  # s, 0 at t
+    design = np.stack((np.ones(16), tau), axis=1)
+    line = np.linalg.pinv(design)  # (2, 16): least-squares intercept at t and slope, by numpy
+    np.testing.assert_allclose(B.kalman_weights(accel_psd=0.0), line, atol=1e-9)
     np.testing.assert_allclose(B.kalman_weights(accel_psd=1e12)[0], np.eye(16)[15], atol=1e-6)
     w = B.kalman_weights()
     assert np.argmax(w[0]) == 15 and w[0, 15] < 1  # mostly, not only, the last point
@@ -92,12 +87,10 @@ def test_registry_methods_and_checkpoint_round_trip():
 
     assert create_model("cv").method == B.DEFAULT_METHOD == "kalman"
     assert create_model("cv_raw").method == "two_point" and not create_model("cv_raw").trainable
-    assert model_from_state(model_state(create_model("cv", method="lsq"))).method == "lsq"
+    assert model_from_state(model_state(create_model("cv"))).method == "kalman"
     assert "cv_weights" not in create_model("cv").state_dict()  # derived from the config, not stored
-    with pytest.raises(ValueError, match="cv_raw"):
-        create_model("cv", method="two_point")
-    with pytest.raises(ValueError, match="unknown argument.*method"):
-        create_model("cv_raw", method="lsq")
+    with pytest.raises(ValueError, match=r"model_args.method='lsq'.*removed"):
+        create_model("cv", method="lsq")
 
 
 # --- through the pipeline: NGSIM columns → clean → Dataset → evaluate_model ------------------------------
@@ -129,11 +122,11 @@ def test_filtered_velocity_meets_the_noisy_track_target(noisy_dataset):
     from trajpool.evaluate.evaluate import evaluate_model
 
     out = {}
-    for label, name, kw in (("kalman", "cv", {}), ("lsq", "cv", {"method": "lsq"}), ("raw", "cv_raw", {})):
-        res = evaluate_model(create_model(name, **kw), noisy_dataset, split="test")["subsets"]["overall"]
+    for label, name in (("kalman", "cv"), ("raw", "cv_raw")):
+        res = evaluate_model(create_model(name), noisy_dataset, split="test")["subsets"]["overall"]
         assert res["n"] > 500
         out[label] = res["rmse"]
-    assert out["kalman"][4] <= 0.6 and out["lsq"][4] <= 0.6  # the issue's target (measured 0.46 / 0.45)
+    assert out["kalman"][4] <= 0.6  # measured 0.46
     assert out["raw"][4] >= 2.0  # 5 cm of noise → ~0.35 m/s of velocity noise (measured 2.64)
     assert all(a < b for a, b in zip(out["kalman"], out["raw"]))
 

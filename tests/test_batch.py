@@ -36,11 +36,11 @@ def _dx(vid):
     return (lane - 3) * 12 * FT
 
 
-@pytest.mark.parametrize("rep, nbh, enc, f_in, f_out", [
-    ("cartesian", "grid", "raw", 2, 2), ("polar", "distance", "raw", 2, 2), ("polar", "distance", "sincos", 3, 2),
-    ("polar_vr", "distance", "raw", 3, 3), ("polar_vr", "grid", "sincos", 4, 3)])
-def test_shapes_dtypes_and_masks(ds, rep, nbh, enc, f_in, f_out):
-    fc = FeatureConfig(representation=rep, neighbourhood=nbh, angle_encoding=enc)
+@pytest.mark.parametrize("rep, nbh, f_in, f_out", [
+    ("cartesian", "grid", 2, 2), ("polar", "distance", 2, 2), ("polar_vr", "distance", 3, 3),
+    ("polar_vr", "grid", 3, 3)])
+def test_shapes_dtypes_and_masks(ds, rep, nbh, f_in, f_out):
+    fc = FeatureConfig(representation=rep, neighbourhood=nbh)
     assert fc.input_dim == f_in
     idx = np.arange(0, ds.num_samples, 7)
     b = BatchAssembler(ds, fc)(idx)
@@ -98,22 +98,15 @@ def test_polar_values(ds):
                                atol=1e-5)
     np.testing.assert_allclose(b.fut[0, :, 0].numpy(), 30 * FT * np.arange(1, 26) * 0.2, atol=1e-4)
     np.testing.assert_allclose(b.fut[0, :, 1].numpy(), math.pi / 2, atol=1e-6)
-    sc = BatchAssembler(ds, FeatureConfig("polar", "grid", angle_encoding="sincos"))([s])
-    phi = b.nbr_hist[0, k, :, 1]
-    np.testing.assert_allclose(sc.nbr_hist[0, k].numpy(),
-                               torch.stack([b.nbr_hist[0, k, :, 0], phi.sin(), phi.cos()], -1).numpy(), atol=1e-6)
-    assert sc.fut.shape[-1] == 2  # outputs are never sin/cos-encoded
 
 
-def test_radial_velocity_paper_and_range_rate(ds):
+def test_radial_velocity_by_hand(ds):
     s = sample_of(ds, 10, scenes.T_EGO)
     paper = BatchAssembler(ds, FeatureConfig("polar_vr", "grid"))([s])
-    rr = BatchAssembler(ds, FeatureConfig("polar_vr", "grid", vr="range_rate"))([s])
     tau = np.arange(-15, 1) * 0.2
     k = slot(paper, 16)  # straight at 35 ft/s: Vr = 5 ft/s · cos(π/2 − φ) = 5 ft/s · sin φ
     phi = np.arctan2((30 + 35 * tau) * FT, DX16)
     np.testing.assert_allclose(paper.nbr_hist[0, k, :, 2].numpy(), 5 * FT * np.sin(phi), atol=1e-5)
-    np.testing.assert_allclose(rr.nbr_hist[0, k, :, 2].numpy(), 5 * FT * np.sin(phi), atol=1e-5)
     np.testing.assert_allclose(paper.hist[0, :, 2].numpy(), 0.0, atol=1e-5)  # ego at constant speed
     # vehicle 21 drifts right at 1 ft/s: heading θ = atan2(30, 1), speed √901 ft/s
     k = slot(paper, 21)
@@ -123,8 +116,6 @@ def test_radial_velocity_paper_and_range_rate(ds):
     theta = math.atan2(30, 1)
     np.testing.assert_allclose(paper.nbr_hist[0, k, :, 2].numpy(),
                                (math.sqrt(901) - 30) * FT * np.cos(theta - phi), atol=1e-4)
-    # range rate: (v⃗_i − v⃗_0(t)) · r̂ = ((1, 30) − (0, 30)) ft/s · (cos φ, sin φ)
-    np.testing.assert_allclose(rr.nbr_hist[0, k, :, 2].numpy(), 1 * FT * np.cos(phi), atol=1e-4)
     # the future in model space is (r, φ, Vr) of the ego itself: Vr = 0 at constant speed
     np.testing.assert_allclose(paper.fut[0, :, 2].numpy(), 0.0, atol=1e-5)
 
@@ -183,8 +174,7 @@ def test_prepare_config_d_lat_changes_distance_set():
 
 
 def test_numpy_polar_matches_features_cart_to_polar():
-    from trajpool.data.batch import polar_np
-    from trajpool.features import cart_to_polar
+    from trajpool.features.representations import cart_to_polar, polar_np
 
     rng = np.random.default_rng(0)
     xy = rng.normal(0, 10, (200, 2)).astype(np.float32)
@@ -268,3 +258,38 @@ def test_training_batches_do_not_load_the_dataset(tmp_path):
           f"file-backed {r['rss_file_kib'] / 1024:.0f} MiB")
     assert r["anon_growth_kib"] < 0.35 * size_kib, r
     assert r["anon_growth_kib"] < packed + 40 * 1024, r  # the packed copy + batches, nothing per sample × K
+
+
+def test_gather_then_encode_is_the_batch_and_an_augmentation_acts_before_the_features(ds):
+    """Batch assembly is gather → augmentations → encode. A test augmentation that mirrors the scene
+    left–right (x → 2·x_O − x about the ego at t, heading θ → π − θ) must reach every feature: φ → π − φ,
+    Vr unchanged, the targets mirrored too."""
+    from trajpool.data.batch import Gathered
+
+    class Mirror:
+        def __call__(self, g: Gathered, rng: np.random.Generator) -> Gathered:
+            x0 = g.ego[:, 15, 0].copy()
+            g.ego[..., 0] = 2 * x0[:, None] - g.ego[..., 0]
+            g.nbr[..., 0] = 2 * x0[g.owner][:, None] - g.nbr[..., 0]
+            for a in (g.ego, g.nbr):
+                a[..., 3] = np.float32(np.pi) - a[..., 3]
+            return g
+
+    idx = np.arange(0, ds.num_samples, 5)
+    fc = FeatureConfig("polar_vr", "distance")
+    plain = BatchAssembler(ds, fc)
+    direct = plain(idx)
+    again = plain.encode(plain.gather(idx))
+    for name in ("hist", "nbr_hist", "fut", "nbr_mask", "fut_xy", "ego_heading"):
+        assert torch.equal(getattr(direct, name), getattr(again, name)), name
+    mirrored = BatchAssembler(ds, fc, augmentations=[Mirror()])(idx, np.random.default_rng(0))
+    valid = direct.nbr_mask
+    np.testing.assert_allclose(mirrored.fut_xy[..., 0].numpy(), -direct.fut_xy[..., 0].numpy(), atol=1e-4)
+    np.testing.assert_allclose(mirrored.hist[..., 2].numpy(), direct.hist[..., 2].numpy(), atol=1e-4)  # Vr
+    np.testing.assert_allclose(mirrored.nbr_hist[..., 2][valid].numpy(), direct.nbr_hist[..., 2][valid].numpy(),
+                               atol=1e-4)
+    phi, phi_m = direct.nbr_hist[..., 1][valid], mirrored.nbr_hist[..., 1][valid]
+    np.testing.assert_allclose(np.cos(phi_m.numpy()), -np.cos(phi.numpy()), atol=1e-4)  # φ → π − φ
+    np.testing.assert_allclose(np.sin(phi_m.numpy()), np.sin(phi.numpy()), atol=1e-4)
+    with pytest.raises(ValueError, match="needs the batch's rng"):
+        BatchAssembler(ds, fc, augmentations=[Mirror()])(idx)

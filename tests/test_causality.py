@@ -50,12 +50,10 @@ def model_feature_configs() -> dict[str, FeatureConfig]:
     return {name: feature_config_for(create_model(name)) for name in MODELS.names()}
 
 
-OPTION_CONFIGS = [FeatureConfig(rep, nbh, enc, vr) for rep, nbh, enc, vr in itertools.product(
-    REPRESENTATIONS, ("grid", "distance"), ("raw", "sincos"), ("paper", "range_rate"))]
+OPTION_CONFIGS = [FeatureConfig(rep, nbh) for rep, nbh in itertools.product(REPRESENTATIONS, ("grid", "distance"))]
 OPTION_CONFIGS += [FeatureConfig("cartesian", nbh, frame="moving") for nbh in ("grid", "distance")]
 ALL_CONFIGS = {**{f"model-{k}": v for k, v in model_feature_configs().items()},
-               **{f"{c.representation}-{c.neighbourhood}-{c.angle_encoding}-{c.vr}-{c.frame}": c
-                  for c in OPTION_CONFIGS}}
+               **{f"{c.representation}-{c.neighbourhood}-{c.frame}": c for c in OPTION_CONFIGS}}
 
 
 def dataset_of(cols: dict[str, np.ndarray], speed_source: str = "recorded") -> Dataset:
@@ -152,7 +150,7 @@ def test_the_old_centred_heading_fails_this_check(scene_pair, monkeypatch, rep):
     assert set(differing_inputs(a, b)) == want
     cart = FeatureConfig("cartesian", "distance")  # the Cartesian inputs never held the heading, only the
     a, b = BatchAssembler(full, cart)(samples_at(full, T)[0]), BatchAssembler(pert, cart)(samples_at(pert, T)[0])
-    assert differing_inputs(a, b) == ["ego_heading"]  # ego_heading field (read by the polar cv anchor)
+    assert differing_inputs(a, b) == ["ego_heading"]  # ego_heading field (read by the speed anchor)
 
 
 def test_an_origin_taken_over_all_rows_fails_this_check(scene_pair, monkeypatch):
@@ -214,7 +212,7 @@ def test_predict_on_a_table_cut_at_t_sees_the_prepared_inputs(prepared, name):
     model = create_model(name)
     fc = feature_config_for(model)
     features = {k: getattr(fc, k)
-                for k in ("representation", "neighbourhood", "angle_encoding", "vr", "d_lat", "d_lon")}
+                for k in ("representation", "neighbourhood", "d_lat", "d_lon")}
     recorder = Recorder(model)
     pred = Predictor(recorder, features).predict(read_tracks([cut]), at=T)
     assert pred.vehicle.tolist() == [10, 11, 12, 13, 14, 15, 16, 18] and len(recorder.batches) == 1

@@ -5,7 +5,8 @@ averages the two ranks' gradients. The single process takes the mean loss over t
 The masked losses are means over valid (sample, step) elements, so the two agree exactly (up to
 float summation order) when both halves hold the same number of valid steps: with partial futures
 the DDP gradient would be ½(Σ₁/n₁ + Σ₂/n₂) instead of (Σ₁ + Σ₂)/(n₁ + n₂). The test trains on samples
-with the full 5 s future (``min_future_s=5``), where n₁ = n₂, and expects equality to float tolerance.
+with the full 5 s future (``full_future_training``: the others moved to the test split), where n₁ = n₂,
+and expects equality to float tolerance.
 (The loop adds 0·Σθ to the loss in both modes so that parameters unused in a phase get zero
 gradients, not None: otherwise DDP stalls, and Adam's step counters of the maneuver heads would
 differ between the two modes by the MSE-phase steps.)
@@ -19,6 +20,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -26,7 +28,7 @@ from train_data import make_dataset
 
 pytestmark = pytest.mark.timeout(300)
 
-COMMON = ["--model", "sgan", "--stride", "6", "--seed", "3", "mse_epochs=1", "nll_epochs=1", "min_future_s=5",
+COMMON = ["--model", "sgan", "--stride", "6", "--seed", "3", "mse_epochs=1", "nll_epochs=1",
           "maneuvers=true", "threads=1", "val_stride=4", "norm_samples=256", "prefetch=false",
           "model_args.enc_dim=16", "model_args.dec_dim=16", "model_args.mlp_dim=32", "model_args.pos_embed_dim=16"]
 
@@ -37,12 +39,20 @@ def _env() -> dict[str, str]:
     return env
 
 
+def full_future_training(data: Path) -> Path:
+    """The dataset with its training samples that lack the full 5 s future moved to the test split."""
+    split = np.load(data / "samples" / "split.npy")
+    short = np.load(data / "samples" / "fut_frames.npy") < 50
+    np.save(data / "samples" / "split.npy", np.where((split == 0) & short, np.int8(2), split))
+    return data
+
+
 def _epochs(run: Path) -> list[dict]:
     return [r for r in map(json.loads, (run / "metrics.jsonl").read_text().splitlines()) if r["event"] == "epoch"]
 
 
 def test_two_process_ddp_matches_single_process_with_double_batch(tmp_path: Path) -> None:
-    data = make_dataset(tmp_path / "ds")
+    data = full_future_training(make_dataset(tmp_path / "ds"))
     single, ddp = tmp_path / "single", tmp_path / "ddp"
     subprocess.run([sys.executable, "-m", "trajpool", "train", "--data", str(data), "--out", str(single),
                     "batch_size=64", *COMMON], check=True, env=_env(), capture_output=True, timeout=240)

@@ -130,17 +130,14 @@ def _moving(batch):
 @pytest.mark.parametrize("name,kwargs,frame", [
     ("polar_vr", {"anchor": "speed", "lane_context": True}, "fixed"),  # the demo's recipe
     ("polar_vr", {"anchor": "speed", "lane_context": True, "output_space": "cartesian"}, "fixed"),
-    ("polar", {"ego_input": "moving"}, "fixed"),
-    ("csp", {"anchor": "cv"}, "moving"),  # hist_xy comes back from moving-frame histories with the speed
     ("csp", {"anchor": "speed"}, "moving"),
 ])
 def test_models_that_read_the_ego_motion_take_it_as_an_input(name, kwargs, frame, tmp_path):
-    """A speed anchor, the Cartesian ego input or a CV anchor on moving-frame histories need the ego's
-    speed and heading at t: the export takes them as ``ego_motion`` and equals the model (before, it
-    predicted as if the ego stood still)."""
+    """The speed anchor needs the ego's speed and heading at t: the export takes them as ``ego_motion``
+    and equals the model (without them it would predict as if the ego stood still)."""
     torch.manual_seed(0)
     model = create_model(name, maneuvers=True, **kwargs).eval()
-    assert input_names(model, frame)[-1] == "ego_motion"
+    assert input_names(model)[-1] == "ego_motion"
     batch = random_batch(6, representation=model.representation, neighbourhood=model.neighbourhood, seed=4)
     batch = _moving(batch) if frame == "moving" else batch
     motion = torch.stack((batch.ego_speed, batch.ego_heading), dim=1)
@@ -167,23 +164,29 @@ def test_models_that_read_the_ego_motion_take_it_as_an_input(name, kwargs, frame
 
 
 def test_models_that_do_not_read_the_motion_keep_their_inputs():
-    assert "ego_motion" not in input_names(create_model("csp", anchor="cv"))  # fixed frame: hist_xy is hist
     assert "ego_motion" not in input_names(create_model("polar_vr"))
+    assert "ego_motion" not in input_names(create_model("csp"))
+    assert "ego_motion" not in input_names(create_model("cv"))
     assert "ego_motion" not in input_names(create_model("csp"), "moving")
-    assert "ego_motion" not in input_names(create_model("polar", ego_input="cartesian"))  # hist_xy from hist
 
 
-@pytest.mark.parametrize("ego_input", ["cartesian", "lateral"])
-def test_the_cartesian_ego_input_exports_from_the_polar_history(ego_input):
-    """ego_input "cartesian" and "lateral" read hist_xy, which the wrapper recovers from the (r, φ)
-    history itself."""
-    torch.manual_seed(0)
-    model = create_model("polar_vr", maneuvers=True, ego_input=ego_input).eval()
-    assert "ego_motion" not in input_names(model)
-    batch = random_batch(5, representation="polar_vr", neighbourhood="distance", seed=6)
+@pytest.mark.parametrize("frame", ["fixed", "moving"])
+def test_a_baseline_reading_hist_xy_exports_from_the_history_features(frame):
+    """The constant-velocity baseline reads the fixed-frame ``hist_xy``, which the wrapper recovers from
+    the history features: as they are in the fixed frame, through ``features.frames.from_moving`` with
+    the ego's speed (then an input) in the moving frame."""
+    model = create_model("cv").eval()
+    batch = random_batch(5, representation="cartesian", neighbourhood="distance", seed=6)
     with torch.no_grad():
         pred = model(batch, modes="all")
-        assert _close(ExportWrapper(model)(*_inputs(batch)), (pred.mean, pred.scale_tril, pred.log_weights)) < 1e-4
+        want = (pred.mean, pred.scale_tril, pred.log_weights)
+        if frame == "fixed":
+            assert input_names(model) == ("hist", "nbr_hist", "nbr_mask", "nbr_cell")
+            assert _close(ExportWrapper(model)(*_inputs(batch)), want) < 1e-4
+        else:
+            assert input_names(model, "moving")[-1] == "ego_motion"
+            motion = torch.stack((batch.ego_speed, batch.ego_heading), dim=1)
+            assert _close(ExportWrapper(model, frame="moving")(*_inputs(_moving(batch)), motion), want) < 1e-4
 
 
 def test_onnx_of_the_recipe_takes_the_ego_motion(tmp_path):

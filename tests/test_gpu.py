@@ -49,13 +49,14 @@ def test_forward_and_backward_equal_the_cpu(name: str, anchor: str) -> None:
 def test_training_with_amp_and_evaluation_on_cuda(dataset, tmp_path) -> None:
     from trajpool.data.store import open_dataset
     from trajpool.evaluate.evaluate import evaluate_model
+    from trajpool.models.config import ModelConfig
     from trajpool.train import train
     from trajpool.train.config import TrainConfig
     from trajpool.train.run import open_run
 
-    cfg = TrainConfig(data=str(dataset), model="csp", maneuvers=True, out=str(tmp_path / "run"), device="cuda",
+    cfg = TrainConfig(data=str(dataset), model="csp", out=str(tmp_path / "run"), device="cuda",
                       amp=True, mse_epochs=1, nll_epochs=1, max_steps=6, batch_size=32,
-                      model_args={"anchor": "speed"})
+                      model_args=ModelConfig(maneuvers=True, anchor="speed"))
     cfg = replace(cfg, features=replace(cfg.features, frame="moving"))
     run_dir = train(cfg)
     run = open_run(run_dir)

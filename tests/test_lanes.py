@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from trajpool.data.batch import Augment, BatchAssembler, FeatureConfig
+from trajpool.data.batch import BatchAssembler, FeatureConfig
 from trajpool.data.lanes import BIN_M, COLUMNS, CONTEXT_DIM, MAX_LANES, lane_centres, lane_context
 from trajpool.data.synthetic import random_batch
 from trajpool.errors import TrajpoolError
@@ -117,7 +117,7 @@ def test_translation_invariance_and_empty_input():
     assert lane_context(np.zeros(0, int), np.zeros(0, int), np.zeros(0), np.zeros(0)).shape == (0, CONTEXT_DIM)
 
 
-def test_batch_carries_the_context_of_the_ego_at_t_and_mirroring_swaps_it(ds):
+def test_batch_carries_the_context_of_the_ego_at_t(ds):
     idx = np.arange(0, ds.num_samples, 3)
     off = BatchAssembler(ds, FeatureConfig(representation="polar_vr", neighbourhood="distance"))(idx)
     assert off.ego_context is None
@@ -129,13 +129,6 @@ def test_batch_carries_the_context_of_the_ego_at_t_and_mirroring_swaps_it(ds):
     assert on.ego_context is not None and on.ego_context.dtype == torch.float32
     np.testing.assert_array_equal(on.ego_context.numpy(), want)
     assert torch.equal(on.hist, off.hist) and torch.equal(on.nbr_hist, off.nbr_hist)  # nothing else changes
-    mirror = np.arange(len(idx)) % 2 == 0
-    m = asm(idx, Augment(mirror=mirror)).ego_context.numpy()
-    np.testing.assert_array_equal(m[~mirror], want[~mirror])
-    for i, name in enumerate(COLUMNS):
-        other = COLUMNS.index(name.replace("left", "#").replace("right", "left").replace("#", "right"))
-        sign = -1 if name == "offset" else 1
-        np.testing.assert_array_equal(m[mirror, i], sign * want[mirror, other], err_msg=name)
     assert (COLUMNS.index("left"), COLUMNS.index("right_ahead2")) == (1, 8)
 
 
@@ -168,7 +161,7 @@ def test_model_uses_the_context_and_refuses_a_batch_without_it(name):
 def test_lane_context_survives_a_checkpoint_and_is_decided_by_the_model():
     model = create_model("polar_vr", lane_context=True)
     again = model_from_state(model_state(model))
-    assert again.lane_context is True and again.config["lane_context"] is True
+    assert again.lane_context is True and again.config.lane_context is True
     b = with_context(random_batch(4, "polar_vr", "distance", seed=2))
     model.eval(), again.eval()
     with torch.no_grad():

@@ -15,7 +15,7 @@ from trajpool.data.store import Dataset
 from trajpool.data.synthetic import random_batch
 from trajpool.data.tracks import US101_LANE_ROLES, RecordingInfo, TrackTable
 from trajpool.evaluate.evaluate import feature_config_for
-from trajpool.features import cart_to_polar, polar_to_cart
+from trajpool.features.representations import cart_to_polar, polar_to_cart
 from trajpool.models import MODELS, create_model
 from trajpool.models.losses import maneuver_loss, mse_loss, nll_loss, nll_xy
 from trajpool.models.normalization import feature_stats
@@ -115,23 +115,15 @@ def test_nll_loss_is_the_mixture_over_modes_and_ignores_masked_steps():
     assert nll_loss(pred, noisy).item() == pytest.approx(nll_loss(pred, b).item())
 
 
-def test_mse_loss_in_cartesian_metres_for_a_polar_prediction_by_hand():
+def test_mse_loss_of_a_polar_prediction_is_in_model_space_by_hand():
     # the truth 60 m ahead on the lane centre; the prediction at the same range, 0.05 rad to the side:
-    # 60 sin(0.05) ≈ 3.0 m off across the lanes. In model space that is 0.05² / 2 (φ in radians); in
-    # metres the distance between the two points, squared, over the two channels
+    # 60 sin(0.05) ≈ 3.0 m off across the lanes, but in model space (the paper's) 0.05² / 2 (φ in radians)
     truth = torch.tensor([[0.0, 60.0]])
     b = _polar_batch_at(truth)
     phi = math.pi / 2 + 0.05
     mean = torch.tensor([60.0, phi]).expand(1, 1, 25, 2).clone()
     pred = _pred("polar", mean, torch.eye(2).expand(1, 1, 25, 2, 2) * 0.1)
     assert mse_loss(pred, b).item() == pytest.approx(0.05 ** 2 / 2, rel=1e-4)
-    dist2 = (60 * math.cos(phi)) ** 2 + (60 * math.sin(phi) - 60) ** 2
-    assert mse_loss(pred, b, space="cartesian").item() == pytest.approx(dist2 / 2, rel=1e-4)
-    cart = random_batch(2, "cartesian", seed=3)  # a Cartesian model: the two spaces are the same
-    cpred = _pred("cartesian", torch.randn(2, 1, 25, 2), torch.eye(2).expand(2, 1, 25, 2, 2))
-    assert mse_loss(cpred, cart, space="cartesian").item() == pytest.approx(mse_loss(cpred, cart).item())
-    with pytest.raises(ValueError, match="MSE space"):
-        mse_loss(pred, b, space="polar")
 
 
 def test_angle_differences_are_wrapped():
@@ -169,100 +161,6 @@ def test_constant_velocity_extrapolates_exactly_and_has_finite_nll():
     assert torch.isfinite(nll[b.fut_mask]).all()
     sig = pred.scale_tril[0, 0, :, 1, 1]
     assert (sig[1:] > sig[:-1]).all()  # σ grows with the horizon
-
-
-# --- per-sample weights, class-weighted and focal maneuver losses (beyond the paper) ---------------------
-
-def _heads(b, lat, lon):
-    return _pred("cartesian", torch.zeros(len(lat), 1, 25, 2), torch.eye(2).expand(len(lat), 1, 25, 2, 2),
-                 lat=lat, lon=lon)
-
-
-def test_weighted_maneuver_loss_is_cross_entropy_with_class_weights():
-    b = random_batch(32, "cartesian", seed=5)
-    g = torch.Generator().manual_seed(5)
-    lat, lon = torch.randn(32, 3, generator=g), torch.randn(32, 3, generator=g)
-    cw = ([0.4, 3.0, 5.0], [0.8, 1.5, 2.0])
-    pred = _heads(b, lat, lon)
-    expected = (F.cross_entropy(lat, b.lat, weight=torch.tensor(cw[0]))
-                + F.cross_entropy(lon, b.lon, weight=torch.tensor(cw[1])))
-    got = maneuver_loss(pred, b, kind="weighted", class_weights=cw)
-    assert got.item() == pytest.approx(expected.item(), rel=1e-6)
-    # with per-sample weights s as well: Σ s·w[y]·CE / Σ s·w[y] per head
-    s = torch.rand(32, generator=g) + 0.1
-
-    def per(logits, y, w):
-        return (s * w[y] * F.cross_entropy(logits, y, reduction="none")).sum() / (s * w[y]).sum()
-
-    expected = per(lat, b.lat, torch.tensor(cw[0])) + per(lon, b.lon, torch.tensor(cw[1]))
-    assert maneuver_loss(pred, b, s, kind="weighted", class_weights=cw).item() == pytest.approx(expected.item(),
-                                                                                                 rel=1e-6)
-    # unit class weights and unit sample weights: the paper's loss
-    ones = ([1.0] * 3, [1.0] * 3)
-    assert maneuver_loss(pred, b, torch.ones(32), kind="weighted", class_weights=ones).item() == \
-        pytest.approx(maneuver_loss(pred, b).item(), rel=1e-6)
-    with pytest.raises(ValueError, match="class_weights"):
-        maneuver_loss(pred, b, kind="weighted")
-    with pytest.raises(ValueError, match="unknown maneuver loss"):
-        maneuver_loss(pred, b, kind="hinge")
-
-
-def test_focal_maneuver_loss_hand_values():
-    b = random_batch(2, "cartesian", seed=0)
-    b = replace(b, lat=torch.tensor([0, 2]), lon=torch.tensor([1, 1]))
-    lat = torch.log(torch.tensor([[0.7, 0.2, 0.1], [0.5, 0.3, 0.2]]))  # p_t = 0.7 and 0.2
-    lon = torch.log(torch.tensor([[0.1, 0.9, 0.0001], [0.3, 0.4, 0.3]]))  # p_t = 0.9 (≈) and 0.4
-    lon = torch.log_softmax(lon, -1)
-    pred = _heads(b, lat, lon)
-
-    def fl(p, g):
-        return -(1 - p) ** g * math.log(p)
-
-    p_lon = torch.softmax(lon, -1)[[0, 1], [1, 1]].tolist()
-    for gamma in (2.0, 0.5):
-        expected = (fl(0.7, gamma) + fl(0.2, gamma)) / 2 + (fl(p_lon[0], gamma) + fl(p_lon[1], gamma)) / 2
-        assert maneuver_loss(pred, b, kind="focal", gamma=gamma).item() == pytest.approx(expected, rel=1e-5)
-    # γ = 0 is the cross-entropy; per-sample weights make a weighted mean
-    assert maneuver_loss(pred, b, kind="focal", gamma=0.0).item() == pytest.approx(maneuver_loss(pred, b).item(),
-                                                                                   rel=1e-6)
-    w = torch.tensor([1.0, 3.0])
-    expected = (fl(0.7, 2) + 3 * fl(0.2, 2)) / 4 + (fl(p_lon[0], 2) + 3 * fl(p_lon[1], 2)) / 4
-    assert maneuver_loss(pred, b, w, kind="focal").item() == pytest.approx(expected, rel=1e-5)
-    # a confidently right sample has a finite gradient for γ < 1 too
-    sure = _heads(b, torch.tensor([[60.0, 0.0, 0.0], [0.0, 0.0, 60.0]], requires_grad=True), lon)
-    maneuver_loss(sure, b, kind="focal", gamma=0.5).backward()
-    assert torch.isfinite(sure.lat_logits.grad).all()
-
-
-def test_trajectory_losses_take_per_sample_weights():
-    b = random_batch(2, "cartesian", seed=0)
-    mask = torch.zeros(2, 25, dtype=torch.bool)
-    mask[0, :10] = True
-    mask[1, :5] = True
-    fut = torch.zeros(2, 25, 2)
-    fut[0, :, 0] = 2.0  # per-step MSE 2 on sample 0's 10 valid steps
-    fut[1, :, 1] = 4.0  # 8 on sample 1's 5
-    b = replace(b, fut=fut, fut_xy=fut, fut_mask=mask)
-    pred = _pred("cartesian", torch.zeros(2, 1, 25, 2), torch.eye(2).expand(2, 1, 25, 2, 2))
-    assert mse_loss(pred, b).item() == pytest.approx((10 * 2 + 5 * 8) / 15)
-    w = torch.tensor([1.0, 3.0])
-    assert mse_loss(pred, b, w).item() == pytest.approx((10 * 2 + 3 * 5 * 8) / (10 + 3 * 5))
-    assert mse_loss(pred, b, torch.ones(2)).item() == pytest.approx(mse_loss(pred, b).item())
-    nll = -MultivariateNormal(torch.zeros(2), torch.eye(2)).log_prob(fut[:, :10])  # (2, 10)
-    expected = (nll[0, :10].sum() + 3 * nll[1, :5].sum()) / 25
-    assert nll_loss(pred, b, w).item() == pytest.approx(expected.item(), rel=1e-6)
-    assert nll_loss(pred, b, torch.full((2,), 0.01)).item() == pytest.approx(nll_loss(pred, b).item(), rel=1e-6)
-
-
-def test_inverse_frequency_weights_hand_values():
-    from trajpool.models.losses import inverse_frequency_weights
-
-    w = inverse_frequency_weights([90, 6, 4])
-    assert w == pytest.approx([100 / 270, 100 / 18, 100 / 12])
-    assert 90 * w[0] + 6 * w[1] + 4 * w[2] == pytest.approx(100)  # mean weight over the samples: 1
-    assert inverse_frequency_weights([50, 0, 50]) == pytest.approx([1.0, 1.0, 1.0])  # absent: the largest
-    assert inverse_frequency_weights([10, 0, 30]) == pytest.approx([2.0, 2.0, 2 / 3])
-    assert inverse_frequency_weights([0, 0, 0]) == [1.0, 1.0, 1.0]
 
 
 # ---- numerical faults: degenerate scenes give finite losses and gradients for every registered model ------
@@ -373,8 +271,10 @@ SMALL = {"embed_dim": 8, "enc_dim": 16, "dyn_dim": 8, "dec_dim": 16, "pos_embed_
 
 
 def small_model(name: str) -> torch.nn.Module:
-    cfg = create_model(name).config
-    return create_model(name, **{k: v for k, v in SMALL.items() if k in cfg})
+    model = create_model(name)
+    if not model.trainable:  # a kinematic baseline has no sizes
+        return model
+    return create_model(name, **{k: v for k, v in SMALL.items() if getattr(model.config, k) is not None})
 
 
 @pytest.mark.parametrize("scene_name", SCENES)

@@ -7,8 +7,10 @@ import torch
 
 from trajpool.data.synthetic import random_batch
 from trajpool.models import MODELS, create_model
+from trajpool.models.config import ModelConfig
 from trajpool.models.losses import maneuver_loss, mse_loss, nll_loss, nll_xy
 from trajpool.models.normalization import feature_stats
+from trajpool.removed import LAST_COMMIT
 
 KINEMATIC = ("cv", "cv_raw")  # constant-velocity baselines: nothing to train, no maneuver heads
 TRAINABLE = [n for n in MODELS.names() if n not in KINEMATIC]
@@ -21,8 +23,7 @@ pytestmark = pytest.mark.usefixtures("one_thread")  # conftest.py: one intra-op 
 def _setup(name: str, b: int = 8, seed: int = 0, **kw):
     torch.manual_seed(seed)
     model = create_model(name, **kw)
-    batch = random_batch(b, model.representation, model.neighbourhood, max_neighbours=8, seed=seed,
-                         angle_encoding=kw.get("angle_encoding", "raw"))
+    batch = random_batch(b, model.representation, model.neighbourhood, max_neighbours=8, seed=seed)
     if model.trainable:
         model.set_normalization(*feature_stats(batch))
     return model, batch
@@ -33,7 +34,8 @@ def test_registry_lists_the_paper_models_and_attributes():
     assert set(MODELS.names()) >= paper  # a new model is one more entry, and gets every test below
     for name in MODELS.names():
         m = create_model(name)
-        assert m.name == name and isinstance(m.config, dict)
+        assert m.name == name and isinstance(m.config, ModelConfig)
+        assert m.config.neighbourhood == m.neighbourhood and m.config.maneuvers == m.maneuvers  # resolved
         assert m.representation in ("cartesian", "polar", "polar_vr")
         assert m.output_dim == (3 if m.representation == "polar_vr" else 2)
         assert m.neighbourhood in ("grid", "distance")
@@ -45,17 +47,45 @@ def test_registry_lists_the_paper_models_and_attributes():
 
 def test_create_model_ignores_none_and_rejects_unknown_arguments():
     assert create_model("polar_vr", maneuvers=None).maneuvers is True
-    assert create_model("csp", maneuvers=None, dec_dim=None).config["dec_dim"] == 128
-    with pytest.raises(ValueError, match="unknown argument.*bogus"):
+    assert create_model("csp", maneuvers=None, dec_dim=None).config.dec_dim == 128
+    with pytest.raises(ValueError, match="unknown config key.*model_args.bogus"):
         create_model("csp", bogus=1)
     with pytest.raises(KeyError, match="valid names"):
         create_model("nope")
 
 
+def test_model_config_fills_the_pooling_defaults_and_refuses_another_poolings_options():
+    assert create_model("csp").config.conv_dim == 64 and create_model("csp").config.mlp_dim is None
+    assert create_model("polar_vr").config.mlp_dim == 256 and create_model("slstm").config.cell_fc is True
+    assert create_model("sgan", mlp_dim=32).pooling.out_dim == 32
+    with pytest.raises(ValueError, match="has no conv_dim"):
+        create_model("sgan", conv_dim=32)
+    with pytest.raises(ValueError, match="kinematic baseline.*model_args.enc_dim"):
+        create_model("cv", enc_dim=32)
+    with pytest.raises(ValueError, match=r"model_args.anchor: 'kalman' is not one of \['none', 'speed'\]"):
+        create_model("csp", anchor="kalman")
+    with pytest.raises(ValueError, match="positive integer"):
+        ModelConfig(enc_dim=0)
+    assert create_model("csp", enc_dim="32").config.enc_dim == 32  # strings (the command line) are coerced
+
+
+@pytest.mark.parametrize("given", [{"anchor": "cv"}, {"ego_input": "moving"}, {"maneuver_hidden": 32},
+                                   {"angle_encoding": "sincos"}, {"output_scale": [1.0, 5.0]}])
+def test_removed_model_options_are_refused_with_the_last_commit_and_neutral_values_dropped(given):
+    key, value = next(iter(given.items()))
+    with pytest.raises(ValueError, match=rf"model_args.{key}=.*removed.*docs/ablations.md.*{LAST_COMMIT}"):
+        create_model("polar", **given)
+    neutral = {"anchor": "none", "ego_input": "native", "maneuver_hidden": 0, "angle_encoding": "raw",
+               "output_scale": None}[key]
+    assert create_model("polar", ModelConfig.from_dict({key: neutral}) if key == "anchor" else {key: neutral}).config \
+        == create_model("polar").config
+
+
 @pytest.mark.parametrize("name", MODELS.names())
 def test_config_rebuilds_the_same_architecture(name):
     m = create_model(name, maneuvers=True) if name not in KINEMATIC else create_model(name)
-    again = create_model(name, **m.config)
+    again = create_model(name, m.config)
+    assert again.config == m.config
     assert {k: v.shape for k, v in m.state_dict().items()} == {k: v.shape for k, v in again.state_dict().items()}
 
 
@@ -409,13 +439,6 @@ def test_every_trainable_model_overfits_a_tiny_batch(name):
         loss.backward()
         opt.step()
     assert loss.item() < first / 10, f"{name}: MSE {first:.3g} → {loss.item():.3g}"
-
-
-def test_sincos_angle_encoding_adds_one_input_channel():
-    for name in ("polar", "polar_vr"):
-        model, batch = _setup(name, angle_encoding="sincos")
-        assert model.input_dim == batch.hist.shape[-1] == (3 if name == "polar" else 4)
-        assert torch.isfinite(model(batch).mean).all()
 
 
 def test_mismatched_batch_and_bad_arguments_raise_clearly():

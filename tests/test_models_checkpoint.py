@@ -17,6 +17,7 @@ from trajpool.errors import CheckpointError
 from trajpool.models import MODELS, create_model
 from trajpool.models.checkpoint import load_model, model_from_state, model_state, save_model
 from trajpool.models.normalization import feature_stats
+from trajpool.removed import LAST_COMMIT
 from trajpool.train.checkpoint import load_checkpoint, save_checkpoint
 
 
@@ -236,8 +237,12 @@ def _bad_checkpoints(tmp: Path) -> dict[str, tuple[Path, tuple[str, ...]]]:
     s = _run_state(m)
     s["model"]["state_dict"] = {k: v for k, v in list(s["model"]["state_dict"].items())[1:]}
     put("missing_weights", s, "missing")
-    polar = create_model("polar", **SMALL)  # raw φ model, but the run says it was fed (sin φ, cos φ)
-    put("angle_encoding", _run_state(polar, angle_encoding="sincos"), "angle_encoding")
+    s = _run_state(m)
+    s["model"]["config"]["maneuver_hidden"] = 24  # a model built with an option since removed
+    put("removed_model_option", s, "maneuver_hidden=24", "removed", LAST_COMMIT)
+    s = _run_state(m)
+    s["feature_config"]["vr"] = "range_rate"  # trained on features of a removed option
+    put("removed_feature_option", s, "vr='range_rate'", "removed", LAST_COMMIT)
     good = tmp / "good.pt"
     save_checkpoint(good, _run_state(m))
     data = good.read_bytes()
@@ -281,23 +286,12 @@ def test_model_from_state_is_strict():
         model_from_state({**model_state(m), "name": "transformer9000"})
 
 
-def test_hidden_maneuver_heads_are_an_option_that_round_trips(tmp_path):
-    """model_args.maneuver_hidden=H (beyond the paper): Linear → LeakyReLU → Linear heads; 0 is the
-    paper's Linear; recorded in the config, restored from a checkpoint, negative refused."""
-    paper = create_model("polar_vr", maneuvers=True)
-    assert isinstance(paper.lat_head, torch.nn.Linear) and paper.config["maneuver_hidden"] == 0
-    model = create_model("polar_vr", maneuvers=True, maneuver_hidden=24)
-    assert [m.out_features for m in model.lat_head if isinstance(m, torch.nn.Linear)] == [24, 3]
-    assert [m.out_features for m in model.lon_head if isinstance(m, torch.nn.Linear)] == [24, 3]
-    batch = random_batch(5, model.representation, model.neighbourhood, seed=4)
-    model.set_normalization(*feature_stats(batch))
-    model.eval()
-    save_model(model, tmp_path / "m.pt")
-    loaded = load_model(tmp_path / "m.pt")
-    assert loaded.config["maneuver_hidden"] == 24
-    with torch.no_grad():
-        a, b = model(batch, modes="all"), loaded(batch, modes="all")
-    assert torch.equal(a.log_weights, b.log_weights) and torch.equal(a.lat_logits, b.lat_logits)
-    assert torch.allclose(a.log_weights.exp().sum(1), torch.ones(5), atol=1e-5)  # still a mixture
-    with pytest.raises(ValueError, match="maneuver_hidden"):
-        create_model("csp", maneuvers=True, maneuver_hidden=-1)
+def test_a_model_state_of_before_the_pruning_loads():
+    """A model's config as the last commit with the removed options stored it: every one at its
+    neutral value, plus the representation; it rebuilds the same architecture."""
+    m = create_model("polar_vr", maneuvers=True, **SMALL)
+    state = model_state(m)
+    state["config"] = {**{k: v for k, v in state["config"].items() if v is not None}, "representation": "polar_vr",
+                       "angle_encoding": "raw", "output_scale": None, "maneuver_hidden": 0, "ego_input": "native"}
+    loaded = model_from_state(state)
+    assert loaded.config == m.config and loaded.state_dict().keys() == m.state_dict().keys()

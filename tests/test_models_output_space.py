@@ -64,7 +64,6 @@ def test_the_losses_are_in_metres_against_torch_distributions():
     assert per_step[~mask].isnan().all()
     with torch.no_grad():
         one = model(batch, modes="true")
-    torch.testing.assert_close(losses.mse_loss(one, batch), losses.mse_loss(one, batch, space="cartesian"))
     sq = ((one.mean[:, 0] - batch.fut_xy) ** 2).sum(-1) / 2
     torch.testing.assert_close(losses.mse_loss(one, batch), sq[mask].mean())
 
@@ -82,14 +81,12 @@ def test_it_trains_through_the_cpu_training_path():
 def test_round_trip_refusals_and_old_configs():
     model = create_model("polar_vr", output_space="cartesian", anchor="speed")
     again = model_from_state(model_state(model))
-    assert again.config["output_space"] == "cartesian" and again.output_representation == "cartesian"
+    assert again.config.output_space == "cartesian" and again.output_representation == "cartesian"
     batch = random_batch(3, "polar_vr", "distance", seed=3)
     with torch.no_grad():
         torch.testing.assert_close(again(batch, modes="all").mean, model.eval()(batch, modes="all").mean)
-    with pytest.raises(ValueError, match="unknown output_space"):
+    with pytest.raises(ValueError, match=r"model_args.output_space: 'polar' is not one of"):
         create_model("polar", output_space="polar")
-    with pytest.raises(ValueError, match="output_scale needs 2"):
-        create_model("polar_vr", output_space="cartesian", output_scale=[10.0, 0.1, 1.0])
     state = model_state(create_model("polar"))
     del state["config"]["output_space"]  # a checkpoint from before the option
     assert model_from_state(state).output_representation == "polar"

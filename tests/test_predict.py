@@ -57,8 +57,8 @@ def write_checkpoint(path, name: str, maneuvers: bool = True, features: dict | N
     model = create_model(name, maneuvers=maneuvers) if name != "cv" else create_model(name)
     if getattr(model, "trainable", True):
         model.set_normalization(torch.zeros(model.input_dim), torch.full((model.input_dim,), 10.0))
-    fc = {"representation": model.representation, "neighbourhood": model.neighbourhood, "angle_encoding": "raw",
-          "vr": "paper", "d_lat": 5.49, "d_lon": 27.432}
+    fc = {"representation": model.representation, "neighbourhood": model.neighbourhood,
+          "d_lat": 5.49, "d_lon": 27.432}
     fc.update(features or {})
     path.parent.mkdir(parents=True, exist_ok=True)
     save_checkpoint(path, {"model": model_state(model), "feature_config": fc})

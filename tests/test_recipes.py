@@ -9,6 +9,7 @@ import pytest
 
 from trajpool.errors import TrajpoolError
 from trajpool.models import MODELS
+from trajpool.models.config import ModelConfig
 from trajpool.recipes import CONFIGS, find_recipe, known_recipes
 from trajpool.train.config import TrainConfig
 
@@ -33,17 +34,18 @@ def test_both_recipes_list_the_same_13_variants_in_table_order() -> None:
         for variant in VARIANTS:
             cfg = recipe.config(variant)
             assert cfg.model == variant.removesuffix("_nomaneuver")
-            assert cfg.maneuvers is (not variant.endswith("_nomaneuver") and variant not in ("cv", "cv_raw"))
+            assert cfg.model_args.maneuvers is (not variant.endswith("_nomaneuver") and variant not in ("cv", "cv_raw"))
 
 
 def test_the_paper_recipe_is_trainconfigs_defaults() -> None:
     paper = find_recipe("paper")
     for variant in VARIANTS:
         cfg = paper.config(variant)
-        assert asdict(cfg) == asdict(replace(TrainConfig(), model=cfg.model, maneuvers=cfg.maneuvers)), variant
+        assert cfg.model_args == ModelConfig(maneuvers=cfg.model_args.maneuvers), variant  # the switch alone
+        assert asdict(cfg) == asdict(replace(TrainConfig(), model=cfg.model, model_args=cfg.model_args)), variant
     polar_vr = paper.config("polar_vr")
-    assert (polar_vr.lr, polar_vr.maneuvers, polar_vr.features.frame) == (1e-3, True, "fixed")
-    assert polar_vr.model_args == TrainConfig().model_args
+    assert (polar_vr.lr, polar_vr.model_args.maneuvers, polar_vr.features.frame) == (1e-3, True, "fixed")
+    assert polar_vr.model_args == ModelConfig(maneuvers=True)
 
 
 def test_trajpools_recipe_resolves_per_variant() -> None:
@@ -65,7 +67,7 @@ def test_overrides_come_last_and_merge_into_tables() -> None:
     assert [arg(polar, k) for k in ("anchor", "lane_context", "output_space")] == ["speed", True, "cartesian"]
     assert arg(polar, "enc_dim") in ("16", 16) and polar.lr == 5e-4
     assert find_recipe("trajpool").config("csp", ["frame=fixed"]).features.frame == "fixed"  # the flat alias
-    assert find_recipe("paper").config("csp", ["maneuvers=false"]).maneuvers is False
+    assert find_recipe("paper").config("csp", ["maneuvers=false"]).model_args.maneuvers is False
 
 
 def test_errors_name_the_recipe_and_what_is_valid(tmp_path: Path) -> None:
@@ -97,7 +99,7 @@ def test_a_folder_or_a_single_file_is_a_recipe(tmp_path: Path) -> None:
     (mine / "slow.toml").write_text('model = "csp"\nlr = 1e-4\n')
     recipe = find_recipe(str(mine))
     assert recipe.name == "mine" and recipe.variants() == ("fast", "slow") and recipe.shared is None
-    assert (recipe.config("fast").maneuvers, recipe.config("slow").lr) == (True, 1e-4)
+    assert (recipe.config("fast").model_args.maneuvers, recipe.config("slow").lr) == (True, 1e-4)
     one = find_recipe(mine / "slow.toml")
     assert one.name == "slow" and one.variants() == ("slow",) and one.config("slow").lr == 1e-4
     with pytest.raises(TrajpoolError, match="its variants: slow"):
@@ -127,7 +129,8 @@ def test_train_takes_every_variant_that_benchmark_takes(tmp_path: Path) -> None:
     """``--model`` names a model as before, or a variant of ``--recipe`` (default paper)."""
     from trajpool.benchmark import BenchmarkSpec, variant_config
 
-    assert (_train_config("--model", "csp").model, _train_config("--model", "csp").maneuvers) == ("csp", None)
+    plain = _train_config("--model", "csp")
+    assert (plain.model, plain.model_args.maneuvers) == ("csp", None)
     for recipe in ("paper", "trajpool"):
         spec = BenchmarkSpec(data="D", out="O", recipe=recipe)
         for variant in find_recipe(recipe).variants():
@@ -138,7 +141,7 @@ def test_train_takes_every_variant_that_benchmark_takes(tmp_path: Path) -> None:
             if variant not in MODELS.names():  # no model of that name: the paper's variant without --recipe
                 assert _train_config("--model", variant) == _train_config("--recipe", "paper", "--model", variant)
     vr = _train_config("--model", "polar_vr_nomaneuver", "--epochs", "2", "lr=5e-4")
-    assert (vr.model, vr.maneuvers, vr.lr, vr.mse_epochs, vr.nll_epochs) == ("polar_vr", False, 5e-4, 1, 1)
+    assert (vr.model, vr.model_args.maneuvers, vr.lr, vr.mse_epochs, vr.nll_epochs) == ("polar_vr", False, 5e-4, 1, 1)
     ours = _train_config("--recipe", "trajpool", "--model", "polar_vr", "--seed", "3")
     assert (ours.model, ours.lr, arg(ours, "anchor"), ours.seed) == ("polar_vr", 3e-3, "speed", 3)
     one = tmp_path / "fast.toml"

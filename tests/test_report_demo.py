@@ -162,8 +162,7 @@ def test_the_recipe_reaches_each_variant_as_scoped():
     seen = {}
     for variant in ("polar", "polar_nomaneuver", "polar_vr", "polar_vr_nomaneuver", "csp", "slstm", "sgan", "vlstm"):
         cfg = variant_config(spec, variant, 0)
-        seen[variant] = (cfg.model_args.get("output_space", "native"), cfg.features.frame, cfg.model_args["anchor"],
-                         cfg.lr)
+        seen[variant] = (cfg.model_args.output_space, cfg.features.frame, cfg.model_args.anchor, cfg.lr)
     assert {v: s[0] for v, s in seen.items()} == {
         "polar": "cartesian", "polar_nomaneuver": "cartesian", "polar_vr": "native", "polar_vr_nomaneuver": "native",
         "csp": "native", "slstm": "native", "sgan": "native", "vlstm": "native"}

@@ -15,6 +15,7 @@ from trajpool.features import FeatureConfig
 from trajpool.io import read_jsonl
 from trajpool.models import create_model
 from trajpool.models.checkpoint import load_model, model_state, save_model
+from trajpool.models.config import ModelConfig
 from trajpool.train.checkpoint import load_checkpoint, save_checkpoint
 from trajpool.train.run import Run, open_run
 
@@ -30,8 +31,8 @@ def trained(small_dataset: Path, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("run") / "polar"
     cfg = load_train_config(None, [f"data={small_dataset}", "model=polar", f"out={out}", "batch_size=8",
                                    "stride=4", "mse_epochs=0", "nll_epochs=1", "max_steps=2", "norm_samples=64",
-                                   "threads=1", "prefetch=false", "angle_encoding=sincos", "features.d_lat=4"])
-    cfg = replace(cfg, model_args=dict(TINY))
+                                   "threads=1", "prefetch=false", "features.d_lat=4"])
+    cfg = replace(cfg, model_args=ModelConfig(**TINY))
     return train(cfg)
 
 
@@ -39,7 +40,7 @@ def test_open_run_gives_everything_a_consumer_needs(trained: Path) -> None:
     run = open_run(trained)
     assert isinstance(run, Run) and run.checkpoint == trained / "best.pt" and run.folder == trained
     assert run.model.name == "polar" and not run.model.training  # eval mode
-    want = FeatureConfig("polar", "distance", angle_encoding="sincos", d_lat=4.0)
+    want = FeatureConfig("polar", "distance", d_lat=4.0)
     assert run.features == want
     assert run.config["model"] == "polar" and run.config["features"] == asdict(want)  # the model's, recorded
     assert load_checkpoint(run.checkpoint)["feature_config"] == asdict(want)  # the checkpoint's key, unchanged
@@ -73,15 +74,14 @@ def _old_run(path: Path, model: torch.nn.Module, config: dict) -> Path:
 
 
 def test_an_old_checkpoint_with_a_flat_config_opens(tmp_path: Path) -> None:
-    model = create_model("polar", angle_encoding="sincos", **TINY)
-    run = open_run(_old_run(tmp_path / "old", model, {"model": "polar", "seed": 3, "angle_encoding": "sincos",
+    model = create_model("polar", **TINY)
+    run = open_run(_old_run(tmp_path / "old", model, {"model": "polar", "seed": 3, "angle_encoding": "raw",
                                                       "vr": "paper", "d_lat": 4.0, "d_lon": 27.432}))
-    assert run.features == FeatureConfig("polar", "distance", angle_encoding="sincos", d_lat=4.0)
-    assert run.config["features"] == {"angle_encoding": "sincos", "vr": "paper", "d_lat": 4.0, "d_lon": 27.432}
+    assert run.features == FeatureConfig("polar", "distance", d_lat=4.0)
+    assert run.config["features"] == {"angle_encoding": "raw", "vr": "paper", "d_lat": 4.0, "d_lon": 27.432}
     assert run.training["phase"] == "mse" and run.training["seed"] == 3
-    raw = create_model("polar", **TINY)
-    with pytest.raises(CheckpointError, match="angle_encoding='sincos'"):
-        open_run(_old_run(tmp_path / "bad", raw, {"model": "polar", "angle_encoding": "sincos"}))
+    with pytest.raises(CheckpointError, match=r"bad/best.pt: features.angle_encoding='sincos'.*removed"):
+        open_run(_old_run(tmp_path / "bad", model, {"model": "polar", "angle_encoding": "sincos"}))
 
 
 def test_open_run_refuses_what_it_cannot_use(tmp_path: Path) -> None:

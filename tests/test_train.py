@@ -14,6 +14,7 @@ import torch
 from train_data import make_dataset
 from trajpool.cli import main as cli_main
 from trajpool.errors import TrajpoolError
+from trajpool.models.config import ModelConfig
 from trajpool.train import TrainConfig, load_train_config, train
 from trajpool.train.config import split_epochs
 
@@ -22,7 +23,7 @@ TINY = {"embed_dim": 8, "enc_dim": 16, "dyn_dim": 8, "dec_dim": 16}
 
 
 def tiny(dataset: Path, out: Path, **kw) -> TrainConfig:
-    base = TrainConfig(data=str(dataset), model="vlstm", maneuvers=True, model_args=dict(TINY), out=str(out),
+    base = TrainConfig(data=str(dataset), model="vlstm", model_args=ModelConfig(maneuvers=True, **TINY), out=str(out),
                        batch_size=64, stride=3, val_stride=6, mse_epochs=1, nll_epochs=1, norm_samples=256,
                        threads=1, log_every=10, eval_batch_size=2048, prefetch=True)
     return replace(base, **kw)
@@ -100,9 +101,9 @@ def test_learning_beats_constant_velocity_on_training_data(tmp_path: Path) -> No
     from trajpool.models.checkpoint import load_model
 
     data = make_dataset(tmp_path / "ds", amp=(3.0, 5.0))
-    cfg = TrainConfig(data=str(data), model="vlstm", maneuvers=False, out=str(tmp_path / "run"),
-                      model_args={"dec_dim": 64}, batch_size=32, stride=1, val_stride=10, mse_epochs=3,
-                      nll_epochs=0, max_steps=300, threads=1, norm_samples=1024, eval_batch_size=2048)
+    cfg = TrainConfig(data=str(data), model="vlstm", out=str(tmp_path / "run"),
+                      model_args=ModelConfig(maneuvers=False, dec_dim=64), batch_size=32, stride=1, val_stride=10,
+                      mse_epochs=3, nll_epochs=0, max_steps=300, threads=1, norm_samples=1024, eval_batch_size=2048)
     run = train(cfg)
     ds = open_dataset(data)
     learned = evaluate_model(load_model(run / "last.pt"), ds, split="train", stride=2)["subsets"]["overall"]
@@ -149,7 +150,7 @@ def test_cli_train_epochs_and_overrides(dataset: Path, tmp_path: Path, capsys) -
                    "val_stride=12", "model_args.enc_dim=16", "model_args.dec_dim=16"])
     assert rc == 0
     cfg = json.loads((out / "config.json").read_text())
-    assert cfg["train"]["model"] == "sgan" and cfg["train"]["maneuvers"] is False
+    assert cfg["train"]["model"] == "sgan" and cfg["train"]["model_args"]["maneuvers"] is False
     assert (cfg["train"]["mse_epochs"], cfg["train"]["nll_epochs"]) == (0, 1)
     assert cfg["model"]["enc_dim"] == 16
     rec = epochs(out)
@@ -298,137 +299,6 @@ def test_runs_record_code_and_dataset_versions(dataset: Path, tmp_path: Path) ->
         assert obj["versions"] == CODE_VERSIONS and obj["dataset_versions"] == data_versions
     summary = json.loads((run / "summary.json").read_text())
     assert summary["phases_run"] == ["mse"] and summary["nll_phase_ran"] is False and summary["finished"]
-
-
-OPTIONS = {"augment_mirror": 0.5, "augment_noise": 0.05, "augment_speed_noise": 1.0, "maneuver_loss": "weighted",
-           "oversample_lane_changes": 3.0, "lr_schedule": "cosine", "ema_decay": 0.9}
-
-
-def test_resume_with_every_option_on_equals_uninterrupted(dataset: Path, tmp_path: Path) -> None:
-    """Mirroring, noise, the weighted maneuver loss and the oversampler draw from (seed, epoch, step),
-    the learning rate is a function of the step and the weight average is checkpointed: a resumed run
-    takes exactly the steps of an uninterrupted one, and the options do change the run."""
-    full = train(tiny(dataset, tmp_path / "full", **OPTIONS))
-    part = train(tiny(dataset, tmp_path / "part", max_steps=17, **OPTIONS))
-    train(tiny(dataset, tmp_path / "part", max_steps=None), resume=part)
-    a, b = epochs(full), epochs(part)
-    assert len(a) == 2 and [strip_times(r) for r in a] == [strip_times(r) for r in b]
-    for name in ("last.pt", "best.pt"):
-        for k, v in weights(full / name).items():
-            assert torch.equal(v, weights(part / name)[k]), (name, k)
-    plain = train(tiny(dataset, tmp_path / "plain", max_steps=17))
-    assert epochs(part, partial=True)[0]["train_loss"] != epochs(plain, partial=True)[0]["train_loss"]
-    # the class weights are recorded where the run is: config.json and every checkpoint
-    saved = json.loads((full / "config.json").read_text())
-    assert saved["train"]["maneuver_loss"] == "weighted" and saved["train"]["augment_mirror"] == 0.5
-    cw = saved["class_weights"]
-    assert set(cw) == {"lat", "lon"} and len(cw["lat"]) == 3 and cw["lat"][1] > cw["lat"][0]
-    for name in ("last.pt", "best.pt"):
-        assert torch.load(full / name, weights_only=True)["class_weights"] == cw
-    assert json.loads((plain / "config.json").read_text())["class_weights"] is None
-
-
-def test_class_weights_are_inverse_frequencies_of_the_mirrored_training_labels() -> None:
-    from trajpool.train.loop import maneuver_class_weights
-
-    lat = np.array([0] * 80 + [1] * 15 + [2] * 5)
-    lon = np.array([0] * 50 + [1] * 25 + [2] * 25)
-    assert maneuver_class_weights(TrainConfig(), lat, lon) is None
-    cw = maneuver_class_weights(TrainConfig(maneuver_loss="weighted"), lat, lon)
-    assert cw["lat"] == pytest.approx([100 / 240, 100 / 45, 100 / 15])
-    assert cw["lon"] == pytest.approx([100 / 150, 100 / 75, 100 / 75])
-    assert np.dot([80, 15, 5], cw["lat"]) == pytest.approx(100)  # mean weight over the training samples: 1
-    half = maneuver_class_weights(TrainConfig(maneuver_loss="weighted", augment_mirror=0.5), lat, lon)
-    assert half["lat"] == pytest.approx([100 / 240, 100 / 30, 100 / 30])  # 10 left and 10 right seen on average
-
-
-def test_new_options_default_off_and_are_validated() -> None:
-    cfg = TrainConfig()
-    assert (cfg.augment_mirror, cfg.augment_noise, cfg.augment_speed_noise, cfg.maneuver_loss, cfg.focal_gamma,
-            cfg.oversample_lane_changes) == (0.0, 0.0, 0.0, "ce", 2.0, 1.0)
-    from trajpool.recipes import find_recipe
-
-    for recipe in (find_recipe("paper"), find_recipe("trajpool")):  # the recipes as published
-        for variant in recipe.variants():
-            shipped = recipe.config(variant)
-            assert all(getattr(shipped, k) == getattr(cfg, k) for k in (*OPTIONS, "focal_gamma")), variant
-    got = load_train_config(None, ["augment_mirror=0.5", "augment_noise=0.3", "maneuver_loss=focal", "focal_gamma=1",
-                                   "oversample_lane_changes=4"])
-    assert (got.augment_mirror, got.augment_noise, got.maneuver_loss, got.focal_gamma,
-            got.oversample_lane_changes) == (0.5, 0.3, "focal", 1.0, 4.0)
-    assert load_train_config(None, ["augment_speed_noise=2.5"]).augment_speed_noise == 2.5
-    for bad, match in (("augment_mirror=1.5", "augment_mirror"), ("augment_noise=-1", "augment_noise"),
-                       ("augment_speed_noise=-0.5", "augment_speed_noise"),
-                       ("maneuver_loss=hinge", "maneuver_loss"), ("focal_gamma=-1", "focal_gamma"),
-                       ("oversample_lane_changes=0", "oversample_lane_changes"),
-                       ("lr_schedule=linear", "lr_schedule"), ("lr_final=1.5", "lr_final"),
-                       ("ema_decay=1", "ema_decay"), ("ema_decay=-0.1", "ema_decay")):
-        with pytest.raises(ValueError, match=match):
-            load_train_config(None, [bad])
-    assert (cfg.lr_schedule, cfg.ema_decay) == ("constant", 0.0)
-
-
-def test_scheduled_lr_by_hand() -> None:
-    """Cosine from lr to lr × lr_final over each phase's epochs (or the run's); max_steps plans nothing."""
-    from trajpool.train.loop import LoopState, scheduled_lr
-
-    def lr(cfg: TrainConfig, **where) -> float:
-        return scheduled_lr(cfg, replace(LoopState(), **where), steps_per_epoch=10)
-
-    cfg = TrainConfig(lr=1e-3, lr_final=0.1, mse_epochs=2, nll_epochs=1, lr_schedule="cosine")
-    assert lr(replace(cfg, lr_schedule="constant"), step=13, phase="nll") == 1e-3
-    assert lr(cfg, step=0) == pytest.approx(1e-3)
-    assert lr(cfg, step=10, phase_epoch=1) == pytest.approx(1e-4 + 9e-4 * 0.5)  # half of the 20 MSE steps
-    assert lr(cfg, step=15, phase_epoch=1, epoch_pos=5) == pytest.approx(1e-4 + 9e-4 * 0.5 * (1 + np.cos(0.75 * np.pi)))
-    assert lr(cfg, step=20, epoch=2, phase="nll") == pytest.approx(1e-3)  # the NLL phase starts again at lr
-    assert lr(cfg, step=25, epoch=2, phase="nll", epoch_pos=5) == pytest.approx(5.5e-4)
-    run = replace(cfg, lr_schedule="cosine_run")
-    assert lr(run, step=15, phase_epoch=1, epoch_pos=5) == pytest.approx(5.5e-4)  # 15 of the run's 30 steps
-    late = 1e-4 + 9e-4 * 0.5 * (1 + np.cos(25 / 30 * np.pi))
-    assert lr(run, step=25, epoch=2, phase="nll", epoch_pos=5) == pytest.approx(late)
-    capped = replace(cfg, max_steps=22)  # a resume may change max_steps: the rates do not depend on it
-    assert lr(capped, step=25, epoch=2, phase="nll", epoch_pos=5) == pytest.approx(5.5e-4)
-    assert lr(cfg, step=40, epoch=2, phase="nll", epoch_pos=20) == pytest.approx(1e-4)  # past the plan: lr_final
-
-
-def test_weight_average_by_hand_and_swap_round_trip() -> None:
-    from trajpool.train.loop import WeightAverage
-
-    model = torch.nn.Linear(2, 1)
-    with torch.no_grad():
-        model.weight.copy_(torch.tensor([[1.0, 2.0]]))
-        model.bias.fill_(0.0)
-    ema = WeightAverage(model, 0.5)
-    with torch.no_grad():
-        model.weight.copy_(torch.tensor([[3.0, 6.0]]))
-    ema.update()  # 0.5·1 + 0.5·3
-    with torch.no_grad():
-        model.weight.copy_(torch.tensor([[5.0, 2.0]]))
-    ema.update()  # 0.5·2 + 0.5·5
-    assert torch.equal(ema.avg[0], torch.tensor([[3.5, 3.0]]))
-    ema.swap()
-    assert torch.equal(model.weight, torch.tensor([[3.5, 3.0]]))
-    ema.swap()
-    assert torch.equal(model.weight, torch.tensor([[5.0, 2.0]])) and torch.equal(ema.avg[0], torch.tensor([[3.5, 3.0]]))
-    restored = WeightAverage(model, 0.5, ema.state())
-    assert torch.equal(restored.avg[0], ema.avg[0])
-    with pytest.raises(TrajpoolError, match="weight average"):
-        WeightAverage(model, 0.5, ema.state()[:1])
-
-
-def test_best_checkpoint_holds_the_weight_average_and_last_the_raw_weights(dataset: Path, tmp_path: Path) -> None:
-    from trajpool.models.checkpoint import model_from_state
-
-    run = train(tiny(dataset, tmp_path / "ema", max_steps=17, ema_decay=0.8))  # both written at step 17
-    last, best = (torch.load(run / n, weights_only=True) for n in ("last.pt", "best.pt"))
-    assert best["ema"] is None
-    names = [n for n, p in model_from_state(last["model"]).named_parameters() if p.is_floating_point()]
-    assert len(names) == len(last["ema"]) > 0
-    for name, avg in zip(names, last["ema"]):
-        assert torch.equal(best["model"]["state_dict"][name], avg), name
-    assert any(not torch.equal(last["model"]["state_dict"][n], a) for n, a in zip(names, last["ema"]))
-    plain = train(tiny(dataset, tmp_path / "plain", max_steps=17))
-    assert epochs(run, partial=True)[0]["val_loss"] != epochs(plain, partial=True)[0]["val_loss"]
 
 
 # ---- faults: SIGKILL at random points, then resume (the driver forks real `trajpool train` runs) ----------
@@ -583,7 +453,7 @@ def test_sigkill_at_random_points_then_resume_equals_an_uninterrupted_run(tmp_pa
 
 def _train_cfg(data: Path, out: Path):
     return TrainConfig(data=str(data), model="vlstm", out=str(out), batch_size=8, mse_epochs=1, nll_epochs=0,
-                       max_steps=2, prefetch=False, threads=1, model_args=dict(TINY))
+                       max_steps=2, prefetch=False, threads=1, model_args=ModelConfig(**TINY))
 
 
 def _no_step_taken(monkeypatch):
@@ -632,16 +502,15 @@ def test_full_disk_is_refused_before_training_by_the_cli(tmp_path: Path, small_d
 # ---- a NaN loss stops training, naming the batch, without writing a NaN checkpoint -----------------------
 
 def test_nan_loss_stops_training_naming_the_batch(tmp_path: Path, monkeypatch):
-    from trajpool.models import create_model
     from trajpool.train import loop
 
     data = make_dataset(tmp_path / "data", per_lane=3, frames=200)
     real = loop.phase_loss
     calls = {"n": 0, "index": None}
 
-    def poisoned(model, batch, phase, weight):
+    def poisoned(model, batch, phase, *options):
         calls["n"] += 1
-        loss = real(model, batch, phase, weight)
+        loss = real(model, batch, phase, *options)
         if calls["n"] == 3:  # the third training step: a NaN, as from a corrupt sample
             calls["index"] = batch.index.tolist()
             return loss * float("nan")
@@ -650,7 +519,7 @@ def test_nan_loss_stops_training_naming_the_batch(tmp_path: Path, monkeypatch):
     monkeypatch.setattr(loop, "phase_loss", poisoned)
     cfg = TrainConfig(data=str(data), model="vlstm", out=str(tmp_path / "run"), batch_size=8, mse_epochs=1,
                       nll_epochs=0, max_steps=20, log_every=1, prefetch=False, threads=1,
-                      model_args={"enc_dim": 16, "dec_dim": 16} if "enc_dim" in create_model("vlstm").config else {})
+                      model_args=ModelConfig(enc_dim=16, dec_dim=16))
     with pytest.raises(TrajpoolError) as info:
         loop.train(cfg)
     msg = str(info.value)

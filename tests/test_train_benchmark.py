@@ -148,7 +148,7 @@ def test_benchmark_trains_another_recipes_variants(tmp_path: Path, capsys) -> No
     out = tmp_path / "bench"
     assert cli_main(_tiny(data, out, "--recipe", "trajpool", "--models", "csp_nomaneuver,cv")) == 0
     train = json.loads((out / "runs" / "csp_nomaneuver" / "config.json").read_text())["train"]
-    assert (train["model"], train["maneuvers"], train["lr"]) == ("csp", False, 3e-3)
+    assert (train["model"], train["model_args"]["maneuvers"], train["lr"]) == ("csp", False, 3e-3)
     assert train["features"]["frame"] == "moving"
     assert (train["model_args"]["anchor"], train["model_args"]["lane_context"]) == ("speed", True)
     assert json.loads((out / "benchmark.json").read_text())["spec"]["recipe"] == "trajpool"
@@ -204,10 +204,10 @@ def test_scoped_overrides_apply_by_variant_or_representation() -> None:
     from trajpool.errors import TrajpoolError
 
     variants = ("csp", "polar", "polar_vr", "polar_vr_nomaneuver", "slstm")
-    over = ["lr=0.002", "cartesian:frame=moving", "polar_vr,slstm:augment_mirror=0.5"]
+    over = ["lr=0.002", "cartesian:frame=moving", "polar_vr,slstm:maneuver_weight=0.5"]
     assert scoped_overrides(over, "csp", "cartesian", variants) == ["lr=0.002", "frame=moving"]
-    assert scoped_overrides(over, "polar_vr_nomaneuver", "polar_vr", variants) == ["lr=0.002", "augment_mirror=0.5"]
-    assert scoped_overrides(over, "slstm", "cartesian", variants) == ["lr=0.002", "frame=moving", "augment_mirror=0.5"]
+    assert scoped_overrides(over, "polar_vr_nomaneuver", "polar_vr", variants) == ["lr=0.002", "maneuver_weight=0.5"]
+    assert scoped_overrides(over, "slstm", "cartesian", variants) == ["lr=0.002", "frame=moving", "maneuver_weight=0.5"]
     assert scoped_overrides(over, "polar", "polar", variants) == ["lr=0.002"]
     assert scoped_overrides(["data=C:/x=y"], "csp", "cartesian", variants) == ["data=C:/x=y"]  # a colon in the value
     with pytest.raises(TrajpoolError, match="unknown scope cartesan"):

@@ -5,6 +5,8 @@ resolved config is what gets written beside every run and inside every checkpoin
 is a dataclass is a nested table (``[features]`` in TOML, ``features.d_lat=4`` on the command line). A
 config class may map the keys of its older, flat layout to their nested place in a class attribute
 ``ALIASES`` (``{"d_lat": "features.d_lat"}``): they are read in files, overrides and stored dicts alike.
+A class attribute ``REMOVED`` (option → neutral value, ``trajpool.removed``) names options that were
+measured and removed: dropped at their neutral value, refused otherwise with the last commit that has them.
 """
 
 from __future__ import annotations
@@ -16,6 +18,8 @@ import types
 import typing
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
+
+from trajpool.removed import check_removed
 
 if TYPE_CHECKING:
     from _typeshed import DataclassInstance
@@ -102,7 +106,7 @@ def resolve_aliases(cls: type, data: dict[str, Any]) -> dict[str, Any]:
 
 def from_dict(cls: type[C], data: dict[str, Any], prefix: str = "") -> C:
     """Build dataclass ``cls`` from a (nested) dict; unknown keys raise ``ValueError``."""
-    data = resolve_aliases(cls, data)
+    data = check_removed(getattr(cls, "REMOVED", {}), resolve_aliases(cls, data), prefix)
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - set(fields))

@@ -6,13 +6,13 @@ The exported graph takes plain tensors and returns plain tensors, for every mode
              nbr_cell (B, K) int64 (grid cell col*13 + row, −1 outside the grid)
              [· ego_context (B, 9) float32, for a model with ``lane_context``: ``data/lanes.py`` COLUMNS]
              [· ego_motion (B, 2) float32, the ego's speed (m/s) and heading (rad, π/2 along +y) at t,
-               for a model that reads them: ``anchor="speed"``, ``ego_input="moving"``, or
-               ``anchor="cv"`` on histories in the moving frame (``needs_ego_motion``)]
+               for a model that reads them: the speed anchor (``needs_ego_motion``)]
     outputs  mean (B, M, 25, D) · scale_tril (B, M, 25, D, D) · log_weights (B, M)
 
-in the model's own representation (``features``), M = 9 with maneuver recognition, else 1. Inputs are
-the raw features the batch assembly produces (the model normalises them itself); the batch and the
-number of neighbours K (0 included) may differ from the example used for tracing.
+in the model's own output representation (``features.representations``), M = 9 with maneuver
+recognition, else 1. Inputs are the raw features the batch assembly produces (the model normalises
+them itself); the batch and the number of neighbours K (0 included) may differ from the example used
+for tracing.
 """
 
 from __future__ import annotations
@@ -26,12 +26,14 @@ from typing import TYPE_CHECKING, Any
 import torch
 from torch import nn
 
-from trajpool.constants import FUT_LEN, GRID_CELL_LEN, GRID_HALF_LEN, GRID_ROWS, HIST_LEN, MODEL_DT
+from trajpool.constants import FUT_LEN, GRID_CELL_LEN, GRID_HALF_LEN, GRID_ROWS, HIST_LEN
 from trajpool.data.batch_types import Batch
 from trajpool.data.lanes import CONTEXT_DIM as LANE_CONTEXT_DIM
 from trajpool.data.lanes import MAX_LANES
 from trajpool.errors import CheckpointError, TrajpoolError
-from trajpool.features import input_dim, model_features, output_dim, to_cartesian
+from trajpool.features import model_features
+from trajpool.features.frames import from_moving, longitudinal_speed
+from trajpool.features.representations import representation
 from trajpool.models.protocol import TrajectoryPredictor
 
 if TYPE_CHECKING:
@@ -48,15 +50,14 @@ OUTPUT_NAMES = ("mean", "scale_tril", "log_weights")
 
 def needs_ego_motion(model: TrajectoryPredictor, frame: str = "fixed") -> bool:
     """Whether ``model``'s prediction depends on the ego's speed and heading at t, which the history
-    features alone do not give: the speed anchor, the moving-frame ego input, and the constant-velocity
-    anchor on moving-frame histories (whose fixed-frame positions need the speed back)."""
-    anchor = getattr(model, "anchor", "none")
-    return anchor == "speed" or getattr(model, "ego_input", "native") == "moving" or \
-        (anchor == "cv" and frame == "moving" and model.representation == "cartesian")
+    features alone do not give: the speed anchor, and a model that reads the fixed-frame ``hist_xy``
+    (the kinematic baselines) fed moving-frame features, which need the speed to come back."""
+    return getattr(model, "anchor", "none") == "speed" or \
+        (frame == "moving" and bool(getattr(model, "reads_history_xy", False)))
 
 
 def input_names(model: TrajectoryPredictor, frame: str = "fixed") -> tuple[str, ...]:
-    """The exported graph's inputs for ``model`` (``frame``: the features' ``FeatureConfig.frame``)."""
+    """The exported graph's inputs for ``model`` (``frame``: its features' ``FeatureConfig.frame``)."""
     return INPUT_NAMES + ((CONTEXT_INPUT,) if model_features(model)["lane_context"] else ()) + \
         ((MOTION_INPUT,) if needs_ego_motion(model, frame) else ())
 
@@ -64,27 +65,17 @@ def input_names(model: TrajectoryPredictor, frame: str = "fixed") -> tuple[str, 
 class ExportWrapper(nn.Module):
     """``model(batch, modes="all")`` as a function of the input tensors (``input_names``)."""
 
-    hist_t: torch.Tensor
-
-    def __init__(self, model: TrajectoryPredictor, angle_encoding: str = "raw", frame: str = "fixed"):
+    def __init__(self, model: TrajectoryPredictor, frame: str = "fixed"):
         super().__init__()
         self.model = model.eval()
         self.representation = str(model.representation)
-        self.angle_encoding = angle_encoding
         self.frame = frame
         self.context = model_features(model)["lane_context"]
         self.motion = needs_ego_motion(model, frame)
-        self.register_buffer("hist_t", torch.arange(1 - HIST_LEN, 1, dtype=torch.float32) * MODEL_DT,
-                             persistent=False)
 
     def _xy(self, feats: torch.Tensor) -> torch.Tensor:
         """Cartesian metres of history features (for models that look at ``hist_xy``, e.g. ``cv``)."""
-        if self.representation == "cartesian":
-            return feats[..., :2]
-        if self.angle_encoding == "sincos":  # (r, sin φ, cos φ, …)
-            r = feats[..., 0]
-            return torch.stack((r * feats[..., 2], r * feats[..., 1]), dim=-1)
-        return to_cartesian(feats, self.representation)
+        return representation(self.representation).to_xy(feats)
 
     def forward(self, hist: torch.Tensor, nbr_hist: torch.Tensor, nbr_mask: torch.Tensor,
                 nbr_cell: torch.Tensor, *extra: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -94,7 +85,7 @@ class ExportWrapper(nn.Module):
             raise TypeError(f"the exported model takes {', '.join(names)}; got {4 + len(extra)} inputs")
         ego_context = extra[0] if self.context else None
         motion = extra[-1] if self.motion else None
-        d = output_dim(self.representation)
+        d = representation(self.representation).output_dim
         # one extra, masked neighbour so that K = 0 (nobody around) takes the same graph as K > 0
         pad = hist[:, :1, 0]  # (B, 1): shapes taken from hist, so they hold for K = 0 too
         nbr_hist = torch.cat((nbr_hist, torch.zeros_like(hist).unsqueeze(1)), dim=1)
@@ -106,8 +97,7 @@ class ExportWrapper(nn.Module):
         speed, heading = (motion[:, 0], motion[:, 1]) if motion is not None else (zeros_b, zeros_b + math.pi / 2)
         hist_xy = self._xy(hist)
         if self.frame == "moving" and self.representation == "cartesian":  # back to the fixed frame about O
-            v_y = (speed * torch.sin(heading)).unsqueeze(1) * self.hist_t  # (B, 16)
-            hist_xy = torch.stack((hist_xy[..., 0], hist_xy[..., 1] + v_y), dim=-1)
+            hist_xy = from_moving(hist_xy, longitudinal_speed(speed, heading))
         batch = Batch(
             representation=self.representation, hist=hist, nbr_hist=nbr_hist, nbr_mask=nbr_mask,
             nbr_cell=nbr_cell, fut=fut, fut_mask=fut[..., 0] > 0.0, hist_xy=hist_xy,
@@ -119,12 +109,12 @@ class ExportWrapper(nn.Module):
         return pred.mean, pred.scale_tril, pred.log_weights
 
 
-def example_inputs(model: TrajectoryPredictor, batch: int = 4, neighbours: int = 6, angle_encoding: str = "raw",
-                   seed: int = 0, frame: str = "fixed") -> tuple[torch.Tensor, ...]:
+def example_inputs(model: TrajectoryPredictor, batch: int = 4, neighbours: int = 6, seed: int = 0,
+                   frame: str = "fixed") -> tuple[torch.Tensor, ...]:
     """Plausible random inputs (metres, radians) of the shapes the exported graph takes."""
     g = torch.Generator().manual_seed(seed)
     rep = str(model.representation)
-    input_dim(rep, angle_encoding)  # KeyError for a representation it does not know
+    representation(rep)  # KeyError for a representation it does not know
     t = torch.linspace(-3.0, 0.0, HIST_LEN)
     y = (15.0 + 5.0 * torch.rand(batch, neighbours + 1, 1, generator=g)) * t  # (B, K+1, 16)
     y = y + torch.cat((torch.zeros(batch, 1, 1), 30.0 * torch.rand(batch, neighbours, 1, generator=g) - 15.0), 1)
@@ -136,7 +126,7 @@ def example_inputs(model: TrajectoryPredictor, batch: int = 4, neighbours: int =
     else:
         r = xy.norm(dim=-1).clamp_min(1e-3)
         phi = torch.atan2(xy[..., 1], xy[..., 0])
-        chans = [r, phi] if angle_encoding == "raw" else [r, torch.sin(phi), torch.cos(phi)]
+        chans = [r, phi]
         if rep == "polar_vr":
             chans.append(torch.randn(r.shape, generator=g))
         feats = torch.stack(chans, -1)
@@ -158,17 +148,16 @@ def example_inputs(model: TrajectoryPredictor, batch: int = 4, neighbours: int =
     return inputs
 
 
-def export_model(model: TrajectoryPredictor, fmt: str, out: str | Path, angle_encoding: str = "raw",
-                 frame: str = "fixed") -> Path:
+def export_model(model: TrajectoryPredictor, fmt: str, out: str | Path, frame: str = "fixed") -> Path:
     """Write ``model`` as TorchScript (``.pt``) or ONNX (``.onnx``) to ``out``; returns the path.
-    ``angle_encoding`` and ``frame``: the features it was trained on (``FeatureConfig``)."""
+    ``frame``: the frame of the features it was trained on (``FeatureConfig.frame``)."""
     from trajpool.io import atomic_path
 
     if fmt not in FORMATS:
         raise TrajpoolError(f"unknown export format {fmt!r}; valid: {', '.join(FORMATS)}")
     out = Path(out)
-    wrapper = ExportWrapper(model, angle_encoding, frame).eval()
-    example = example_inputs(model, angle_encoding=angle_encoding, frame=frame)
+    wrapper = ExportWrapper(model, frame).eval()
+    example = example_inputs(model, frame=frame)
     with torch.no_grad(), atomic_path(out) as tmp:
         if fmt == "torchscript":
             with warnings.catch_warnings():  # shape branches (K == 0) are safe: the wrapper pads K ≥ 1
@@ -217,4 +206,4 @@ def export_run(run: Run, fmt: str, out: str | Path | None = None) -> Path:
         out = file.with_name(f"{model.name}.{'pt' if fmt == 'torchscript' else 'onnx'}")
     if Path(out).resolve() == Path(file).resolve():
         raise CheckpointError(f"{out}: refusing to overwrite the checkpoint itself")
-    return export_model(model, fmt, out, angle_encoding=run.features.angle_encoding, frame=run.features.frame)
+    return export_model(model, fmt, out, frame=run.features.frame)

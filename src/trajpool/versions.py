@@ -24,7 +24,7 @@ from __future__ import annotations
 from typing import Any, Mapping
 
 DATA_VERSIONS: dict[str, int] = {"format": 1, "cleaning": 2, "labels": 2, "heading": 2, "speed": 1}
-CODE_VERSIONS: dict[str, int] = {"features": 2, "models": 2, "training": 2, "evaluation": 2}
+CODE_VERSIONS: dict[str, int] = {"features": 2, "models": 3, "training": 3, "evaluation": 2}
 # what shapes a trained run's weights (``evaluation`` shapes only the results computed from them, so a
 # change of the metrics re-evaluates runs but never retrains them)
 RUN_VERSIONS: dict[str, int] = {k: CODE_VERSIONS[k] for k in ("features", "models", "training")}

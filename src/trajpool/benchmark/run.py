@@ -26,6 +26,7 @@ from trajpool.errors import TrajpoolError
 from trajpool.evaluate.bootstrap import combine_seeds
 from trajpool.evaluate.evaluate import evaluate_model
 from trajpool.evaluate.samples import SampleErrors
+from trajpool.features import OPTION_KEYS
 from trajpool.io import write_json_atomic
 from trajpool.models import create_model
 from trajpool.models.ensemble import load_ensemble
@@ -37,8 +38,10 @@ from trajpool.versions import RUN_VERSIONS, all_versions, describe_stale, stale_
 
 log = logging.getLogger(__name__)
 
-BUDGET_KEYS = ("data", "model", "maneuvers", "seed", "stride", "mse_epochs", "nll_epochs", "max_steps",
-               "batch_size", "lr", "model_args")
+# what a reused run must have been trained with (``model_args`` holds maneuver recognition), and the
+# feature options among ``features`` (its representation and neighbourhood are the model's)
+BUDGET_KEYS = ("data", "model", "model_args", "seed", "stride", "mse_epochs", "nll_epochs", "max_steps",
+               "batch_size", "lr", "weight_decay", "maneuver_weight", "maneuvers_in_mse")
 
 Evaluation = tuple[dict[str, Any], SampleErrors]  # a result object and its per-sample errors
 
@@ -72,7 +75,8 @@ def train_or_reuse(spec: BenchmarkSpec, variant: str, seed: int, dataset_version
     if (run / "config.json").exists():
         saved = json.loads((run / "config.json").read_text())["train"]
         want = asdict(cfg)
-        diff = [k for k in BUDGET_KEYS if saved.get(k) != want.get(k)]
+        diff = [k for k in BUDGET_KEYS if saved.get(k) != want.get(k)] + \
+            [f"features.{k}" for k in OPTION_KEYS if (saved.get("features") or {}).get(k) != want["features"][k]]
         if diff:
             raise TrajpoolError(f"{run} was trained with a different {', '.join(diff)}; "
                                 "use another --out or delete that run")

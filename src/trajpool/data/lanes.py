@@ -23,9 +23,6 @@ AHEAD_BINS = 2  # bins along the road ahead whose lanes are described too
 COLUMNS = ("offset", "left", "right") + tuple(f"{c}_ahead{k}" for k in range(1, AHEAD_BINS + 1)
                                               for c in ("own", "left", "right"))
 CONTEXT_DIM = len(COLUMNS)
-MIRROR_ORDER = np.array([COLUMNS.index(c.replace("left", "#").replace("right", "left").replace("#", "right"))
-                         for c in COLUMNS])  # left ↔ right
-MIRROR_SIGN = np.array([-1.0] + [1.0] * (CONTEXT_DIM - 1), dtype=np.float32)
 MAX_LANES = 2  # lanes beyond the adjacent two do not change what a driver can do next
 BIN_M = 50.0  # m, longitudinal bin of the lane-centre estimate
 MIN_ROWS = 20  # rows of a lane in a bin for it to count as present there
@@ -98,10 +95,3 @@ def lane_context(rec: np.ndarray, lane: np.ndarray, x: np.ndarray, y: np.ndarray
         out[:, col + 1] = np.minimum(np.where(beyond, left, l_k), MAX_LANES)
         out[:, col + 2] = np.minimum(np.where(beyond, right, r_k), MAX_LANES)
     return out
-
-
-def mirror_context(ctx: np.ndarray, mirror: np.ndarray) -> np.ndarray:
-    """The context of the left–right mirrored samples (``mirror`` (B,) bool): the offset changes sign,
-    left and right swap."""
-    flipped = ctx[:, MIRROR_ORDER] * MIRROR_SIGN
-    return np.where(mirror[:, None], flipped, ctx).astype(np.float32)

@@ -4,7 +4,7 @@ track table (``synthetic_table``, NGSIM-like density) for the data-layer benchma
 Highway-like kinematics in SI units: ego speeds 8–30 m/s with a lateral / longitudinal maneuver per
 sample (lane changes of one 3.66 m lane, accelerations that match the longitudinal label), future
 steps sometimes cut short (masked), neighbours in the 13 × 3 grid (one per cell) or anywhere in the
-distance neighbourhood, at constant speed. Features follow ``features`` and SPEC §4.
+distance neighbourhood, at constant speed. Features follow docs/reference.md §4.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import torch
 from trajpool.constants import FUT_LEN, GRID_CELL_LEN, GRID_COLS, GRID_HALF_LEN, GRID_ROWS, HIST_LEN, MODEL_DT
 from trajpool.data.batch_types import Batch
 from trajpool.data.tracks import US101_LANE_ROLES, RecordingInfo, TrackTable
-from trajpool.features import cart_to_polar
+from trajpool.features.representations import cart_to_polar
 
 LANE_WIDTH = 3.66  # m (12 ft)
 D_LAT = 5.49  # m, distance-neighbourhood half width (1.5 lanes)
@@ -76,13 +76,14 @@ def _neighbours(b: int, k: int, neighbourhood: str, g: torch.Generator) -> dict[
 
 
 def _features(xy: torch.Tensor, vx: torch.Tensor, vy: torch.Tensor, v0: torch.Tensor,
-              representation: str, angle_encoding: str, heading: torch.Tensor | None) -> torch.Tensor:
-    """(…, T, 2) Cartesian → (…, T, F) in the representation (float64)."""
+              representation: str, heading: torch.Tensor | None) -> torch.Tensor:
+    """(…, T, 2) Cartesian → (…, T, F) in the representation (float64, from the exact velocities: the
+    data layer's ``features.representations`` reads the estimated heading instead)."""
     if representation == "cartesian":
         return xy
     rphi = cart_to_polar(xy, heading=heading)
     r, phi = rphi[..., 0:1], rphi[..., 1:2]
-    parts = [r, torch.sin(phi), torch.cos(phi)] if angle_encoding == "sincos" else [r, phi]
+    parts = [r, phi]
     if representation == "polar_vr":
         speed = torch.sqrt(vx * vx + vy * vy)
         theta = torch.atan2(vy, vx)
@@ -92,7 +93,7 @@ def _features(xy: torch.Tensor, vx: torch.Tensor, vy: torch.Tensor, v0: torch.Te
 
 
 def random_batch(batch_size: int, representation: str = "cartesian", neighbourhood: str = "grid",
-                 max_neighbours: int = 8, seed: int = 0, angle_encoding: str = "raw") -> Batch:
+                 max_neighbours: int = 8, seed: int = 0) -> Batch:
     """A valid ``Batch`` of ``batch_size`` samples with up to ``max_neighbours`` neighbours each
     (about 75 % of the slots real), deterministic for a given seed."""
     if representation not in ("cartesian", "polar", "polar_vr"):
@@ -116,13 +117,11 @@ def random_batch(batch_size: int, representation: str = "cartesian", neighbourho
     m = nb["mask"].view(b, k, 1, 1)
     nbr_xy = torch.where(m, nbr_xy, torch.zeros_like(nbr_xy))
 
-    hist = _features(ego_xy[:, h], ego["vx"][:, h], ego["vy"][:, h], v0, representation, angle_encoding,
-                     heading[:, h])
+    hist = _features(ego_xy[:, h], ego["vx"][:, h], ego["vy"][:, h], v0, representation, heading[:, h])
     nbr_hist = _features(nbr_xy, nbr_vx.unsqueeze(-1).expand(-1, -1, HIST_LEN),
-                         nbr_vy.unsqueeze(-1).expand(-1, -1, HIST_LEN), v0.unsqueeze(-1), representation,
-                         angle_encoding, None)
+                         nbr_vy.unsqueeze(-1).expand(-1, -1, HIST_LEN), v0.unsqueeze(-1), representation, None)
     nbr_hist = torch.where(m, nbr_hist, torch.zeros_like(nbr_hist))
-    fut = _features(ego_xy[:, f], ego["vx"][:, f], ego["vy"][:, f], v0, representation, "raw", heading[:, f])
+    fut = _features(ego_xy[:, f], ego["vx"][:, f], ego["vy"][:, f], v0, representation, heading[:, f])
 
     # ~10 % of the samples have a future cut short (track ends): mask the tail
     n_valid = torch.where(torch.rand(b, generator=g) < 0.1,

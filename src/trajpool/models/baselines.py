@@ -1,41 +1,38 @@
 """Constant velocity (kinematic, no learning): the floor every learned model must beat.
 
-The velocity is estimated against position noise (SPEC §5): a difference of the last two raw
+The velocity is estimated against position noise (docs/reference.md §5): a difference of the last two raw
 positions, 0.2 s apart, turns 5 cm of noise into ~0.35 m/s of velocity noise and metres of error at
 5 s. Every estimate here is a fixed linear filter of the 16 history points (the Kalman gains do not
 depend on the data), so it is precomputed once as weights (2 [position at t, velocity], 16 points,
 2 axes) and applied to a batch as one multiply-and-sum: batched, float32 even under autocast, and as
-cheap as the two-point rule (it runs in every training step of a model with ``anchor="cv"``).
+cheap as the two-point rule.
 
-Methods (``create_model("cv", method=...)``; ``cv_raw`` is the two-point rule):
+Methods (``cv`` is the Kalman filter, ``cv_raw`` the two-point rule):
 - ``"kalman"``: a constant-velocity Kalman filter per axis over the whole 3 s history, started
   from the first two points; continuous white-noise acceleration of spectral density
   ``KALMAN_ACCEL_PSD`` (lateral, longitudinal) m²/s³ and measurement noise ``KALMAN_MEAS_STD`` m.
-- ``"lsq"``: a least-squares line through the last ``LSQ_POINTS`` points (1 s); predicts from the
-  fitted position at t plus the fitted velocity (the best linear unbiased estimate under white
-  noise; the last raw point plus the fitted slope is worse: its variance at 5 s is 43.9 σ² against
-  43.4 σ², at 1 s 3.86 σ² against 3.38 σ²).
 - ``"two_point"``: (p(t) − p(t − 0.2 s)) / 0.2 s, the model ``cv_raw``.
 
-Both filtered estimates are exact on noise-free constant velocity and invariant to translating the
+The filtered estimate is exact on noise-free constant velocity and invariant to translating the
 history (position weights sum to 1, velocity weights to 0).
 
-Measured (RMSE at 1 2 3 4 5 s, metres; the sample sets of ``evaluate_model``):
+Measured (RMSE at 1 2 3 4 5 s, metres; the sample sets of ``evaluate_model``; a least-squares line
+through the last second, measured beside them and removed, was worse than the Kalman filter on every
+case: docs/ablations.md):
 
-                                  kalman (default)           lsq (1 s)                  two_point (cv_raw)
-  straight, constant speed,       0.15 0.22 0.31 0.39 0.48   0.15 0.23 0.32 0.41 0.50   0.57 1.06 1.57 2.07 2.57
+                                  kalman (cv)                two_point (cv_raw)
+  straight, constant speed,       0.15 0.22 0.31 0.39 0.48   0.57 1.06 1.57 2.07 2.57
   5 cm noise (test fixture)
-  simulated US-101, 15 min,       0.48 1.34 2.55 4.08 5.91   0.54 1.45 2.71 4.30 6.17   0.32 1.07 2.19 3.63 5.37
+  simulated US-101, 15 min,       0.48 1.34 2.55 4.08 5.91   0.32 1.07 2.19 3.63 5.37
   noise-free (test split, /2)
-    same + 5 cm noise             0.50 1.35 2.57 4.10 5.93   0.56 1.47 2.73 4.32 6.19   0.64 1.50 2.68 4.17 5.94
-    same + 15 cm noise            0.64 1.49 2.70 4.24 6.07   0.70 1.60 2.87 4.45 6.33   1.70 3.33 5.13 7.13 9.33
-    its 297 left changes, 5 cm    1.53 4.28 8.28 13.6 20.1   1.71 4.61 8.76 14.2 20.9   1.16 3.65 7.43 12.4 18.7
-  tests/scenes.py maneuver scene  0.70 1.84 3.46 5.61 8.37   0.71 1.93 3.64 5.87 8.70   0.47 1.51 3.07 5.13 7.76
+    same + 5 cm noise             0.50 1.35 2.57 4.10 5.93   0.64 1.50 2.68 4.17 5.94
+    same + 15 cm noise            0.64 1.49 2.70 4.24 6.07   1.70 3.33 5.13 7.13 9.33
+    its 297 left changes, 5 cm    1.53 4.28 8.28 13.6 20.1   1.16 3.65 7.43 12.4 18.7
+  tests/scenes.py maneuver scene  0.70 1.84 3.46 5.61 8.37   0.47 1.51 3.07 5.13 7.76
   (lane changes, braking), exact
-    same + 5 cm noise             0.72 1.85 3.48 5.62 8.39   0.73 1.94 3.66 5.89 8.71   0.73 1.85 3.45 5.54 8.19
+    same + 5 cm noise             0.72 1.85 3.48 5.62 8.39   0.73 1.85 3.45 5.54 8.19
 
-The Kalman filter is the default: it beats the line fit on every case (it weights the latest points
-most and still uses the whole history) and meets the noisy-fixture target with room. Against the
+The Kalman filter weights the latest points most and still uses the whole history. Against the
 two-point rule it ties at 5 cm of noise on the simulation (5.93 / 5.94 m at 5 s) and wins clearly at
 15 cm (6.07 / 9.33 m); the price of any filtering is lag when the speed or the lane changes, so on
 noise-free tracks (SUMO's simulation, the exact scene) the two-point rule is the strongest CV (5.37
@@ -47,7 +44,6 @@ on the noise-free simulation but 0.61, 0.75, 0.92 m on the fixture.
 from __future__ import annotations
 
 from functools import lru_cache
-from typing import Any
 
 import numpy as np
 import torch
@@ -55,29 +51,14 @@ from torch import nn
 
 from trajpool.constants import FUT_LEN, HIST_LEN, MODEL_DT
 from trajpool.data.batch_types import Batch
+from trajpool.models.config import ModelConfig, Neighbourhood
 from trajpool.models.normalization import check_stats
 from trajpool.models.prediction import Prediction
 
-CV_METHODS = ("kalman", "lsq", "two_point")
-ROBUST_METHODS = ("kalman", "lsq")  # what ``cv`` accepts
-DEFAULT_METHOD = "kalman"  # chosen by the measurements above; also ``anchor="cv"``'s estimate
-LSQ_POINTS = 6  # the last second at 5 Hz
+CV_METHODS = ("kalman", "two_point")
+DEFAULT_METHOD = "kalman"  # chosen by the measurements above
 KALMAN_MEAS_STD = 0.1  # m, position noise per axis
 KALMAN_ACCEL_PSD = (0.04, 0.2)  # m²/s³, (lateral x, longitudinal y)
-
-
-def lsq_weights(n_hist: int = HIST_LEN, points: int = LSQ_POINTS, dt: float = MODEL_DT) -> np.ndarray:
-    """(2, n_hist) weights of the least-squares line through the last ``points`` points: row 0 the
-    fitted position at t (the last point), row 1 the fitted velocity."""
-    if not 2 <= points <= n_hist:
-        raise ValueError(f"a line fit needs 2 … {n_hist} points, got {points}")
-    tau = (np.arange(points) - (points - 1)) * dt  # (points,) s, 0 at t
-    centred = tau - tau.mean()
-    slope = centred / (centred ** 2).sum()  # velocity weights
-    w = np.zeros((2, n_hist))
-    w[1, -points:] = slope
-    w[0, -points:] = 1.0 / points - tau.mean() * slope  # intercept at τ = 0: mean − τ̄ · slope
-    return w
 
 
 def two_point_weights(n_hist: int = HIST_LEN, dt: float = MODEL_DT) -> np.ndarray:
@@ -111,9 +92,7 @@ def kalman_weights(n_hist: int = HIST_LEN, dt: float = MODEL_DT, meas_std: float
 
 @lru_cache(maxsize=None)
 def _weights(method: str) -> np.ndarray:
-    if method == "lsq":
-        per_axis = [lsq_weights()] * 2
-    elif method == "kalman":
+    if method == "kalman":
         per_axis = [kalman_weights(meas_std=KALMAN_MEAS_STD, accel_psd=q) for q in KALMAN_ACCEL_PSD]
     elif method == "two_point":
         per_axis = [two_point_weights()] * 2
@@ -147,6 +126,7 @@ class ConstantVelocity(nn.Module):
     σ(t) = sigma0 + sigma_rate · t per axis (m, m/s; t in s): fixed, not fitted. No parameters."""
 
     trainable = False
+    reads_history_xy = True  # the fixed-frame ``Batch.hist_xy``, whatever the features' frame (export.py)
     maneuvers = False
     representation = "cartesian"
     output_dim = 2
@@ -158,14 +138,14 @@ class ConstantVelocity(nn.Module):
     in_std: torch.Tensor
     cv_weights: torch.Tensor
 
-    def __init__(self, name: str = "cv", neighbourhood: str = "distance", method: str = DEFAULT_METHOD,
+    def __init__(self, name: str = "cv", neighbourhood: Neighbourhood = "distance", method: str = DEFAULT_METHOD,
                  sigma0: list[float] | tuple[float, float] = (0.1, 0.2),
                  sigma_rate: list[float] | tuple[float, float] = (0.25, 1.0)) -> None:
         super().__init__()
         self.name = name
-        self.neighbourhood = neighbourhood
+        self.neighbourhood: str = neighbourhood
         self.method = method
-        self.config: dict[str, Any] = {}
+        self.config = ModelConfig(neighbourhood=neighbourhood, maneuvers=False)  # set by the registry entry
         t = torch.arange(1, FUT_LEN + 1, dtype=torch.float32) * MODEL_DT  # (25,) s
         sigma = torch.tensor(sigma0).view(1, 2) + torch.tensor(sigma_rate).view(1, 2) * t.view(-1, 1)
         if (sigma <= 0).any():

@@ -8,6 +8,7 @@ normalisation it was trained with; loading is strict and refuses anything that d
 
 from __future__ import annotations
 
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +30,7 @@ def model_state(model: TrajectoryPredictor) -> dict[str, Any]:
         "format_version": FORMAT_VERSION,
         "trajpool_version": __version__,
         "name": model.name,
-        "config": dict(model.config),
+        "config": asdict(model.config),
         "representation": model.representation,
         "neighbourhood": model.neighbourhood,
         "maneuvers": bool(model.maneuvers),
@@ -57,8 +58,10 @@ def model_from_state(state: dict[str, Any]) -> TrajectoryPredictor:
     name = state.get("name")
     if not isinstance(name, str) or name not in MODELS:
         raise CheckpointError(f"checkpoint is for unknown model {name!r}; known: {', '.join(MODELS.names())}")
+    stored = dict(state.get("config") or {})
+    stored.pop("representation", None)  # recorded by older versions; the model's own, compared below
     try:
-        model = create_model(name, **dict(state.get("config") or {}))
+        model = create_model(name, stored)
     except (TypeError, ValueError, KeyError) as exc:
         raise CheckpointError(f"checkpoint config does not fit model {name!r}: {exc}") from None
     for key, built in (("representation", model.representation), ("neighbourhood", model.neighbourhood)):

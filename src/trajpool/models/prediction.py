@@ -1,7 +1,7 @@
 """What every model returns: a mixture of Gaussians per future step, in its own output space.
 
 Metrics and reports never look inside a model: they take a ``Prediction`` and the batch. Means and
-covariances are in the model's output space (see ``features``); ``mean_xy`` / ``cov_xy`` give the
+covariances are in the model's output space (see ``features.representations``); ``mean_xy`` / ``cov_xy`` give the
 Cartesian-metre view (exact for Cartesian models; for polar ones the mean is mapped exactly and the
 covariance through the Jacobian of the (r, φ) → (x, y) map, a first-order approximation used only for
 plots and exported modes, never for the NLL).
@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import torch
 
-from trajpool.features import to_cartesian
+from trajpool.features.representations import representation
 
 
 @dataclass(frozen=True)
@@ -36,13 +36,13 @@ class Prediction:
 
     @property
     def best_mode(self) -> torch.Tensor:
-        """(B,) index of the most probable mode (the point prediction for RMSE, SPEC §5)."""
+        """(B,) index of the most probable mode (the point prediction for RMSE, docs/reference.md §5)."""
         return self.log_weights.argmax(dim=1)
 
     @property
     def mean_xy(self) -> torch.Tensor:
         """(B, M, 25, 2) Cartesian metres relative to O."""
-        return to_cartesian(self.mean, self.representation)
+        return representation(self.representation).to_xy(self.mean)
 
     @property
     def point_xy(self) -> torch.Tensor:

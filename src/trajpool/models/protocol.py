@@ -16,6 +16,7 @@ from typing import Any, Protocol, Self
 import torch
 
 from trajpool.data.batch_types import Batch
+from trajpool.models.config import ModelConfig
 from trajpool.models.prediction import Prediction
 
 
@@ -47,8 +48,8 @@ class PredictingModule(Protocol):
 class TrajectoryPredictor(PredictingModule, Protocol):
     """A registered model: ``model(batch, modes)`` → ``Prediction``, and what it was built as."""
 
-    name: str  # the registry name: create_model(model.name, **model.config) rebuilds it
-    config: dict[str, Any]  # the resolved constructor arguments (plain JSON types)
+    name: str  # the registry name: create_model(model.name, model.config) rebuilds it
+    config: ModelConfig  # the resolved architecture
     maneuvers: bool  # maneuver recognition: lat/lon logits, 9 modes with modes="all"
     trainable: bool  # False for the kinematic baselines (nothing to train)
     input_dim: int  # channels per history point

@@ -1,20 +1,24 @@
-"""``TrainConfig``: every knob of a training run, with the reference recipe (SPEC §6) as defaults.
+"""``TrainConfig``: every knob of a training run, with the paper's recipe (docs/reference.md §6) as defaults.
 
-Loaded as defaults ← TOML file (``configs/<variant>.toml``) ← ``key=value`` overrides
-(``trajpool.config.load_config``); the resolved config is written beside the run (config.toml,
-config.json) and inside every checkpoint. The feature options are one nested ``FeatureConfig``
-(``features.d_lat=4``); their flat keys of older configs (``d_lat=4``) are aliases (``ALIASES``), in
-overrides, TOML files and the configs stored in older checkpoints and config.json files alike.
+Loaded as defaults ← TOML file (a recipe: ``configs/paper/``, ``configs/trajpool/``) ← ``key=value``
+overrides (``trajpool.config.load_config``); the resolved config is written beside the run (config.toml,
+config.json) and inside every checkpoint. The model's architecture is one nested ``ModelConfig``
+(``model_args.enc_dim=128``; ``maneuvers=`` and ``neighbourhood=`` are aliases of its fields), the
+feature options one nested ``FeatureConfig`` (``features.d_lat=4``; the flat keys of older configs,
+``d_lat=4``, are aliases): ``ALIASES``, read in overrides, TOML files and stored configs alike. Options
+that were measured and removed (``trajpool.removed``, docs/ablations.md) are refused by name.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, ClassVar, Literal
+from typing import TYPE_CHECKING, Any, ClassVar, Mapping
 
 from trajpool.config import from_dict, load_config
 from trajpool.errors import TrajpoolError
 from trajpool.features import MODEL_KEYS, OPTION_KEYS, FeatureConfig, feature_config_for, model_features
+from trajpool.models.config import ModelConfig
+from trajpool.removed import FEATURE_REMOVED, TRAIN_REMOVED
 
 if TYPE_CHECKING:
     from trajpool.models.protocol import TrajectoryPredictor
@@ -25,71 +29,35 @@ class TrainConfig:
     # --- what to train on, what to train -------------------------------------------------------
     data: str = ""  # path of a prepared dataset (``trajpool prepare``)
     model: str = "polar_vr"  # a name in trajpool.models.MODELS (slstm, csp, sgan, polar, polar_vr, vlstm)
-    maneuvers: bool | None = None  # maneuver recognition module on/off; None = the model's default
-    neighbourhood: str | None = None  # "grid" | "distance"; None = the model's default (SPEC §3)
-    model_args: dict[str, Any] = field(default_factory=dict)  # extra create_model kwargs (sizes, …)
+    model_args: ModelConfig = field(default_factory=ModelConfig)  # the architecture (models/config.py):
+    # neighbourhood and maneuvers (None = the model's default), sizes, anchor, lane_context, output_space
     out: str = "runs/run"  # run folder (config, metrics.jsonl, best.pt, last.pt)
 
     # --- features (must match at evaluation; stored in the checkpoint) ---------------------------
     features: FeatureConfig = field(default_factory=FeatureConfig)  # trajpool.features.FeatureConfig:
-    # angle_encoding (φ as is, or (sin φ, cos φ); beyond the paper), vr (the radial velocity of
-    # polar_vr, SPEC §4), d_lat / d_lon (m, half width / length of the distance neighbourhood: 1.5 lane
-    # widths, 90 ft), frame (Cartesian inputs relative to the ego at t, the paper, or in a frame moving
-    # along the road with its speed; beyond the paper). Its representation and neighbourhood are the
-    # model's (model=, neighbourhood=), filled in when training starts (``features_for``)
+    # d_lat / d_lon (m, half width / length of the distance neighbourhood: 1.5 lane widths, 90 ft) and
+    # frame (Cartesian inputs relative to the ego at t, the paper, or in a frame moving along the road
+    # with its speed). Its representation, neighbourhood and lane context are the model's, filled in
+    # when training starts (``features_for``)
 
-    # --- optimisation (reference recipe) -------------------------------------------------------
+    # --- optimisation (the paper's recipe) ------------------------------------------------------
     lr: float = 1e-3  # Adam learning rate
     weight_decay: float = 0.0  # Adam L2 weight decay
     batch_size: int = 128  # samples per optimizer step per process (DDP: global = batch_size × ranks)
     grad_clip: float = 10.0  # max gradient 2-norm; 0 disables clipping
     mse_epochs: int = 5  # phase 1: masked MSE of the position outputs (true maneuvers fed)
     nll_epochs: int = 3  # phase 2: masked NLL + maneuver cross-entropy
-    maneuver_weight: float = 1.0  # weight of the maneuver cross-entropy in phase 2
+    maneuver_weight: float = 1.0  # weight of the maneuver cross-entropy
+    maneuvers_in_mse: bool = False  # train the maneuver heads in the MSE phase too (trajpool's recipe;
+    # the paper trains them in the NLL phase only, which gives them one epoch on a short budget)
     max_steps: int | None = None  # stop after this many optimizer steps in total (smoke runs); None = no limit
-    lr_schedule: Literal["constant", "cosine", "cosine_run"] = "constant"  # the learning rate over the
-    # steps (train/loop.py scheduled_lr): "constant" the paper; "cosine" from lr down to lr × lr_final
-    # within each phase (each phase starts again at lr); "cosine_run" the same over the whole run
-    lr_final: float = 0.1  # the learning rate at the end of a cosine schedule, as a fraction of lr
-    ema_decay: float = 0.0  # the decay of an exponential moving average of the weights, which is what
-    # validation, best.pt and so evaluation use (last.pt keeps the raw weights too, for --resume);
-    # 0 = off, the paper (the weights as the last step left them)
 
     # --- data sampling -------------------------------------------------------------------------
     stride: int = 1  # use every k-th frame of the training split as a sample (histories stay at full rate)
     val_stride: int | None = None  # the same for validation; None = ``stride``
-    min_future_s: float = 0.0  # train only on samples with at least this much future (s); 0 = any (references)
     seed: int = 0  # seeds torch, numpy, python and the per-epoch shuffles
     norm_samples: int = 4096  # training samples used for the input normalisation statistics
     prefetch: bool = True  # assemble the next batch in a background thread while the model trains
-
-    # --- generalisation and class imbalance (beyond the paper; all off by default) ------------
-    augment_mirror: float = 0.0  # probability that a training sample is mirrored left–right: x → −x
-    # for ego and neighbours (histories, targets), headings θ → π − θ (so φ → π − φ, Vr unchanged),
-    # the grid's left and right lane columns and the left/right labels swap (data/batch.py
-    # TrainingBatches; drawn from (seed, epoch, step)); 0 = off, the paper
-    augment_noise: float = 0.0  # σ (m) of Gaussian noise added per axis to every history point of the
-    # ego (but its point at t, the origin) and of its neighbours in training batches, before the
-    # features (r, φ, Vr) are computed; targets untouched (NGSIM's positions are noisy, the
-    # simulator's exact); 0 = off, the paper
-    augment_speed_noise: float = 0.0  # the largest σ (m/s) of Gaussian noise added to every recorded
-    # speed of the histories (the ego's at t included: the speed anchor, the moving frame and Vr read
-    # it), σ drawn per sample in [0, this]: recorded speeds can be differenced noisy positions; 0 = off
-    maneuver_loss: Literal["ce", "weighted", "focal"] = "ce"  # the maneuver heads' loss (models/losses.py):
-    # "ce" the paper's cross-entropy; "weighted" with inverse-frequency class weights of the training
-    # split (lateral counts after the expected mirroring; recorded as class_weights in config.json and
-    # in every checkpoint); "focal" −(1 − p_t)^γ log p_t
-    focal_gamma: float = 2.0  # γ of maneuver_loss = "focal" (0 = plain cross-entropy)
-    mse_space: Literal["model", "cartesian"] = "model"  # where the MSE phase measures the error: "model"
-    # the prediction's own space (the paper; for the polar models (r m, φ rad), which adds m² to rad²);
-    # "cartesian" metres (x, y), as evaluated (README "Measured and not adopted": a small gain for
-    # Polar-Vr within the seeds' spread; its lateral modes stay collapsed)
-    maneuvers_in_mse: bool = False  # train the maneuver heads in the MSE phase too (the recipe trains
-    # them in the NLL phase only, so a short budget gives them one epoch); false = the paper
-    oversample_lane_changes: float = 1.0  # lane-change training samples (lateral label left/right) are
-    # drawn this many times as often as keep samples in each epoch's order (same steps per epoch), every
-    # loss reweighted by the inverse sampling rate so that its expectation (and the mixture's calibration)
-    # is the unweighted one (train/loop.py oversampled_order); 1 = off, the paper (each sample once an epoch)
 
     # --- validation, checkpoints, early stopping -----------------------------------------------
     patience: int = 3  # epochs without val-loss improvement before leaving the phase (0 = never)
@@ -103,7 +71,10 @@ class TrainConfig:
     threads: int | None = None  # torch intra-op threads, kept as given; None = on CPU the available cores
     # (its share of them under DDP), fewer while other processes keep some busy (trajpool/threads.py)
 
-    ALIASES: ClassVar[dict[str, str]] = {key: f"features.{key}" for key in OPTION_KEYS}  # the flat keys
+    ALIASES: ClassVar[dict[str, str]] = {**{key: f"features.{key}" for key in (*OPTION_KEYS, *FEATURE_REMOVED)},
+                                         "maneuvers": "model_args.maneuvers",
+                                         "neighbourhood": "model_args.neighbourhood"}
+    REMOVED: ClassVar[Mapping[str, Any]] = TRAIN_REMOVED  # measured and removed (docs/ablations.md)
 
     @property
     def epochs(self) -> int:
@@ -140,20 +111,13 @@ class TrainConfig:
             (self.max_steps is None or self.max_steps >= 1, "max_steps must be ≥ 1"),
             (self.patience >= 0, "patience must be ≥ 0"),
             (self.grad_clip >= 0, "grad_clip must be ≥ 0"),
+            (self.weight_decay >= 0, "weight_decay must be ≥ 0"),
+            (self.maneuver_weight >= 0, "maneuver_weight must be ≥ 0"),
             (self.norm_samples >= 1, "norm_samples must be ≥ 1"),
             (self.checkpoint_every >= 0, "checkpoint_every must be ≥ 0"),
-            (0 <= self.min_future_s <= 5, "min_future_s must be within [0, 5] s"),
-            (0 <= self.augment_mirror <= 1, "augment_mirror is a probability, within [0, 1]"),
-            (self.augment_noise >= 0, "augment_noise (σ in m) must be ≥ 0"),
-            (self.augment_speed_noise >= 0, "augment_speed_noise (σ in m/s) must be ≥ 0"),
-            (self.maneuver_loss in ("ce", "weighted", "focal"), "maneuver_loss must be ce, weighted or focal"),
-            (self.focal_gamma >= 0, "focal_gamma must be ≥ 0"),
-            (self.mse_space in ("model", "cartesian"), "mse_space must be model or cartesian"),
-            (self.oversample_lane_changes > 0, "oversample_lane_changes must be > 0"),
-            (self.lr_schedule in ("constant", "cosine", "cosine_run"),
-             "lr_schedule must be constant, cosine or cosine_run"),
-            (0 <= self.lr_final <= 1, "lr_final is a fraction of lr, within [0, 1]"),
-            (0 <= self.ema_decay < 1, "ema_decay must be within [0, 1)"),
+            (self.eval_batch_size >= 1, "eval_batch_size must be ≥ 1"),
+            (self.log_every >= 0, "log_every must be ≥ 0"),
+            (self.threads is None or self.threads >= 1, "threads must be ≥ 1"),
         ]
         for ok, message in checks:
             if not ok:

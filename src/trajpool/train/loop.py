@@ -3,7 +3,7 @@ checkpoint a resume continues), ``setup`` (seeds, device, threads), ``load_data`
 optimizer and the ``LoopState`` (``restore`` on a resume), then ``Training.run_epoch`` until the run is
 done (its steps ``train_step``, then ``validate_and_checkpoint``) and ``Training.finish`` (summary.json).
 
-Recipe (SPEC §6): Adam, phase "mse" (masked MSE of the position outputs, the true maneuvers fed to the
+Recipe (docs/reference.md §6): Adam, phase "mse" (masked MSE of the position outputs, the true maneuvers fed to the
 decoder) for ``mse_epochs``, then phase "nll" (masked NLL of the full target + maneuver cross-entropy)
 for ``nll_epochs``. Every epoch ends with a validation pass (phase loss, RMSE and NLL at 1–5 s), and
 so does a stop by ``max_steps`` inside an epoch (a ``"partial"`` epoch record; it leaves the early-stopping
@@ -20,15 +20,6 @@ Determinism: the epoch's sample order is a permutation drawn from ``numpy.random
 epoch])`` (no state to carry), the model is initialised after ``torch.manual_seed(seed)``, and
 ``last.pt`` stores the torch/numpy/python RNG states, so a resumed run takes exactly the steps an
 uninterrupted one would have taken.
-
-Options beyond the paper (``TrainConfig``, all off by default): the augmentation of the training
-batches (``data.batch.TrainingBatches``: left–right mirroring, position noise; its draws a pure
-function of (seed, epoch, step of the epoch)), a weighted or focal maneuver loss (``LossOptions``,
-class weights from ``maneuver_class_weights``), and a sampler that over-draws lane changes
-(``oversampled_order``, still a pure function of (seed, epoch)) with the losses reweighted by
-``oversampling_weights``, a cosine learning-rate schedule (``scheduled_lr``, a pure function of the
-loop position) and a moving average of the weights (``WeightAverage``: what validation and
-``best.pt`` see; ``last.pt`` stores it beside the raw weights).
 """
 
 from __future__ import annotations
@@ -40,20 +31,18 @@ import math
 import random
 import time
 from concurrent.futures import ThreadPoolExecutor
-from contextlib import contextmanager, nullcontext
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Iterable, Iterator, cast
+from typing import TYPE_CHECKING, Any, Iterable, Iterator
 
 import numpy as np
 import torch
 
-from trajpool.constants import RAW_RATE_HZ
-from trajpool.data.labels import LAT_KEEP
 from trajpool.errors import TrajpoolError
 from trajpool.evaluate.evaluate import accumulate, autocast
 from trajpool.evaluate.metrics import finite_or_none, summarise
 from trajpool.io import read_jsonl, write_json_atomic, write_text_atomic
+from trajpool.models import losses
 from trajpool.models.runtime import configure_cpu
 from trajpool.progress import StepProgress
 from trajpool.threads import CpuShare, available_cpus
@@ -74,180 +63,16 @@ def epoch_order(indices: np.ndarray, seed: int, epoch: int) -> np.ndarray:
     return np.random.default_rng([seed, epoch]).permutation(indices)
 
 
-def oversampling_rates(lane_change: np.ndarray, factor: float) -> np.ndarray:
-    """(N,) probability p of each training sample per draw: ∝ ``factor`` for a lane change, 1 for a keep."""
-    rate = np.where(lane_change, float(factor), 1.0)
-    return rate / rate.sum()
-
-
-def systematic_draw(p: np.ndarray, u: float) -> np.ndarray:
-    """``len(p)`` draws from the distribution ``p`` by systematic resampling with offset ``u`` ∈ [0, 1):
-    the positions (u + j) / N, j < N, in the cumulative distribution (ascending). Sample i is drawn
-    ⌊N·p_i⌋ or ⌈N·p_i⌉ times, N·p_i on average over u: unbiased like N independent draws, with far
-    less spread (every lane change is drawn about ``factor`` times, not 0 or 7 times)."""
-    n = len(p)
-    cum = np.cumsum(p)
-    cum[-1] = 1.0  # (u + j) / N < 1: never past the last sample
-    return np.searchsorted(cum, (u + np.arange(n)) / n, side="right")
-
-
-def oversampled_order(indices: np.ndarray, lane_change: np.ndarray, factor: float, seed: int,
-                      epoch: int) -> np.ndarray:
-    """The epoch's training indices with the lane changes (``lane_change`` (N,) bool) drawn ``factor``
-    times as often as keep samples: N systematic draws, shuffled. Like ``epoch_order`` a pure function
-    of (seed, epoch), identical on every rank, and as long (the same steps per epoch)."""
-    rng = np.random.default_rng([seed, epoch])
-    block = np.argsort(~lane_change, kind="stable")  # lane changes first: their total is N·P(change) ± 1
-    drawn = block[systematic_draw(oversampling_rates(lane_change[block], factor), float(rng.random()))]
-    return rng.permutation(indices[drawn])
-
-
-def training_order(indices: np.ndarray, lane_change: np.ndarray, cfg: TrainConfig, epoch: int) -> np.ndarray:
-    """The epoch's order: ``epoch_order`` (the recipe) or, with ``oversample_lane_changes``, ``oversampled_order``."""
-    if cfg.oversample_lane_changes == 1:
-        return epoch_order(indices, cfg.seed, epoch)
-    return oversampled_order(indices, lane_change, cfg.oversample_lane_changes, cfg.seed, epoch)
-
-
-def oversampling_weights(lane_change: np.ndarray, factor: float) -> tuple[float, float]:
-    """(keep, lane change) loss weights 1 / (N·p) of the oversampler: sample i is drawn N·p_i times on
-    average, so over the draws E[Σ w·f] = Σ_samples f for every per-sample quantity f (a loss, its
-    count of valid steps), and the reweighted losses have the unweighted ones' expectation."""
-    n, n_change = len(lane_change), int(np.count_nonzero(lane_change))
-    z = factor * n_change + (n - n_change)
-    return z / n, z / (n * factor)
-
-
-def maneuver_class_weights(cfg: TrainConfig, lat: np.ndarray, lon: np.ndarray) -> dict[str, list[float]] | None:
-    """Inverse-frequency class weights of the training labels for ``maneuver_loss = "weighted"`` (None
-    otherwise): {"lat": [keep, left, right], "lon": [constant, slowing, speeding]}, each with mean 1
-    over the training samples. The lateral counts are those the model sees: mirroring with
-    probability p moves a share p of the left changes to right and back."""
-    from trajpool.models.losses import inverse_frequency_weights
-
-    if cfg.maneuver_loss != "weighted":
-        return None
-    lat_n = np.bincount(np.asarray(lat, np.int64), minlength=3)[:3].astype(np.float64)
-    lat_n = (1 - cfg.augment_mirror) * lat_n + cfg.augment_mirror * lat_n[[0, 2, 1]]
-    lon_n = np.bincount(np.asarray(lon, np.int64), minlength=3)[:3]
-    return {"lat": inverse_frequency_weights(lat_n), "lon": inverse_frequency_weights(lon_n)}
-
-
-def run_class_weights(cfg: TrainConfig, ckpt: dict[str, Any] | None, dataset,
-                      train_idx: np.ndarray) -> dict[str, list[float]] | None:
-    """The run's ``maneuver_class_weights``: computed once from the training labels, and on a resume
-    those the checkpoint recorded (the run keeps the weights it started with)."""
-    if ckpt is not None and ckpt.get("class_weights") is not None:
-        return ckpt["class_weights"]
-    lab = dataset.labels
-    return maneuver_class_weights(cfg, np.asarray(lab["lat"])[train_idx], np.asarray(lab["lon"])[train_idx])
-
-
-@dataclass(frozen=True)
-class LossOptions:
-    """What ``phase_loss`` adds up besides the recipe's terms: the maneuver loss's kind, γ and class
-    weights, and the oversampler's per-sample weights (training batches only: validation batches are
-    not resampled). The defaults are the recipe's loss."""
-
-    maneuver_weight: float = 1.0
-    maneuver_loss: str = "ce"
-    focal_gamma: float = 2.0
-    class_weights: tuple[tuple[float, ...], tuple[float, ...]] | None = None  # (lat, lon), "weighted"
-    sample_weights: tuple[float, float] | None = None  # (keep, lane change), ``oversampling_weights``
-    maneuvers_in_mse: bool = False  # the maneuver loss in the MSE phase too (``TrainConfig``)
-    mse_space: str = "model"  # the MSE phase's space (``TrainConfig.mse_space``)
-
-    def weight(self, lat: torch.Tensor) -> torch.Tensor | None:
-        """(B,) per-sample loss weights of a batch with lateral labels ``lat``; None without oversampling."""
-        if self.sample_weights is None:
-            return None
-        keep, change = self.sample_weights
-        return torch.full(lat.shape, keep, device=lat.device).masked_fill_(lat != LAT_KEEP, change)
-
-
-def loss_options(cfg: TrainConfig, class_weights: dict[str, list[float]] | None,
-                 lane_change: np.ndarray) -> LossOptions:
-    """The training batches' ``LossOptions`` (validation: the same with ``sample_weights=None``)."""
-    over = cfg.oversample_lane_changes
-    return LossOptions(
-        maneuver_weight=cfg.maneuver_weight, maneuver_loss=cfg.maneuver_loss, focal_gamma=cfg.focal_gamma,
-        class_weights=(tuple(class_weights["lat"]), tuple(class_weights["lon"])) if class_weights else None,
-        sample_weights=oversampling_weights(lane_change, over) if over != 1 else None,
-        maneuvers_in_mse=cfg.maneuvers_in_mse, mse_space=cfg.mse_space)
-
-
-def phase_loss(model: torch.nn.Module, batch, phase: str, options: LossOptions | float) -> torch.Tensor:
+def phase_loss(model: torch.nn.Module, batch, phase: str, maneuver_weight: float = 1.0,
+               maneuvers_in_mse: bool = False) -> torch.Tensor:
     """MSE phase: masked MSE of mode 0's positions (+ the weighted maneuver loss with
-    ``maneuvers_in_mse``); NLL phase: masked NLL + weighted maneuver loss.
-    ``options``: ``LossOptions``, or just the maneuver weight (the recipe's loss otherwise)."""
-    from trajpool.models import losses
-
-    opt = options if isinstance(options, LossOptions) else LossOptions(maneuver_weight=float(options))
+    ``maneuvers_in_mse``); NLL phase: masked NLL + weighted maneuver loss."""
     pred = model(batch, modes="true")
-    weight = opt.weight(batch.lat)
-    if phase == "mse" and not opt.maneuvers_in_mse:
-        return losses.mse_loss(pred, batch, weight, space=opt.mse_space)
-    maneuver = losses.maneuver_loss(pred, batch, weight, kind=opt.maneuver_loss, class_weights=opt.class_weights,
-                                    gamma=opt.focal_gamma)
-    fit = (losses.mse_loss(pred, batch, weight, space=opt.mse_space) if phase == "mse"
-           else losses.nll_loss(pred, batch, weight))
-    return fit + opt.maneuver_weight * maneuver
-
-
-def scheduled_lr(cfg: TrainConfig, s: "LoopState", steps_per_epoch: int) -> float:
-    """The learning rate of the step the loop takes next, a pure function of where it stands and of
-    the epochs (not ``max_steps``, which a resume may change), so a resumed run takes the same rates.
-    ``cosine``: lr → lr × lr_final over the phase's epochs; ``cosine_run``: the same over the run's;
-    an early stop (patience) leaves the rest of the decay untaken."""
-    if cfg.lr_schedule == "constant":
-        return cfg.lr
-    if cfg.lr_schedule == "cosine_run":
-        done, total = s.step, cfg.epochs * steps_per_epoch
-    else:
-        done = s.phase_epoch * steps_per_epoch + s.epoch_pos
-        total = (cfg.mse_epochs if s.phase == "mse" else cfg.nll_epochs) * steps_per_epoch
-    frac = min(done / max(total, 1), 1.0)
-    return cfg.lr * (cfg.lr_final + (1 - cfg.lr_final) * 0.5 * (1 + math.cos(math.pi * frac)))
-
-
-class WeightAverage:
-    """An exponential moving average of a model's floating-point parameters (``ema_decay``): after
-    each step avg ← d·avg + (1 − d)·w. Validation and ``best.pt`` use the average (``swapped_in``);
-    training goes on from the raw weights."""
-
-    def __init__(self, model: torch.nn.Module, decay: float, state: list[torch.Tensor] | None = None):
-        self.decay = decay
-        self.params = [p for p in model.parameters() if p.dtype.is_floating_point]
-        src = state if state is not None else [p.detach() for p in self.params]
-        if len(src) != len(self.params):
-            raise TrajpoolError(f"the checkpoint's weight average holds {len(src)} tensors, the model "
-                                f"{len(self.params)}: not this model's")
-        self.avg = [t.detach().to(p.device, p.dtype, copy=True) for t, p in zip(src, self.params)]
-
-    @torch.no_grad()
-    def update(self) -> None:
-        torch._foreach_mul_(self.avg, self.decay)
-        torch._foreach_add_(self.avg, [p.detach() for p in self.params], alpha=1 - self.decay)
-
-    @torch.no_grad()
-    def swap(self) -> None:
-        """Exchange the model's weights and the average (twice: back as they were)."""
-        for p, a in zip(self.params, self.avg):
-            tmp = p.detach().clone()
-            p.copy_(a)
-            a.copy_(tmp)
-
-    @contextmanager
-    def swapped_in(self) -> Iterator[None]:
-        """The average in the model for the block, the raw weights back after it."""
-        self.swap()
-        try:
-            yield
-        finally:
-            self.swap()
-
-    def state(self) -> list[torch.Tensor]:
-        return [a.detach().cpu().clone() for a in self.avg]
+    if phase == "mse" and not maneuvers_in_mse:
+        return losses.mse_loss(pred, batch)
+    maneuver = losses.maneuver_loss(pred, batch)  # before the fit: the order autograd accumulates in
+    fit = losses.mse_loss(pred, batch) if phase == "mse" else losses.nll_loss(pred, batch)
+    return fit + maneuver_weight * maneuver
 
 
 NO_BEST: dict[str, Any] = {"phase": None, "epoch": None, "step": None, "partial": False, "val_loss": math.inf}
@@ -378,25 +203,11 @@ def prefetched(fn, items: Iterable, enabled: bool) -> Iterator:
             yield pending.result()
 
 
-def _parse_scalar(v: Any) -> Any:
-    """model_args given as strings on the command line (``model_args.enc_dim=32``) → JSON values."""
-    if not isinstance(v, str):
-        return v
-    try:
-        return json.loads(v)
-    except ValueError:
-        return v
-
-
 def build_model(cfg: TrainConfig) -> TrajectoryPredictor:
     from trajpool.models import create_model
 
-    kwargs = {k: _parse_scalar(v) for k, v in cfg.model_args.items()}
-    kwargs.update(maneuvers=cfg.maneuvers, neighbourhood=cfg.neighbourhood)
-    if cfg.features.angle_encoding != "raw":
-        kwargs["angle_encoding"] = cfg.features.angle_encoding
     try:
-        return create_model(cfg.model, **kwargs)
+        return create_model(cfg.model, cfg.model_args)
     except (KeyError, TypeError, ValueError) as exc:
         raise TrajpoolError(f"cannot build model {cfg.model!r}: {exc}") from None
 
@@ -484,10 +295,6 @@ class TrainData:
     dataset: Any
     train_idx: np.ndarray
     val_idx: np.ndarray
-    lane_change: np.ndarray  # (len(train_idx),) bool: what ``oversample_lane_changes`` draws more often
-    class_weights: dict[str, list[float]] | None  # maneuver_loss="weighted"; else None
-    train_losses: LossOptions
-    val_losses: LossOptions  # the same, without the oversampler's weights: validation is not resampled
     global_batch: int  # samples a step, over all processes
     steps_per_epoch: int  # the incomplete last global batch is dropped
 
@@ -500,20 +307,13 @@ def load_data(cfg: TrainConfig, ckpt: dict[str, Any] | None, info: D.DistInfo) -
     dataset = open_dataset(cfg.data)
     require_current(dataset)  # labels or inputs of older code never train a model that looks current
     train_idx = dataset.split_indices("train", cfg.stride)
-    if cfg.min_future_s > 0:
-        fut_frames = np.asarray(dataset.samples["fut_frames"])[train_idx]
-        train_idx = train_idx[fut_frames >= round(cfg.min_future_s * RAW_RATE_HZ)]
     val_idx = dataset.split_indices("val", cfg.val_stride or cfg.stride)
-    lane_change = np.asarray(dataset.labels["lat"])[train_idx] != LAT_KEEP
-    class_weights = run_class_weights(cfg, ckpt, dataset, train_idx)
-    train_losses = loss_options(cfg, class_weights, lane_change)
     global_batch = cfg.batch_size * info.world
     steps_per_epoch = len(train_idx) // global_batch
     if steps_per_epoch == 0:
         raise TrajpoolError(f"the training split has {len(train_idx)} samples (stride {cfg.stride}), fewer than "
                             f"one global batch of {global_batch}; lower batch_size or stride")
-    return TrainData(dataset, train_idx, val_idx, lane_change, class_weights, train_losses,
-                     replace(train_losses, sample_weights=None), global_batch, steps_per_epoch)
+    return TrainData(dataset, train_idx, val_idx, global_batch, steps_per_epoch)
 
 
 def make_model(cfg: TrainConfig, ckpt: dict[str, Any] | None) -> TrajectoryPredictor:
@@ -535,8 +335,6 @@ def normalise(model: TrajectoryPredictor, assembler, train_idx: np.ndarray, cfg:
     pick = np.random.default_rng([cfg.seed, 2**31]).permutation(len(train_idx))[:cfg.norm_samples]
     batch = assembler(np.sort(train_idx[pick]))
     model.set_normalization(*feature_stats(batch))
-    if getattr(model, "ego_input", "native") != "native":  # the ego's own inputs (models/backbone.py)
-        cast(Any, model).set_ego_normalization(batch)
 
 
 def parallel(model: TrajectoryPredictor, info: D.DistInfo, device: torch.device) -> torch.nn.Module:
@@ -574,11 +372,9 @@ class Training:
     model: torch.nn.Module
     raw_model: TrajectoryPredictor
     assembler: Any  # data.batch.BatchAssembler
-    batches: Any  # data.batch.TrainingBatches: this process's share of a step, augmented when asked
     optimizer: torch.optim.Optimizer
     state: LoopState
     recorded: dict[str, Any]  # versions and dataset_versions, in every file the run writes
-    ema: WeightAverage | None = None  # ``ema_decay``: the weights validation and best.pt use
 
     @property
     def out(self) -> Path:
@@ -609,8 +405,8 @@ class Training:
         resolved = asdict(cfg)
         write_text_atomic(out / "config.toml", to_toml(resolved))
         write_json_atomic(out / "config.json", {"train": resolved, "feature": asdict(cfg.features),
-                                                "world_size": self.info.world, "model": self.raw_model.config,
-                                                "class_weights": self.data.class_weights, **self.recorded})
+                                                "world_size": self.info.world, "model": asdict(self.raw_model.config),
+                                                **self.recorded})
         m = self.raw_model
         log.info("training %s (%s, %s, maneuvers=%s) on %d samples, %d steps/epoch of %d, %s",
                  m.name, m.representation, m.neighbourhood, m.maneuvers, len(self.data.train_idx),
@@ -623,17 +419,17 @@ class Training:
         states of before the validation, so that a resumed run continues exactly)."""
         s, cfg, data, is_main = self.state, self.cfg, self.data, self.info.is_main
         phase, epoch, start = s.phase, s.epoch, s.epoch_pos
-        order = training_order(data.train_idx, data.lane_change, cfg, epoch)
+        order = epoch_order(data.train_idx, cfg.seed, epoch)
         steps = range(start, data.steps_per_epoch)
         gb = data.global_batch
-        chunks = ((epoch, p, order[p * gb:(p + 1) * gb]) for p in steps)  # `batches` slices
+        shares = (D.rank_slice(order[p * gb:(p + 1) * gb], self.info) for p in steps)  # this process's samples
         progress = StepProgress(data.steps_per_epoch, start, f"{self.raw_model.name} e{epoch + 1} {phase}",
                                 cfg.log_every, is_main, log)
         self.model.train()
         t0 = time.perf_counter()
         loss_sum, loss_n = (s.epoch_loss_sum, s.epoch_loss_n) if start else (0.0, 0)
         stopped = False
-        for pos, batch in zip(steps, prefetched(self.batches, chunks, cfg.prefetch)):
+        for pos, batch in zip(steps, prefetched(self.assembler, shares, cfg.prefetch)):
             value = self.train_step(batch.to(self.device, non_blocking=True), phase, epoch)
             s.step += 1
             s.epoch_pos = pos + 1
@@ -678,7 +474,7 @@ class Training:
         before the update (no NaN reaches the weights or a checkpoint)."""
         cfg, params = self.cfg, self.raw_model.parameters
         with autocast(self.device, cfg.amp):
-            loss = phase_loss(self.model, batch, phase, self.data.train_losses)
+            loss = phase_loss(self.model, batch, phase, cfg.maneuver_weight, cfg.maneuvers_in_mse)
             # every parameter takes part (the maneuver heads in the MSE phase, a pooling with no
             # neighbour in the batch): DDP's reducer waits for all of them. Adds exactly 0 to the loss
             # and gradients; done in one process too so that both step Adam's state identically.
@@ -687,9 +483,6 @@ class Training:
         if not math.isfinite(value):
             raise TrajpoolError(_nonfinite_message("loss", value, self.state.step + 1, epoch, phase, batch))
         self.optimizer.zero_grad(set_to_none=True)
-        lr = scheduled_lr(cfg, self.state, self.data.steps_per_epoch)  # cfg.lr unless lr_schedule
-        for group in self.optimizer.param_groups:
-            group["lr"] = lr
         loss.backward()
         if cfg.grad_clip > 0:
             norm = float(torch.nn.utils.clip_grad_norm_(params(), cfg.grad_clip))
@@ -697,17 +490,16 @@ class Training:
                 raise TrajpoolError(_nonfinite_message("gradient norm", norm, self.state.step + 1, epoch, phase,
                                                        batch))
         self.optimizer.step()
-        if self.ema is not None:
-            self.ema.update()
         self.cpu_share.poll()
         return value
 
     def validate(self) -> dict[str, Any]:
         """The phase loss, RMSE and NLL (1–5 s) on the validation samples, over all processes."""
-        info, phase = self.info, self.state.phase
+        info, phase, cfg = self.info, self.state.phase, self.cfg
         sums, loss_sum, n = accumulate(
-            self.raw_model, self.assembler, D.shard(self.data.val_idx, info), batch_size=self.cfg.eval_batch_size,
-            device=self.device, amp=self.cfg.amp, loss_fn=lambda m, b: phase_loss(m, b, phase, self.data.val_losses))
+            self.raw_model, self.assembler, D.shard(self.data.val_idx, info), batch_size=cfg.eval_batch_size,
+            device=self.device, amp=cfg.amp,
+            loss_fn=lambda m, b: phase_loss(m, b, phase, cfg.maneuver_weight, cfg.maneuvers_in_mse))
         for name in sums.array_names():
             setattr(sums, name, D.all_reduce_sum(getattr(sums, name), info))
         tot = D.all_reduce_sum(np.array([loss_sum, n], np.float64), info)
@@ -724,14 +516,13 @@ class Training:
         s, cfg = self.state, self.cfg
         steps_done = s.epoch_pos - start
         t1 = time.perf_counter()
-        with self.ema.swapped_in() if self.ema is not None else nullcontext():  # validated and saved as best.pt
-            val = self.validate()
-            val_time = time.perf_counter() - t1
-            best = take_best(s, phase, val["val_loss"], epoch + 1, partial)
-            if not partial:
-                end_of_epoch(s, val["val_loss"], cfg)
-            if best and self.info.is_main:
-                self.save_checkpoint("best.pt", phase=phase, ema=None)  # the loop may have moved to "nll"
+        val = self.validate()
+        val_time = time.perf_counter() - t1
+        best = take_best(s, phase, val["val_loss"], epoch + 1, partial)
+        if not partial:
+            end_of_epoch(s, val["val_loss"], cfg)
+        if best and self.info.is_main:
+            self.save_checkpoint("best.pt", phase=phase)  # the loop may have moved to "nll"
         rate = steps_done * self.data.global_batch / max(train_time, 1e-9)
         record = {"event": "epoch", "epoch": epoch + 1, "phase": phase, "step": s.step, "partial": partial,
                   **({"epoch_pos": s.epoch_pos} if partial else {}),
@@ -750,12 +541,10 @@ class Training:
         from trajpool.models.checkpoint import model_state
 
         metrics_bytes = self.metrics_path.stat().st_size if self.metrics_path.exists() else 0  # resume truncates to it
-        if "ema" not in extra:  # best.pt passes ema=None: its weights already are the average, no copy made
-            extra["ema"] = self.ema.state() if self.ema is not None else None
         return {"model": model_state(self.raw_model), "optimizer": self.optimizer.state_dict(), "scheduler": None,
                 **self.state.to_checkpoint(), "config": asdict(self.cfg), "feature_config": asdict(self.cfg.features),
                 "world_size": self.info.world, "rng": rng_state(self.device), "metrics_bytes": metrics_bytes,
-                "class_weights": self.data.class_weights, **self.recorded, **extra}
+                **self.recorded, **extra}
 
     def save_checkpoint(self, name: str, **extra: Any) -> None:
         save_checkpoint(self.out / name, self.checkpoint(**extra))
@@ -789,9 +578,7 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
     """Train one model; returns the run folder (config.toml/json, metrics.jsonl, best.pt, last.pt,
     summary.json). ``resume``: a run folder whose ``last.pt`` is continued (its saved config is used,
     except ``max_steps``, which is taken from ``config``)."""
-    from trajpool.data.batch import BatchAssembler, TrainingBatches
-    from trajpool.models.protocol import as_module
-
+    from trajpool.data.batch import BatchAssembler
     cfg, ckpt, info = configure(config, resume)
     if ckpt is not None and ckpt.get("done"):
         log.info("%s: the run has already finished; nothing to resume", cfg.out)
@@ -803,8 +590,6 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
     raw_model = make_model(cfg, ckpt)  # checkpoints are written from the unwrapped module
     cfg = replace(cfg, features=cfg.features_for(raw_model))  # what is written (config, checkpoints) names them
     assembler = BatchAssembler(data.dataset, cfg.features)
-    batches = TrainingBatches(assembler, mirror=cfg.augment_mirror, noise=cfg.augment_noise, seed=cfg.seed,
-                              rank=info.rank, world=info.world, speed_noise=cfg.augment_speed_noise)
     if ckpt is None:  # normalisation statistics from training samples only
         normalise(raw_model, assembler, data.train_idx, cfg)
     raw_model.to(device)
@@ -813,11 +598,8 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
     optimizer = torch.optim.Adam(raw_model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     state = LoopState.start(cfg) if ckpt is None else restore(ckpt, cfg, optimizer, device, data.steps_per_epoch)
 
-    ema = None
-    if cfg.ema_decay > 0:
-        ema = WeightAverage(as_module(raw_model), cfg.ema_decay, ckpt.get("ema") if ckpt is not None else None)
-    run = Training(cfg, info, device, cpu_share, data, model, raw_model, assembler, batches, optimizer, state,
-                   recorded=run_versions(ckpt, data.dataset), ema=ema)
+    run = Training(cfg, info, device, cpu_share, data, model, raw_model, assembler, optimizer, state,
+                   recorded=run_versions(ckpt, data.dataset))
     run.prepare_folder(ckpt)
     while not run.state.done:
         if run.run_epoch():  # max_steps

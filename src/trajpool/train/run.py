@@ -84,8 +84,12 @@ def open_run(path: str | Path, checkpoint: str = "best.pt") -> Run:
     config = resolve_aliases(TrainConfig, config) if isinstance(config, dict) else {}
     recorded = {**_table(config.get("features")), **_table(state.get("feature_config"))}
     check_features(model, recorded, file)
+    try:
+        features = feature_config_for(model, recorded)
+    except ValueError as exc:  # a removed feature option (trajpool.removed)
+        raise CheckpointError(f"{file}: {exc}") from None
     phase = state.get("phase")
-    return Run(model=model, config=config, features=feature_config_for(model, recorded), checkpoint=file,
+    return Run(model=model, config=config, features=features, checkpoint=file,
                folder=file.parent, summary=_read_json(file.parent / "summary.json"),
                phase=phase if isinstance(phase, str) else None)
 
@@ -94,15 +98,11 @@ def check_features(model: TrajectoryPredictor, stored: Mapping[str, Any] | None,
     """Refuse a checkpoint whose recorded feature settings do not fit the model rebuilt from it.
 
     ``stored``: the feature settings recorded with it (or None when it has none). The model's own
-    representation, neighbourhood and angle encoding (from its config) are what its weights expect.
+    representation and neighbourhood are what its weights expect.
     """
     if not stored:
         return
-    cfg = model.config
-    expected = model_features(model)
-    if "angle_encoding" in cfg:
-        expected["angle_encoding"] = cfg["angle_encoding"]
-    for key, want in expected.items():
+    for key, want in model_features(model).items():
         got = stored.get(key)
         if got is not None and got != want:
             raise CheckpointError(f"{source}: checkpoint was trained with {key}={got!r} features but its model "

@@ -1,6 +1,6 @@
-"""Pooling modules (SPEC §5), one file each, registered by name (one line per pooling)."""
+"""Pooling modules (docs/reference.md §5), one file each, registered by name (one line per pooling)."""
 
-from trajpool.models.pooling.base import POOLINGS, Pooling, PoolingInput
+from trajpool.models.pooling.base import POOLINGS, Pooling, PoolingInput, pooling_options
 from trajpool.models.pooling.csp import ConvSocialPooling
 from trajpool.models.pooling.none import NoPooling
 from trajpool.models.pooling.sgan import MaxPooling
@@ -11,4 +11,5 @@ POOLINGS.register("csp", ConvSocialPooling)
 POOLINGS.register("sgan", MaxPooling)
 POOLINGS.register("none", NoPooling)
 
-__all__ = ["POOLINGS", "Pooling", "PoolingInput", "SocialPooling", "ConvSocialPooling", "MaxPooling", "NoPooling"]
+__all__ = ["POOLINGS", "Pooling", "PoolingInput", "pooling_options", "SocialPooling", "ConvSocialPooling",
+           "MaxPooling", "NoPooling"]

@@ -9,7 +9,9 @@ encoding neighbours altogether (V-LSTM). No pooling loops over samples or neighb
 
 from __future__ import annotations
 
+import inspect
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from torch import nn
@@ -36,3 +38,10 @@ class Pooling(nn.Module):
 
     def forward(self, inp: PoolingInput) -> torch.Tensor:  # pragma: no cover - interface
         raise NotImplementedError
+
+
+def pooling_options(name: str) -> dict[str, Any]:
+    """The options of the registered pooling ``name`` (its ``__init__`` arguments after ``hidden_dim`` and
+    ``pos_dim``, each a ``ModelConfig`` field) with their defaults: the one place they are written."""
+    params = list(inspect.signature(POOLINGS.get(name).__init__).parameters.values())[3:]  # self, hidden, pos
+    return {p.name: p.default for p in params}
