@@ -28,7 +28,9 @@ import torch
 
 from trajpool.constants import FT
 from trajpool.data.batch import BatchAssembler, FeatureConfig
-from trajpool.data.store import PrepareConfig, open_dataset, write_dataset
+from trajpool.data.build import PrepareConfig
+from trajpool.data.dataset import open_dataset
+from trajpool.data.prepare import write_dataset
 from trajpool.data.synthetic import synthetic_table
 from trajpool.data.tracks import TrackTable
 
@@ -97,8 +99,8 @@ def main(argv: list[str] | None = None) -> int:
         if not args.skip_text:
             try:
                 from trajpool.data.cleaning import clean  # noqa: F401
+                from trajpool.data.prepare import prepare
                 from trajpool.data.readers import read_tracks  # noqa: F401
-                from trajpool.data.store import prepare
                 from trajpool.data.writers import write_ngsim_text
             except ImportError as exc:
                 results["prepare_text"] = f"skipped: {exc}"

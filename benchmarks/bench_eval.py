@@ -23,7 +23,8 @@ import numpy as np
 import torch
 
 from trajpool.data.batch import BatchAssembler
-from trajpool.data.store import Dataset, PrepareConfig, open_dataset
+from trajpool.data.build import PrepareConfig
+from trajpool.data.dataset import Dataset, open_dataset
 from trajpool.data.synthetic import synthetic_table
 from trajpool.evaluate.evaluate import evaluate_model
 from trajpool.features import feature_config_for

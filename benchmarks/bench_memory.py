@@ -98,7 +98,8 @@ def phase_generate(rows: int, path: Path) -> dict[str, Any]:
 
 
 def phase_prepare(path: Path, out: Path) -> dict[str, Any]:
-    from trajpool.data.store import open_dataset, prepare
+    from trajpool.data.dataset import open_dataset
+    from trajpool.data.prepare import prepare
 
     with PeakSampler() as m:
         prepare([path], out, location="us101")
@@ -110,7 +111,7 @@ def phase_prepare(path: Path, out: Path) -> dict[str, Any]:
 def phase_train(data: Path, run: Path, stride: int) -> dict[str, Any]:
     import torch
 
-    from trajpool.data.store import open_dataset
+    from trajpool.data.dataset import open_dataset
     from trajpool.train import TrainConfig, train
 
     torch.set_num_threads(max(1, (os.cpu_count() or 2) // 2))

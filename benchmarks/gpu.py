@@ -53,7 +53,8 @@ def device_info(device: torch.device) -> dict[str, Any]:
 
 def build_dataset(work: Path, recordings: int, rows: int) -> Path:
     """``recordings`` synthetic 15-minute recordings in one dataset (made once, reused)."""
-    from trajpool.data.store import PrepareConfig, write_dataset
+    from trajpool.data.build import PrepareConfig
+    from trajpool.data.prepare import write_dataset
     from trajpool.data.synthetic import synthetic_table
     from trajpool.data.tracks import RecordingInfo, TrackTable
 
@@ -188,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
     if device.type == "cuda":
         torch.backends.cudnn.benchmark = True
     args.work.mkdir(parents=True, exist_ok=True)
-    from trajpool.data.store import open_dataset
+    from trajpool.data.dataset import open_dataset
 
     data = args.data or (build_dataset(args.work, 2, 200_000) if args.quick else
                          build_dataset(args.work, 6, RECORDING_ROWS))

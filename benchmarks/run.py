@@ -129,7 +129,8 @@ def phase_prepare(out: Path, paths: list[Path]) -> dict[str, Any]:
     """Child process: one ``prepare`` with its peak memory (runs in a fresh interpreter)."""
     import shutil
 
-    from trajpool.data.store import open_dataset, prepare
+    from trajpool.data.dataset import open_dataset
+    from trajpool.data.prepare import prepare
 
     shutil.rmtree(out, ignore_errors=True)
     c0 = time.process_time()
@@ -451,7 +452,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.phase:
         print(json.dumps(phase_prepare(Path(args.phase[1]), [Path(x) for x in args.phase[2:]])))
         return 0
-    from trajpool.data.store import open_dataset
+    from trajpool.data.dataset import open_dataset
     from trajpool.models.runtime import configure_cpu
 
     quick, repeats = args.quick, args.repeats or (1 if args.quick else 3)

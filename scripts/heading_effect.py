@@ -29,14 +29,14 @@ from pathlib import Path
 import numpy as np
 
 from trajpool.data import labels as lab
-from trajpool.data.store import centred_heading
+from trajpool.data.heading import centred_heading
 
 log = logging.getLogger("heading_effect")
 
 
 def leaky_copy(data: Path, out: Path) -> Path:
     """The dataset with the centred heading, every other file linked."""
-    from trajpool.data.store import open_dataset
+    from trajpool.data.dataset import open_dataset
 
     if (out / "meta.json").exists():
         return out
@@ -62,7 +62,7 @@ def leaky_copy(data: Path, out: Path) -> Path:
 
 
 def main() -> None:
-    from trajpool.data.store import open_dataset
+    from trajpool.data.dataset import open_dataset
     from trajpool.evaluate.bootstrap import paired_difference_ci
     from trajpool.evaluate.evaluate import evaluate_model
     from trajpool.evaluate.samples import SampleErrors

@@ -25,7 +25,7 @@ import torch
 
 from trajpool.constants import FUT_LEN, LAT_NAMES, LON_NAMES
 from trajpool.data.batch import BatchAssembler
-from trajpool.data.store import open_dataset
+from trajpool.data.dataset import open_dataset
 from trajpool.evaluate.evaluate import predictions
 from trajpool.features import feature_config_for
 from trajpool.io import write_json_atomic

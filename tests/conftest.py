@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 import pytest
 
 if TYPE_CHECKING:
-    from trajpool.data.store import Dataset
+    from trajpool.data.dataset import Dataset
     from trajpool.data.tracks import TrackTable
 
 
@@ -59,7 +59,7 @@ def table() -> TrackTable:
 @pytest.fixture(scope="module")
 def ds() -> Dataset:
     import scenes
-    from trajpool.data.store import Dataset
+    from trajpool.data.dataset import Dataset
 
     return Dataset.from_tracks(scenes.to_table(scenes.neighbour_scene().columns()))
 

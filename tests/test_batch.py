@@ -9,7 +9,8 @@ import torch
 import scenes
 from trajpool.constants import FT
 from trajpool.data.batch import BatchAssembler, FeatureConfig
-from trajpool.data.store import Dataset, PrepareConfig
+from trajpool.data.build import PrepareConfig
+from trajpool.data.dataset import Dataset
 from trajpool.errors import TrajpoolError
 
 DX16, DY16 = -12 * FT, 30 * FT  # vehicle 16 at T_EGO relative to the ego (left lane, 30 ft ahead)
@@ -214,7 +215,7 @@ import json, sys
 import numpy as np
 import torch
 from trajpool.data.batch import BatchAssembler, FeatureConfig
-from trajpool.data.store import open_dataset
+from trajpool.data.dataset import open_dataset
 
 def kib(key):  # a line of /proc/self/status, in KiB
     with open("/proc/self/status") as f:
@@ -244,7 +245,7 @@ def test_training_batches_do_not_load_the_dataset(tmp_path):
     import subprocess
     import sys
 
-    from trajpool.data.store import write_dataset
+    from trajpool.data.prepare import write_dataset
     from trajpool.data.synthetic import synthetic_table
 
     out = write_dataset(synthetic_table(600_000, seed=1, n_frames=3600), tmp_path / "big")

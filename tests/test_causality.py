@@ -19,12 +19,14 @@ import pytest
 import torch
 
 import scenes
-from trajpool.data import store
+from trajpool.data import build
 from trajpool.data.batch import BatchAssembler, FeatureConfig
 from trajpool.data.batch_types import Batch
 from trajpool.data.cleaning import clean
+from trajpool.data.dataset import Dataset, open_dataset
+from trajpool.data.heading import centred_heading
+from trajpool.data.prepare import prepare
 from trajpool.data.readers import read_tracks
-from trajpool.data.store import Dataset, open_dataset, prepare
 from trajpool.data.writers import write_ngsim_text
 from trajpool.evaluate.evaluate import feature_config_for
 from trajpool.features import REPRESENTATIONS
@@ -63,7 +65,7 @@ def dataset_of(cols: dict[str, np.ndarray], speed_source: str = "recorded") -> D
     its rows (data/speeds.py), a choice about the recording's sensor made once at prepare time, like
     the lane map; the perturbed future rows here are noisy enough to flip it
     (``test_the_auto_speed_source_is_chosen_per_recording``)."""
-    from trajpool.data.store import PrepareConfig
+    from trajpool.data.build import PrepareConfig
 
     table, _ = clean(scenes.to_table(cols))
     return Dataset.from_tracks(table, PrepareConfig(speed_source=speed_source))  # type: ignore[arg-type]
@@ -141,7 +143,7 @@ def test_rows_after_t_do_not_change_any_input_at_t(datasets, name):
 
 @pytest.mark.parametrize("rep", ["polar", "polar_vr"])
 def test_the_old_centred_heading_fails_this_check(scene_pair, monkeypatch, rep):
-    monkeypatch.setattr(store, "causal_heading", store.centred_heading)
+    monkeypatch.setattr(build, "causal_heading", centred_heading)
     full, pert = dataset_of(scene_pair[0]), dataset_of(scene_pair[1])
     fc = FeatureConfig(rep, "distance")
     a, b = BatchAssembler(full, fc)(samples_at(full, T)[0]), BatchAssembler(pert, fc)(samples_at(pert, T)[0])

@@ -91,7 +91,7 @@ def test_predictions_take_the_chunks_in_order_in_inference_and_eval_mode() -> No
 
 
 def test_subsets_partition_the_split_and_json_shape(dataset: Path) -> None:
-    from trajpool.data.store import open_dataset
+    from trajpool.data.dataset import open_dataset
     from trajpool.models import create_model
 
     ds = open_dataset(dataset)
@@ -195,7 +195,7 @@ class ClassOffset(StandIn):
 
 
 def test_stratified_stride_keeps_every_lane_change_and_reweights_overall(dataset: Path) -> None:
-    from trajpool.data.store import open_dataset
+    from trajpool.data.dataset import open_dataset
     from trajpool.evaluate.samples import stratified_indices
 
     ds = open_dataset(dataset)
@@ -238,7 +238,7 @@ def test_stratified_stride_keeps_every_lane_change_and_reweights_overall(dataset
 
 
 def test_sample_errors_match_the_result_and_intervals(dataset: Path) -> None:
-    from trajpool.data.store import open_dataset
+    from trajpool.data.dataset import open_dataset
     from trajpool.evaluate.bootstrap import rmse_ci
     from trajpool.evaluate.metrics import rmse_from_sums
     from trajpool.models import create_model
@@ -292,7 +292,7 @@ class NoisyHeads(torch.nn.Module):
 
 
 def test_maneuver_metrics_end_to_end_layout_weights_and_strict_json(dataset: Path) -> None:
-    from trajpool.data.store import open_dataset
+    from trajpool.data.dataset import open_dataset
     from trajpool.evaluate.maneuvers import auroc, maneuver_metrics
     from trajpool.models import create_model
 
@@ -343,7 +343,7 @@ def test_maneuver_metrics_end_to_end_layout_weights_and_strict_json(dataset: Pat
 def test_a_polar_model_in_metres_is_evaluated_like_the_others(dataset: Path) -> None:
     """output_space="cartesian": the JSON says so, and its errors are those of the same point reached
     through the native (r, φ) output (a zero last layer: both predict the speed anchor)."""
-    from trajpool.data.store import open_dataset
+    from trajpool.data.dataset import open_dataset
     from trajpool.models import create_model
 
     ds = open_dataset(dataset)

@@ -33,7 +33,7 @@ def test_feature_config_has_one_definition() -> None:
 
 def test_one_default_distance_for_features_and_datasets() -> None:
     from trajpool.constants import D_LAT, D_LON
-    from trajpool.data.store import PrepareConfig
+    from trajpool.data.build import PrepareConfig
 
     assert (FeatureConfig().d_lat, FeatureConfig().d_lon) == (D_LAT, D_LON) == (5.49, 27.432)
     assert (PrepareConfig().d_lat, PrepareConfig().d_lon) == (D_LAT, D_LON)

@@ -47,7 +47,7 @@ def test_forward_and_backward_equal_the_cpu(name: str, anchor: str) -> None:
 
 
 def test_training_with_amp_and_evaluation_on_cuda(dataset, tmp_path) -> None:
-    from trajpool.data.store import open_dataset
+    from trajpool.data.dataset import open_dataset
     from trajpool.evaluate.evaluate import evaluate_model
     from trajpool.models.config import ModelConfig
     from trajpool.train import train

@@ -461,8 +461,8 @@ def test_through_the_reader_registry_and_the_store(tmp_path: Path):
     three = readers.read_tracks([folder / "01_tracks.csv", folder / "01_tracksMeta.csv",
                                  folder / "01_recordingMeta.csv"])
     assert len(three) == len(highd.read(folder / "01_tracks.csv"))
-    store = pytest.importorskip("trajpool.data.store")
-    ds = store.Dataset.from_tracks(table)
+    dataset = pytest.importorskip("trajpool.data.dataset")
+    ds = dataset.Dataset.from_tracks(table)
     summary = ds.summary()
     assert summary["recordings"] == 3 and summary["classes"]["merge"] > 0
     assert summary["lane_changes"] == {"left": 2 + 6, "right": 2}
@@ -516,7 +516,7 @@ def test_cli_prepare_and_inspect_a_highd_folder(tmp_path: Path, capsys):
 
 def test_prepare_with_the_highd_split(tmp_path: Path):
     from trajpool.cli import main
-    from trajpool.data.store import open_dataset
+    from trajpool.data.dataset import open_dataset
 
     folder = tmp_path / "highD" / "data"
     write_recording(folder, 1, main_vehicles())

@@ -11,7 +11,7 @@ import torch.nn.functional as F
 from torch.distributions import MultivariateNormal
 
 from trajpool.data.batch import BatchAssembler
-from trajpool.data.store import Dataset
+from trajpool.data.dataset import Dataset
 from trajpool.data.synthetic import random_batch
 from trajpool.data.tracks import US101_LANE_ROLES, RecordingInfo, TrackTable
 from trajpool.evaluate.evaluate import feature_config_for

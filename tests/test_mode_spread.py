@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from trajpool.constants import FUT_FRAMES
-from trajpool.data.store import open_dataset
+from trajpool.data.dataset import open_dataset
 from trajpool.models import create_model
 from trajpool.models.checkpoint import save_model
 

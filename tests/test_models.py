@@ -478,7 +478,7 @@ def test_models_run_on_batches_from_the_real_assembler(name):
     """The agreed interface end to end: Dataset.from_tracks → BatchAssembler → model → nll_xy."""
     scenes = pytest.importorskip("scenes")
     from trajpool.data.batch import BatchAssembler, FeatureConfig
-    from trajpool.data.store import Dataset
+    from trajpool.data.dataset import Dataset
 
     ds = Dataset.from_tracks(scenes.to_table(scenes.neighbour_scene().columns()))
     model = create_model(name, maneuvers=True) if name not in KINEMATIC else create_model(name)

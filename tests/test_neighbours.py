@@ -6,8 +6,8 @@ import pytest
 import scenes
 from trajpool.constants import FT
 from trajpool.data import neighbours as nbm
+from trajpool.data.dataset import Dataset
 from trajpool.data.labels import track_index
-from trajpool.data.store import Dataset
 from trajpool.data.tracks import RecordingInfo, TrackTable
 
 

@@ -183,7 +183,7 @@ def test_sumo_step_log_drives_the_progress(monkeypatch, tmp_path, caplog):
 
 def test_evaluation_shows_progress_and_validation_does_not(small_dataset, monkeypatch, caplog):
     from trajpool.data.batch import BatchAssembler
-    from trajpool.data.store import open_dataset
+    from trajpool.data.dataset import open_dataset
     from trajpool.evaluate.evaluate import accumulate, evaluate_model
     from trajpool.features import feature_config_for
     from trajpool.models import create_model

@@ -125,7 +125,7 @@ def _scene(n_veh=20, n_frames=120):
 
 @pytest.mark.parametrize("layout", ["deo", "toolbox"])
 def test_round_trip_write_then_read(tmp_path, layout):
-    from trajpool.data.store import Dataset
+    from trajpool.data.dataset import Dataset
 
     table = _scene()
     ds = Dataset.from_tracks(table)
@@ -160,7 +160,7 @@ def test_round_trip_write_then_read(tmp_path, layout):
 
 def test_export_mat_command(tmp_path, capsys):
     from trajpool.cli import main
-    from trajpool.data.store import write_dataset
+    from trajpool.data.prepare import write_dataset
 
     table = _scene()
     write_dataset(table, tmp_path / "ds")

@@ -74,7 +74,7 @@ def test_cross_scene_sets_are_prepared_all_test_and_passed_to_the_benchmark(tmp_
     from dataclasses import replace
 
     from train_data import make_tracks
-    from trajpool.data.store import open_dataset
+    from trajpool.data.dataset import open_dataset
 
     calls = []
 
@@ -83,14 +83,14 @@ def test_cross_scene_sets_are_prepared_all_test_and_passed_to_the_benchmark(tmp_
         return tmp_path / f"{scene}-{seed}.txt"
 
     def fake_prepare(paths, out, config=None, **kw):
-        from trajpool.data.store import write_dataset
+        from trajpool.data.prepare import write_dataset
 
         return write_dataset(make_tracks(per_lane=3, frames=120), out, config)
 
-    import trajpool.data.store as store
+    import trajpool.data.prepare
 
     monkeypatch.setattr(demo, "_simulate_scene", fake_simulate_scene)
-    monkeypatch.setattr(store, "prepare", fake_prepare)
+    monkeypatch.setattr(trajpool.data.prepare, "prepare", fake_prepare)
     budget = replace(demo.QUICK, cross_scenes=(("us101", 21, 1.3, "lc2013"),), cross_minutes=3.0)
     sets = demo._cross_sets(budget, tmp_path)
     assert calls == [("us101", 21, 3.0, 1.3, "lc2013")]
@@ -109,20 +109,21 @@ def test_a_scene_simulated_again_is_prepared_again(tmp_path, monkeypatch):
     import json
     import os
 
-    import trajpool.data.store as store
+    import trajpool.data.prepare
     from train_data import make_tracks
-    from trajpool.data.store import _input_record, open_dataset, write_dataset
+    from trajpool.data.dataset import input_record, open_dataset
+    from trajpool.data.prepare import write_dataset
 
     src = tmp_path / "scene.txt"
     src.write_text("rows\n")
     data = tmp_path / "data"
     write_dataset(make_tracks(per_lane=3, frames=120), data)
     meta = json.loads((data / "meta.json").read_text())
-    meta["inputs"] = [_input_record(src)]
+    meta["inputs"] = [input_record(src)]
     (data / "meta.json").write_text(json.dumps(meta))
     assert open_dataset(data).changed_inputs() == []
     prepared = []
-    monkeypatch.setattr(store, "prepare", lambda files, out, config=None: prepared.append(out) or out)
+    monkeypatch.setattr(trajpool.data.prepare, "prepare", lambda files, out, config=None: prepared.append(out) or out)
     split = open_dataset(data).config.split
     assert demo._prepare([src], data, split=split) == data and prepared == []  # reused
     src.write_text("other rows\n")

@@ -48,7 +48,8 @@ def highway_table(n_vehicles: int = 40, n_frames: int = 160, seed: int = 0) -> T
 
 @pytest.fixture(scope="module")
 def pipeline(tmp_path_factory):
-    from trajpool.data.store import open_dataset, write_dataset
+    from trajpool.data.dataset import open_dataset
+    from trajpool.data.prepare import write_dataset
     from trajpool.evaluate.evaluate import evaluate_model
     from trajpool.models import create_model
     from trajpool.models.checkpoint import model_state

@@ -13,11 +13,12 @@ import scipy.io
 
 import scenes
 from trajpool.constants import FT
+from trajpool.data.build import PrepareConfig
+from trajpool.data.dataset import Dataset
 from trajpool.data.labels import track_index
 from trajpool.data.readers import read_tracks
 from trajpool.data.readers.deo_mat import _backward_derivative
 from trajpool.data.speeds import JITTER_LIMIT, causal_speed, resolve_speed_sources, row_speeds, speed_jitter
-from trajpool.data.store import Dataset, PrepareConfig
 
 
 def index(vehicle, frame=None, recording=None):

@@ -8,10 +8,12 @@ import pytest
 import scenes
 from trajpool.cli import main
 from trajpool.constants import FT
-from trajpool.data import store
+from trajpool.data import dataset, prepare
 from trajpool.data.batch import BatchAssembler, FeatureConfig
+from trajpool.data.build import PrepareConfig
+from trajpool.data.dataset import Dataset, open_dataset
+from trajpool.data.prepare import write_dataset
 from trajpool.data.splits import assign_splits
-from trajpool.data.store import Dataset, PrepareConfig, open_dataset, write_dataset
 from trajpool.data.tracks import TrackTable
 from trajpool.errors import InputError, TrajpoolError
 
@@ -41,7 +43,7 @@ def test_write_open_round_trip(written, table):
     for key in ("lat", "lon", "cls", "split"):
         np.testing.assert_array_equal(ds.labels[key], mem.labels[key])
     np.testing.assert_array_equal(ds.tracks["y"], table.y)
-    assert ds.meta["format_version"] == store.FORMAT_VERSION and ds.meta["config"]["lat_label"] == "paper"
+    assert ds.meta["format_version"] == dataset.FORMAT_VERSION and ds.meta["config"]["lat_label"] == "paper"
     assert ds.meta["counts"] == ds.summary()
     assert ds.recordings[0].lane_roles[7] == "onramp"
     s = ds.summary()
@@ -55,13 +57,13 @@ def test_write_open_round_trip(written, table):
 
 def test_failed_write_keeps_the_old_dataset(written, table, monkeypatch):
     before = sorted(p.name for p in written.parent.iterdir())
-    real_finish = store._UnitWriter.finish
+    real_finish = prepare._UnitWriter.finish
 
     def failing_finish(self):  # every array written, then the disk fills up while the headers are
         real_finish(self)
         raise OSError("disk full")
 
-    monkeypatch.setattr(store._UnitWriter, "finish", failing_finish)
+    monkeypatch.setattr(prepare._UnitWriter, "finish", failing_finish)
     with pytest.raises(OSError, match="disk full"):
         write_dataset(table, written, PrepareConfig(lat_label="deo"))
     monkeypatch.undo()
@@ -160,7 +162,7 @@ def test_round_trip_ngsim_text_prepare_batch_feet(tmp_path):
     builder = scenes.neighbour_scene()
     path = builder.write(tmp_path / NGSIM_NAME)
     cols = builder.columns()
-    ds = open_dataset(store.prepare([path], tmp_path / "ds"))
+    ds = open_dataset(prepare.prepare([path], tmp_path / "ds"))
     assert ds.recordings[0].location == "us101"
     k = ds.sample_keys()
     idx = np.flatnonzero(k["vehicle"] == 10)
@@ -185,13 +187,13 @@ def test_prepare_with_duplicate_row_and_gap(tmp_path):
     path = tmp_path / NGSIM_NAME
     from trajpool.data.writers import write_ngsim_text
     write_ngsim_text(path, doubled)
-    ds = open_dataset(store.prepare([path], tmp_path / "ds"))
+    ds = open_dataset(prepare.prepare([path], tmp_path / "ds"))
     ref = Dataset.from_tracks(scenes.to_table(cols))
     assert ds.num_samples == ref.num_samples  # the duplicate is not doubled, the gap splits the track
     assert ds.summary()["vehicles"] == 9
     assert ds.meta["cleaning"] is not None and ds.meta["inputs"][0]["size"] == path.stat().st_size
     # with max_gap ≥ 30 the 30-frame gap of vehicle 8 is interpolated instead: one track, more samples
-    ds2 = open_dataset(store.prepare([path], tmp_path / "ds2", config=PrepareConfig(max_gap=30)))
+    ds2 = open_dataset(prepare.prepare([path], tmp_path / "ds2", config=PrepareConfig(max_gap=30)))
     assert ds2.summary()["vehicles"] == 8 and ds2.num_samples == ds.num_samples + 62
 
 
@@ -228,8 +230,8 @@ def test_cli_prepare_and_inspect_json(tmp_path, capsys):
 
 def test_heading_from_the_past_displacement_and_held_when_standing(table):
     """The heading at t is the direction of the displacement t−10 → t (frames ≤ t only, SPEC §4)."""
+    from trajpool.data.heading import causal_heading
     from trajpool.data.labels import track_index
-    from trajpool.data.store import causal_heading
 
     idx = track_index(table.recording, table.vehicle, table.frame)
     heading = causal_heading(table.x, table.y, idx)
@@ -283,11 +285,11 @@ def test_prepare_streams_units_and_equals_the_whole_table(tmp_path, split):
              scenes.neighbour_scene().write(tmp_path / "trajectories-0805am-0820am.txt"),
              scenes.maneuver_scene().write(tmp_path / "trajectories-0400-0415.txt")]
     config = PrepareConfig(split=split, split_seed=3)
-    ds = open_dataset(store.prepare(paths, tmp_path / "ds", config=config))
+    ds = open_dataset(prepare.prepare(paths, tmp_path / "ds", config=config))
     table, report = clean(read_tracks(paths))
     ref = Dataset.from_tracks(table, config)
     assert [r.name for r in ds.recordings] == [r.name for r in ref.recordings] and len(ds.recordings) == 3
-    for group in store.GROUPS:
+    for group in dataset.GROUPS:
         ours, theirs = getattr(ds, {"lane_changes": "lane_change_events"}.get(group, group)), \
             getattr(ref, {"lane_changes": "lane_change_events"}.get(group, group))
         assert sorted(ours) == sorted(theirs), group
@@ -412,7 +414,7 @@ def _age(ds_path, **older):
 def test_stale_dataset_is_refused_with_the_one_command_that_rebuilds_it(tmp_path, monkeypatch, capsys):
     import shlex
 
-    from trajpool.data.store import require_current
+    from trajpool.data.dataset import require_current
     from trajpool.versions import DATA_VERSIONS
 
     other = scenes.maneuver_scene().write(tmp_path / "scene.txt")  # no location in the name
@@ -459,14 +461,16 @@ def test_auto_lon_rule_of_deo_files_follows_whether_they_carry_v_acc(tmp_path, l
 
     src = Dataset.from_tracks(scenes.to_table(scenes.maneuver_scene().columns()))
     write_deo_mat(src, tmp_path / "mat", layout=layout)
-    ds = open_dataset(store.prepare([tmp_path / "mat"], tmp_path / "ds"))
+    ds = open_dataset(prepare.prepare([tmp_path / "mat"], tmp_path / "ds"))
     assert ds.recordings[0].extra["accel_recorded"] == (layout == "toolbox")
     assert ds.lon_rule()["used"] == rule and ds.lon_rule()["requested"] == "auto"
 
 
 def test_test_split_puts_every_sample_in_test(table, tmp_path):
     """``split=test``: a dataset only evaluated on (a cross-scene set) has no train or val sample."""
-    from trajpool.data.store import PrepareConfig, open_dataset, write_dataset
+    from trajpool.data.build import PrepareConfig
+    from trajpool.data.dataset import open_dataset
+    from trajpool.data.prepare import write_dataset
 
     ds = open_dataset(write_dataset(table, tmp_path / "ds", PrepareConfig(split="test")))
     assert ds.num_samples > 0
@@ -510,7 +514,7 @@ def test_prepare_refuses_an_unwritable_or_full_output_before_reading(tmp_path, m
     blocker = tmp_path / "file"
     blocker.write_text("x")
     with pytest.raises(TrajpoolError, match="not a folder"):
-        store.prepare([raw], blocker / "ds")
+        prepare.prepare([raw], blocker / "ds")
     monkeypatch.setattr(runtime_checks, "free_bytes", lambda path: 2**20)
     with pytest.raises(TrajpoolError, match="MiB free"):
-        store.prepare([raw], tmp_path / "ds")
+        prepare.prepare([raw], tmp_path / "ds")

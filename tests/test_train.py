@@ -95,7 +95,7 @@ def test_checkpoint_contents_are_weights_only(dataset: Path, tmp_path: Path) -> 
 
 def test_learning_beats_constant_velocity_on_training_data(tmp_path: Path) -> None:
     """A few hundred steps on a small dataset whose speeds oscillate (constant velocity cannot follow)."""
-    from trajpool.data.store import open_dataset
+    from trajpool.data.dataset import open_dataset
     from trajpool.evaluate import evaluate_model
     from trajpool.models import create_model
     from trajpool.models.checkpoint import load_model
@@ -288,7 +288,7 @@ def test_phases_run_from_the_loop_position() -> None:
 
 
 def test_runs_record_code_and_dataset_versions(dataset: Path, tmp_path: Path) -> None:
-    from trajpool.data.store import open_dataset
+    from trajpool.data.dataset import open_dataset
     from trajpool.versions import CODE_VERSIONS
 
     data_versions = open_dataset(dataset).meta.get("versions")
@@ -314,7 +314,7 @@ torch.set_num_threads(1)
 from trajpool.cli import main
 from trajpool.models.checkpoint import model_from_state
 from trajpool.train.checkpoint import load_checkpoint
-import trajpool.commands.train, trajpool.train.loop, trajpool.data.store, trajpool.data.batch  # noqa: F401
+import trajpool.commands.train, trajpool.train.loop, trajpool.data.dataset, trajpool.data.batch  # noqa: F401
 import trajpool.models.losses, trajpool.evaluate.evaluate, trajpool.runtime_checks  # noqa: F401
 
 data, root, seed, kills = sys.argv[1], Path(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])

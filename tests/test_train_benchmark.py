@@ -71,7 +71,7 @@ def test_benchmark_seeds_cross_scene_and_stale_runs(tmp_path: Path, capsys) -> N
         assert lo <= hi
     # every lane-change sample is evaluated, keep samples thinned by the test stride
     errors = SampleErrors.load(out / "results" / "per_seed" / "sgan" / "seed0.errors.npz")
-    from trajpool.data.store import open_dataset
+    from trajpool.data.dataset import open_dataset
 
     ds = open_dataset(data)
     test = ds.split_indices("test")

@@ -54,6 +54,6 @@ def make_tracks(per_lane: int = 10, frames: int = 300, seed: int = 0,
 
 
 def make_dataset(out: Path, **kwargs) -> Path:
-    from trajpool.data.store import write_dataset
+    from trajpool.data.prepare import write_dataset
 
     return write_dataset(make_tracks(**kwargs), out)

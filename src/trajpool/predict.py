@@ -219,7 +219,7 @@ class Predictor:
         """
         from trajpool.data.batch import BatchAssembler
         from trajpool.data.cleaning import clean
-        from trajpool.data.store import Dataset
+        from trajpool.data.dataset import Dataset
         from trajpool.evaluate.evaluate import predictions
 
         table, report = clean(as_track_table(tracks, location))

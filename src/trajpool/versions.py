@@ -7,10 +7,10 @@ with these and rebuilds, or refuses with the command that rebuilds, when they di
 mixes numbers made by two versions of the code.
 
 Bump a number in the same commit as the change it describes:
-- ``format``: the on-disk layout of a dataset (``data/store.py``);
+- ``format``: the on-disk layout of a dataset (``data/dataset.py``, written by ``data/prepare.py``);
 - ``cleaning``: which rows ``data/cleaning.py`` keeps, drops or fills;
 - ``labels``: the maneuver labels and evaluation classes (``data/labels.py``);
-- ``heading``: the stored per-row heading (``data/store.py``), an input of Polar and Polar-Vr;
+- ``heading``: the stored per-row heading (``data/heading.py``), an input of Polar and Polar-Vr;
 - ``speed``: the stored per-row speed (``data/speeds.py``: recorded, or fitted to the positions where
   the recorded one is differenced noise) and the Deo reader's derived speed and accel;
 - ``features``: how ``data/batch.py`` turns tracks into model inputs and targets;

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from trajpool.benchmark.stats import pairwise, ratio_to_cv
-from trajpool.data.store import Dataset
+from trajpool.data.dataset import Dataset
 from trajpool.evaluate.samples import SampleErrors
 from trajpool.evaluate.tables import DISPLAY, Table, paper_tables, to_markdown, write_tables
 from trajpool.io import write_json_atomic, write_text_atomic

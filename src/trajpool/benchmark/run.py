@@ -21,7 +21,7 @@ from trajpool import __version__
 from trajpool.benchmark.layout import ensemble_name, result_paths
 from trajpool.benchmark.render import Tabulated, fmt, tabulate, write_readme
 from trajpool.benchmark.spec import BenchmarkSpec, variant_config
-from trajpool.data.store import Dataset, open_dataset, require_current
+from trajpool.data.dataset import Dataset, open_dataset, require_current
 from trajpool.errors import TrajpoolError
 from trajpool.evaluate.bootstrap import combine_seeds
 from trajpool.evaluate.evaluate import evaluate_model

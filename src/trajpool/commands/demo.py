@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from trajpool.data.store import SplitMethod
+    from trajpool.data.build import SplitMethod
 
 log = logging.getLogger("trajpool.demo")
 
@@ -133,7 +133,9 @@ def _cross_sets(budget: Budget, out: Path) -> list[Path]:
 def _prepare(files: list[Path], data_dir: Path, split: SplitMethod = "vehicle") -> Path:
     """The dataset of ``files``: reused when it was made by the current data versions with the same
     split from the files as they are now, else rebuilt."""
-    from trajpool.data.store import PrepareConfig, open_dataset, prepare
+    from trajpool.data.build import PrepareConfig
+    from trajpool.data.dataset import open_dataset
+    from trajpool.data.prepare import prepare
     from trajpool.errors import InputError
 
     if (data_dir / "meta.json").exists():

@@ -156,7 +156,7 @@ def maneuver_lines(metrics: dict[str, Any] | None) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from trajpool.data.store import open_dataset, require_current
+    from trajpool.data.dataset import open_dataset, require_current
     from trajpool.evaluate.evaluate import evaluate_model
     from trajpool.io import write_json_atomic
 

@@ -23,7 +23,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from trajpool.data.store import open_dataset
+    from trajpool.data.dataset import open_dataset
     from trajpool.data.writers import write_deo_mat
 
     dataset = open_dataset(args.dataset)

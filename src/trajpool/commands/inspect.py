@@ -38,7 +38,7 @@ def format_table(s: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from trajpool.data.store import open_dataset
+    from trajpool.data.dataset import open_dataset
 
     ds = open_dataset(args.dataset)
     summary = ds.summary()

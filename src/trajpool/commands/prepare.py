@@ -15,7 +15,7 @@ from trajpool.errors import InputError
 def configure(parser: argparse.ArgumentParser) -> None:
     import dataclasses
 
-    from trajpool.data.store import PrepareConfig
+    from trajpool.data.build import PrepareConfig
 
     keys = ", ".join(f"{f.name}={f.default}" for f in dataclasses.fields(PrepareConfig))
     parser.epilog = f"config keys (defaults): {keys}"
@@ -37,7 +37,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from trajpool.config import load_config
-    from trajpool.data.store import PrepareConfig, open_dataset, prepare
+    from trajpool.data.build import PrepareConfig
+    from trajpool.data.dataset import open_dataset
+    from trajpool.data.prepare import prepare
 
     try:
         config = load_config(PrepareConfig, args.config, args.overrides)

@@ -1,7 +1,7 @@
 """The one track table every reader returns (SPEC §2): one row per vehicle per frame, SI units.
 
 Readers return a ``TrackTable`` and never build samples. ``clean`` (in ``data/cleaning.py``) makes
-frames consecutive per track and reports what it fixed; ``data/store.py`` builds samples from it.
+frames consecutive per track and reports what it fixed; ``data/build.py`` builds samples from it.
 """
 
 from __future__ import annotations

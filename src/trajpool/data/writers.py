@@ -2,7 +2,7 @@
 
 - ``write_ngsim_text``: the 18 NGSIM columns as a text file (NGSIM units), what the simulator
   (``trajpool.sim``) writes and test fixtures use; read back by ``readers.ngsim_text``.
-- ``write_deo_mat``: a prepared dataset (``data/store.py``) as Deo & Trivedi's ``TrainSet.mat``,
+- ``write_deo_mat``: a prepared dataset (``data/dataset.py``) as Deo & Trivedi's ``TrainSet.mat``,
   ``ValSet.mat``, ``TestSet.mat`` (``trajpool export-mat``); the format, its layouts and what the
   round trip keeps are described in ``readers.deo_mat``, whose constants this writer uses.
 

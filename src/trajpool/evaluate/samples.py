@@ -61,7 +61,7 @@ def stratified_indices(dataset, split: str, stride: int = 1) -> tuple[np.ndarray
 
 def vehicle_ids(dataset, indices: np.ndarray) -> np.ndarray:
     """(n,) int64 id of each sample's vehicle (``store.vehicle_keys``): stable across evaluations."""
-    from trajpool.data.store import vehicle_keys
+    from trajpool.data.dataset import vehicle_keys
 
     keys = dataset.sample_keys(np.asarray(indices, dtype=np.int64))
     return vehicle_keys(keys["recording"], keys["vehicle"])

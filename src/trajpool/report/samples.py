@@ -55,7 +55,7 @@ def scene_samples(checkpoint: str | Path, data: str | Path, split: str = "test",
                   batch_size: int = 512) -> dict[str, dict[str, Any]]:
     """class name → {"chosen", "worst": SceneSample, "chosen_error", "worst_error": metres}."""
     from trajpool.data.batch import BatchAssembler
-    from trajpool.data.store import open_dataset
+    from trajpool.data.dataset import open_dataset
     from trajpool.evaluate.evaluate import predictions
     from trajpool.train.run import open_run
 

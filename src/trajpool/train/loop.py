@@ -302,7 +302,7 @@ class TrainData:
 def load_data(cfg: TrainConfig, ckpt: dict[str, Any] | None, info: D.DistInfo) -> TrainData:
     """The dataset (refused when older code prepared it), its training and validation indices, the
     class weights (those of the checkpoint on a resume) and the loss options."""
-    from trajpool.data.store import open_dataset, require_current
+    from trajpool.data.dataset import open_dataset, require_current
 
     dataset = open_dataset(cfg.data)
     require_current(dataset)  # labels or inputs of older code never train a model that looks current

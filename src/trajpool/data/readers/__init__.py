@@ -9,7 +9,7 @@ Where things live:
   ``iter_track_units`` (format detection, folders, sorting).
 
 Readers only read: writers (Deo ``.mat`` export, NGSIM text) are in ``trajpool.data.writers``, the
-split methods (the highD split included) in ``trajpool.data.splits``, samples in ``data/store.py``.
+split methods (the highD split included) in ``trajpool.data.splits``, samples in ``data/build.py``.
 Adding a format is one module plus one ``READERS.register`` line here.
 """
 
