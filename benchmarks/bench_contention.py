@@ -8,7 +8,7 @@ Adam) for ``--seconds`` and reports its samples/s over the last two thirds of it
 - ``alone``: one worker, torch's threads = the available CPUs (what trajpool used to do);
 - ``pair-fixed``: two workers at once, each with that fixed thread count (a ``trajpool evaluate`` started
   beside a ``trajpool train``, before this issue);
-- ``pair-share``: two workers at once, each with ``trajpool.threads.CpuShare`` (what train and
+- ``pair-share``: two workers at once, each with ``trajpool.runtime.CpuShare`` (what train and
   evaluate do now);
 - ``alone-share``: one worker with ``CpuShare`` (it must keep the speed of ``alone``).
 
@@ -29,7 +29,7 @@ import torch
 from trajpool.data.synthetic import random_batch
 from trajpool.models import create_model
 from trajpool.models.losses import maneuver_loss, nll_loss
-from trajpool.threads import CpuShare, available_cpus
+from trajpool.runtime import CpuShare, available_cpus
 name, seconds, share = sys.argv[1], float(sys.argv[2]), sys.argv[3] == "share"
 gov = CpuShare(interval_s=1.0) if share else None
 if gov is None:

@@ -23,7 +23,7 @@ from trajpool.data.synthetic import random_batch
 from trajpool.models import MODELS, create_model
 from trajpool.models.losses import maneuver_loss, nll_loss
 from trajpool.models.normalization import feature_stats
-from trajpool.models.runtime import configure_cpu
+from trajpool.runtime import configure_cpu
 
 MAX_NEIGHBOURS = 12
 

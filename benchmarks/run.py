@@ -453,7 +453,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(phase_prepare(Path(args.phase[1]), [Path(x) for x in args.phase[2:]])))
         return 0
     from trajpool.data.dataset import open_dataset
-    from trajpool.models.runtime import configure_cpu
+    from trajpool.runtime import configure_cpu
 
     quick, repeats = args.quick, args.repeats or (1 if args.quick else 3)
     args.work.mkdir(parents=True, exist_ok=True)

@@ -31,7 +31,7 @@ from trajpool.io import write_json_atomic
 from trajpool.models import create_model
 from trajpool.models.ensemble import load_ensemble
 from trajpool.progress import Progress
-from trajpool.threads import available_cpus
+from trajpool.runtime import available_cpus
 from trajpool.train import train
 from trajpool.train.run import find_checkpoint, open_run
 from trajpool.versions import RUN_VERSIONS, all_versions, describe_stale, stale_keys

@@ -23,7 +23,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from trajpool.constants import FT, GRID_ROWS
-from trajpool.threads import available_cpus
+from trajpool.runtime import available_cpus
 
 log = logging.getLogger(__name__)
 

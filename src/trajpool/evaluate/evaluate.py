@@ -22,7 +22,6 @@ the reweighted ones). ``rmse_ci`` is a 95 % vehicle
 from __future__ import annotations
 
 import logging
-from contextlib import nullcontext
 from dataclasses import fields
 from typing import TYPE_CHECKING, Any, Callable, Iterator, Literal, overload
 
@@ -35,7 +34,7 @@ from trajpool.evaluate.sample_metrics import SAMPLE_METRICS
 from trajpool.evaluate.samples import SUBSETS, SampleErrors, split_class_counts, stratified_indices, vehicle_ids
 from trajpool.features import feature_config_for
 from trajpool.progress import Progress
-from trajpool.threads import CpuShare
+from trajpool.runtime import CpuShare, autocast, keep_freed_memory
 
 if TYPE_CHECKING:
     from trajpool.data.batch_types import Batch
@@ -43,13 +42,6 @@ if TYPE_CHECKING:
     from trajpool.models.protocol import PredictingModule
 
 log = logging.getLogger(__name__)
-
-
-def autocast(device: torch.device, amp: bool):
-    """bfloat16 autocast on CUDA when ``amp``; a no-op elsewhere."""
-    if amp and device.type == "cuda":
-        return torch.autocast(device_type="cuda", dtype=torch.bfloat16)
-    return nullcontext()
 
 
 def batches(indices: np.ndarray, batch_size: int):
@@ -66,7 +58,7 @@ def predictions(model: PredictingModule, assembler: Callable, indices: np.ndarra
     on ``device``, the model's prediction with ``modes``), the prediction in inference mode and under
     ``autocast`` (``amp``: bfloat16 on CUDA; ``cpu_bf16``: bfloat16 on CPU). The model is in eval mode
     while the chunks are taken, and back in its own mode when they are done (or the generator is closed).
-    ``cpu_share`` (optional) is polled before each chunk is assembled (trajpool/threads.py).
+    ``cpu_share`` (optional) is polled before each chunk is assembled (trajpool/runtime.py).
     ``progress``: a ``trajpool.progress.Progress`` over the samples (a string: its description), each
     chunk counted once its consumer is done with it; off by default (validation, single predictions)."""
     device = torch.device(device)
@@ -111,13 +103,12 @@ def accumulate(model: PredictingModule, assembler: Callable, indices: np.ndarray
     ``progress``: passed to ``predictions`` (off for validation).
     """
     from trajpool.models.losses import nll_xy
-    from trajpool.models.runtime import keep_freed_memory
 
     device = torch.device(device)
     if device.type == "cpu":  # each batch's 9-mode buffers reused, not faulted in again (+5-10 % here)
         keep_freed_memory()
     sums, loss_sum, n = SubsetSums(metric_names=tuple(SAMPLE_METRICS.names())), 0.0, 0
-    # at most the threads set now, fewer while other processes hold cores (trajpool/threads.py)
+    # at most the threads set now, fewer while other processes hold cores (trajpool/runtime.py)
     cpu_share = CpuShare(torch.get_num_threads(), enabled=device.type == "cpu")
     try:
         for chunk, batch, pred in predictions(model, assembler, indices, batch_size=batch_size, device=device,

@@ -69,7 +69,7 @@ class TrainConfig:
     device: str = "cpu"  # "cpu" | "cuda" | "cuda:N"
     amp: bool = False  # bfloat16 autocast on CUDA (ignored on CPU)
     threads: int | None = None  # torch intra-op threads, kept as given; None = on CPU the available cores
-    # (its share of them under DDP), fewer while other processes keep some busy (trajpool/threads.py)
+    # (its share of them under DDP), fewer while other processes keep some busy (trajpool/runtime.py)
 
     ALIASES: ClassVar[dict[str, str]] = {**{key: f"features.{key}" for key in (*OPTION_KEYS, *FEATURE_REMOVED)},
                                          "maneuvers": "model_args.maneuvers",

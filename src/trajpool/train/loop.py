@@ -39,13 +39,12 @@ import numpy as np
 import torch
 
 from trajpool.errors import TrajpoolError
-from trajpool.evaluate.evaluate import accumulate, autocast
+from trajpool.evaluate.evaluate import accumulate
 from trajpool.evaluate.metrics import finite_or_none, summarise
 from trajpool.io import read_jsonl, write_json_atomic, write_text_atomic
 from trajpool.models import losses
-from trajpool.models.runtime import configure_cpu
 from trajpool.progress import StepProgress
-from trajpool.threads import CpuShare, available_cpus
+from trajpool.runtime import CpuShare, autocast, available_cpus, configure_cpu
 from trajpool.train import distributed as D
 from trajpool.train.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from trajpool.train.config import TrainConfig, to_toml
@@ -274,9 +273,9 @@ def setup(cfg: TrainConfig, info: D.DistInfo) -> tuple[torch.device, CpuShare]:
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed % 2**32)
     random.seed(cfg.seed)
-    configure_cpu()  # denormals flushed, freed memory kept for the next step (models/runtime.py)
+    configure_cpu()  # denormals flushed, freed memory kept for the next step (trajpool/runtime.py)
     device = torch.device(cfg.device)
-    # CPU: the cores other processes leave free, re-checked every few seconds (trajpool/threads.py);
+    # CPU: the cores other processes leave free, re-checked every few seconds (trajpool/runtime.py);
     # an explicit ``threads`` is kept as given
     cpu_share = CpuShare(cfg.threads or default_threads(device, info.world),
                          enabled=cfg.threads is None and device.type == "cpu")
