@@ -203,7 +203,7 @@ class Predictor:
                         bf16: bool = False) -> "Predictor":
         """The model of a run folder or checkpoint ``path``; several: their ensemble (``models.ensemble``)."""
         if not isinstance(path, (str, Path)) and len(path) > 1:
-            from trajpool.models.ensemble import load_ensemble
+            from trajpool.train.run import load_ensemble
 
             ensemble, fc, _ = load_ensemble([str(p) for p in path])
             return cls(ensemble, asdict(fc), batch_size=batch_size, bf16=bf16)

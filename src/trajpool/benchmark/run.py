@@ -29,11 +29,10 @@ from trajpool.evaluate.samples import SampleErrors
 from trajpool.features import OPTION_KEYS
 from trajpool.io import write_json_atomic
 from trajpool.models import create_model
-from trajpool.models.ensemble import load_ensemble
 from trajpool.progress import Progress
 from trajpool.runtime import available_cpus
 from trajpool.train import train
-from trajpool.train.run import find_checkpoint, open_run
+from trajpool.train.run import find_checkpoint, load_ensemble, open_run
 from trajpool.versions import RUN_VERSIONS, all_versions, describe_stale, stale_keys
 
 log = logging.getLogger(__name__)

@@ -60,7 +60,7 @@ def load_target(target: str | list[str]) -> Target:
     if isinstance(target, list):
         if len(target) == 1:
             return load_target(target[0])
-        from trajpool.models.ensemble import load_ensemble
+        from trajpool.train.run import load_ensemble
 
         ensemble, features, runs = load_ensemble(target)
         return Target(ensemble, features, ", ".join(str(r.checkpoint) for r in runs),

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any, cast
+from typing import TYPE_CHECKING, cast
 
 import torch
 from torch import nn
@@ -91,20 +91,3 @@ def combine(preds: Sequence[Prediction]) -> Prediction:
     lon = None if first.lon_logits is None else _mean_log_prob([p.lon_logits for p in preds])  # type: ignore[misc]
     return Prediction(first.representation, mean, tril, log_mix, lat, lon)
 
-
-def load_ensemble(targets: Sequence[str], name: str | None = None) -> tuple[Ensemble, Any, list[Any]]:
-    """The ensemble of the runs (folders or checkpoints) ``targets``, their common feature settings and
-    the runs (``train.run.Run``)."""
-    from trajpool.errors import TrajpoolError
-    from trajpool.train.run import open_run
-
-    runs = [open_run(t) for t in targets]
-    try:
-        ensemble = Ensemble([r.model for r in runs], name=name)
-    except ValueError as err:
-        raise TrajpoolError(f"{', '.join(map(str, targets))}: {err}") from err
-    for target, run in zip(targets[1:], runs[1:]):
-        if run.features != runs[0].features:
-            raise TrajpoolError(f"{target}: its features ({run.features}) differ from {targets[0]}'s "
-                                f"({runs[0].features}); an ensemble's members read the same batches")
-    return ensemble, runs[0].features, runs

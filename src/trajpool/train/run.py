@@ -7,6 +7,7 @@ model (strictly, in eval mode); refuses feature settings recorded with it that d
 (``check_features``); and gives the ``FeatureConfig`` to feed the model with, the training config it
 was trained with (flat keys of older runs in their nested place), its summary, metrics and how far it
 trained (``Run.training``). evaluate, benchmark, predict, report and export all open runs with it.
+``load_ensemble`` opens several runs of one model as one deep ensemble (``models/ensemble.py``).
 """
 
 from __future__ import annotations
@@ -15,13 +16,14 @@ import json
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 from trajpool.config import resolve_aliases
-from trajpool.errors import CheckpointError
+from trajpool.errors import CheckpointError, TrajpoolError
 from trajpool.features import FeatureConfig, feature_config_for, model_features
 from trajpool.io import load_torch, read_jsonl
 from trajpool.models.checkpoint import is_model_state, model_from_state
+from trajpool.models.ensemble import Ensemble
 from trajpool.models.protocol import TrajectoryPredictor
 from trajpool.train.checkpoint import run_state
 from trajpool.train.config import TrainConfig
@@ -92,6 +94,21 @@ def open_run(path: str | Path, checkpoint: str = "best.pt") -> Run:
     return Run(model=model, config=config, features=features, checkpoint=file,
                folder=file.parent, summary=_read_json(file.parent / "summary.json"),
                phase=phase if isinstance(phase, str) else None)
+
+
+def load_ensemble(targets: Sequence[str], name: str | None = None) -> tuple[Ensemble, FeatureConfig, list[Run]]:
+    """The ensemble of the runs (folders or checkpoints) ``targets``, their common feature settings and
+    the runs."""
+    runs = [open_run(t) for t in targets]
+    try:
+        ensemble = Ensemble([r.model for r in runs], name=name)
+    except ValueError as err:
+        raise TrajpoolError(f"{', '.join(map(str, targets))}: {err}") from err
+    for target, run in zip(targets[1:], runs[1:]):
+        if run.features != runs[0].features:
+            raise TrajpoolError(f"{target}: its features ({run.features}) differ from {targets[0]}'s "
+                                f"({runs[0].features}); an ensemble's members read the same batches")
+    return ensemble, runs[0].features, runs
 
 
 def check_features(model: TrajectoryPredictor, stored: Mapping[str, Any] | None, source: str | Path) -> None:
