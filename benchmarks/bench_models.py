@@ -20,6 +20,7 @@ from pathlib import Path
 import torch
 
 from trajpool.data.synthetic import random_batch
+from trajpool.formatting import fmt
 from trajpool.models import MODELS, create_model
 from trajpool.models.losses import maneuver_loss, nll_loss
 from trajpool.models.normalization import feature_stats
@@ -111,11 +112,11 @@ def main() -> None:
              "9 modes, 1 agent (ms) | 9 modes, 64 agents (ms) | 64 agents (CPU ms) | 9 modes, 1024 agents (ms) |",
              "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        def fmt(key: str, digits: int = 0, r: dict = r) -> str:
-            return f"{r[key]:.{digits}f}" if key in r else "—"
-        lines.append(f"| {r['name']} | {fmt('train_128')} | {fmt('train_128_cpu')} | {fmt('train_1024')} | "
-                     f"{fmt('train_1024_cpu')} | {fmt('infer9_1_ms', 2)} | "
-                     f"{fmt('infer9_64_ms', 2)} | {fmt('infer9_64_cpu_ms', 2)} | {fmt('infer9_1024_ms', 1)} |")
+        def cell(key: str, digits: int = 0, r: dict = r) -> str:
+            return fmt(r.get(key), digits)
+        lines.append(f"| {r['name']} | {cell('train_128')} | {cell('train_128_cpu')} | {cell('train_1024')} | "
+                     f"{cell('train_1024_cpu')} | {cell('infer9_1_ms', 2)} | "
+                     f"{cell('infer9_64_ms', 2)} | {cell('infer9_64_cpu_ms', 2)} | {cell('infer9_1024_ms', 1)} |")
     (args.out / "bench_models.md").write_text(
         f"torch {meta['torch']}, {args.threads} threads, flush_denormal={meta['flush_denormal']}, "
         f"best of repeated runs, load average at the end {meta['load_average_1min']:.1f}\n\n"

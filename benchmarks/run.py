@@ -48,6 +48,7 @@ import torch  # noqa: E402
 
 from bench_data import _ngsim_columns, bench_assembly  # noqa: E402
 from bench_memory import PeakSampler  # noqa: E402
+from trajpool.formatting import fmt  # noqa: E402
 
 log = logging.getLogger("benchmarks")
 SIM15 = ROOT / "data" / "sim15"
@@ -416,7 +417,7 @@ def markdown(res: dict[str, Any]) -> str:
                   "|---|---|---|---|---|---|---|"]
         for name, r in res["flops"].items():
             def g(key: str, r: dict = r) -> str:
-                return f"{r[key]:.1f}" if key in r else "—"
+                return fmt(r.get(key), 1)
 
             def fr(key: str, r: dict = r) -> str:
                 return f"{r[key]:.1%}" if key in r else "—"

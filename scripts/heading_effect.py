@@ -30,6 +30,7 @@ import numpy as np
 
 from trajpool.data import labels as lab
 from trajpool.data.heading import centred_heading
+from trajpool.formatting import fmt
 
 log = logging.getLogger("heading_effect")
 
@@ -116,7 +117,6 @@ def main() -> None:
              + ", ".join(f"{k} {v:.3f}" for k, v in report["heading_difference_rad"].items()), "",
              "| variant | class | n | causal 1–5 s | centred 1–5 s | difference at 5 s [interval] |",
              "|---|---|---:|---|---|---|"]
-    fmt = lambda v: "—" if v is None else f"{v:.2f}"  # noqa: E731
     for variant, entry in report["variants"].items():
         for subset, e in entry.items():
             lo, hi = e["difference_ci"][4]

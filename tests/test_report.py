@@ -74,7 +74,7 @@ def test_rmse_table_bold_only_for_separated_intervals_and_empty_subset():
     # no intervals in these evaluations: a lower number alone is not bold
     assert rows[1][6] == f"{0.5 * 4.4:.2f}" and rows[0][6] == f"{4.4:.2f}"
     _, merge_rows = rmse_table(evals, "merge")
-    assert merge_rows[1][1] == "0" and merge_rows[1][2] == "–"  # empty subset: a dash, not a zero
+    assert merge_rows[1][1] == "0" and merge_rows[1][2] == "—"  # empty subset: a dash, not a zero
     assert merge_rows[0][2] == f"{1.4 * 0.5:.2f}"  # a single value is not "best" of anything
     # with intervals: b's [2.0, 2.4] lies below a's [4.0, 4.8] at 5 s → bold; at 1 s they overlap → plain
     for ev, lo5, hi5 in ((evals["a"], 4.0, 4.8), (evals["b"], 2.0, 2.4)):
@@ -233,11 +233,11 @@ def test_maneuver_metric_rows_and_older_results(tmp_path):
     rows = maneuver_metric_rows(evaluation("csp", 1.0))
     assert len(rows) == 6 and all(len(r) == len(MANEUVER_METRICS_HEADER) for r in rows)
     assert rows[0] == ["lateral", "keep", "0.96", "0.94", "0.91", "0.042"]
-    assert rows[2] == ["", "right", "0.75", "0.86", "–", ""]  # a null AUROC is a dash, ECE once per head
+    assert rows[2] == ["", "right", "0.75", "0.86", "—", ""]  # a null AUROC is a dash, ECE once per head
     assert rows[3][:2] == ["longitudinal", "constant"] and rows[3][-1] == "0.100"
     assert maneuver_metric_rows(evaluation("cv", 1.0, maneuvers=False)) == []
     assert maneuver_metric_rows({"maneuver_metrics": {"lat": {"recall": {"keep": "x"}, "ece": [1]}}}) == \
-        [["lateral", "keep", "–", "–", "–", "–"]]  # malformed: dashes, no crash
+        [["lateral", "keep", "—", "—", "—", "—"]]  # malformed: dashes, no crash
     # an older evaluation JSON (no maneuver_metrics) still gives its confusion figure, without the table
     root = fake_benchmark(tmp_path / "bench")
     old = json.loads((root / "csp" / "evaluation.json").read_text())

@@ -13,11 +13,8 @@ from trajpool.benchmark.stats import pairwise, ratio_to_cv
 from trajpool.data.dataset import Dataset
 from trajpool.evaluate.samples import SampleErrors
 from trajpool.evaluate.tables import DISPLAY, Table, paper_tables, to_markdown, write_tables
+from trajpool.formatting import DASH, fmt
 from trajpool.io import write_json_atomic, write_text_atomic
-
-
-def fmt(v: float | None, digits: int = 2) -> str:
-    return "—" if v is None else f"{v:.{digits}f}"
 
 
 def ratio_markdown(ratios: dict[str, dict[str, list[float | None]]], title: str) -> str:
@@ -89,13 +86,13 @@ def details_markdown(results: dict[str, dict], speed: dict[str, dict]) -> str:
         o = r["subsets"]["overall"]
         acc = r.get("maneuver_accuracy") or {}
         s = speed.get(v, {})
-        seeds = ",".join(str(x) for x in r.get("seeds", [])) or "—"
+        seeds = ",".join(str(x) for x in r.get("seeds", [])) or DASH
         lines.append(f"| {v} | {seeds} | {o['n']} | {' '.join(fmt(x) for x in o['rmse'])} | "
                      f"{' '.join(fmt(x) for x in o['nll'])} | {fmt(o['ade'])} | {fmt(o['fde'])} | "
                      f"{fmt(o['min_ade'])} | {fmt(o['min_fde'])} | {fmt(acc.get('lat'))} | {fmt(acc.get('lon'))} | "
                      f"{fmt(s.get('train_samples_per_s'), 0)} | {fmt(s.get('epoch_train_s'), 1)} | "
-                     f"{fmt(s.get('epochs'), 0) if s.get('epochs') is not None else '—'} | "
-                     f"{fmt(s.get('steps'), 0) if s.get('steps') is not None else '—'} |")
+                     f"{fmt(s.get('epochs'), 0)} | "
+                     f"{fmt(s.get('steps'), 0)} |")
     return "\n".join(lines) + "\n"
 
 

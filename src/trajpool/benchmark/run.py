@@ -19,7 +19,7 @@ import torch
 
 from trajpool import __version__
 from trajpool.benchmark.layout import ensemble_name, result_paths
-from trajpool.benchmark.render import Tabulated, fmt, tabulate, write_readme
+from trajpool.benchmark.render import Tabulated, tabulate, write_readme
 from trajpool.benchmark.spec import BenchmarkSpec, variant_config
 from trajpool.data.dataset import Dataset, open_dataset, require_current
 from trajpool.errors import TrajpoolError
@@ -27,6 +27,7 @@ from trajpool.evaluate.bootstrap import combine_seeds
 from trajpool.evaluate.evaluate import evaluate_model
 from trajpool.evaluate.samples import SampleErrors
 from trajpool.features import OPTION_KEYS
+from trajpool.formatting import fmt
 from trajpool.io import write_json_atomic
 from trajpool.models import create_model
 from trajpool.progress import Progress

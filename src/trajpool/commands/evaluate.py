@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 from trajpool.errors import TrajpoolError
+from trajpool.formatting import fmt
 
 if TYPE_CHECKING:
     from trajpool.models.ensemble import Ensemble
@@ -101,7 +102,6 @@ def training_warnings(model: TrajectoryPredictor | Ensemble, training: dict[str,
 
 def render(result: dict[str, Any]) -> str:
     """A compact human-readable view of the result object."""
-    fmt = lambda v: "—" if v is None else f"{v:.2f}"  # noqa: E731
     stride = f"stride {result['stride']}"
     if result.get("keep_weight", 1.0) != 1.0:
         stride += f" on keep samples (their weight in overall {result['keep_weight']:.2f})"
@@ -142,7 +142,6 @@ def maneuver_lines(metrics: dict[str, Any] | None) -> list[str]:
     one-vs-rest AUROC and the head's ECE — what accuracy hides when nearly every sample is keep."""
     if not isinstance(metrics, dict):
         return []
-    fmt = lambda v: "—" if v is None else f"{v:.2f}"  # noqa: E731
     lines = []
     for key, title in (("lat", "lateral"), ("lon", "longitudinal")):
         head = metrics.get(key)

@@ -26,13 +26,14 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from trajpool.formatting import DASH, fmt
+
 DISPLAY = {"slstm": "S-LSTM", "csp": "CSP", "sgan": "S-GAN", "polar": "Polar", "polar_vr": "Polar-Vr",
            "vlstm": "V-LSTM", "cv": "CV", "cv_raw": "CV (2-point)"}
 LATEX_DISPLAY = {"Polar-Vr": r"Polar-\(V_r\)"}
 FIVE = ("slstm", "csp", "sgan", "polar", "polar_vr")  # the paper's five methods (with maneuver recognition)
 BASELINES = ("vlstm", "cv", "cv_raw")  # beyond the paper, appended to Tables II and III when present
 HORIZON_ROWS = (1, 2, 3, 4, 5)
-DASH = "—"
 
 
 @dataclass
@@ -211,16 +212,12 @@ def paper_tables(results: dict[str, dict[str, Any]], errors: Mapping[str, Any] |
 
 # --- formats ------------------------------------------------------------------------------------------
 
-def _fmt(v: float | None) -> str:
-    return DASH if v is None else f"{v:.2f}"
-
-
 def _md_cell(g: Group, c: int, r: int, best: set[int]) -> str:
     """"**1.23** ± 0.05 (sd 0.02)": the value (bold when significantly best), ± half-width, seed sd."""
     v = g.values[c][r]
     if v is None:
         return DASH
-    text = f"**{_fmt(v)}**" if c in best else _fmt(v)
+    text = f"**{fmt(v)}**" if c in best else fmt(v)
     hw, sd = g.half_width(c, r), g.sd(c, r)
     if hw is not None:
         text += f" ± {hw:.2f}"
@@ -233,7 +230,7 @@ def _tex_cell(g: Group, c: int, r: int, best: set[int]) -> str:
     v = g.values[c][r]
     if v is None:
         return "--"
-    text = rf"\textbf{{{_fmt(v)}}}" if c in best else _fmt(v)
+    text = rf"\textbf{{{fmt(v)}}}" if c in best else fmt(v)
     hw = g.half_width(c, r)
     if hw is not None:
         text += rf"{{\scriptsize$\pm${hw:.2f}}}"

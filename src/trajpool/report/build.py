@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from trajpool.errors import InputError, TrajpoolError
+from trajpool.formatting import DASH, fmt
 from trajpool.io import atomic_path, read_jsonl, write_text_atomic
 from trajpool.progress import Progress
 from trajpool.report import figures as F
@@ -148,14 +149,6 @@ def discover(root: str | Path) -> tuple[list[RunResult], list[Path]]:
     return unique, tables
 
 
-def _fmt(v: Any, digits: int = 2) -> str:
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return "–"
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    return f"{float(v):.{digits}f}"
-
-
 MANEUVER_METRICS_HEADER = ["head", "class", "precision", "recall", "AUROC", "ECE"]
 MANEUVER_METRICS_NOTE = ("Per class: precision and recall at the maneuver of the point prediction (the argmax "
                          "of each head), one-vs-rest AUROC of the predicted probability (0.5: no better than "
@@ -188,8 +181,8 @@ def maneuver_metric_rows(evaluation: dict[str, Any]) -> list[list[str]]:
         names = list(dict.fromkeys(name for part in parts.values() for name in part))
         for i, name in enumerate(names):
             rows.append([title if i == 0 else "", name]
-                        + [_fmt(_number(parts[k].get(name)), 2) for k in ("precision", "recall", "auroc")]
-                        + [_fmt(_number(head.get("ece")), 3) if i == 0 else ""])
+                        + [fmt(_number(parts[k].get(name)), 2) for k in ("precision", "recall", "auroc")]
+                        + [fmt(_number(head.get("ece")), 3) if i == 0 else ""])
     return rows
 
 
@@ -211,14 +204,14 @@ def rmse_table(evals: dict[str, dict[str, Any]], subset: str) -> tuple[list[str]
         ci = _intervals(entry.get("rmse_ci"), len(rmse))
         values.append(rmse)
         intervals.append(ci)
-        rows.append([label, str(n)] + [_fmt(v) + (f" ± {(c[1] - c[0]) / 2:.2f}" if np.isfinite(v) and c else "")
+        rows.append([label, str(n)] + [fmt(v) + (f" ± {(c[1] - c[0]) / 2:.2f}" if np.isfinite(v) and c else "")
                                        for v, c in zip(rmse, ci)] + [
-            _fmt(entry.get("ade") if n else None), _fmt(entry.get("fde") if n else None),
-            _fmt(nll[-1] if n and nll else None)])
+            fmt(entry.get("ade") if n else None), fmt(entry.get("fde") if n else None),
+            fmt(nll[-1] if n and nll else None)])
     for k in range(len(values[0]) if values else 0):
         best = _separated_best([v[k] for v in values], [c[k] for c in intervals])
         if best is not None:
-            rows[best][2 + k] = f"**{_fmt(values[best][k])}**" + rows[best][2 + k][len(_fmt(values[best][k])):]
+            rows[best][2 + k] = f"**{fmt(values[best][k])}**" + rows[best][2 + k][len(fmt(values[best][k])):]
     return header, rows
 
 
@@ -296,8 +289,8 @@ def write_report(root: str | Path, out: str | Path | None = None, data: str | Pa
         conf = {label: m for label, m in conf.items() if m}
         metric_rows = {label: maneuver_metric_rows(ev) for label, ev in evals.items()}
         metric_rows = {label: rows for label, rows in metric_rows.items() if rows}
-        acc_rows = [[label, _fmt((ev.get("maneuver_accuracy") or {}).get("lat"), 3),
-                     _fmt((ev.get("maneuver_accuracy") or {}).get("lon"), 3)]
+        acc_rows = [[label, fmt((ev.get("maneuver_accuracy") or {}).get("lat"), 3),
+                     fmt((ev.get("maneuver_accuracy") or {}).get("lon"), 3)]
                     for label, ev in evals.items() if isinstance(ev.get("maneuver_accuracy"), dict)]
         if acc_rows or conf or metric_rows:
             page.heading("Maneuver recognition")
@@ -384,17 +377,17 @@ def generalisation_table(root: str | Path) -> tuple[list[str], list[list[str]], 
         for name, _ in sets:
             ev, cv = results[name].get(model), results[name].get("cv")
             if ev is None:
-                row += ["–", "–"]
+                row += [DASH, DASH]
                 continue
             _, rmse = F.subset_stats(ev, "overall")
             ci = _intervals((ev["subsets"].get("overall") or {}).get("rmse_ci"), len(rmse))
-            row.append(_fmt(rmse[-1]) + (f" ± {(ci[-1][1] - ci[-1][0]) / 2:.2f}" if ci and ci[-1] else ""))
+            row.append(fmt(rmse[-1]) + (f" ± {(ci[-1][1] - ci[-1][0]) / 2:.2f}" if ci and ci[-1] else ""))
             if cv is None:
-                row.append("–")
+                row.append(DASH)
                 continue
             _, base = F.subset_stats(cv, "overall")
             r3, r5 = rmse[2] / base[2], rmse[-1] / base[-1]
-            row.append(f"{_fmt(r3)} / {_fmt(r5)}")
+            row.append(f"{fmt(r3)} / {fmt(r5)}")
             if math.isfinite(r5):
                 ratios[name][model] = float(r5)
         rows.append(row)

@@ -41,6 +41,7 @@ import torch
 from trajpool.errors import TrajpoolError
 from trajpool.evaluate.evaluate import accumulate
 from trajpool.evaluate.metrics import finite_or_none, summarise
+from trajpool.formatting import fmt
 from trajpool.io import read_jsonl, write_json_atomic, write_text_atomic
 from trajpool.models import losses
 from trajpool.progress import StepProgress
@@ -532,7 +533,7 @@ class Training:
             log.info("epoch %d (%s)%s: train loss %.4g, val loss %.4g, val RMSE %s m, %.1f s, %.0f samples/s%s",
                      epoch + 1, phase, f", stopped at step {s.step} ({s.epoch_pos} of {self.data.steps_per_epoch})"
                      if partial else "", train_loss, val["val_loss"],
-                     " ".join("—" if v is None else f"{v:.2f}" for v in val["val_rmse"]), train_time, rate,
+                     " ".join(fmt(v) for v in val["val_rmse"]), train_time, rate,
                      " (best)" if best else "")
 
     def checkpoint(self, **extra: Any) -> dict[str, Any]:
