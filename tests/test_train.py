@@ -158,7 +158,7 @@ def test_cli_train_epochs_and_overrides(dataset: Path, tmp_path: Path, capsys) -
 
 
 def test_end_of_epoch_phases_patience_and_best() -> None:
-    from trajpool.train.loop import LoopState, end_of_epoch
+    from trajpool.train.state import LoopState, end_of_epoch
 
     cfg = TrainConfig(mse_epochs=3, nll_epochs=2, patience=1)
     s = LoopState(epoch_pos=7)
@@ -234,7 +234,7 @@ def test_a_run_stopped_in_the_mse_phase_says_its_nll_phase_never_ran(dataset: Pa
 
 
 def test_take_best_chooses_within_the_final_phase() -> None:
-    from trajpool.train.loop import LoopState, take_best
+    from trajpool.train.state import LoopState, take_best
 
     s = LoopState()
     seq = [("mse", 5.0, False, True), ("mse", 6.0, False, False), ("mse", 4.0, True, True),
@@ -250,7 +250,7 @@ def test_take_best_chooses_within_the_final_phase() -> None:
 
 
 def test_a_checkpoint_from_before_best_was_recorded_resumes_with_its_phase_best() -> None:
-    from trajpool.train.loop import NO_BEST, _resumed_best
+    from trajpool.train.state import NO_BEST, _resumed_best
 
     assert _resumed_best({"phase": "nll", "best_epoch": 6, "best_metric": 2.5}) == \
         {"phase": "nll", "epoch": 6, "step": None, "partial": False, "val_loss": 2.5}
@@ -258,7 +258,7 @@ def test_a_checkpoint_from_before_best_was_recorded_resumes_with_its_phase_best(
 
 
 def test_loop_state_keeps_the_checkpoint_keys_and_reads_older_checkpoints() -> None:
-    from trajpool.train.loop import LoopState
+    from trajpool.train.state import LoopState
 
     keys = ["epoch", "step", "epoch_pos", "phase", "phase_epoch", "best_metric", "best_epoch", "bad_epochs", "done",
             "stop_reason", "epoch_loss_sum", "epoch_loss_n", "train_s", "samples_seen", "best"]
@@ -273,7 +273,7 @@ def test_loop_state_keeps_the_checkpoint_keys_and_reads_older_checkpoints() -> N
 
 
 def test_phases_run_from_the_loop_position() -> None:
-    from trajpool.train.loop import LoopState, phases_run
+    from trajpool.train.state import LoopState, phases_run
 
 
     def at(step, phase, phase_epoch, pos):

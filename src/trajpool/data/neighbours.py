@@ -71,48 +71,12 @@ def find_neighbours(recording: np.ndarray, frame: np.ndarray, x: np.ndarray, y: 
     if n_samples == 0 or len(cand) == 0:
         return empty
     half = max(d_lon, GRID_HALF_FT * FT) + 1e-3  # window half-length, m (margin; exact filter below)
-    f0 = int(frame.min())
-    n_frames = int(frame.max()) - f0 + 1
-    y0 = float(np.min(y))
-    span = float(np.max(y)) - y0 + 2 * half + 1.0
-
-    def key(r: np.ndarray) -> np.ndarray:
-        group = recording[r].astype(np.float64) * n_frames + (frame[r] - f0)
-        return group * span + (y[r] - y0)
-
     row_dtype = np.int32 if cand[-1] < 2**31 else np.int64  # cand ascends here: its last is its largest
-    ckey = key(cand)
-    order = np.argsort(ckey, kind="stable")
-    cand, ckey = cand[order], ckey[order]
-    del order
-    # Windows of every candidate, with sorted queries (fast), then looked up for the samples (every
-    # sample row has a full history, so it is a candidate).
-    lo_c = np.searchsorted(ckey, ckey - half, side="left")
-    hi_c = np.searchsorted(ckey, ckey + half, side="right")
-    del ckey
-    where = np.full(len(frame), -1, dtype=np.int64)
-    where[cand] = np.arange(len(cand))
-    at = where[sample_rows]  # each sample's own position in window order
-    del where
-    if (at < 0).any():
-        raise ValueError("every sample row needs a full history (be a candidate)")
-    lo = lo_c[at]
-    counts = hi_c[at] - lo
-    del lo_c, hi_c
-
+    cand, lo, counts, at = _windows(recording, frame, y, cand, sample_rows, half)
     # contiguous in window order; lanes as int32 (an int16 difference can overflow int16, never int32)
     cx, cy, clane = x[cand], y[cand], lane[cand].astype(np.int32)
     ego = (x[sample_rows], y[sample_rows], lane[sample_rows].astype(np.int32), at)
-    cum = np.cumsum(counts)
-    bounds, s0 = [], 0
-    while s0 < n_samples:
-        base = cum[s0 - 1] if s0 else 0
-        s1 = int(np.searchsorted(cum, base + CHUNK_PAIRS, side="right"))
-        s1 = min(max(s1, s0 + 1), n_samples)
-        bounds.append((s0, s1))
-        s0 = s1
-    n_pairs = int(cum[-1])
-    del cum
+    bounds, n_pairs = _chunk_bounds(counts)
     # per sample: entries that are grid only, both, in all; each chunk fills its own slice
     n0, n1, total = (np.empty(n_samples, np.int64) for _ in range(3))
     # chunks are independent and numpy releases the GIL in its array loops: a thread per core
@@ -132,6 +96,54 @@ def find_neighbours(recording: np.ndarray, frame: np.ndarray, x: np.ndarray, y: 
     dist_start = offsets[:-1] + n0
     return {"offsets": offsets, "grid_end": np.add(dist_start, n1, out=n1), "dist_start": dist_start,
             "row": out_rows, "cell": cell, "dist": dist}
+
+
+def _windows(recording: np.ndarray, frame: np.ndarray, y: np.ndarray, cand: np.ndarray, sample_rows: np.ndarray,
+             half: float) -> tuple[np.ndarray, ...]:
+    """The candidates ``cand`` (ascending rows) in window order, sorted by the key of the module doc, and per
+    sample its window [lo, lo + counts) of ±``half`` m in that order and its own position ``at`` in it."""
+    f0 = int(frame.min())
+    n_frames = int(frame.max()) - f0 + 1
+    y0 = float(np.min(y))
+    span = float(np.max(y)) - y0 + 2 * half + 1.0
+
+    def key(r: np.ndarray) -> np.ndarray:
+        group = recording[r].astype(np.float64) * n_frames + (frame[r] - f0)
+        return group * span + (y[r] - y0)
+
+    ckey = key(cand)
+    order = np.argsort(ckey, kind="stable")
+    cand, ckey = cand[order], ckey[order]
+    del order
+    # Windows of every candidate, with sorted queries (fast), then looked up for the samples (every
+    # sample row has a full history, so it is a candidate).
+    lo_c = np.searchsorted(ckey, ckey - half, side="left")
+    hi_c = np.searchsorted(ckey, ckey + half, side="right")
+    del ckey
+    where = np.full(len(frame), -1, dtype=np.int64)
+    where[cand] = np.arange(len(cand))
+    at = where[sample_rows]  # each sample's own position in window order
+    del where
+    if (at < 0).any():
+        raise ValueError("every sample row needs a full history (be a candidate)")
+    lo = lo_c[at]
+    counts = hi_c[at] - lo
+    return cand, lo, counts, at
+
+
+def _chunk_bounds(counts: np.ndarray) -> tuple[list[tuple[int, int]], int]:
+    """Consecutive sample ranges [s0, s1) of about ``CHUNK_PAIRS`` window pairs each (at least one sample);
+    the number of pairs in all."""
+    n_samples = len(counts)
+    cum = np.cumsum(counts)
+    bounds, s0 = [], 0
+    while s0 < n_samples:
+        base = cum[s0 - 1] if s0 else 0
+        s1 = int(np.searchsorted(cum, base + CHUNK_PAIRS, side="right"))
+        s1 = min(max(s1, s0 + 1), n_samples)
+        bounds.append((s0, s1))
+        s0 = s1
+    return bounds, int(cum[-1])
 
 
 def _chunk(s0: int, s1: int, lo: np.ndarray, counts: np.ndarray, cand: np.ndarray, cx: np.ndarray,

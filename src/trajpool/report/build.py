@@ -264,65 +264,13 @@ def write_report(root: str | Path, out: str | Path | None = None, data: str | Pa
 
     evals = {r.label: r.evaluation for r in results if r.evaluation is not None}
     if evals:
-        horizons = sorted({str(ev.get("horizon", "deo")) for ev in evals.values()})
-        page.heading("RMSE against horizon")
-        page.paragraph(f"Horizon convention: {', '.join(horizons)}. Dashed: without maneuver recognition.",
-                       cls="note")
-        emit(F.rmse_vs_horizon(evals, ("overall",)), "rmse_horizon_overall", "RMSE (m) against horizon, overall")
-        emit(F.rmse_vs_horizon(evals, F.SUBSETS[1:]), "rmse_horizon_classes",
-             "RMSE (m) against horizon per maneuver class")
-        page.heading("RMSE per maneuver class")
-        for h in (3, 5):
-            emit(F.rmse_bars(evals, h), f"rmse_bars_{h}s", f"RMSE (m) at {h} s per maneuver class")
-        page.heading("Tables")
-        page.paragraph("RMSE (m) ± the half-width of its 95 % bootstrap interval over vehicles, where the "
-                       "evaluation has one. Bold only where the lowest interval lies below every other: a lower "
-                       "number alone is not shown as better.", cls="note")
-        for label, ev in evals.items():
-            for warning in ev.get("warnings") or []:
-                page.paragraph(f"{label}: {warning}", cls="note")
-        for subset in F.SUBSETS:
-            header, rows = rmse_table(evals, subset)
-            page.heading(f"{subset}", level=3)
-            page.table(header, rows)
-        conf = {label: F.confusion_matrices(ev) for label, ev in evals.items()}
-        conf = {label: m for label, m in conf.items() if m}
-        metric_rows = {label: maneuver_metric_rows(ev) for label, ev in evals.items()}
-        metric_rows = {label: rows for label, rows in metric_rows.items() if rows}
-        acc_rows = [[label, fmt((ev.get("maneuver_accuracy") or {}).get("lat"), 3),
-                     fmt((ev.get("maneuver_accuracy") or {}).get("lon"), 3)]
-                    for label, ev in evals.items() if isinstance(ev.get("maneuver_accuracy"), dict)]
-        if acc_rows or conf or metric_rows:
-            page.heading("Maneuver recognition")
-            if acc_rows:
-                page.table(["model", "lateral accuracy", "longitudinal accuracy"], acc_rows)
-            if metric_rows:
-                page.paragraph(MANEUVER_METRICS_NOTE, cls="note")
-            for label in evals:
-                if label in conf:
-                    safe = "".join(ch if ch.isalnum() else "_" for ch in label)
-                    emit(F.confusion_figure(label, conf[label]), f"confusion_{safe}",
-                         f"{label}: maneuver confusion matrices (rows true, columns predicted)")
-                if label in metric_rows:
-                    page.table(MANEUVER_METRICS_HEADER, metric_rows[label],
-                               caption=f"{label}: maneuver recognition per class")
+        _evaluations(page, emit, evals)
+        _maneuver_recognition(page, emit, evals)
 
     _generalisation(page, emit, root)
 
     if table_files:
-        page.heading("Benchmark tables")
-        for path in table_files:
-            text = path.read_text()
-            found = markdown_tables(text)
-            if not found:
-                continue
-            page.heading(path.stem, level=3)
-            caption = " ".join(line.strip() for line in text.splitlines()
-                               if line.strip() and not line.strip().startswith("|"))
-            if caption:
-                page.paragraph(caption.replace("**", ""))
-            for header, rows in found:
-                page.table(header, rows)
+        _benchmark_tables(page, table_files)
 
     curves = {r.label: r.metrics for r in results if r.metrics}
     if curves:
@@ -345,6 +293,73 @@ def write_report(root: str | Path, out: str | Path | None = None, data: str | Pa
     progress.close()
     log.debug("report written to %s (%d figures)", html_path, len(written))
     return html_path
+
+
+def _evaluations(page: Page, emit, evals: dict[str, dict[str, Any]]) -> None:
+    """RMSE against horizon and per maneuver class (figures), then the RMSE tables of every subset."""
+    horizons = sorted({str(ev.get("horizon", "deo")) for ev in evals.values()})
+    page.heading("RMSE against horizon")
+    page.paragraph(f"Horizon convention: {', '.join(horizons)}. Dashed: without maneuver recognition.",
+                   cls="note")
+    emit(F.rmse_vs_horizon(evals, ("overall",)), "rmse_horizon_overall", "RMSE (m) against horizon, overall")
+    emit(F.rmse_vs_horizon(evals, F.SUBSETS[1:]), "rmse_horizon_classes",
+         "RMSE (m) against horizon per maneuver class")
+    page.heading("RMSE per maneuver class")
+    for h in (3, 5):
+        emit(F.rmse_bars(evals, h), f"rmse_bars_{h}s", f"RMSE (m) at {h} s per maneuver class")
+    page.heading("Tables")
+    page.paragraph("RMSE (m) ± the half-width of its 95 % bootstrap interval over vehicles, where the "
+                   "evaluation has one. Bold only where the lowest interval lies below every other: a lower "
+                   "number alone is not shown as better.", cls="note")
+    for label, ev in evals.items():
+        for warning in ev.get("warnings") or []:
+            page.paragraph(f"{label}: {warning}", cls="note")
+    for subset in F.SUBSETS:
+        header, rows = rmse_table(evals, subset)
+        page.heading(f"{subset}", level=3)
+        page.table(header, rows)
+
+
+def _maneuver_recognition(page: Page, emit, evals: dict[str, dict[str, Any]]) -> None:
+    """Maneuver accuracy, confusion matrices and the per-class metrics, for the evaluations that have them."""
+    conf = {label: F.confusion_matrices(ev) for label, ev in evals.items()}
+    conf = {label: m for label, m in conf.items() if m}
+    metric_rows = {label: maneuver_metric_rows(ev) for label, ev in evals.items()}
+    metric_rows = {label: rows for label, rows in metric_rows.items() if rows}
+    acc_rows = [[label, fmt((ev.get("maneuver_accuracy") or {}).get("lat"), 3),
+                 fmt((ev.get("maneuver_accuracy") or {}).get("lon"), 3)]
+                for label, ev in evals.items() if isinstance(ev.get("maneuver_accuracy"), dict)]
+    if acc_rows or conf or metric_rows:
+        page.heading("Maneuver recognition")
+        if acc_rows:
+            page.table(["model", "lateral accuracy", "longitudinal accuracy"], acc_rows)
+        if metric_rows:
+            page.paragraph(MANEUVER_METRICS_NOTE, cls="note")
+        for label in evals:
+            if label in conf:
+                safe = "".join(ch if ch.isalnum() else "_" for ch in label)
+                emit(F.confusion_figure(label, conf[label]), f"confusion_{safe}",
+                     f"{label}: maneuver confusion matrices (rows true, columns predicted)")
+            if label in metric_rows:
+                page.table(MANEUVER_METRICS_HEADER, metric_rows[label],
+                           caption=f"{label}: maneuver recognition per class")
+
+
+def _benchmark_tables(page: Page, table_files: list[Path]) -> None:
+    """The Markdown tables of a benchmark folder, each with its caption."""
+    page.heading("Benchmark tables")
+    for path in table_files:
+        text = path.read_text()
+        found = markdown_tables(text)
+        if not found:
+            continue
+        page.heading(path.stem, level=3)
+        caption = " ".join(line.strip() for line in text.splitlines()
+                           if line.strip() and not line.strip().startswith("|"))
+        if caption:
+            page.paragraph(caption.replace("**", ""))
+        for header, rows in found:
+            page.table(header, rows)
 
 
 def _set_results(folder: Path) -> dict[str, dict[str, Any]]:

@@ -326,6 +326,23 @@ def _build(loaded: list[dict[str, Any]], location: str | None) -> TrackTable:
     # recordings: one per dataset id
     ds_ids = np.unique(ds)
     rec = np.searchsorted(ds_ids, ds).astype(np.int32)
+    recordings = _recordings(loaded, ds_ids, traj, tsplit, toolbox, layouts, location)
+    cols = {
+        "recording": rec, "vehicle": veh, "frame": frame,
+        "x": rows["x"] * FT, "y": rows["y"] * FT, "speed": speed * FT, "accel": accel * FT,
+        "lane": np.nan_to_num(lane, nan=0.0).astype(np.int16),
+        "length": np.full(n, DEFAULT_LENGTH_FT * FT), "width": np.full(n, DEFAULT_WIDTH_FT * FT),
+        "vclass": np.full(n, DEFAULT_VCLASS, np.int8),
+    }
+    log.debug("Deo .mat: %d rows, %d datasets from %d file(s)", n, len(ds_ids), len(loaded))
+    return TrackTable.from_columns(cols, recordings)
+
+
+def _recordings(loaded: list[dict[str, Any]], ds_ids: np.ndarray, traj: np.ndarray, tsplit: np.ndarray,
+                toolbox: np.ndarray, layouts: set[str], location: str | None) -> list[RecordingInfo]:
+    """One ``RecordingInfo`` per dataset id of ``ds_ids``: name, location and lane roles (from the files'
+    JSON sidecars, else the NGSIM period of the id, else unknown; ``location`` overrides), each vehicle's
+    split in the Deo files (``traj`` rows with their split codes ``tsplit``) and how accel was made."""
     meta_recs: dict[int, dict[str, Any]] = {}
     for f in loaded:
         for r in f["meta"].get("recordings", []):
@@ -361,15 +378,7 @@ def _build(loaded: list[dict[str, Any]], location: str | None) -> TrackTable:
             extra["deo_split"] = _ranges(v_ids, tsplit[sel][first])
         recordings.append(RecordingInfo(name=name, source=str(loaded[0]["path"].parent / f"dataset {d}"),
                                         location=loc, lane_roles=roles, frame_rate=RAW_RATE_HZ, extra=extra))
-    cols = {
-        "recording": rec, "vehicle": veh, "frame": frame,
-        "x": rows["x"] * FT, "y": rows["y"] * FT, "speed": speed * FT, "accel": accel * FT,
-        "lane": np.nan_to_num(lane, nan=0.0).astype(np.int16),
-        "length": np.full(n, DEFAULT_LENGTH_FT * FT), "width": np.full(n, DEFAULT_WIDTH_FT * FT),
-        "vclass": np.full(n, DEFAULT_VCLASS, np.int8),
-    }
-    log.debug("Deo .mat: %d rows, %d datasets from %d file(s)", n, len(ds_ids), len(loaded))
-    return TrackTable.from_columns(cols, recordings)
+    return recordings
 
 
 def read_deo_mat(paths: Path | list[Path], location: str | None = None) -> TrackTable:
