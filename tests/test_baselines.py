@@ -146,3 +146,58 @@ def _batch(hist_xy: torch.Tensor):
     from trajpool.data.synthetic import random_batch
 
     return replace(random_batch(len(hist_xy), "cartesian", seed=0), hist_xy=hist_xy)
+
+
+# --- cv_speed and ca ----------------------------------------------------------------------------------------
+
+def _parabola(p: float, v: float, a: float) -> np.ndarray:
+    tau = np.arange(-15, 1) * 0.2
+    return p + v * tau + 0.5 * a * tau ** 2
+
+
+def test_ca_filter_is_exact_on_constant_acceleration_and_is_the_quadratic_fit_without_process_noise():
+    w = B.kalman_ca_weights()
+    for p, v, a in ((0.0, 20.0, -1.5), (3.0, 10.0, 2.0)):
+        np.testing.assert_allclose(w @ _parabola(p, v, a), [p, v, a], atol=1e-9)
+    tau = np.arange(-15, 1) * 0.2
+    quad = np.linalg.pinv(np.stack((np.ones(16), tau, 0.5 * tau ** 2), axis=1))  # numpy's least squares
+    np.testing.assert_allclose(B.kalman_ca_weights(jerk_psd=0.0), quad, atol=1e-9)
+    np.testing.assert_allclose(B.kalman_ca_weights(jerk_psd=1e12)[0], np.eye(16)[15], atol=1e-6)
+
+
+def test_ca_extrapolates_a_parabola_and_a_braking_vehicle_stops_instead_of_reversing():
+    hist = torch.zeros(3, 16, 2)
+    hist[0, :, 0] = torch.tensor(_parabola(0.0, 0.5, 0.2), dtype=torch.float32)  # drifting right, accelerating
+    hist[0, :, 1] = torch.tensor(_parabola(0.0, 20.0, 1.0), dtype=torch.float32)
+    hist[1, :, 1] = torch.tensor(_parabola(0.0, 5.0, -4.0), dtype=torch.float32)  # stops after 1.25 s
+    hist[2, :, 1] = torch.tensor(_parabola(0.0, -1.0, 0.0), dtype=torch.float32)  # rolling back: standing
+    pred = create_model("ca")(_batch(hist)).mean[:, 0]  # (3, 25, 2)
+    for k, tau in ((4, 1.0), (24, 5.0)):
+        assert pred[0, k].tolist() == pytest.approx([0.5 * tau + 0.1 * tau ** 2, 20 * tau + 0.5 * tau ** 2], abs=1e-3)
+    assert pred[1, 4, 1].item() == pytest.approx(5 * 1.0 - 2 * 1.0, abs=1e-3)
+    assert pred[1, 24, 1].item() == pytest.approx(5 * 1.25 - 2 * 1.25 ** 2, abs=1e-3)  # held where it stopped
+    assert pred[2, :, 1].abs().max().item() < 1e-3
+
+
+def test_cv_speed_is_the_speed_along_the_heading_and_the_speed_anchor_of_the_recipe():
+    import math
+    from dataclasses import replace
+
+    hist = torch.zeros(2, 16, 2)
+    batch = replace(_batch(hist), ego_speed=torch.tensor([10.0, 25.0]),
+                    ego_heading=torch.tensor([math.pi / 2, math.pi / 2 + 0.1]))
+    got = create_model("cv_speed")(batch).mean[:, 0]
+    tau = torch.arange(1, 26) * 0.2
+    for b, (v, h) in enumerate(((10.0, math.pi / 2), (25.0, math.pi / 2 + 0.1))):
+        torch.testing.assert_close(got[b], torch.stack((v * tau * math.cos(h), v * tau * math.sin(h)), -1),
+                                   atol=1e-4, rtol=1e-5)
+    model = create_model("csp", anchor="speed")
+    torch.testing.assert_close(got, model.output_offset(batch))
+
+
+def test_every_physics_baseline_is_registered_and_untrained():
+    from trajpool.models.zoo import PHYSICS_BASELINES
+
+    for name in PHYSICS_BASELINES:
+        model = create_model(name)
+        assert not model.trainable and model.name == name and model.representation == "cartesian"

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from trajpool.evaluate import metrics as M
-from trajpool.evaluate.bootstrap import combine_seeds, paired_difference_ci, resample_counts, rmse_ci, rmse_cis
+from trajpool.evaluate.bootstrap import combine_seeds, paired_difference_ci, rmse_ci, rmse_cis
+from trajpool.evaluate.resampling import resample_counts
 from trajpool.evaluate.samples import SampleErrors
 
 SUBSETS = ("overall", "keep", "merge", "left", "right")
@@ -262,3 +263,46 @@ def test_combine_seeds_averages_the_axis_rmse_and_drops_it_when_a_seed_lacks_it(
     del r1["subsets"]["overall"]["rmse_lat"]  # a seed evaluated before the field existed
     ov = combine_seeds([r0, r1], [e0, e1], [0, 1], n_boot=0)["subsets"]["overall"]
     assert "rmse_lat" not in ov and ov["rmse_lon"] == [None] + [2.0] * 4
+
+
+# --- the seed level, p-values and Holm ---------------------------------------------------------------------
+
+def _constant(level: float, n_vehicles: int = 40) -> SampleErrors:
+    """Every sample of every vehicle with squared error ``level`` at every step: no vehicle variance."""
+    group = np.repeat(np.arange(n_vehicles), 3)
+    return SampleErrors(np.arange(len(group)), np.zeros(len(group)), group, np.full((len(group), 25), level))
+
+
+def test_the_seed_level_by_hand() -> None:
+    """Three seeds with RMSE 1, 2, 3 on identical vehicles: the vehicles add nothing, the seed level
+    draws 3 of them with replacement, so the seed mean ranges over {1, 4/3, …, 3} with P(1) = P(3) =
+    1/27 > 2.5 %: the interval is [1, 3]. A vehicle-only bootstrap would give the point, 2, alone."""
+    seeds = [_constant(1.0), _constant(4.0), _constant(9.0)]
+    np.testing.assert_allclose(rmse_ci(seeds, n_boot=4000, seed=3), [[1.0, 3.0]] * 5)
+    np.testing.assert_allclose(rmse_ci(seeds[1], n_boot=500), [[2.0, 2.0]] * 5)  # one member: vehicles only
+    diff = paired_difference_ci(seeds, _constant(4.0), n_boot=4000, seed=3)  # against a deterministic model
+    np.testing.assert_allclose(diff, [[-1.0, 1.0]] * 5)
+
+
+def test_two_trained_models_with_the_same_seeds_are_not_identical_on_every_replicate() -> None:
+    b = correlated(60)
+    seeds = [_scaled(b, f, 0.05, seed=s) for s, f in enumerate((0.8, 1.0, 1.25))]
+    diff = paired_difference_ci(seeds, seeds, "overall", n_boot=800)
+    assert (diff[:, 0] < 0).all() and (diff[:, 1] > 0).all()  # a tie, with the seeds' spread as its width
+    assert (width(diff) > 0.05).all()
+
+
+def test_p_values_and_holm_by_hand() -> None:
+    from trajpool.evaluate.bootstrap import difference_p_value, holm, resampled_difference
+
+    reps = np.random.default_rng(0).normal(0.0, 1.0, (20000, 5)) * np.array([1.0, 1.0, 2.0, 1.0, 0.0])
+    p = difference_p_value(np.array([1.96, 0.0, 1.96, np.nan, 1.0]), reps)
+    assert p[0] == pytest.approx(0.05, abs=0.003) and p[1] == pytest.approx(1.0)
+    assert p[2] == pytest.approx(2 * 0.1635, abs=0.01)  # 1.96 / 2 standard errors: Φ(−0.98)
+    assert math.isnan(p[3]) and p[4] == 0.0  # no spread and a non-zero difference
+    # Holm over m = 4: sorted 0.005, 0.01, 0.03, 0.04 → ×4, ×3, ×2, ×1 = 0.02, 0.03, 0.06, 0.04 → monotone 0.06
+    np.testing.assert_allclose(holm([0.01, 0.04, 0.03, np.nan, 0.005]), [0.03, 0.06, 0.06, np.nan, 0.02])
+    assert holm([]).shape == (0,) and np.isnan(holm([np.nan])).all()
+    b = correlated(60)
+    point, replicates = resampled_difference(_scaled(b, 0.7, 0.1), b, n_boot=300)
+    assert replicates.shape == (300, 5) and (point < 0).all()

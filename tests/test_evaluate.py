@@ -303,7 +303,7 @@ def test_maneuver_metrics_end_to_end_layout_weights_and_strict_json(dataset: Pat
     layout = {"lat": ("keep", "left", "right"), "lon": ("constant", "slowing", "speeding")}
     assert set(mm) == set(layout)
     for head, names in layout.items():
-        assert set(mm[head]) == {"precision", "recall", "auroc", "ece", "balanced"}
+        assert set(mm[head]) == {"precision", "recall", "auroc", "ece", "balanced", "ece_class", "auroc_ci"}
         for key in ("precision", "recall", "auroc"):
             assert tuple(mm[head][key]) == names
         assert isinstance(mm[head]["ece"], float) and 0 <= mm[head]["ece"] <= 1

@@ -116,7 +116,7 @@ def test_layout_names_and_strict_json() -> None:
     out = MM.maneuver_metrics(_errors())
     assert set(out) == {"lat", "lon"}
     for head, names in (("lat", ["keep", "left", "right"]), ("lon", ["constant", "slowing", "speeding"])):
-        assert set(out[head]) == {"precision", "recall", "auroc", "ece", "balanced"}
+        assert set(out[head]) == {"precision", "recall", "auroc", "ece", "balanced", "ece_class", "auroc_ci"}
         for key in ("precision", "recall", "auroc"):
             assert list(out[head][key]) == names
         assert isinstance(out[head]["ece"], float)
@@ -178,3 +178,38 @@ def test_balanced_decision_divides_by_the_class_prior() -> None:
     rep = MM.head_metrics(np.concatenate([prob[:8], prob]), np.concatenate([true[:8], true]), None,
                           ["keep", "left", "right"])
     assert MM.head_metrics(prob, true, w, ["keep", "left", "right"])["balanced"] == rep["balanced"]
+
+
+def test_classwise_calibration_by_hand() -> None:
+    """p(left) = 0.2 on ten samples, two of them left: calibrated for left (bin 2: frequency 0.2, mean
+    0.2); p(keep) = 0.8 with eight keeps: calibrated; p(right) = 0 and no right: calibrated. Then every
+    left sample said 0.5 (bin 5, frequency 1 among them) on a copy: |1 − 0.5| · 2/10 = 0.1 in that bin."""
+    true = np.array([0] * 8 + [1, 1])
+    prob = np.tile([0.8, 0.2, 0.0], (10, 1))
+    np.testing.assert_allclose(MM.classwise_calibration_error(prob, true), [0.0, 0.0, 0.0], atol=1e-12)
+    prob2 = prob.copy()
+    prob2[8:] = [0.5, 0.5, 0.0]
+    got = MM.classwise_calibration_error(prob2, true)
+    # left: bin 2 holds the 8 keeps at 0.2 with frequency 0 (gap 1.6), bin 5 the 2 lefts at 0.5 (gap 1.0)
+    assert got[1] == pytest.approx((1.6 + 1.0) / 10)
+    assert MM.head_metrics(prob2, true, None, ["keep", "left", "right"])["ece_class"]["left"] == pytest.approx(0.26)
+
+
+def test_auroc_intervals_contain_the_auroc_and_include_the_seeds() -> None:
+    e = _errors()
+    out = MM.maneuver_metrics(e, n_boot=300, seed=1)
+    for head in ("lat", "lon"):
+        for name, value in out[head]["auroc"].items():
+            ci = out[head]["auroc_ci"][name]
+            if value is None:
+                assert ci is None
+                continue
+            assert ci[0] <= value <= ci[1] and ci[1] - ci[0] > 0
+    assert MM.maneuver_metrics(e)["lat"]["auroc_ci"] == {"keep": None, "left": None, "right": None}  # n_boot 0
+    # two "seeds": these heads and uninformative ones; the seed level spreads the seed-mean AUROC
+    noise = np.random.default_rng(5).dirichlet(np.ones(3), len(e)).astype(np.float32)
+    blind = SampleErrors(e.index, e.cls, e.group, e.sq_err, e.keep_weight, lat=e.lat, lon=e.lon,
+                         lat_prob=noise, lon_prob=e.lon_prob)
+    one = MM.auroc_intervals([e], 300, 1)["lat"]["left"]
+    both = MM.auroc_intervals([e, blind], 300, 1)["lat"]["left"]
+    assert both[1] - both[0] > one[1] - one[0]

@@ -8,13 +8,14 @@ from pathlib import Path
 import pytest
 
 from trajpool.errors import TrajpoolError
+from trajpool.evaluate.tables import PHYSICS
 from trajpool.models import MODELS
 from trajpool.models.config import ModelConfig
 from trajpool.recipes import CONFIGS, find_recipe, known_recipes
 from trajpool.train.config import TrainConfig
 
 VARIANTS = ("slstm", "slstm_nomaneuver", "csp", "csp_nomaneuver", "sgan", "sgan_nomaneuver", "polar",
-            "polar_nomaneuver", "polar_vr", "polar_vr_nomaneuver", "vlstm", "cv", "cv_raw")
+            "polar_nomaneuver", "polar_vr", "polar_vr_nomaneuver", "vlstm", "cv", "cv_raw", "cv_speed", "ca")
 CARTESIAN = ("slstm", "slstm_nomaneuver", "csp", "csp_nomaneuver", "sgan", "sgan_nomaneuver", "vlstm")
 
 
@@ -24,17 +25,17 @@ def arg(cfg: TrainConfig, key: str) -> object:
     return args.get(key) if isinstance(args, dict) else getattr(args, key)
 
 
-def test_both_recipes_list_the_same_13_variants_in_table_order() -> None:
+def test_both_recipes_list_the_same_15_variants_in_table_order() -> None:
     assert CONFIGS == Path(__file__).resolve().parents[1] / "configs"
     assert {"paper", "trajpool"} <= set(known_recipes())
     for name in ("paper", "trajpool"):
         recipe = find_recipe(name)
         assert recipe.variants() == VARIANTS
-        assert [v for v in VARIANTS if recipe.is_baseline(v)] == ["cv", "cv_raw"]
+        assert [v for v in VARIANTS if recipe.is_baseline(v)] == ["cv", "cv_raw", "cv_speed", "ca"]
         for variant in VARIANTS:
             cfg = recipe.config(variant)
             assert cfg.model == variant.removesuffix("_nomaneuver")
-            assert cfg.model_args.maneuvers is (not variant.endswith("_nomaneuver") and variant not in ("cv", "cv_raw"))
+            assert cfg.model_args.maneuvers is (not variant.endswith("_nomaneuver") and variant not in PHYSICS)
 
 
 def test_the_paper_recipe_is_trainconfigs_defaults() -> None:
@@ -151,8 +152,8 @@ def test_train_takes_every_variant_that_benchmark_takes(tmp_path: Path) -> None:
 
 
 def test_train_names_what_is_valid() -> None:
-    with pytest.raises(TrajpoolError, match=r"--model polar_rv: neither a model \(csp, .*\) nor a variant of recipe "
-                                            r"paper \(slstm, "):
+    with pytest.raises(TrajpoolError, match=r"--model polar_rv: neither a model \(ca, csp, .*\) nor a variant "
+                                            r"of recipe paper \(slstm, "):
         _train_config("--model", "polar_rv")
     with pytest.raises(TrajpoolError, match=r"--model csp_vr: a variant of recipe trajpool \(slstm, "):
         _train_config("--recipe", "trajpool", "--model", "csp_vr")

@@ -376,7 +376,7 @@ def test_cli_prepare_lon_rule_and_inspect_shows_rule_versions_events(tmp_path, c
     assert obj["events"]["test"] == {"left": 1, "right": 1, "merge": 1}
     assert main(["inspect", str(tmp_path / "ds")]) == 0
     text = capsys.readouterr().out
-    assert "speed rule (lon_rule=speed)" in text and "format 1" in text and "STALE" not in text
+    assert "speed rule (lon_rule=speed)" in text and "format 2" in text and "STALE" not in text
     assert "test" in text and "merge 1" in text
     assert main(["prepare", str(path), "--out", str(tmp_path / "auto")]) == 0  # v_Acc all 0 in this scene
     assert "speed rule (lon_rule=auto)" in capsys.readouterr().out
@@ -466,17 +466,19 @@ def test_auto_lon_rule_of_deo_files_follows_whether_they_carry_v_acc(tmp_path, l
     assert ds.lon_rule()["used"] == rule and ds.lon_rule()["requested"] == "auto"
 
 
-def test_test_split_puts_every_sample_in_test(table, tmp_path):
-    """``split=test``: a dataset only evaluated on (a cross-scene set) has no train or val sample."""
+def test_test_split_puts_every_sample_in_test_but_its_map_vehicles(table, tmp_path):
+    """``split=test``: a dataset only evaluated on (a cross-scene set) has no val sample; given a lane map
+    no train sample either, else the vehicles its own lane map is made of (data/splits.py)."""
     from trajpool.data.build import PrepareConfig
     from trajpool.data.dataset import open_dataset
     from trajpool.data.prepare import write_dataset
 
     ds = open_dataset(write_dataset(table, tmp_path / "ds", PrepareConfig(split="test")))
-    assert ds.num_samples > 0
-    assert len(ds.split_indices("test")) == ds.num_samples
-    assert len(ds.split_indices("train")) == len(ds.split_indices("val")) == 0
-    assert not ds.meta["leaky"]
+    assert ds.num_samples > 0 and len(ds.split_indices("val")) == 0 and not ds.meta["leaky"]
+    assert len(ds.split_indices("test")) + len(ds.split_indices("train")) == ds.num_samples
+    mapped = ds.lane_map.save(tmp_path / "map.npz")
+    given = open_dataset(write_dataset(table, tmp_path / "given", PrepareConfig(split="test", lane_map=str(mapped))))
+    assert len(given.split_indices("test")) == given.num_samples
 
 
 # ---- memory map, and the output check before any input is read ----------------------------------------

@@ -114,7 +114,8 @@ def test_benchmark_seeds_cross_scene_and_stale_runs(tmp_path: Path, capsys) -> N
         assert len(ens["training"]["members"]) == 2 and ens["data"] == str(src)
         assert "sgan_ens2" in json.loads((where / "ratio_to_cv.json").read_text())
         pairs = {(r["a"], r["b"]) for r in json.loads((where / "pairs.json").read_text())}
-        assert {("sgan_ens2", "sgan"), ("sgan_ens2", "cv")} <= pairs
+        assert ("sgan_ens2", "sgan") in pairs  # and each physics baseline that is the strongest somewhere
+        assert {b for a, b in pairs if a == "sgan_ens2"} - {"sgan"} <= {"cv", "cv_raw", "cv_speed", "ca"}
     assert cli_main(["evaluate", *members, "--data", str(other), "--stride", "4", "--json", "--bootstrap", "0"]) == 0
     alone = json.loads(capsys.readouterr().out)
     assert alone["subsets"]["overall"]["rmse"] == pytest.approx(

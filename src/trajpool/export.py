@@ -50,9 +50,10 @@ OUTPUT_NAMES = ("mean", "scale_tril", "log_weights")
 
 def needs_ego_motion(model: TrajectoryPredictor, frame: str = "fixed") -> bool:
     """Whether ``model``'s prediction depends on the ego's speed and heading at t, which the history
-    features alone do not give: the speed anchor, and a model that reads the fixed-frame ``hist_xy``
-    (the kinematic baselines) fed moving-frame features, which need the speed to come back."""
-    return getattr(model, "anchor", "none") == "speed" or \
+    features alone do not give: the speed anchor, the ``cv_speed`` baseline, and a model that reads the
+    fixed-frame ``hist_xy`` (the kinematic baselines) fed moving-frame features, which need the speed
+    to come back."""
+    return getattr(model, "anchor", "none") == "speed" or bool(getattr(model, "reads_ego_motion", False)) or \
         (frame == "moving" and bool(getattr(model, "reads_history_xy", False)))
 
 

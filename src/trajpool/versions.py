@@ -13,18 +13,20 @@ Bump a number in the same commit as the change it describes:
 - ``heading``: the stored per-row heading (``data/heading.py``), an input of Polar and Polar-Vr;
 - ``speed``: the stored per-row speed (``data/speeds.py``: recorded, or fitted to the positions where
   the recorded one is differenced noise) and the Deo reader's derived speed and accel;
-- ``features``: how ``data/batch.py`` turns tracks into model inputs and targets;
+- ``features``: how ``data/batch.py`` turns tracks into model inputs and targets (3: the lane context
+  read from the dataset's lane map);
 - ``models``: the model code (``models/``), including the constant-velocity baseline;
 - ``training``: the training loop and its checkpoint choice (``train/``);
-- ``evaluation``: the metrics (``evaluate/``).
+- ``evaluation``: the metrics (``evaluate/``; 3: intervals over training seeds and vehicles, AUROC
+  intervals, class-wise calibration).
 """
 
 from __future__ import annotations
 
 from typing import Any, Mapping
 
-DATA_VERSIONS: dict[str, int] = {"format": 1, "cleaning": 2, "labels": 2, "heading": 2, "speed": 1}
-CODE_VERSIONS: dict[str, int] = {"features": 2, "models": 3, "training": 3, "evaluation": 2}
+DATA_VERSIONS: dict[str, int] = {"format": 2, "cleaning": 2, "labels": 2, "heading": 2, "speed": 1}
+CODE_VERSIONS: dict[str, int] = {"features": 3, "models": 3, "training": 3, "evaluation": 3}
 # what shapes a trained run's weights (``evaluation`` shapes only the results computed from them, so a
 # change of the metrics re-evaluates runs but never retrains them)
 RUN_VERSIONS: dict[str, int] = {k: CODE_VERSIONS[k] for k in ("features", "models", "training")}

@@ -18,7 +18,7 @@ from trajpool.data import labels as lab
 from trajpool.data.heading import causal_heading
 from trajpool.data.neighbours import find_neighbours
 from trajpool.data.speeds import resolve_speed_sources, row_speeds, speed_jitter
-from trajpool.data.splits import assign_splits
+from trajpool.data.splits import TEST_MAP_SHARE, assign_splits
 from trajpool.data.tracks import TrackTable
 from trajpool.errors import TrajpoolError
 
@@ -50,6 +50,9 @@ class PrepareConfig:
     # "recorded": the speed column as read; "positions": a causal fit of the positions (data/speeds.py);
     # "auto": positions for each recording whose recorded speed jitters like differenced noise
     speed_source: Literal["auto", "recorded", "positions"] = "auto"
+    # a lane map file (``trajpool map``) for the roads it covers, e.g. an evaluation-only set's training
+    # dataset's; the roads it lacks are mapped from this dataset's training rows ("": all of them)
+    lane_map: str = ""
 
     @classmethod
     def from_json(cls, d: dict[str, Any] | None) -> "PrepareConfig":
@@ -132,7 +135,7 @@ def sample_splits(recording: np.ndarray, vehicle: np.ndarray, rows: np.ndarray, 
         starts = np.flatnonzero(np.concatenate(([True], rec[1:] != rec[:-1])))
         np.maximum.at(max_id, rec[starts], np.maximum.reduceat(np.asarray(vehicle), starts))
     return assign_splits(recording[rows], vehicle[rows], config.split, config.split_seed, max_vehicle_id=max_id,
-                         pool=(recording, vehicle))
+                         pool=(recording, vehicle), map_share=0.0 if config.lane_map else TEST_MAP_SHARE)
 
 
 def build_arrays(table: TrackTable, config: PrepareConfig | None = None,

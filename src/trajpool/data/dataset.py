@@ -17,12 +17,15 @@ Layout of a dataset folder (every array one ``.npy``, no pickles)::
                               lon_accel (m/s²), nbr_grid_end, nbr_dist_start; nbr_offsets (S+1,)
     neighbours/{row,cell,dist}.npy   CSR entries (see ``neighbours.py``)
     lane_changes/<key>.npy    the lane-change events of ``labels.lane_changes``
+    lane_map.npz              the lane map (``data/lanes.py``): made from the training split's vehicles
+                              (those with no validation or test sample), over any map file given
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import math
 import shlex
 import time
@@ -36,22 +39,27 @@ from trajpool import __version__
 from trajpool.constants import CLASS_NAMES, LAT_NAMES
 from trajpool.data import labels as lab
 from trajpool.data.build import TRACK_DTYPES, PrepareConfig, build_arrays
-from trajpool.data.lanes import lane_context
+from trajpool.data.lanes import LaneMap, map_key
 from trajpool.data.splits import SPLIT_NAMES, split_code
 from trajpool.data.tracks import RecordingInfo, TrackTable
 from trajpool.errors import InputError, TrajpoolError
 from trajpool.versions import DATA_VERSIONS, describe_stale, stale_keys
 
+log = logging.getLogger(__name__)
+
 FORMAT = "trajpool-dataset"
 FORMAT_VERSION = 1
 GROUPS = ("tracks", "track_index", "samples", "neighbours", "lane_changes")
+LANE_MAP_FILE = "lane_map.npz"
 
 
 class Dataset:
     """A prepared dataset (memory-mapped from disk, or in memory from ``from_tracks``)."""
 
-    def __init__(self, meta: dict[str, Any], arrays: dict[str, dict[str, np.ndarray]], path: Path | None = None):
+    def __init__(self, meta: dict[str, Any], arrays: dict[str, dict[str, np.ndarray]], path: Path | None = None,
+                 lane_map: LaneMap | None = None):
         self.meta = meta
+        self._lane_map = lane_map
         self.path = path
         self.tracks: dict[str, np.ndarray] = arrays["tracks"]
         self.track_index: dict[str, np.ndarray] = arrays["track_index"]
@@ -63,12 +71,38 @@ class Dataset:
 
     # --- the agreed API -------------------------------------------------------------------------
     @cached_property
+    def lane_map(self) -> LaneMap:
+        """The dataset's lane map: the one it was made with (``lane_map.npz``, or given to ``from_tracks``),
+        else — an in-memory dataset given none — the map of its own training vehicles."""
+        if self._lane_map is not None:
+            return self._lane_map
+        if self.path is not None:
+            path = self.path / LANE_MAP_FILE
+            if not path.exists():
+                raise InputError(path, f"the dataset has no lane map (made by older code); prepare it again: "
+                                       f"{rebuild_command(self.meta, self.path)}")
+            return LaneMap.load(path)
+        return training_lane_map(self, "the dataset's own training vehicles")
+
+    @cached_property
     def lane_context(self) -> np.ndarray:
-        """(rows, ``lanes.CONTEXT_DIM``) float32: every row's lane context (``data/lanes.py``), computed
-        once per dataset (a sort of all rows, about a second per million) and shared by its assemblers."""
+        """(rows, ``lanes.CONTEXT_DIM``) float32: every row's lane context from ``lane_map``, computed
+        once per dataset and shared by its assemblers. Each row's depends on that row and the map only."""
         tr = self.tracks
-        return lane_context(np.asarray(tr["recording"]), np.asarray(tr["lane"]), np.asarray(tr["x"]),
-                            np.asarray(tr["y"]))
+        return self.lane_map.context(self.row_roads(self.lane_map), np.asarray(tr["lane"]), np.asarray(tr["x"]),
+                                     np.asarray(tr["y"]))
+
+    def row_roads(self, lane_map: LaneMap) -> np.ndarray:
+        """(rows,) the map's road code of each row's recording; ``TrajpoolError`` naming the recordings
+        whose road the map does not cover."""
+        codes = lane_map.road_codes([map_key(r) for r in self.recordings])
+        missing = [r.name for r, c in zip(self.recordings, codes) if c < 0]
+        if missing:
+            raise TrajpoolError(f"the lane map ({lane_map.source or 'given'}) covers {', '.join(lane_map.roads)}, "
+                                f"not the road of recording(s) {', '.join(missing)}: give the recordings' location "
+                                "(--location) if it is one of those, or a lane map of their road (trajpool map)")
+        return codes[np.asarray(self.tracks["recording"], dtype=np.int64)] if len(codes) else \
+            np.zeros(len(self.tracks["recording"]), np.int64)
 
     @property
     def num_samples(self) -> int:
@@ -91,13 +125,15 @@ class Dataset:
 
     @classmethod
     def from_tracks(cls, table: TrackTable, config: PrepareConfig | None = None,
-                    samples: Any = "all") -> "Dataset":
+                    samples: Any = "all", lane_map: LaneMap | None = None) -> "Dataset":
         """The dataset of a cleaned track table, in memory.
 
         ``samples``: "all" (every row with 3 s of history and a future point, i.e. ≥ 2 frames of
         future, as ``prepare``), "history"
         (every row with 3 s of history), or an (n, 2) array of (vehicle, frame) — (n, 3) with the
         recording first when there are several — whose rows need the history but no future.
+        ``lane_map``: the map its lane context is read from (``predict``: the run's); none given, the
+        map of its own training vehicles (``lane_map``).
         """
         config = config or PrepareConfig()
         arrays = build_arrays(table, config, samples)
@@ -105,7 +141,7 @@ class Dataset:
         meta = dataset_meta(config, table.recordings, inputs=[], cleaning=None, leaky=bool(info["leaky"]),
                             lon_rules=info["lon_rules"].tolist(),
                             speed=(info["speed_sources"].tolist(), info["speed_jitter"].tolist()))
-        ds = cls(meta, arrays)
+        ds = cls(meta, arrays, lane_map=lane_map)
         ds.meta["counts"] = ds.summary()
         return ds
 
@@ -322,6 +358,30 @@ def input_record(path: Path) -> dict[str, Any]:
     st = path.stat()
     return {"path": str(path.resolve()), "size": st.st_size, "mtime": stamp(st.st_mtime)}
 
+
+
+def training_lane_map(ds: Dataset, source: str, given: LaneMap | None = None) -> LaneMap:
+    """The lane map of ``ds``: ``given``'s roads, and each other road of its recordings mapped from the
+    rows of its training vehicles — those with a training sample and no validation or test sample, so
+    that no evaluated vehicle's rows (its future among them) shape the map. A leaky split (random
+    samples) has hardly any: there the rows of the training samples are used, and it says so."""
+    tr, s = ds.tracks, ds.samples
+    roads = list(dict.fromkeys(map_key(r) for r in ds.recordings))
+    road_of_rec = np.array([roads.index(map_key(r)) for r in ds.recordings] or [0], dtype=np.int64)
+    rec, veh = np.asarray(tr["recording"], dtype=np.int64), np.asarray(tr["vehicle"], dtype=np.int64)
+    key = vehicle_keys(rec, veh)
+    sample_key, split = key[np.asarray(s["row"])], np.asarray(s["split"])
+    evaluated = np.unique(sample_key[split != split_code("train")])
+    trained = np.unique(sample_key[split == split_code("train")])
+    rows = np.isin(key, np.setdiff1d(trained, evaluated))
+    if not rows.any() and len(trained):
+        log.warning("lane map of %s: every training vehicle also has evaluated samples (a leaky split): the map "
+                    "is made from the rows of the training samples", ds.path or "the dataset")
+        rows = np.zeros(len(key), bool)
+        rows[np.asarray(s["row"])[split == split_code("train")]] = True
+    own = LaneMap.from_rows(roads, road_of_rec[rec[rows]], np.asarray(tr["lane"])[rows], np.asarray(tr["x"])[rows],
+                            np.asarray(tr["y"])[rows], key[rows], source)
+    return own if given is None else given.merged(own)
 
 
 def open_dataset(path: str | Path) -> Dataset:

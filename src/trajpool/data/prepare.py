@@ -18,7 +18,16 @@ import numpy as np
 from trajpool.constants import HIST_FRAMES, RAW_RATE_HZ
 from trajpool.data.build import PrepareConfig, build_arrays, sample_splits
 from trajpool.data.cleaning import clean
-from trajpool.data.dataset import GROUPS, dataset_meta, input_record, open_arrays
+from trajpool.data.dataset import (
+    GROUPS,
+    LANE_MAP_FILE,
+    Dataset,
+    dataset_meta,
+    input_record,
+    open_arrays,
+    training_lane_map,
+)
+from trajpool.data.lanes import LaneMap, map_key
 from trajpool.data.readers import iter_track_units
 from trajpool.data.tracks import RecordingInfo, TrackTable
 from trajpool.errors import InputError, TrajpoolError
@@ -160,6 +169,7 @@ def write_units(units: Iterable[tuple[TrackTable, Any]], out_dir: str | Path, co
                             leaky=leaky, lon_rules=lon_rules, options=options, speed=(speed_sources, speed_jitters))
         meta["arrays"] = specs
         ds = open_arrays(tmp, meta)
+        meta["lane_map"] = write_lane_map(ds, tmp, config, out_dir.name)
         if ds.num_samples == 0:
             log.warning("no samples: no track has %g s of history and a future point", HIST_FRAMES / RAW_RATE_HZ)
         meta["counts"] = ds.summary()
@@ -168,6 +178,22 @@ def write_units(units: Iterable[tuple[TrackTable, Any]], out_dir: str | Path, co
         (tmp / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
     log.info("wrote %s: %d rows, %d samples", out_dir, n_rows, sum(meta["counts"]["samples"].values()))
     return out_dir
+
+
+def write_lane_map(ds: Dataset, folder: Path, config: PrepareConfig, name: str) -> dict[str, Any]:
+    """The dataset's lane map (``dataset.training_lane_map`` over ``config.lane_map``) into ``folder``; its
+    record for meta.json. A recording whose road it leaves unmapped is said in one line."""
+    given = LaneMap.load(config.lane_map) if config.lane_map else None
+    lane_map = training_lane_map(ds, f"the training vehicles of {name}", given)
+    lane_map.save(folder / LANE_MAP_FILE)
+    unmapped = sorted({map_key(r) for r in ds.recordings} - set(lane_map.roads[c] for c in np.unique(
+        lane_map.road[lane_map.present])))
+    if unmapped:
+        log.warning("lane map: no lane of %s has the support of %d vehicles (no training vehicles there?): models "
+                    "with the lane context cannot read it; give a map of that road (prepare lane_map=FILE)",
+                    ", ".join(unmapped), lane_map.min_vehicles)
+    return {"digest": lane_map.digest, "source": lane_map.source, "roads": list(lane_map.roads),
+            **({"given": str(Path(config.lane_map).resolve())} if config.lane_map else {})}
 
 
 def _assign_splits_on_disk(folder: Path, specs: dict[str, Any], n_recordings: int, config: PrepareConfig) -> bool:

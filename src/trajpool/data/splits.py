@@ -1,4 +1,4 @@
-"""Train/val/test splits of samples (SPEC §3). Split codes: 0 train, 1 val, 2 test.
+"""Train/val/test splits of samples (docs/reference.md §3). Split codes: 0 train, 1 val, 2 test.
 
 Every split method lives here, registered by name in ``SPLITS`` (the ``split=`` option of
 ``prepare``); ``assign_splits`` looks the method up, so adding one is one decorated function.
@@ -13,7 +13,9 @@ Every split method lives here, registered by name in ``SPLITS`` (the ``split=`` 
   ``highd_split`` below): per recording-direction, the vehicle ids *sorted*, the ones up to the
   id at position round(0.7·n) train, up to round(0.8·n) val, the rest test.
 - ``test``: every sample in test: a dataset that is only evaluated on, never trained on (the
-  cross-scene sets of ``trajpool benchmark --test-data``).
+  cross-scene sets of ``trajpool benchmark --test-data``); but when no lane map is given with it
+  (``PrepareConfig.lane_map``), ``TEST_MAP_SHARE`` of its vehicles, drawn at random, are kept in the
+  training split as the disjoint part its lane map is made from (``data/lanes.py``), never evaluated.
 """
 
 from __future__ import annotations
@@ -73,9 +75,21 @@ def _by_vehicle_id(rec: np.ndarray, veh: np.ndarray, *, max_vehicle_id: np.ndarr
     return codes, False
 
 
+TEST_MAP_SHARE = 0.2  # of an evaluation-only set's vehicles, for its own lane map when none is given
+
+
 @SPLITS.register("test")
-def _all_test(rec: np.ndarray, veh: np.ndarray, **_: object) -> tuple[np.ndarray, bool]:
-    return np.full(len(rec), 2, dtype=np.int8), False
+def _all_test(rec: np.ndarray, veh: np.ndarray, *, seed: int = 0, map_share: float = 0.0,
+              **_: object) -> tuple[np.ndarray, bool]:
+    codes = np.full(len(rec), 2, dtype=np.int8)
+    if map_share > 0 and len(rec):
+        vmin = int(veh.min())
+        pairs, inverse = np.unique(rec * (int(veh.max()) - vmin + 1) + (veh - vmin), return_inverse=True)
+        chosen = np.random.default_rng([seed, 7]).permutation(len(pairs))[:int(round(map_share * len(pairs)))]
+        mapped = np.zeros(len(pairs), dtype=bool)
+        mapped[chosen] = True
+        codes[mapped[inverse.reshape(-1)]] = 0
+    return codes, False
 
 
 @SPLITS.register("random_vehicle")
@@ -101,18 +115,20 @@ def _highd(rec: np.ndarray, veh: np.ndarray, *, pool: tuple[np.ndarray, np.ndarr
 
 def assign_splits(sample_recording: np.ndarray, sample_vehicle: np.ndarray, method: str = "vehicle",
                   seed: int = 0, max_vehicle_id: np.ndarray | None = None,
-                  pool: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, bool]:
+                  pool: tuple[np.ndarray, np.ndarray] | None = None, map_share: float = 0.0
+                  ) -> tuple[np.ndarray, bool]:
     """Split code (S,) int8 per sample and whether the split is leaky, by the method ``SPLITS`` names.
 
     ``max_vehicle_id`` (R,) is the largest vehicle id of each recording (over all its rows, as in
     Deo's code); by default the largest id among the samples of the recording. ``pool``
-    (recording, vehicle) of every table row: the ids the ``highd`` cut is taken over.
+    (recording, vehicle) of every table row: the ids the ``highd`` cut is taken over. ``map_share``:
+    the ``test`` method's share of vehicles kept for the lane map.
     """
     if method not in SPLITS:
         raise ValueError(f"unknown split method {method!r}; valid: {', '.join(SPLITS.names())}")
     rec = np.asarray(sample_recording, dtype=np.int64)
     veh = np.asarray(sample_vehicle, dtype=np.int64)
-    return SPLITS.get(method)(rec, veh, seed=seed, max_vehicle_id=max_vehicle_id, pool=pool)
+    return SPLITS.get(method)(rec, veh, seed=seed, max_vehicle_id=max_vehicle_id, pool=pool, map_share=map_share)
 
 
 # ---- the highD split -----------------------------------------------------------------------------

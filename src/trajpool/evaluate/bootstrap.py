@@ -1,4 +1,4 @@
-"""Uncertainty of the RMSE: a cluster bootstrap over vehicles, and paired comparisons of models.
+"""Uncertainty of the RMSE: a two-level bootstrap over training seeds and vehicles, and paired comparisons.
 
 A vehicle's samples (one per frame, overlapping 5 s futures) are strongly correlated, so resampling
 samples would understate the spread; the unit resampled is the vehicle, (recording, vehicle).
@@ -14,54 +14,49 @@ Method (percentile bootstrap, 95 % by default):
   null in JSON) with fewer than two vehicles, with no resamples, or where the RMSE itself is.
 The random stream of a subset is ``SeedSequence([seed, subset code])``: the same seed resamples the
 same vehicles for every model evaluated on the same samples, which is what makes comparisons *paired*
-(``paired_difference_ci``) and lets a list of training seeds share each resample (the statistic is then
-the mean over seeds of the RMSE).
+(``paired_difference_ci``) and lets a list of training seeds share each resample.
 
-Seeds (``combine_seeds``): a single training seed says little about a pooling, since training noise can
-move an RMSE by as much as the differences the paper reports. The combined result reports the mean
-over seeds, their spread (``rmse_std``, ddof = 1) and the interval of the seed-mean RMSE, so both the
-test-set and the training variation are visible.
+Seeds, the first level: a single training seed says little about a pooling, since training noise can
+move an RMSE by as much as the differences the paper reports. A model given as k training seeds
+(k ≥ 2) is resampled at both levels: each replicate draws k of its seeds with replacement (its own
+stream, ``SeedSequence([seed, subset code, group])``), then the vehicles as above, and the statistic is
+the mean over the drawn seeds of their RMSE on the drawn vehicles. So an interval, and a paired
+difference between two trained models, covers "another set of training runs" as well as "another set
+of test vehicles" (with k = 3 seeds the seed level has few distinct draws and a variance (k − 1)/k of the
+seeds' own: intervals are if anything narrow at that level). A deterministic model (a physics baseline)
+or an ensemble is one member. ``combine_seeds`` reports the mean over seeds, their spread (``rmse_std``,
+ddof = 1) and this interval.
 """
 
 from __future__ import annotations
 
 import copy
-from typing import Any, Sequence, Union
+import math
+from typing import Any, Sequence
 
 import numpy as np
 
+from trajpool.evaluate.maneuvers import auroc_intervals
 from trajpool.evaluate.metrics import HORIZONS, NUM_SECONDS, STEPS_PER_SECOND, _by_horizon, finite_or_none
+from trajpool.evaluate.resampling import (
+    LEVEL,
+    N_BOOT,
+    Errors,
+    as_members,
+    check_same_samples,
+    percentile_interval,
+    resample_counts,
+    seed_draws,
+    seed_mean,
+    subset_rng,
+)
 from trajpool.evaluate.samples import SUBSETS, SampleErrors
 
-__all__ = ["SampleErrors", "combine_seeds", "paired_difference_ci", "rmse_ci", "rmse_cis"]
+__all__ = ["SampleErrors", "combine_seeds", "difference_p_value", "holm", "paired_difference_ci",
+           "resampled_difference", "rmse_ci", "rmse_cis"]
 
-LEVEL = 0.95
-N_BOOT = 1000
-COUNT_BLOCK = 1 << 16  # count-matrix entries drawn and counted at once: stays in cache (3× faster than 1 << 22)
 MATMUL_BLOCK = 1 << 22  # count-matrix entries per matrix product (32 MiB): bounds memory, few BLAS calls
 # (many small products are pathological for multithreaded OpenBLAS on a busy machine: 100× slower)
-Errors = Union[SampleErrors, Sequence[SampleErrors]]
-
-
-def as_members(errors: Errors) -> list[SampleErrors]:
-    """One SampleErrors or a list (training seeds of one model) → a non-empty list."""
-    members = [errors] if isinstance(errors, SampleErrors) else list(errors)
-    if not members or not all(isinstance(m, SampleErrors) for m in members):
-        raise TypeError("expected a SampleErrors or a non-empty list of them")
-    return members
-
-
-def check_same_samples(members: Sequence[SampleErrors], what: str = "errors") -> list[SampleErrors]:
-    """The members ordered by sample index; ``ValueError`` unless all were evaluated on the same samples."""
-    ordered = [m.sorted() for m in members]
-    first = ordered[0]
-    for i, m in enumerate(ordered[1:], 1):
-        if not first.same_samples(m):
-            raise ValueError(
-                f"{what} {i} was not evaluated on the same samples as {what} 0 ({len(m)} vs {len(first)} samples, "
-                f"keep weight {m.keep_weight:g} vs {first.keep_weight:g}): evaluate every model on the same "
-                "dataset, split and --stride")
-    return ordered
 
 
 def horizon_steps(horizon: str) -> np.ndarray:
@@ -97,26 +92,6 @@ def vehicle_sums(errors: SampleErrors, subset: str, steps: np.ndarray) -> tuple[
     return group[starts], sums, counts
 
 
-def subset_rng(seed: int, subset: str) -> np.random.Generator:
-    """The random stream of ``subset``: independent of which other subsets are resampled."""
-    return np.random.default_rng(np.random.SeedSequence([int(seed), SUBSETS.index(subset)]))
-
-
-def resample_counts(n_vehicles: int, n_boot: int, rng: np.random.Generator) -> np.ndarray:
-    """(n_boot, V) float64: how often each of V vehicles is drawn in each resample of V draws.
-
-    Drawn and counted ``COUNT_BLOCK`` entries at a time (the random scatter of ``bincount`` stays in cache).
-    """
-    out = np.empty((n_boot, n_vehicles))
-    rows = max(1, COUNT_BLOCK // max(n_vehicles, 1))
-    for lo in range(0, n_boot, rows):  # blocks of resamples, not a loop over resamples
-        b = min(rows, n_boot - lo)
-        draws = rng.integers(0, n_vehicles, size=(b, n_vehicles))
-        draws += np.arange(b)[:, None] * n_vehicles
-        out[lo:lo + b] = np.bincount(draws.ravel(), minlength=b * n_vehicles).reshape(b, n_vehicles)
-    return out
-
-
 def resampled_rmse(members: Sequence[SampleErrors], subset: str, horizon: str = "deo", n_boot: int = N_BOOT,
                    seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """(point (k, 5), resamples (n_boot, k, 5)): the RMSE of each of k members on the full subset and on
@@ -143,35 +118,13 @@ def _member_rmse(stacked: np.ndarray, k: int, t: int, horizon: str) -> np.ndarra
     return rmse_of(x[:, :, 0], x[:, :, 1], horizon)
 
 
-def percentile_interval(samples: np.ndarray, level: float = LEVEL) -> np.ndarray:
-    """(B, 5) resampled statistic → (5, 2) [low, high] percentile interval; NaN where undefined.
-
-    NaN resamples (a horizon no drawn vehicle reaches) are left out, as ``np.nanpercentile`` with linear
-    interpolation does, but computed from one sort (``nanpercentile`` costs ~40 ms per call).
-    """
-    if not 0 < level < 1:
-        raise ValueError(f"level must be in (0, 1), got {level}")
-    samples = np.asarray(samples, dtype=np.float64)
-    out = np.full((samples.shape[-1], 2), np.nan)
-    if len(samples) == 0:
-        return out
-    ordered = np.sort(samples, axis=0)  # NaN last
-    n_valid = (~np.isnan(samples)).sum(0)
-    cols = np.flatnonzero(n_valid > 0)
-    for j, q in enumerate(((1 - level) / 2, (1 + level) / 2)):  # two quantiles, vectorised over columns
-        pos = q * (n_valid[cols] - 1)
-        lo = np.floor(pos).astype(np.int64)
-        hi = np.minimum(lo + 1, n_valid[cols] - 1)
-        frac = pos - lo
-        out[cols, j] = ordered[lo, cols] * (1 - frac) + ordered[hi, cols] * frac
-    return out
-
-
 def rmse_ci(errors: Errors, subset: str = "overall", horizon: str = "deo", n_boot: int = N_BOOT, seed: int = 0,
             level: float = LEVEL) -> np.ndarray:
-    """(5, 2) vehicle-bootstrap interval of the RMSE of ``subset`` (of the mean over seeds for a list)."""
-    point, boot = resampled_rmse(as_members(errors), subset, horizon, n_boot, seed)
-    out = percentile_interval(boot.mean(1), level)
+    """(5, 2) bootstrap interval of the RMSE of ``subset``: over vehicles, and for a list of training
+    seeds over seeds too (of the mean over seeds, module docstring)."""
+    members = as_members(errors)
+    point, boot = resampled_rmse(members, subset, horizon, n_boot, seed)
+    out = percentile_interval(seed_mean(boot, seed_draws(len(members), len(boot), seed, subset)), level)
     out[np.isnan(point.mean(0))] = np.nan
     return out
 
@@ -182,18 +135,55 @@ def rmse_cis(errors: Errors, horizon: str = "deo", n_boot: int = N_BOOT, seed: i
     return {subset: rmse_ci(errors, subset, horizon, n_boot, seed, level) for subset in SUBSETS}
 
 
-def paired_difference_ci(a: Errors, b: Errors, subset: str = "overall", horizon: str = "deo", n_boot: int = N_BOOT,
-                         seed: int = 0, level: float = LEVEL) -> np.ndarray:
-    """(5, 2) interval of RMSE(a) − RMSE(b) on the same samples, both on the same vehicle resamples.
-
-    ``a`` and ``b`` may each be a list of training seeds: the statistic is then the mean over seeds of
-    the RMSE, each seed on the same resample. An interval below zero: a is significantly better.
-    """
+def resampled_difference(a: Errors, b: Errors, subset: str = "overall", horizon: str = "deo",
+                         n_boot: int = N_BOOT, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(point (5,), replicates (n_boot, 5)) of RMSE(a) − RMSE(b) on the same samples: both on the same
+    vehicle resamples, each list of training seeds resampled at the seed level on its own stream."""
     ma, mb = as_members(a), as_members(b)
     point, boot = resampled_rmse(ma + mb, subset, horizon, n_boot, seed)
-    diff = boot[:, :len(ma)].mean(1) - boot[:, len(ma):].mean(1)
+    ka, n = len(ma), len(boot)
+    diff = (seed_mean(boot[:, :ka], seed_draws(ka, n, seed, subset, group=1))
+            - seed_mean(boot[:, ka:], seed_draws(len(mb), n, seed, subset, group=2)))
+    return point[:ka].mean(0) - point[ka:].mean(0), diff
+
+
+def paired_difference_ci(a: Errors, b: Errors, subset: str = "overall", horizon: str = "deo", n_boot: int = N_BOOT,
+                         seed: int = 0, level: float = LEVEL) -> np.ndarray:
+    """(5, 2) interval of RMSE(a) − RMSE(b) on the same samples (``resampled_difference``): ``a`` and
+    ``b`` may each be a list of training seeds (the statistic is then the difference of the seed means,
+    resampled at both levels). An interval below zero: a is significantly better."""
+    point, diff = resampled_difference(a, b, subset, horizon, n_boot, seed)
     out = percentile_interval(diff, level)
-    out[np.isnan(point[:len(ma)].mean(0) - point[len(ma):].mean(0))] = np.nan
+    out[np.isnan(point)] = np.nan
+    return out
+
+
+def difference_p_value(point: np.ndarray, replicates: np.ndarray) -> np.ndarray:
+    """(5,) two-sided p-value of a zero difference: 2 Φ(−|d| / se), se the replicates' standard
+    deviation (the normal approximation of the bootstrap distribution: it resolves the small p-values
+    that a Holm adjustment over hundreds of tests needs, which 1,000 percentile replicates cannot);
+    NaN where undefined, 0 where the replicates do not vary and d ≠ 0."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        se = np.nanstd(replicates, axis=0, ddof=1) if len(replicates) > 1 else np.full_like(point, np.nan)
+        z = np.abs(point) / se
+    p = np.array([math.erfc(v / math.sqrt(2)) if np.isfinite(v) else np.nan for v in np.ravel(z)]).reshape(z.shape)
+    p = np.where((se == 0) & np.isfinite(point), np.where(point == 0, 1.0, 0.0), p)
+    return np.where(np.isfinite(point), p, np.nan)
+
+
+def holm(p_values: Sequence[float]) -> np.ndarray:
+    """Holm's step-down adjustment of a family of p-values (NaN left out and kept NaN): the k-th smallest
+    of m is multiplied by m − k + 1, made monotone, capped at 1. Rejecting where it is below α keeps the
+    family-wise error rate at α."""
+    p = np.asarray(p_values, dtype=np.float64)
+    out = np.full(p.shape, np.nan)
+    ok = np.flatnonzero(np.isfinite(p))
+    m = len(ok)
+    if m == 0:
+        return out
+    order = ok[np.argsort(p[ok], kind="stable")]
+    adjusted = np.maximum.accumulate(np.minimum(1.0, (m - np.arange(m)) * p[order]))
+    out[order] = adjusted
     return out
 
 
@@ -282,8 +272,12 @@ def combine_seeds(results: list[dict[str, Any]], errors: list[SampleErrors], see
     out["confusion"] = _mean_confusion([r.get("confusion") for r in results])
     if any("maneuver_metrics" in r for r in results):  # results written before it keep their layout
         out["maneuver_metrics"] = _mean_nested([r.get("maneuver_metrics") for r in results])
+        intervals = auroc_intervals(errors, n_boot, ci_seed) if out["maneuver_metrics"] else None
+        for head, per_class in (intervals or {}).items():  # the seed-mean AUROC's two-level interval
+            out["maneuver_metrics"][head]["auroc_ci"] = per_class
     out["bootstrap"] = {**(out.get("bootstrap") or {}), "resamples": int(n_boot), "seed": int(ci_seed),
-                        "statistic": "mean over seeds of the RMSE"}
+                        "statistic": "mean over seeds of the RMSE",
+                        "levels": ["training seeds", "vehicles"]}
     out["per_seed"] = [{"seed": int(s), "rmse": {name: r["subsets"][name]["rmse"] for name in SUBSETS},
                         **{k: r[k] for k in ("training", "checkpoint") if k in r}}
                        for s, r in zip(seeds, results)]

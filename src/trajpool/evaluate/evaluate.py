@@ -206,7 +206,7 @@ def evaluate_model(model: PredictingModule, dataset, split: str = "test", horizo
     out = {"model": str(getattr(model, "name", type(model).__name__)), "horizon": horizon, "split": split,
            "stride": int(stride), "keep_weight": keep_weight}
     out.update(summarise(sums, horizon, class_weights=keep_class_weights(keep_weight)))
-    out["maneuver_metrics"] = maneuver_metrics(errors)
+    out["maneuver_metrics"] = maneuver_metrics(errors, bootstrap, ci_seed)
     add_sample_counts(out, errors)
     add_intervals(out, errors, bootstrap, ci_seed)
     out["maneuvers"] = bool(getattr(model, "maneuvers", False))

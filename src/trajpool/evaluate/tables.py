@@ -29,11 +29,14 @@ import numpy as np
 from trajpool.formatting import DASH, fmt
 
 DISPLAY = {"slstm": "S-LSTM", "csp": "CSP", "sgan": "S-GAN", "polar": "Polar", "polar_vr": "Polar-Vr",
-           "vlstm": "V-LSTM", "cv": "CV", "cv_raw": "CV (2-point)"}
+           "vlstm": "V-LSTM", "cv": "CV", "cv_raw": "CV (2-point)", "cv_speed": "CV (speed at t)",
+           "ca": "CA (Kalman)"}
 LATEX_DISPLAY = {"Polar-Vr": r"Polar-\(V_r\)"}
 FIVE = ("slstm", "csp", "sgan", "polar", "polar_vr")  # the paper's five methods (with maneuver recognition)
-BASELINES = ("vlstm", "cv", "cv_raw")  # beyond the paper, appended to Tables II and III when present
+PHYSICS = ("cv", "cv_raw", "cv_speed", "ca")  # the physics baselines (models/zoo.py PHYSICS_BASELINES)
+BASELINES = ("vlstm", *PHYSICS)  # beyond the paper, appended to Tables II and III when present
 HORIZON_ROWS = (1, 2, 3, 4, 5)
+MIN_VEHICLES = 30  # a class with fewer distinct vehicles is flagged in every table and never bold
 
 
 @dataclass

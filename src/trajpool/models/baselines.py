@@ -1,4 +1,9 @@
-"""Constant velocity (kinematic, no learning): the floor every learned model must beat.
+"""The physics baselines (kinematic, no learning): the floor every learned model must beat.
+
+``cv`` (Kalman-filtered constant velocity), ``cv_raw`` (the two-point velocity), ``cv_speed`` (the
+recorded speed at t along the heading at t: exactly the extrapolation that the ``anchor="speed"`` models
+correct) and ``ca`` (constant acceleration from a Kalman filter, the speed along the road never below
+0). Every table names the strongest of them on its set and horizon (docs/reference.md §7).
 
 The velocity is estimated against position noise (docs/reference.md §5): a difference of the last two raw
 positions, 0.2 s apart, turns 5 cm of noise into ~0.35 m/s of velocity noise and metres of error at
@@ -7,7 +12,7 @@ depend on the data), so it is precomputed once as weights (2 [position at t, vel
 2 axes) and applied to a batch as one multiply-and-sum: batched, float32 even under autocast, and as
 cheap as the two-point rule.
 
-Methods (``cv`` is the Kalman filter, ``cv_raw`` the two-point rule):
+Velocity estimates (``cv`` is the Kalman filter, ``cv_raw`` the two-point rule):
 - ``"kalman"``: a constant-velocity Kalman filter per axis over the whole 3 s history, started
   from the first two points; continuous white-noise acceleration of spectral density
   ``KALMAN_ACCEL_PSD`` (lateral, longitudinal) m²/s³ and measurement noise ``KALMAN_MEAS_STD`` m.
@@ -59,6 +64,9 @@ CV_METHODS = ("kalman", "two_point")
 DEFAULT_METHOD = "kalman"  # chosen by the measurements above
 KALMAN_MEAS_STD = 0.1  # m, position noise per axis
 KALMAN_ACCEL_PSD = (0.04, 0.2)  # m²/s³, (lateral x, longitudinal y)
+# ``ca``: white-noise jerk of spectral density (lateral, longitudinal) m²/s⁵, chosen on the validation
+# split of the built-in data (docs/reference.md §7)
+KALMAN_JERK_PSD = (0.02, 0.5)
 
 
 def two_point_weights(n_hist: int = HIST_LEN, dt: float = MODEL_DT) -> np.ndarray:
@@ -120,10 +128,69 @@ def constant_velocity_xy(hist_xy: torch.Tensor, t: torch.Tensor, weights: torch.
     return pos.unsqueeze(1) + vel.unsqueeze(1) * t.to(hist_xy.dtype).view(1, -1, 1)
 
 
-class ConstantVelocity(nn.Module):
-    """Extrapolates the ``method``'s velocity estimate from ``batch.hist_xy`` (Cartesian metres) over the
-    25 future steps. To make its NLL defined it outputs an axis-aligned Gaussian with
-    σ(t) = sigma0 + sigma_rate · t per axis (m, m/s; t in s): fixed, not fitted. No parameters."""
+def kalman_ca_weights(n_hist: int = HIST_LEN, dt: float = MODEL_DT, meas_std: float = KALMAN_MEAS_STD,
+                      jerk_psd: float = KALMAN_JERK_PSD[1]) -> np.ndarray:
+    """(3, n_hist) weights of the filtered [position, velocity, acceleration] at the last point of a
+    constant-acceleration Kalman filter (one axis, white-noise jerk of spectral density ``jerk_psd``)
+    started from the first three points; like ``kalman_weights`` run on the measurement weights."""
+    f = np.array([[1.0, dt, dt ** 2 / 2], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+    q = jerk_psd * np.array([[dt ** 5 / 20, dt ** 4 / 8, dt ** 3 / 6], [dt ** 4 / 8, dt ** 3 / 3, dt ** 2 / 2],
+                             [dt ** 3 / 6, dt ** 2 / 2, dt]])
+    r = meas_std ** 2
+    start = np.array([[0.0, 0.0, 1.0], [0.5 / dt, -2.0 / dt, 1.5 / dt],
+                      [1.0 / dt ** 2, -2.0 / dt ** 2, 1.0 / dt ** 2]])  # (p, v, a) at z2 from (z0, z1, z2): exact
+    # on a parabola
+    a = np.zeros((3, n_hist))
+    a[:, :3] = start
+    p = r * start @ start.T  # its covariance under white measurement noise
+    for k in range(3, n_hist):
+        a, p = f @ a, f @ p @ f.T + q  # predict
+        gain = p[:, 0] / (p[0, 0] + r)
+        innovation = -a[0].copy()
+        innovation[k] += 1.0
+        a = a + np.outer(gain, innovation)
+        p = p - np.outer(gain, p[0])
+    return a
+
+
+@lru_cache(maxsize=None)
+def ca_weights() -> torch.Tensor:
+    """(3 [position, velocity, acceleration at t], 16 history points, 2 axes) float32 weights of ``ca``."""
+    per_axis = [kalman_ca_weights(jerk_psd=q) for q in KALMAN_JERK_PSD]
+    return torch.from_numpy(np.stack(per_axis, axis=-1)).float()
+
+
+def constant_acceleration_xy(hist_xy: torch.Tensor, t: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """(B, 16, 2) history → (B, T, 2) positions at ``t`` (T,) s: p + v τ + ½ a τ² laterally; along the
+    road (+y) the speed v + a τ is held at 0 once it reaches it (a braking vehicle stops, never reverses;
+    one already standing or rolling back is taken as standing)."""
+    est = (hist_xy.unsqueeze(1) * weights.to(hist_xy.dtype).unsqueeze(0)).sum(dim=2)  # (B, 3, 2)
+    pos, vel, acc = est[:, 0], est[:, 1], est[:, 2]
+    tau = t.to(hist_xy.dtype).view(1, -1)  # (1, T)
+    x = pos[:, :1] + vel[:, :1] * tau + 0.5 * acc[:, :1] * tau ** 2
+    v_y, a_y = vel[:, 1:].clamp_min(0.0), acc[:, 1:]
+    stop = torch.where(a_y < 0, v_y / (-a_y).clamp_min(1e-9), torch.full_like(v_y, float("inf")))
+    tau_y = torch.minimum(tau, stop)  # time moving; after the stop the position holds
+    y = pos[:, 1:] + v_y * tau_y + 0.5 * a_y * tau_y ** 2
+    return torch.stack((x, y), dim=-1)
+
+
+def speed_extrapolation_xy(speed: torch.Tensor, heading: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """(B,) speed (m/s) and heading (rad) at t → (B, T, 2) positions at ``t`` (T,) s about O: the
+    recorded speed along the heading, exactly the ``anchor="speed"`` models' offset."""
+    h = heading.view(-1, 1, 1)
+    direction = torch.cat((torch.cos(h), torch.sin(h)), dim=2)  # (B, 1, 2)
+    return speed.view(-1, 1, 1) * t.to(speed.dtype).view(1, -1, 1) * direction
+
+
+MOTIONS = ("kalman", "two_point", "speed", "ca")  # the kinematic baselines' motion models
+
+
+class Kinematic(nn.Module):
+    """A physics baseline: ``motion`` "kalman" (``cv``), "two_point" (``cv_raw``), "speed" (``cv_speed``)
+    or "ca" (``ca``) extrapolated over the 25 future steps. To make its NLL defined it outputs an
+    axis-aligned Gaussian with σ(t) = sigma0 + sigma_rate · t per axis (m, m/s; t in s): fixed, not
+    fitted. No parameters."""
 
     trainable = False
     reads_history_xy = True  # the fixed-frame ``Batch.hist_xy``, whatever the features' frame (export.py)
@@ -136,36 +203,45 @@ class ConstantVelocity(nn.Module):
     sigma: torch.Tensor
     in_mean: torch.Tensor
     in_std: torch.Tensor
-    cv_weights: torch.Tensor
+    weights: torch.Tensor
 
-    def __init__(self, name: str = "cv", neighbourhood: Neighbourhood = "distance", method: str = DEFAULT_METHOD,
-                 sigma0: list[float] | tuple[float, float] = (0.1, 0.2),
-                 sigma_rate: list[float] | tuple[float, float] = (0.25, 1.0)) -> None:
+    def __init__(self, name: str = "cv", neighbourhood: Neighbourhood = "distance", motion: str = DEFAULT_METHOD,
+                 sigma0: tuple[float, float] = (0.1, 0.2), sigma_rate: tuple[float, float] = (0.25, 1.0)) -> None:
         super().__init__()
+        if motion not in MOTIONS:
+            raise ValueError(f"unknown motion model {motion!r}; valid: {', '.join(MOTIONS)}")
         self.name = name
         self.neighbourhood: str = neighbourhood
-        self.method = method
+        self.method = motion
+        self.reads_ego_motion = motion == "speed"  # the speed and heading at t (export.py)
         self.config = ModelConfig(neighbourhood=neighbourhood, maneuvers=False)  # set by the registry entry
         t = torch.arange(1, FUT_LEN + 1, dtype=torch.float32) * MODEL_DT  # (25,) s
         sigma = torch.tensor(sigma0).view(1, 2) + torch.tensor(sigma_rate).view(1, 2) * t.view(-1, 1)
-        if (sigma <= 0).any():
-            raise ValueError("constant-velocity σ must be positive at every step")
         self.register_buffer("t", t)
         self.register_buffer("sigma", sigma)  # (25, 2) m
         self.register_buffer("in_mean", torch.zeros(2))
         self.register_buffer("in_std", torch.ones(2))
-        self.register_buffer("cv_weights", cv_weights(method), persistent=False)  # derived from ``method``
+        weights = ca_weights() if motion == "ca" else cv_weights(motion) if motion != "speed" else torch.zeros(0)
+        self.register_buffer("weights", weights, persistent=False)  # derived from ``motion``
 
     def set_normalization(self, mean: torch.Tensor, std: torch.Tensor) -> None:
-        """Accepted for interface uniformity; CV does not use it."""
+        """Accepted for interface uniformity; a kinematic baseline does not use it."""
         mean, std = check_stats(mean, std, int(self.in_mean.numel()))
         self.in_mean.copy_(mean)
         self.in_std.copy_(std)
 
+    def extrapolate(self, batch: Batch) -> torch.Tensor:
+        """(B, 25, 2) the motion model's positions about O, metres."""
+        if self.method == "speed":
+            return speed_extrapolation_xy(batch.ego_speed, batch.ego_heading, self.t)
+        if self.method == "ca":
+            return constant_acceleration_xy(batch.hist_xy, self.t, self.weights)
+        return constant_velocity_xy(batch.hist_xy, self.t, self.weights)
+
     def forward(self, batch: Batch, modes: str = "true") -> Prediction:
         if modes not in ("true", "all"):
             raise ValueError(f"modes must be one of ('true', 'all'), got {modes!r}")
-        mean = constant_velocity_xy(batch.hist_xy, self.t, self.cv_weights)  # (B, 25, 2)
+        mean = self.extrapolate(batch)  # (B, 25, 2)
         b = mean.shape[0]
         tril = torch.diag_embed(self.sigma).to(mean.dtype).expand(b, -1, -1, -1)  # (B, 25, 2, 2)
         return Prediction("cartesian", mean.unsqueeze(1), tril.unsqueeze(1), mean.new_zeros(b, 1))

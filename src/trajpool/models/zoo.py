@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import asdict, replace
 
 from trajpool.models.backbone import TrajectoryModel
-from trajpool.models.baselines import ConstantVelocity
+from trajpool.models.baselines import Kinematic
 from trajpool.models.config import POOLING_FIELDS, ModelConfig, Neighbourhood
 from trajpool.models.pooling import pooling_options
 from trajpool.models.protocol import TrajectoryPredictor
@@ -67,7 +67,7 @@ def vlstm(config: ModelConfig) -> TrajectoryPredictor:
     return _build("vlstm", "none", "cartesian", config)
 
 
-def _kinematic(name: str, config: ModelConfig, method: str) -> ConstantVelocity:
+def _kinematic(name: str, config: ModelConfig, motion: str) -> Kinematic:
     """A kinematic baseline: no architecture, so no ``model_args`` but the neighbourhood (and maneuvers off)."""
     given = [k for k, v in asdict(config).items()
              if k != "neighbourhood" and v != getattr(ModelConfig(), k) and not (k == "maneuvers" and v is False)]
@@ -75,7 +75,7 @@ def _kinematic(name: str, config: ModelConfig, method: str) -> ConstantVelocity:
         raise ValueError(f"model {name!r} is a kinematic baseline with no architecture; it takes no "
                          f"{', '.join('model_args.' + k for k in given)}")
     neighbourhood: Neighbourhood = config.neighbourhood or "distance"
-    model = ConstantVelocity(name=name, neighbourhood=neighbourhood, method=method)
+    model = Kinematic(name=name, neighbourhood=neighbourhood, motion=motion)
     model.config = replace(config, neighbourhood=neighbourhood, maneuvers=False)
     return model
 
@@ -91,3 +91,19 @@ def cv_raw(config: ModelConfig) -> TrajectoryPredictor:
     """Constant velocity of the last two raw history points (0.2 s apart): the stronger floor on
     noise-free tracks, where any filter's lag costs more than the noise it removes."""
     return _kinematic("cv_raw", config, "two_point")
+
+
+@MODELS.register("cv_speed")
+def cv_speed(config: ModelConfig) -> TrajectoryPredictor:
+    """The recorded speed at t along the heading at t: exactly the extrapolation that the speed-anchored
+    models of trajpool's recipe correct, so their gain over it is what the network adds."""
+    return _kinematic("cv_speed", config, "speed")
+
+
+@MODELS.register("ca")
+def ca(config: ModelConfig) -> TrajectoryPredictor:
+    """Constant acceleration from a Kalman filter over the history; along the road the speed stops at 0."""
+    return _kinematic("ca", config, "ca")
+
+
+PHYSICS_BASELINES = ("cv", "cv_raw", "cv_speed", "ca")  # every table names the strongest of them
