@@ -34,7 +34,9 @@ from trajpool.errors import CheckpointError, TrajpoolError
 from trajpool.features import model_features
 from trajpool.features.frames import from_moving, longitudinal_speed
 from trajpool.features.representations import representation
+from trajpool.io import atomic_path
 from trajpool.models.protocol import TrajectoryPredictor
+from trajpool.train.run import open_run
 
 if TYPE_CHECKING:
     from trajpool.train.run import Run
@@ -152,8 +154,6 @@ def example_inputs(model: TrajectoryPredictor, batch: int = 4, neighbours: int =
 def export_model(model: TrajectoryPredictor, fmt: str, out: str | Path, frame: str = "fixed") -> Path:
     """Write ``model`` as TorchScript (``.pt``) or ONNX (``.onnx``) to ``out``; returns the path.
     ``frame``: the frame of the features it was trained on (``FeatureConfig.frame``)."""
-    from trajpool.io import atomic_path
-
     if fmt not in FORMATS:
         raise TrajpoolError(f"unknown export format {fmt!r}; valid: {', '.join(FORMATS)}")
     out = Path(out)
@@ -193,8 +193,6 @@ def _export_onnx(wrapper: nn.Module, example: tuple[torch.Tensor, ...], path: Pa
 
 def export_checkpoint(checkpoint: str | Path, fmt: str, out: str | Path | None = None) -> Path:
     """A run folder or checkpoint → exported file (default: beside it, ``<model>.pt`` / ``<model>.onnx``)."""
-    from trajpool.train.run import open_run
-
     return export_run(open_run(checkpoint), fmt, out)
 
 

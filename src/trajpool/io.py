@@ -108,7 +108,7 @@ def read_jsonl(path: str | Path) -> list[dict[str, Any]]:
 def load_torch(path: str | Path, map_location: Any = "cpu") -> Any:
     """What ``torch.save`` wrote to ``path``, loaded with ``weights_only=True`` (tensors and plain Python
     only: a pickle that would run code is refused); CheckpointError when missing or unreadable."""
-    import torch
+    import torch  # here, not at import: prepare and simulate, torch-free, write through this module
 
     path = Path(path)
     if not path.is_file():

@@ -15,11 +15,20 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
 
 from trajpool.constants import FUT_LEN, HIST_FRAMES, LAT_NAMES, LON_NAMES, MODEL_DT
+from trajpool.data.batch import BatchAssembler
+from trajpool.data.cleaning import clean
+from trajpool.data.dataset import Dataset
+from trajpool.data.readers import read_tracks
 from trajpool.data.tracks import COLUMNS, RecordingInfo, TrackTable, lane_roles_for, normalise_location
 from trajpool.errors import InputError
+from trajpool.evaluate.evaluate import predictions
 from trajpool.features import FeatureConfig
+from trajpool.io import atomic_path, write_json_atomic
+from trajpool.train.run import load_ensemble, open_run
 
 if TYPE_CHECKING:
     from trajpool.models.protocol import PredictingModule, TrajectoryPredictor
@@ -33,8 +42,6 @@ DEFAULTS = {"recording": 0, "accel": 0.0, "length": 4.5, "width": 1.8, "vclass":
 def load_inference_model(path: str | Path) -> tuple[TrajectoryPredictor, dict[str, Any], Path]:
     """(model in eval mode, feature settings, checkpoint file) of a run folder (its ``best.pt``) or a
     checkpoint: ``trajpool.train.run.open_run``, which refuses settings that do not fit the model."""
-    from trajpool.train.run import open_run
-
     run = open_run(path)
     return run.model, asdict(run.features), run.checkpoint
 
@@ -166,15 +173,10 @@ class PredictionResult:
 
     def write(self, path: str | Path) -> Path:
         """``.json`` (nested) or ``.parquet`` (long format), written atomically."""
-        from trajpool.io import atomic_path, write_json_atomic
-
         path = Path(path)
         if path.suffix == ".json":
             write_json_atomic(path, self.to_json())
         elif path.suffix == ".parquet":
-            import pyarrow as pa
-            import pyarrow.parquet as pq
-
             table = pa.table(self.to_columns())
             table = table.replace_schema_metadata({"model": self.model, "units": "m, m^2, s"})
             with atomic_path(path) as tmp:
@@ -203,8 +205,6 @@ class Predictor:
                         bf16: bool = False) -> "Predictor":
         """The model of a run folder or checkpoint ``path``; several: their ensemble (``models.ensemble``)."""
         if not isinstance(path, (str, Path)) and len(path) > 1:
-            from trajpool.train.run import load_ensemble
-
             ensemble, fc, _ = load_ensemble([str(p) for p in path])
             return cls(ensemble, asdict(fc), batch_size=batch_size, bf16=bf16)
         model, features, _ = load_inference_model(path if isinstance(path, (str, Path)) else path[0])
@@ -217,11 +217,6 @@ class Predictor:
         ``tracks``: a TrackTable, a pandas DataFrame or a dict of arrays (see ``as_track_table``). A vehicle
         needs 3 s of history at t; pairs without it are skipped with a warning.
         """
-        from trajpool.data.batch import BatchAssembler
-        from trajpool.data.cleaning import clean
-        from trajpool.data.dataset import Dataset
-        from trajpool.evaluate.evaluate import predictions
-
         table, report = clean(as_track_table(tracks, location))
         log.debug("cleaning: %s", report)
         triples = self._samples(table, at, vehicles)
@@ -280,8 +275,6 @@ def predict_file(checkpoint: str | Path | Sequence[str | Path], tracks_path: str
                  vehicles=None, fmt: str | None = None, location: str | None = None,
                  bf16: bool = False) -> PredictionResult:
     """Read a track file with the data layer, predict, write ``out`` (.json or .parquet)."""
-    from trajpool.data.readers import read_tracks
-
     out = Path(out)
     if out.suffix not in (".json", ".parquet"):
         raise InputError(out, "output must end in .json or .parquet")

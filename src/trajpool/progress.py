@@ -55,6 +55,7 @@ def _bar_opened() -> None:
     _bars_open += 1
     if _bars_open == 1:
         try:
+            # tqdm here, not at import: the cli imports this module, and trajpool --help stays fast
             from tqdm.contrib.logging import logging_redirect_tqdm
         except ImportError:  # pragma: no cover - tqdm before 4.60
             return
@@ -112,7 +113,7 @@ class Progress:
         self.closed = False
         self.bar = None
         if self.enabled and on_terminal():
-            from tqdm import tqdm
+            from tqdm import tqdm  # here, not at import: the cli imports this module (trajpool --help stays fast)
 
             self.bar = tqdm(total=total, initial=initial, desc=desc, unit=unit, unit_scale=unit_scale,
                             dynamic_ncols=True, leave=False)

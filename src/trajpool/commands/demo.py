@@ -15,11 +15,16 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import shutil
+import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
+
+from trajpool.errors import InputError, TrajpoolError
 
 if TYPE_CHECKING:
     from trajpool.data.build import SplitMethod
@@ -98,6 +103,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def _simulate_scene(scene: str, seed: int, minutes: float, sim_dir: Path, demand_scale: float = 1.0,
                     lc_model: str = "sl2015") -> Path:
     """The NGSIM text file of one scene, simulated unless a file with the same options exists."""
+    # heavy imports when the command runs (trajpool --help stays fast)
     from trajpool.sim.run import lane_change_duration
     from trajpool.sim.simulate import output_stem, simulate
 
@@ -133,10 +139,10 @@ def _cross_sets(budget: Budget, out: Path) -> list[Path]:
 def _prepare(files: list[Path], data_dir: Path, split: SplitMethod = "vehicle") -> Path:
     """The dataset of ``files``: reused when it was made by the current data versions with the same
     split from the files as they are now, else rebuilt."""
+    # heavy imports when the command runs (trajpool --help stays fast)
     from trajpool.data.build import PrepareConfig
     from trajpool.data.dataset import open_dataset
     from trajpool.data.prepare import prepare
-    from trajpool.errors import InputError
 
     if (data_dir / "meta.json").exists():
         try:
@@ -156,6 +162,7 @@ def _prepare(files: list[Path], data_dir: Path, split: SplitMethod = "vehicle") 
 def benchmark_spec(data: Path, out: Path, budget: Budget, test_data: tuple[Path, ...] = ()):
     """The benchmark of the demo's budget; the demo owns its folders, so stale runs are retrained. With
     several seeds it also evaluates each variant's seeds as one deep ensemble (``--ensemble``)."""
+    # heavy imports when the command runs (trajpool --help stays fast)
     from trajpool.benchmark import BenchmarkSpec
 
     seeds = budget.train_seeds
@@ -172,6 +179,7 @@ def headline(bench: Path) -> str:
     for name in ("table2.md", "tables.md"):
         if (bench / name).exists():
             return (bench / name).read_text()
+    # heavy imports when the command runs (trajpool --help stays fast)
     from trajpool.report.build import discover, rmse_table
 
     runs, _ = discover(bench)
@@ -183,10 +191,6 @@ def headline(bench: Path) -> str:
 
 def screenshot(html: Path, png: Path) -> Path | None:
     """A PNG of the report's first screen by headless Chromium, when installed (for the README)."""
-    import shutil
-    import subprocess
-    import tempfile
-
     browser = shutil.which("chromium") or shutil.which("chromium-browser")
     if browser is None:
         return None
@@ -206,8 +210,6 @@ def screenshot(html: Path, png: Path) -> Path | None:
 def budget_from_args(args: argparse.Namespace) -> Budget:
     """The budget of ``--quick`` / ``--benchmark`` / the default, with the command line's overrides;
     checked before anything is simulated."""
-    from trajpool.errors import TrajpoolError
-
     base = QUICK if args.quick else BENCHMARK if args.benchmark else FULL
     stride = base.stride if args.stride is None else args.stride
     if stride < 1:
@@ -217,6 +219,7 @@ def budget_from_args(args: argparse.Namespace) -> Budget:
 
 
 def run(args: argparse.Namespace) -> int:
+    # heavy imports when the command runs (trajpool --help stays fast)
     from trajpool.benchmark import run_benchmark
     from trajpool.recipes import find_recipe
     from trajpool.report.build import write_report

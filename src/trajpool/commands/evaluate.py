@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 from trajpool.errors import TrajpoolError
 from trajpool.formatting import fmt
+from trajpool.io import write_json_atomic
 
 if TYPE_CHECKING:
     from trajpool.models.ensemble import Ensemble
@@ -55,14 +56,13 @@ def load_target(target: str | list[str]) -> Target:
     """The model, its feature settings, a description and its training record for a run folder,
     checkpoint or untrained model name; for several run folders or checkpoints, their ensemble (its
     training record is the members' list)."""
+    # heavy imports when the command runs (trajpool --help stays fast)
     from trajpool.models import MODELS, create_model
-    from trajpool.train.run import open_run
+    from trajpool.train.run import load_ensemble, open_run
 
     if isinstance(target, list):
         if len(target) == 1:
             return load_target(target[0])
-        from trajpool.train.run import load_ensemble
-
         ensemble, features, runs = load_ensemble(target)
         return Target(ensemble, features, ", ".join(str(r.checkpoint) for r in runs),
                       {"members": [r.training for r in runs]})
@@ -81,6 +81,7 @@ def training_warnings(model: TrajectoryPredictor | Ensemble, training: dict[str,
     """A warning when the model learns maneuvers or its uncertainty in the NLL phase and that phase never
     ran (``nll_phase_ran`` false, or unrecorded and the checkpoint is from the MSE phase); for an
     ensemble, one per member that never ran it."""
+    # heavy imports when the command runs (trajpool --help stays fast)
     from trajpool.models.ensemble import Ensemble
 
     if isinstance(model, Ensemble) and training is not None:
@@ -155,9 +156,9 @@ def maneuver_lines(metrics: dict[str, Any] | None) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
+    # heavy imports when the command runs (trajpool --help stays fast)
     from trajpool.data.dataset import open_dataset, require_current
     from trajpool.evaluate.evaluate import evaluate_model
-    from trajpool.io import write_json_atomic
 
     if args.stride < 1:
         raise TrajpoolError("--stride must be ≥ 1")

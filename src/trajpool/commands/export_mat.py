@@ -23,6 +23,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # heavy imports when the command runs (trajpool --help stays fast)
     from trajpool.data.dataset import open_dataset
     from trajpool.data.writers import write_deo_mat
 

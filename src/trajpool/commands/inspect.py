@@ -6,6 +6,9 @@ from __future__ import annotations
 import argparse
 import json
 
+from trajpool.commands.prepare import describe_lon_rule
+from trajpool.versions import DATA_VERSIONS, describe_stale
+
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", metavar="DATASET", help="a folder written by `trajpool prepare`")
@@ -18,8 +21,6 @@ def format_table(s: dict) -> str:
     width = 24
     for key, value in s.items():
         if key == "lon_rule":
-            from trajpool.commands.prepare import describe_lon_rule
-
             lines.append(f"{key:<{width}} {describe_lon_rule(value)}")
         elif key == "events":  # split → class → vehicles
             lines.append(f"{key}: (vehicles with a lane change of each class)")
@@ -38,6 +39,7 @@ def format_table(s: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    # heavy imports when the command runs (trajpool --help stays fast)
     from trajpool.data.dataset import open_dataset
 
     ds = open_dataset(args.dataset)
@@ -52,8 +54,6 @@ def run(args: argparse.Namespace) -> int:
         print(format_table(summary))
         print(f"{'versions':<24} {describe_versions(versions)}")
         if stale:
-            from trajpool.versions import DATA_VERSIONS, describe_stale
-
             print(f"STALE: made by other data versions ({describe_stale(versions, DATA_VERSIONS)}); "
                   f"rebuild with: {ds.rebuild_command()}")
     return 0

@@ -13,6 +13,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def describe() -> list[dict[str, object]]:
     """One entry per registered model, built with its defaults."""
+    # heavy imports when the command runs (trajpool --help stays fast)
     from trajpool.models import MODELS, create_model
 
     rows = []

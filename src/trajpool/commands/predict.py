@@ -33,11 +33,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # heavy imports when the command runs (trajpool --help stays fast)
+    import torch
+
     from trajpool.predict import predict_file
 
     if args.threads is not None:
-        import torch
-
         torch.set_num_threads(max(1, args.threads))
     at = _ints(args.at, "at") if args.at is not None else None
     vehicles = _ints(args.vehicles, "vehicles") if args.vehicles is not None else None

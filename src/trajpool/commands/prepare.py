@@ -7,14 +7,15 @@ new one is complete), so the command a stale dataset's error message prints rebu
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 from trajpool.cli import accept_overrides
+from trajpool.config import load_config
 from trajpool.errors import InputError
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    import dataclasses
-
+    # the data stage (numpy) once this command is chosen: inspect imports this module, its --help stays fast
     from trajpool.data.build import PrepareConfig
 
     keys = ", ".join(f"{f.name}={f.default}" for f in dataclasses.fields(PrepareConfig))
@@ -36,7 +37,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from trajpool.config import load_config
+    # heavy imports when the command runs (trajpool --help stays fast)
     from trajpool.data.build import PrepareConfig
     from trajpool.data.dataset import open_dataset
     from trajpool.data.prepare import prepare

@@ -15,6 +15,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # heavy imports when the command runs (trajpool --help stays fast)
     from trajpool.data.readers import read_tracks
     from trajpool.sim.realism import format_summary, summarise
 

@@ -19,6 +19,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # heavy imports when the command runs (trajpool --help stays fast)
     from trajpool.report.build import write_report
 
     path = write_report(args.folder, args.out, data=args.data, scenes=not args.no_scenes,

@@ -33,6 +33,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # heavy imports when the command runs (trajpool --help stays fast)
     from trajpool.sim.simulate import simulate
 
     result = simulate(args.scene, args.out, minutes=args.minutes, seed=args.seed, demand_scale=args.demand_scale,

@@ -16,6 +16,7 @@ from trajpool.cli import accept_overrides
 from trajpool.errors import TrajpoolError
 from trajpool.models import MODELS
 from trajpool.recipes import DEFAULT, Recipe, find_recipe
+from trajpool.train import train
 from trajpool.train.config import TrainConfig, load_train_config, split_epochs
 
 
@@ -99,8 +100,6 @@ def build_config(args: argparse.Namespace) -> TrainConfig:
 
 
 def run(args: argparse.Namespace) -> int:
-    from trajpool.train import train
-
     if args.resume:
         if args.data or args.model or args.recipe or args.config or args.overrides or args.epochs:
             raise TrajpoolError("--resume continues a run with its saved config; only --max-steps may be given")

@@ -76,7 +76,7 @@ def write_deo_mat(dataset: Any, out_dir: str | Path, layout: str = "deo", compre
     (so the reference loader finds every neighbour). ``compress``: zlib, as MATLAB's default -v7
     files (about half the write time at NGSIM scale). Returns the paths written.
     """
-    import scipy.io
+    import scipy.io  # here, not at import: ~0.2 s, and simulate imports this module for the NGSIM text writer
 
     if layout not in LAYOUT_COLUMNS:
         raise InputError(layout, f"unknown layout {layout!r}; expected one of {', '.join(LAYOUT_COLUMNS)}")

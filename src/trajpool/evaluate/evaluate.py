@@ -22,19 +22,23 @@ the reweighted ones). ``rmse_ci`` is a 95 % vehicle
 from __future__ import annotations
 
 import logging
-from dataclasses import fields
+from dataclasses import fields, replace
 from typing import TYPE_CHECKING, Any, Callable, Iterator, Literal, overload
 
 import numpy as np
 import torch
 
+from trajpool.data.batch import BatchAssembler
+from trajpool.evaluate.bootstrap import LEVEL, interval_json, rmse_cis
 from trajpool.evaluate.maneuvers import maneuver_metrics
 from trajpool.evaluate.metrics import HORIZONS, SubsetSums, keep_class_weights, squared_error, summarise
 from trajpool.evaluate.sample_metrics import SAMPLE_METRICS
 from trajpool.evaluate.samples import SUBSETS, SampleErrors, split_class_counts, stratified_indices, vehicle_ids
 from trajpool.features import feature_config_for
+from trajpool.models.losses import nll_xy
 from trajpool.progress import Progress
 from trajpool.runtime import CpuShare, autocast, keep_freed_memory
+from trajpool.versions import all_versions
 
 if TYPE_CHECKING:
     from trajpool.data.batch_types import Batch
@@ -102,8 +106,6 @@ def accumulate(model: PredictingModule, assembler: Callable, indices: np.ndarray
     (B, 8) float32 rows of ``maneuver_rows`` (split them with ``maneuver_fields``); nothing otherwise.
     ``progress``: passed to ``predictions`` (off for validation).
     """
-    from trajpool.models.losses import nll_xy
-
     device = torch.device(device)
     if device.type == "cpu":  # each batch's 9-mode buffers reused, not faulted in again (+5-10 % here)
         keep_freed_memory()
@@ -154,8 +156,6 @@ def maneuver_fields(parts: list[np.ndarray], n: int) -> dict[str, np.ndarray]:
 
 def _float(pred):
     """A Prediction with float32 tensors (after autocast); unchanged when already float32."""
-    from dataclasses import replace
-
     changes = {f.name: getattr(pred, f.name).float() for f in fields(pred)
                if isinstance(getattr(pred, f.name), torch.Tensor) and getattr(pred, f.name).is_floating_point()
                and getattr(pred, f.name).dtype != torch.float32}
@@ -182,8 +182,6 @@ def evaluate_model(model: PredictingModule, dataset, split: str = "test", horizo
                    return_errors: bool = False) -> dict[str, Any] | tuple[dict[str, Any], SampleErrors]:
     """Metrics of ``model`` on ``split`` (keep samples thinned by ``stride``): the result object, and with
     ``return_errors`` also its ``SampleErrors`` (for paired comparisons, seeds and tables)."""
-    from trajpool.data.batch import BatchAssembler
-
     if horizon not in HORIZONS:
         raise ValueError(f"unknown horizon {horizon!r}; valid: {', '.join(HORIZONS)}")
     if bootstrap < 0:
@@ -227,18 +225,9 @@ def add_sample_counts(result: dict[str, Any], errors: SampleErrors) -> None:
 
 def add_intervals(result: dict[str, Any], errors: SampleErrors, n_boot: int, seed: int) -> None:
     """Per subset ``rmse_ci`` (vehicle bootstrap of the keep-weighted RMSE) and the method in ``bootstrap``."""
-    from trajpool.evaluate.bootstrap import LEVEL, interval_json, rmse_cis
-
     cis = rmse_cis(errors, result["horizon"], n_boot, seed)
     for name in SUBSETS:
         entry = result["subsets"][name]
         entry["rmse_ci"] = interval_json(cis[name], entry["rmse"])
     result["bootstrap"] = {"resamples": int(n_boot), "seed": int(seed), "level": LEVEL, "unit": "vehicle",
                            "interval": "percentile"}
-
-
-def all_versions() -> dict[str, dict[str, int]]:
-    """What shaped this result (``trajpool.versions``), recorded in every result object."""
-    from trajpool.versions import all_versions as versions
-
-    return versions()

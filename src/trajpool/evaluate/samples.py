@@ -24,6 +24,8 @@ from typing import Any
 import numpy as np
 
 from trajpool.constants import CLASS_NAMES, FUT_LEN, LAT_NAMES, LON_NAMES
+from trajpool.data.dataset import vehicle_keys
+from trajpool.io import atomic_path
 
 KEEP = CLASS_NAMES.index("keep")
 SUBSETS = ("overall",) + CLASS_NAMES  # the order of the result's "subsets"
@@ -60,9 +62,7 @@ def stratified_indices(dataset, split: str, stride: int = 1) -> tuple[np.ndarray
 
 
 def vehicle_ids(dataset, indices: np.ndarray) -> np.ndarray:
-    """(n,) int64 id of each sample's vehicle (``store.vehicle_keys``): stable across evaluations."""
-    from trajpool.data.dataset import vehicle_keys
-
+    """(n,) int64 id of each sample's vehicle (``data.dataset.vehicle_keys``): stable across evaluations."""
     keys = dataset.sample_keys(np.asarray(indices, dtype=np.int64))
     return vehicle_keys(keys["recording"], keys["vehicle"])
 
@@ -175,8 +175,6 @@ class SampleErrors:
 
     def save(self, path: str | Path) -> Path:
         """Write a compressed ``.npz`` (plain arrays, no pickles), atomically; returns the path."""
-        from trajpool.io import atomic_path
-
         path = Path(path)
         arrays: dict[str, Any] = {"format": np.array(FORMAT), "format_version": np.array(FORMAT_VERSION),
                                   "index": self.index, "cls": self.cls, "group": self.group, "sq_err": self.sq_err,

@@ -22,11 +22,14 @@ import io
 import json
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 
+from trajpool.evaluate.bootstrap import paired_difference_ci
 from trajpool.formatting import DASH, fmt
+from trajpool.io import write_json_atomic, write_text_atomic
 
 DISPLAY = {"slstm": "S-LSTM", "csp": "CSP", "sgan": "S-GAN", "polar": "Polar", "polar_vr": "Polar-Vr",
            "vlstm": "V-LSTM", "cv": "CV", "cv_raw": "CV (2-point)", "cv_speed": "CV (speed at t)",
@@ -75,8 +78,6 @@ class Group:
     def difference_ci(self, a: int, b: int) -> np.ndarray:
         """(5, 2) paired interval of RMSE(column a) − RMSE(column b); NaN without both columns' errors."""
         if (a, b) not in self._diffs:
-            from trajpool.evaluate.bootstrap import paired_difference_ci
-
             ea, eb = (self.errors or [None] * len(self.columns))[a], (self.errors or [None] * len(self.columns))[b]
             self._diffs[(a, b)] = (np.full((len(HORIZON_ROWS), 2), np.nan) if ea is None or eb is None else
                                    paired_difference_ci(ea, eb, self.subset, self.horizon, self.n_boot, self.seed))
@@ -314,10 +315,6 @@ def to_json(t: Table) -> dict[str, Any]:
 
 def write_tables(tables: list[Table], out_dir) -> list[str]:
     """``<name>.md/.csv/.json/.tex`` per table plus ``tables.md`` with all of them; returns file names."""
-    from pathlib import Path
-
-    from trajpool.io import write_json_atomic, write_text_atomic
-
     out_dir = Path(out_dir)
     written = []
     for t in tables:

@@ -16,7 +16,7 @@ from typing import Any, ClassVar, Literal, Mapping
 from trajpool.constants import D_LAT, D_LON
 from trajpool.features.frames import FRAMES, Frame
 from trajpool.features.representations import REPRESENTATION_NAMES, Representation, representation
-from trajpool.removed import FEATURE_REMOVED
+from trajpool.removed import FEATURE_REMOVED, check_removed
 
 RepresentationName = Literal["cartesian", "polar", "polar_vr"]
 REPRESENTATIONS: tuple[str, ...] = REPRESENTATION_NAMES
@@ -61,8 +61,6 @@ class FeatureConfig:
     def from_mapping(cls, settings: Mapping[str, Any] | None) -> "FeatureConfig":
         """From saved settings (a checkpoint's ``feature_config``): unknown keys and None values ignored;
         a removed option at a value other than its neutral one is refused (``trajpool.removed``)."""
-        from trajpool.removed import check_removed
-
         check_removed(FEATURE_REMOVED, dict(settings or {}), "features.")
         return cls(**_known(settings))
 
@@ -85,8 +83,6 @@ def feature_config_for(model: Any, stored: Mapping[str, Any] | FeatureConfig | N
     defaults; the representation, neighbourhood and lane context always the model's. (Not only
     trajpool models: evaluate_model feeds any module with a representation and neighbourhood.)"""
     if stored is not None and not isinstance(stored, FeatureConfig):
-        from trajpool.removed import check_removed
-
         check_removed(FEATURE_REMOVED, dict(stored), "features.")
     return FeatureConfig(**{**_known(stored), **model_features(model)})
 

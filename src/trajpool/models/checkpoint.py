@@ -18,6 +18,7 @@ from trajpool import __version__
 from trajpool.errors import CheckpointError
 from trajpool.io import atomic_path, load_torch
 from trajpool.models.protocol import TrajectoryPredictor
+from trajpool.models.registry import MODELS, create_model
 
 FORMAT_VERSION = 1
 
@@ -46,8 +47,6 @@ def is_model_state(obj: Any) -> bool:
 
 def model_from_state(state: dict[str, Any]) -> TrajectoryPredictor:
     """Rebuild a model from ``model_state`` output; strict: raises CheckpointError on any mismatch."""
-    from trajpool.models.registry import MODELS, create_model
-
     if not isinstance(state, dict) or state.get("format") != "trajpool-model":
         raise CheckpointError("not a trajpool model checkpoint (no 'format': 'trajpool-model' entry)")
     version = state.get("format_version")

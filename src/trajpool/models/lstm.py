@@ -29,14 +29,19 @@ o), so checkpoints keep the standard names and inference can use the fused kerne
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import logging
 import os
 import platform
+import shutil
+import sys
+import tempfile
 from functools import lru_cache
 from pathlib import Path
 from typing import Any, cast
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 from torch.autograd.function import once_differentiable
 
@@ -63,8 +68,6 @@ def _isa_tag() -> str:
 def _kernel_path() -> tuple[str, Path]:
     """The module name and the cached ``.so`` of this source, these flags, this torch, this Python and
     this CPU (``TORCH_EXTENSIONS_DIR``, else ``~/.cache/trajpool``)."""
-    import sys
-
     key = hashlib.sha1()
     for part in (FUSED_SOURCE.read_bytes(), " ".join(FUSED_CFLAGS).encode(), torch.__version__.encode(),
                  sys.version.encode(), _isa_tag().encode()):
@@ -75,8 +78,6 @@ def _kernel_path() -> tuple[str, Path]:
 
 
 def _import_kernel(name: str, path: Path) -> Any:
-    import importlib.util
-
     spec = importlib.util.spec_from_file_location(name, path)
     if spec is None or spec.loader is None:
         raise ImportError(f"cannot load {path}")
@@ -99,9 +100,7 @@ def fused_kernel() -> Any | None:
         name, path = _kernel_path()
         if path.exists():
             return _import_kernel(name, path)
-        import shutil
-        import tempfile
-
+        # here, not at import: cpp_extension takes ~1.5 s to import and only a first build needs it
         from torch.utils.cpp_extension import load
 
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -250,3 +249,38 @@ def lstm_constant_input_inference(lstm: nn.LSTM, head: nn.Linear, x: torch.Tenso
     w = head.weight.unsqueeze(0).expand(steps, -1, -1)
     raw = torch.baddbmm(head.bias.view(1, -1, 1), w, hs)  # (T, P, N), no copy of hs
     return raw.permute(2, 0, 1)
+
+
+ROW_BLOCK = 64  # rows of a block of the fixed-order weight gradient (``head_linear``)
+
+
+class _FixedOrderLinear(torch.autograd.Function):
+    """``F.linear`` whose weight and bias gradients are sums over fixed blocks of ``ROW_BLOCK`` rows (one
+    small product per block, then the blocks summed in order), an order that does not depend on the
+    thread count. Why: the output layer's weight gradient is a product with a long inner dimension
+    (P × N·25 rows @ N·25 × H), which the BLAS splits across threads, so its float32 rounding — and the
+    trained weights — depended on how many threads a run had (measured: CSP's and Polar-Vr's NLL-phase
+    gradients of ``out.weight`` differed between 1 and 2 threads from the first step; every other
+    gradient was equal)."""
+
+    @staticmethod
+    def forward(ctx: Any, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+        ctx.save_for_backward(x, weight)
+        return F.linear(x, weight, bias)
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor, torch.Tensor]:
+        x, weight = ctx.saved_tensors
+        g2, x2 = grad.reshape(-1, grad.shape[-1]), x.reshape(-1, x.shape[-1])
+        grad_x = (g2 @ weight).view_as(x) if ctx.needs_input_grad[0] else None
+        pad = (-len(g2)) % ROW_BLOCK  # zero rows add exactly nothing
+        gb = F.pad(g2, (0, 0, 0, pad)).view(-1, ROW_BLOCK, g2.shape[1])  # (blocks, R, P)
+        xb = F.pad(x2, (0, 0, 0, pad)).view(-1, ROW_BLOCK, x2.shape[1])  # (blocks, R, H)
+        grad_w = torch.bmm(gb.transpose(1, 2), xb).sum(0)  # (P, H): per block, then over blocks in order
+        return grad_x, grad_w, gb.sum(1).sum(0)
+
+
+def head_linear(x: torch.Tensor, head: nn.Linear) -> torch.Tensor:
+    """``head(x)`` with gradients in a thread-count-independent order (``_FixedOrderLinear``): the
+    output layer of CPU training."""
+    return _FixedOrderLinear.apply(x, head.weight, head.bias)

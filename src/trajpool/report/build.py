@@ -19,12 +19,15 @@ from typing import Any
 
 import numpy as np
 
+from trajpool.benchmark.layout import results_folders
 from trajpool.errors import InputError, TrajpoolError
 from trajpool.formatting import DASH, fmt
 from trajpool.io import atomic_path, read_jsonl, write_text_atomic
 from trajpool.progress import Progress
 from trajpool.report import figures as F
 from trajpool.report.html import Page, markdown_tables
+from trajpool.report.samples import scene_samples
+from trajpool.report.scene import scene_figure
 
 log = logging.getLogger(__name__)
 
@@ -377,8 +380,6 @@ def generalisation_table(root: str | Path) -> tuple[list[str], list[list[str]], 
     (``trajpool benchmark --test-data``): per model and data set the overall RMSE at 5 s (± the
     half-width of its interval) and its ratio to CV at 3 s / 5 s. Returns (header, rows, {set:
     {model: ratio at 5 s}}), or None for a folder without cross-scene sets."""
-    from trajpool.benchmark import results_folders
-
     sets = [("in distribution" if name == "test" else name, folder) for name, folder in results_folders(root).items()]
     if len(sets) < 2:
         return None
@@ -469,7 +470,6 @@ def _scenes(page: Page, emit, results: list[RunResult], data, scene_model, max_s
         log.warning("report: no dataset for scene pictures (pass --data)")
         return
     try:
-        from trajpool.report.samples import scene_samples
         picked = scene_samples(checkpoint, data_path, max_samples=max_samples)
     except TrajpoolError:
         raise
@@ -480,7 +480,6 @@ def _scenes(page: Page, emit, results: list[RunResult], data, scene_model, max_s
     page.paragraph(f"Model {run.label} ({checkpoint.name}) on the test split of {data_path}. For each maneuver "
                    "class: a typical sample (median final error) and the worst sample (largest final error). "
                    "Shaded: 1σ and 2σ ellipses at 1–5 s of the most probable modes.", cls="note")
-    from trajpool.report.scene import scene_figure
     for cls_name, pair in picked.items():
         samples = [pair["chosen"], pair["worst"]]
         titles = [f"{cls_name}: typical sample {pair['chosen'].index} (final error {pair['chosen_error']:.2f} m)",

@@ -12,6 +12,7 @@ import math
 from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
+from matplotlib import colormaps
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
@@ -38,8 +39,6 @@ def figure_png(fig: Figure, dpi: int = 100) -> bytes:
 def colour(j: int, n: int) -> Any:
     """Distinct colours for up to 60 series: tab10; tab20 above 10; tab20, tab20b and tab20c above 20
     (a benchmark with its ensembles draws 24)."""
-    from matplotlib import colormaps
-
     if n <= 10:
         return f"C{j % 10}"
     if n <= 20:

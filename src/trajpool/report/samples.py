@@ -13,7 +13,11 @@ from typing import Any
 import numpy as np
 
 from trajpool.constants import CLASS_NAMES
+from trajpool.data.batch import BatchAssembler
+from trajpool.data.dataset import open_dataset
+from trajpool.evaluate.evaluate import predictions
 from trajpool.report.scene import LANE_WIDTH, SceneSample, final_errors, pick_samples
+from trajpool.train.run import open_run
 
 log = logging.getLogger(__name__)
 
@@ -54,11 +58,6 @@ def _subset(indices: np.ndarray, cls: np.ndarray, max_samples: int) -> np.ndarra
 def scene_samples(checkpoint: str | Path, data: str | Path, split: str = "test", max_samples: int = 2048,
                   batch_size: int = 512) -> dict[str, dict[str, Any]]:
     """class name → {"chosen", "worst": SceneSample, "chosen_error", "worst_error": metres}."""
-    from trajpool.data.batch import BatchAssembler
-    from trajpool.data.dataset import open_dataset
-    from trajpool.evaluate.evaluate import predictions
-    from trajpool.train.run import open_run
-
     run = open_run(checkpoint)
     model = run.model
     dataset = open_dataset(data)

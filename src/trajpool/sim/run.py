@@ -52,7 +52,7 @@ def find_sumo() -> Sumo:
     """The ``sumo`` and ``netconvert`` binaries: from the ``eclipse-sumo`` package, $SUMO_HOME or PATH."""
     homes: list[str] = []
     try:
-        import sumo as sumo_pkg  # the eclipse-sumo wheel
+        import sumo as sumo_pkg  # an optional dependency: the eclipse-sumo wheel (the [sim] extra)
 
         homes.append(sumo_pkg.SUMO_HOME)
     except ImportError:

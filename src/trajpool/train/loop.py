@@ -34,26 +34,30 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Iterable, Iterator
+from typing import Any, Iterable, Iterator
 
 import numpy as np
 import torch
 
+from trajpool import versions
+from trajpool.data.batch import BatchAssembler
+from trajpool.data.dataset import open_dataset, require_current
 from trajpool.errors import TrajpoolError
 from trajpool.evaluate.evaluate import accumulate
 from trajpool.evaluate.metrics import finite_or_none, summarise
 from trajpool.formatting import fmt
 from trajpool.io import read_jsonl, write_json_atomic, write_text_atomic
-from trajpool.models import losses
+from trajpool.models import create_model, losses
+from trajpool.models.checkpoint import model_from_state, model_state
+from trajpool.models.normalization import feature_stats
+from trajpool.models.protocol import TrajectoryPredictor, as_module
 from trajpool.progress import StepProgress
 from trajpool.runtime import CpuShare, autocast, available_cpus, configure_cpu
+from trajpool.runtime_checks import check_output_dir, checkpoint_bytes
 from trajpool.train import distributed as D
 from trajpool.train.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from trajpool.train.config import TrainConfig, to_toml
 from trajpool.train.state import LoopState, end_of_epoch, phases_run, take_best
-
-if TYPE_CHECKING:
-    from trajpool.models.protocol import TrajectoryPredictor
 
 log = logging.getLogger(__name__)
 
@@ -81,8 +85,6 @@ def run_versions(ckpt: dict[str, Any] | None, dataset) -> dict[str, Any]:
     """``{"versions", "dataset_versions"}`` the run records: the code's and its dataset's now, or on a
     resume those the run started with (None when it predates versioning), so that a run shaped by two
     versions never reads as current."""
-    from trajpool import versions
-
     now = {"versions": versions.all_versions()["code"], "dataset_versions": dataset.meta.get("versions")}
     if ckpt is None:
         return now
@@ -111,8 +113,6 @@ def prefetched(fn, items: Iterable, enabled: bool) -> Iterator:
 
 
 def build_model(cfg: TrainConfig) -> TrajectoryPredictor:
-    from trajpool.models import create_model
-
     try:
         return create_model(cfg.model, cfg.model_args)
     except (KeyError, TypeError, ValueError) as exc:
@@ -209,8 +209,6 @@ class TrainData:
 def load_data(cfg: TrainConfig, ckpt: dict[str, Any] | None, info: D.DistInfo) -> TrainData:
     """The dataset (refused when older code prepared it), its training and validation indices, the
     class weights (those of the checkpoint on a resume) and the loss options."""
-    from trajpool.data.dataset import open_dataset, require_current
-
     dataset = open_dataset(cfg.data)
     require_current(dataset)  # labels or inputs of older code never train a model that looks current
     train_idx = dataset.split_indices("train", cfg.stride)
@@ -226,8 +224,6 @@ def load_data(cfg: TrainConfig, ckpt: dict[str, Any] | None, info: D.DistInfo) -
 def make_model(cfg: TrainConfig, ckpt: dict[str, Any] | None) -> TrajectoryPredictor:
     """The checkpoint's model on a resume, else a new one (initialised after the seed); refused when
     it has nothing to train."""
-    from trajpool.models.checkpoint import model_from_state
-
     model = model_from_state(ckpt["model"]) if ckpt is not None else build_model(cfg)
     if not model.trainable:
         raise TrajpoolError(f"model {cfg.model!r} has nothing to train; evaluate it with "
@@ -237,8 +233,6 @@ def make_model(cfg: TrainConfig, ckpt: dict[str, Any] | None) -> TrajectoryPredi
 
 def normalise(model: TrajectoryPredictor, assembler, train_idx: np.ndarray, cfg: TrainConfig) -> None:
     """The model's input normalisation, from ``norm_samples`` training samples (a fresh run's only)."""
-    from trajpool.models.normalization import feature_stats
-
     pick = np.random.default_rng([cfg.seed, 2**31]).permutation(len(train_idx))[:cfg.norm_samples]
     batch = assembler(np.sort(train_idx[pick]))
     model.set_normalization(*feature_stats(batch))
@@ -246,8 +240,6 @@ def normalise(model: TrajectoryPredictor, assembler, train_idx: np.ndarray, cfg:
 
 def parallel(model: TrajectoryPredictor, info: D.DistInfo, device: torch.device) -> torch.nn.Module:
     """What the training steps call: ``model`` in DistributedDataParallel over several processes."""
-    from trajpool.models.protocol import as_module
-
     module = as_module(model)
     if not info.enabled:
         return module
@@ -294,8 +286,6 @@ class Training:
     def prepare_folder(self, ckpt: dict[str, Any] | None) -> None:
         """The run folder before any work (main process): room for two checkpoints, metrics.jsonl as
         ``last.pt`` left it (a fresh run's removed), config.toml and config.json."""
-        from trajpool.runtime_checks import check_output_dir, checkpoint_bytes
-
         if not self.info.is_main:
             return
         cfg, out, metrics_path = self.cfg, self.out, self.metrics_path
@@ -445,8 +435,6 @@ class Training:
 
     def checkpoint(self, **extra: Any) -> dict[str, Any]:
         """The run checkpoint of where training stands (``extra`` replaces or adds entries)."""
-        from trajpool.models.checkpoint import model_state
-
         metrics_bytes = self.metrics_path.stat().st_size if self.metrics_path.exists() else 0  # resume truncates to it
         return {"model": model_state(self.raw_model), "optimizer": self.optimizer.state_dict(), "scheduler": None,
                 **self.state.to_checkpoint(), "config": asdict(self.cfg), "feature_config": asdict(self.cfg.features),
@@ -485,7 +473,6 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
     """Train one model; returns the run folder (config.toml/json, metrics.jsonl, best.pt, last.pt,
     summary.json). ``resume``: a run folder whose ``last.pt`` is continued (its saved config is used,
     except ``max_steps``, which is taken from ``config``)."""
-    from trajpool.data.batch import BatchAssembler
     cfg, ckpt, info = configure(config, resume)
     if ckpt is not None and ckpt.get("done"):
         log.info("%s: the run has already finished; nothing to resume", cfg.out)

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
 import numpy as np
+import pyarrow as pa
 
 from trajpool.data.readers.base import GZIP_MAGIC, READERS, Reader, head_bytes, read_bytes
 from trajpool.data.readers.deo_mat import DeoMatReader
@@ -86,10 +87,8 @@ def _release_arrow_memory() -> None:
     """Hand pyarrow's freed parse buffers back to the OS: its allocator keeps them (~4× the file size)
     and NumPy, which cleaning and the store use next, cannot reuse them, so they add to prepare's peak."""
     try:
-        import pyarrow as pa
-
         pa.default_memory_pool().release_unused()
-    except (ImportError, AttributeError):  # pragma: no cover - older pyarrow
+    except AttributeError:  # pragma: no cover - older pyarrow
         pass
 
 

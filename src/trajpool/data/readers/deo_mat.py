@@ -82,7 +82,7 @@ def _split_of(path: Path) -> str | None:
 # ---- loading one file ---------------------------------------------------------------------------
 
 def _loadmat(path: Path) -> dict[str, Any]:
-    import scipy.io
+    import scipy.io  # here, not at import: ~0.2 s, and only .mat files need it (prepare imports every reader)
 
     if not path.exists():
         raise InputError(path, "file not found")
@@ -102,7 +102,7 @@ def _loadmat(path: Path) -> dict[str, Any]:
 def _load_v73(path: Path) -> dict[str, Any]:
     """MATLAB v7.3 files are HDF5: readable with h5py when it is installed."""
     try:
-        import h5py
+        import h5py  # an optional dependency
     except ImportError:
         raise InputError(path, "MATLAB v7.3 (HDF5) .mat file: reading it needs h5py, which is not "
                                "installed (pip install h5py), or re-save it in MATLAB with save(..., '-v7')") from None

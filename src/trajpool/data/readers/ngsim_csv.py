@@ -20,6 +20,7 @@ import datetime as _dt
 import logging
 from dataclasses import dataclass
 from pathlib import Path
+from zoneinfo import ZoneInfo
 
 import numpy as np
 import pyarrow as pa
@@ -148,8 +149,6 @@ def _hhmm(ms: float, location: str | None) -> str:
     """Local clock time of epoch milliseconds, rounded to 5 minutes, as HHMM."""
     tz: _dt.tzinfo = _dt.timezone.utc
     try:
-        from zoneinfo import ZoneInfo
-
         tz = ZoneInfo(TIME_ZONES.get(location or "", "UTC"))
     except Exception:  # noqa: BLE001 - no tz database: UTC names are still unique
         pass
