@@ -1,4 +1,5 @@
-"""Causality of the whole input path (SPEC §4): every model input at t depends on frames ≤ t only.
+"""Causality of the whole input path (docs/reference.md §4, §10): every model input at t depends on
+frames ≤ t and the lane map only.
 
 Raw NGSIM columns → ``cleaning.clean`` → ``Dataset.from_tracks`` → ``BatchAssembler``: changing every
 row after t (ego and neighbours alike: x, y, speed, accel, lane) leaves every input field of the
@@ -25,6 +26,7 @@ from trajpool.data.batch_types import Batch
 from trajpool.data.cleaning import clean
 from trajpool.data.dataset import Dataset, open_dataset
 from trajpool.data.heading import centred_heading
+from trajpool.data.lanes import LaneMap, map_from_tables
 from trajpool.data.prepare import prepare
 from trajpool.data.readers import read_tracks
 from trajpool.data.writers import write_ngsim_text
@@ -35,16 +37,16 @@ from trajpool.models import MODELS, create_model
 T = scenes.T_CAUSAL
 NGSIM_NAME = "trajectories-0750am-0805am.txt"
 # every field of Batch that a model sees as input (not the targets fut/fut_xy/fut_mask, the labels or index)
-INPUT_FIELDS = ("hist", "nbr_hist", "nbr_mask", "nbr_cell", "hist_xy", "nbr_xy", "ego_speed", "ego_heading")
+# ego_context: read from the lane map (data/lanes.py), an artefact made before the drive; the map is
+# fixed here (one map for both tables), as it is in training, evaluation and predict
+INPUT_FIELDS = ("hist", "nbr_hist", "nbr_mask", "nbr_cell", "hist_xy", "nbr_xy", "ego_speed", "ego_heading",
+                "ego_context")
 TARGET_FIELDS = ("fut", "fut_mask", "fut_xy", "lat", "lon", "cls", "index", "representation")
-# inputs read from the recording's lane map (data/lanes.py: lane centres estimated from all its rows, as
-# a map is known before the drive); causal given the map: tests/test_lanes.py
-MAP_FIELDS = ("ego_context",)
 
 
 def test_input_fields_cover_the_batch():
     names = {f.name for f in Batch.__dataclass_fields__.values()}
-    assert names == set(INPUT_FIELDS) | set(TARGET_FIELDS) | set(MAP_FIELDS)
+    assert names == set(INPUT_FIELDS) | set(TARGET_FIELDS)
 
 
 def model_feature_configs() -> dict[str, FeatureConfig]:
@@ -54,11 +56,19 @@ def model_feature_configs() -> dict[str, FeatureConfig]:
 
 OPTION_CONFIGS = [FeatureConfig(rep, nbh) for rep, nbh in itertools.product(REPRESENTATIONS, ("grid", "distance"))]
 OPTION_CONFIGS += [FeatureConfig("cartesian", nbh, frame="moving") for nbh in ("grid", "distance")]
+OPTION_CONFIGS += [FeatureConfig(rep, "distance", lane_context=True) for rep in REPRESENTATIONS]
 ALL_CONFIGS = {**{f"model-{k}": v for k, v in model_feature_configs().items()},
-               **{f"{c.representation}-{c.neighbourhood}-{c.frame}": c for c in OPTION_CONFIGS}}
+               **{f"{c.representation}-{c.neighbourhood}-{c.frame}-lanes{int(c.lane_context)}": c
+                  for c in OPTION_CONFIGS}}
 
 
-def dataset_of(cols: dict[str, np.ndarray], speed_source: str = "recorded") -> Dataset:
+def scene_map(cols: dict[str, np.ndarray]) -> LaneMap:
+    """One lane map of the scene (every row before the perturbation: any fixed map will do)."""
+    table, _ = clean(scenes.to_table(cols))
+    return map_from_tables(table, "the causality scene")
+
+
+def dataset_of(cols: dict[str, np.ndarray], speed_source: str = "recorded", lane_map: LaneMap | None = None) -> Dataset:
     """The real path from raw columns: SI table, cleaning, samples/labels/neighbours/headings.
 
     The speed source is fixed: ``speed_source="auto"`` chooses it per recording from the jitter of all
@@ -68,7 +78,8 @@ def dataset_of(cols: dict[str, np.ndarray], speed_source: str = "recorded") -> D
     from trajpool.data.build import PrepareConfig
 
     table, _ = clean(scenes.to_table(cols))
-    return Dataset.from_tracks(table, PrepareConfig(speed_source=speed_source))  # type: ignore[arg-type]
+    return Dataset.from_tracks(table, PrepareConfig(speed_source=speed_source),  # type: ignore[arg-type]
+                               lane_map=lane_map)
 
 
 def samples_at(ds: Dataset, t: int) -> tuple[np.ndarray, np.ndarray]:
@@ -82,14 +93,17 @@ def samples_at(ds: Dataset, t: int) -> tuple[np.ndarray, np.ndarray]:
 def assert_inputs_equal(a: Batch, b: Batch, what: str = "") -> None:
     for name in INPUT_FIELDS:
         x, y = getattr(a, name), getattr(b, name)
+        if x is None or y is None:  # no lane context assembled
+            assert x is None and y is None, f"{what}{name}: present in one batch only"
+            continue
         assert x.dtype == y.dtype and x.shape == y.shape, \
             f"{what}{name}: {x.dtype}{tuple(x.shape)} vs {y.dtype}{tuple(y.shape)}"
         assert torch.equal(x, y), f"{what}{name} differs (max |Δ| {(x.double() - y.double()).abs().max().item():.3g})"
 
 
 def differing_inputs(a: Batch, b: Batch) -> list[str]:
-    return [n for n in INPUT_FIELDS if getattr(a, n).shape != getattr(b, n).shape
-            or not torch.equal(getattr(a, n), getattr(b, n))]
+    return [n for n in INPUT_FIELDS if getattr(a, n) is not None and (getattr(a, n).shape != getattr(b, n).shape
+            or not torch.equal(getattr(a, n), getattr(b, n)))]
 
 
 @pytest.fixture(scope="module")
@@ -100,7 +114,8 @@ def scene_pair():
 
 @pytest.fixture(scope="module")
 def datasets(scene_pair):
-    return dataset_of(scene_pair[0]), dataset_of(scene_pair[1])
+    fixed = scene_map(scene_pair[0])
+    return dataset_of(scene_pair[0], lane_map=fixed), dataset_of(scene_pair[1], lane_map=fixed)
 
 
 def test_the_scene_exercises_what_it_should(scene_pair, datasets):
@@ -206,23 +221,44 @@ def prepared(tmp_path_factory, scene_pair):
     return open_dataset(prepare([full], tmp / "ds")), cut
 
 
-@pytest.mark.parametrize("name", MODELS.names())
+@pytest.mark.parametrize("name", [*MODELS.names(), "polar_vr+lanes", "csp+lanes"])
 def test_predict_on_a_table_cut_at_t_sees_the_prepared_inputs(prepared, name):
+    """``predict`` on the file cut at t, with the map the model was trained with (the dataset's), is fed
+    exactly the evaluated inputs — the lane context included."""
     from trajpool.predict import Predictor
 
     ds, cut = prepared
-    model = create_model(name)
+    model = create_model(name.split("+")[0], lane_context=True) if "+" in name else create_model(name)
     fc = feature_config_for(model)
     features = {k: getattr(fc, k)
-                for k in ("representation", "neighbourhood", "d_lat", "d_lon")}
+                for k in ("representation", "neighbourhood", "d_lat", "d_lon", "lane_context")}
     recorder = Recorder(model)
-    pred = Predictor(recorder, features).predict(read_tracks([cut]), at=T)
+    pred = Predictor(recorder, features, lane_map=ds.lane_map).predict(read_tracks([cut]), at=T)
     assert pred.vehicle.tolist() == [10, 11, 12, 13, 14, 15, 16, 18] and len(recorder.batches) == 1
     served = recorder.batches[0]
     k = ds.sample_keys()
     order = [int(np.flatnonzero((k["vehicle"] == v) & (k["frame"] == T))[0]) for v in pred.vehicle]
     trained = BatchAssembler(ds, fc)(np.array(order))
     assert_inputs_equal(served, trained, f"{name}: ")
+    assert (served.ego_context is not None) == fc.lane_context
+
+
+def test_a_map_made_from_each_tables_own_rows_fails_this_check(scene_pair):
+    """The lane context read from a map of every row of the table (the future's among them), as before
+    the map was an artefact: rows after t then change the context at t."""
+    own = [dataset_of(cols, lane_map=scene_map(cols)) for cols in scene_pair]
+    fc = FeatureConfig("polar_vr", "distance", lane_context=True)
+    a, b = (BatchAssembler(ds, fc)(samples_at(ds, T)[0]) for ds in own)
+    assert differing_inputs(a, b) == ["ego_context"]
+
+
+def test_predict_refuses_a_lane_context_model_without_a_map():
+    from trajpool.errors import TrajpoolError
+    from trajpool.predict import Predictor
+
+    model = create_model("polar_vr", lane_context=True)
+    with pytest.raises(TrajpoolError, match="reads the lane context, and no lane map was given.*trajpool map"):
+        Predictor(model, {"representation": "polar_vr", "neighbourhood": "distance", "lane_context": True})
 
 
 def test_cli_predict_output_ignores_rows_after_t(tmp_path, scene_pair):

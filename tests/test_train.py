@@ -318,8 +318,9 @@ import trajpool.commands.train, trajpool.train.loop, trajpool.data.dataset, traj
 import trajpool.models.losses, trajpool.evaluate.evaluate, trajpool.runtime_checks  # noqa: F401
 
 data, root, seed, kills = sys.argv[1], Path(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
-args = ["--model", "vlstm", "batch_size=16", "mse_epochs=2", "nll_epochs=1", "patience=0", "stride=2",
-        "checkpoint_every=3", "log_every=1", "prefetch=false", "threads=1", "model_args.enc_dim=16",
+# the default threads (the machine's cores, fixed for the run), maneuver heads, both phases
+args = ["--model", "vlstm", "batch_size=16", "mse_epochs=1", "nll_epochs=1", "patience=0", "stride=2",
+        "checkpoint_every=3", "log_every=1", "prefetch=false", "maneuvers=true", "model_args.enc_dim=16",
         "model_args.dec_dim=16", "model_args.embed_dim=8", "model_args.dyn_dim=8"]
 
 def attempt(out, resume):
@@ -361,7 +362,18 @@ for k in range(kills):
     before = mtime(run / "config.json")
     pid = attempt(run, resume)
     t0 = time.perf_counter()
-    if rng.random() < 0.2:  # during start-up (reading the dataset, building the model, first files)
+    if k >= kills - 4:  # the last kills in the NLL phase, just after one of this attempt's checkpoints
+        start_step = load_checkpoint(run / "last.pt")["step"] if resume else -1
+        while time.perf_counter() - t0 < 60:
+            try:
+                last = load_checkpoint(run / "last.pt")
+            except Exception:  # not there yet, or being replaced
+                last = {}
+            if last.get("phase") == "nll" and last.get("step", -1) > start_step:
+                break
+            time.sleep(0.005)
+        delay = rng.uniform(0.0, 0.02 * t_ref)
+    elif rng.random() < 0.2:  # during start-up (reading the dataset, building the model, first files)
         delay = rng.uniform(0.0, 1.0)
     else:  # during training: once this attempt has written its config.json, a short random time on
         while mtime(run / "config.json") == before and time.perf_counter() - t0 < 30:
@@ -372,9 +384,10 @@ for k in range(kills):
     os.kill(pid, signal.SIGKILL)
     _, status = os.waitpid(pid, 0)
     killed = os.WIFSIGNALED(status) and os.WTERMSIG(status) == signal.SIGKILL
-    step = load_checkpoint(run / "last.pt")["step"] if (run / "last.pt").exists() else None
+    last = load_checkpoint(run / "last.pt") if (run / "last.pt").exists() else {}
     log["kills"].append({"delay": delay, "resumed": resume, "killed": killed,
-                         "exit": None if killed else os.waitstatus_to_exitcode(status), "last_step": step})
+                         "exit": None if killed else os.waitstatus_to_exitcode(status), "last_step": last.get("step"),
+                         "phase": last.get("phase"), "threads": last.get("threads")})
     log["checks"] += check_all(run)
 while True:  # let it finish (it may already have)
     resume = (run / "last.pt").exists()
@@ -413,6 +426,7 @@ def _assert_same_tensors(a, b, where: str = "") -> None:
 
 def test_sigkill_at_random_points_then_resume_equals_an_uninterrupted_run(tmp_path: Path):
     """A driver process (one Python start, trajpool imported once) forks real ``trajpool train`` runs
+    (the default settings, a model with maneuver heads)
     (the CLI's ``main``) and SIGKILLs them after seeded random delays, many times; after every kill
     each checkpoint on disk must load (``load_checkpoint`` + ``model_from_state``), and the next attempt
     continues with ``--resume`` (or starts afresh when no ``last.pt`` was written yet). The finished
@@ -421,6 +435,7 @@ def test_sigkill_at_random_points_then_resume_equals_an_uninterrupted_run(tmp_pa
     import subprocess
     import sys
 
+    from trajpool.runtime import available_cpus
     from trajpool.train.checkpoint import load_checkpoint
 
     data = make_dataset(tmp_path / "data", per_lane=4, frames=200)
@@ -431,6 +446,8 @@ def test_sigkill_at_random_points_then_resume_equals_an_uninterrupted_run(tmp_pa
     kills = log["kills"]
     assert sum(k["killed"] for k in kills) >= KILLS - 2, kills  # really killed, not finished early
     assert sum(k["resumed"] for k in kills) >= 3, kills  # and resumed from a mid-run checkpoint many times
+    assert sum(k["killed"] and k["phase"] == "nll" for k in kills) >= 2, kills  # the NLL phase killed too
+    assert {k["threads"] for k in kills if k["threads"]} == {available_cpus()}  # the default, recorded
     assert log["checks"] > KILLS
     assert log["stale_tmp"] == []  # a resume removes temp files of interrupted checkpoint writes
     ref, run = tmp_path / "reference", tmp_path / "killed"

@@ -25,6 +25,7 @@ COMMANDS: dict[str, str] = {
     "realism": "summarise a simulated (or real NGSIM) recording: speeds, lane changes, percentiles",
     "prepare": "turn raw files (NGSIM text/CSV, Deo .mat, highD) into an on-disk dataset",
     "inspect": "print the summary of a prepared dataset",
+    "map": "show a lane map (of a dataset, a run or a file), write it, or make one from track files",
     "export-mat": "write a prepared dataset as Deo-format TrainSet/ValSet/TestSet.mat",
     "models": "list the registered models",
     "train": "train a model on a prepared dataset",

@@ -22,9 +22,10 @@ from trajpool.constants import FUT_LEN, HIST_FRAMES, LAT_NAMES, LON_NAMES, MODEL
 from trajpool.data.batch import BatchAssembler
 from trajpool.data.cleaning import clean
 from trajpool.data.dataset import Dataset
+from trajpool.data.lanes import LaneMap
 from trajpool.data.readers import read_tracks
 from trajpool.data.tracks import COLUMNS, RecordingInfo, TrackTable, lane_roles_for, normalise_location
-from trajpool.errors import InputError
+from trajpool.errors import InputError, TrajpoolError
 from trajpool.evaluate.evaluate import predictions
 from trajpool.features import FeatureConfig
 from trajpool.io import atomic_path, write_json_atomic
@@ -87,7 +88,7 @@ def as_track_table(tracks: Any, location: str | None = None) -> TrackTable:
 def _speed_from_positions(cols: Mapping[str, np.ndarray], rate_hz: float = 10.0) -> np.ndarray:
     """m/s from the displacement to the previous frame of the same track (the next one at a track start).
 
-    Causal, like every model input at t (SPEC §4): a backward difference, so a table cut at t gives
+    Causal, like every model input at t (docs/reference.md §4): a backward difference, so a table cut at t gives
     the same speeds at rows ≤ t as the full table. The one forward difference, at a track's first
     row, uses its second row, which precedes every t at which that track is an input (3 s of
     history are needed). Rows are sorted by (recording, vehicle, frame) here.
@@ -190,25 +191,43 @@ class Predictor:
     """A trained model plus the feature settings it was trained with."""
 
     def __init__(self, model: PredictingModule, features: Mapping[str, Any], batch_size: int = 1024,
-                 bf16: bool = False):
+                 bf16: bool = False, lane_map: LaneMap | None = None):
         """``bf16``: run the network under CPU bfloat16 autocast (AMX/AVX-512-BF16 CPUs): 2–3× lower
         latency for 64 agents × 9 modes on the 2-core dev CPU (``benchmarks/run.py``). Measured with a
         trained Polar-Vr on 177 vehicles: the most probable mode's means within 5 cm of float32, but
-        3 % of the (vehicle, mode) pairs — unlikely maneuvers, p ≈ 0.01 — off by 0.5–9 m. Off by default."""
+        3 % of the (vehicle, mode) pairs — unlikely maneuvers, p ≈ 0.01 — off by 0.5–9 m. Off by default.
+        ``lane_map``: the map a model with the lane context reads (``from_checkpoint``: the run's); such a
+        model without one is refused, since its input at t would otherwise be made up."""
         self.model = model.eval()
         self.features = dict(features)
         self.batch_size = batch_size
         self.bf16 = bool(bf16)
+        self.lane_map = lane_map
+        if self.features.get("lane_context") and lane_map is None:
+            raise TrajpoolError(f"model {getattr(model, 'name', 'model')!r} reads the lane context, and no lane map "
+                                "was given: predict with the run folder (it carries lane_map.npz) or give one "
+                                "(--map FILE; `trajpool map --data DATASET --out FILE` writes a dataset's)")
 
     @classmethod
     def from_checkpoint(cls, path: str | Path | Sequence[str | Path], batch_size: int = 1024,
-                        bf16: bool = False) -> "Predictor":
-        """The model of a run folder or checkpoint ``path``; several: their ensemble (``models.ensemble``)."""
-        if not isinstance(path, (str, Path)) and len(path) > 1:
-            ensemble, fc, _ = load_ensemble([str(p) for p in path])
-            return cls(ensemble, asdict(fc), batch_size=batch_size, bf16=bf16)
-        model, features, _ = load_inference_model(path if isinstance(path, (str, Path)) else path[0])
-        return cls(model, features, batch_size=batch_size, bf16=bf16)
+                        bf16: bool = False, lane_map: str | Path | LaneMap | None = None) -> "Predictor":
+        """The model of a run folder or checkpoint ``path``; several: their ensemble (``models.ensemble``).
+        ``lane_map``: a map (file) to read instead of the run's own."""
+        paths = [path] if isinstance(path, (str, Path)) else list(path)
+        model: PredictingModule
+        if len(paths) > 1:
+            model, fc, runs = load_ensemble([str(p) for p in paths])
+            digests = {r.lane_map.digest if r.lane_map else None for r in runs}
+            if len(digests) > 1 and lane_map is None:
+                raise TrajpoolError(f"{', '.join(map(str, paths))}: the members were trained with other lane maps; "
+                                    "give one with --map")
+            run = runs[0]
+        else:
+            run = open_run(paths[0])
+            model, fc = run.model, run.features
+        chosen = LaneMap.load(lane_map) if isinstance(lane_map, (str, Path)) else lane_map
+        return cls(model, asdict(fc), batch_size=batch_size, bf16=bf16,
+                   lane_map=chosen if chosen is not None else run.lane_map)
 
     def predict(self, tracks: Any, at: int | Sequence[int] | None = None,
                 vehicles: Sequence[int] | None = None, location: str | None = None) -> PredictionResult:
@@ -223,7 +242,7 @@ class Predictor:
         if not len(triples):
             raise InputError("<tracks>", "no vehicle with 3 s of history at the requested frame(s)"
                              + (f" {sorted(np.atleast_1d(at).tolist())}" if at is not None else ""))
-        dataset = Dataset.from_tracks(table, samples=triples)
+        dataset = Dataset.from_tracks(table, samples=triples, lane_map=self.lane_map)
         assembler = BatchAssembler(dataset, FeatureConfig.from_mapping(self.features))
         out: dict[str, list[np.ndarray]] = {k: [] for k in ("probs", "mean_rel", "cov")}
         for _, _, pred in predictions(self.model, assembler, np.arange(dataset.num_samples), batch_size=self.batch_size,
@@ -273,12 +292,13 @@ class Predictor:
 
 def predict_file(checkpoint: str | Path | Sequence[str | Path], tracks_path: str | Path, out: str | Path, at=None,
                  vehicles=None, fmt: str | None = None, location: str | None = None,
-                 bf16: bool = False) -> PredictionResult:
-    """Read a track file with the data layer, predict, write ``out`` (.json or .parquet)."""
+                 bf16: bool = False, lane_map: str | Path | None = None) -> PredictionResult:
+    """Read a track file with the data layer, predict, write ``out`` (.json or .parquet). ``lane_map``: a
+    map file to read instead of the run's own."""
     out = Path(out)
     if out.suffix not in (".json", ".parquet"):
         raise InputError(out, "output must end in .json or .parquet")
-    predictor = Predictor.from_checkpoint(checkpoint, bf16=bf16)
+    predictor = Predictor.from_checkpoint(checkpoint, bf16=bf16, lane_map=lane_map)
     table = read_tracks([Path(tracks_path)], fmt=fmt, location=location)
     result = predictor.predict(table, at=at, vehicles=vehicles)
     result.write(out)

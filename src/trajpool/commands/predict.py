@@ -25,6 +25,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--format", dest="fmt", default=None, help="force the reader (default: detected)")
     parser.add_argument("--location", default=None, help="us101 | i80 (lane roles), when the file name does not say")
     parser.add_argument("--out", required=True, help="output file, .json (nested) or .parquet (one row per step)")
+    parser.add_argument("--map", dest="lane_map", default=None, metavar="FILE",
+                        help="a lane map (trajpool map) for a model with the lane context, instead of the one the "
+                             "run was trained with (default: the run's lane_map.npz)")
     parser.add_argument("--bf16", action="store_true",
                         help="bfloat16 autocast on the CPU: 2-3x faster; the most probable mode within ~5 cm of "
                              "float32, unlikely modes can be off by metres (default: float32)")
@@ -43,6 +46,6 @@ def run(args: argparse.Namespace) -> int:
     at = _ints(args.at, "at") if args.at is not None else None
     vehicles = _ints(args.vehicles, "vehicles") if args.vehicles is not None else None
     result = predict_file(args.checkpoint, args.tracks, args.out, at=at, vehicles=vehicles, fmt=args.fmt,
-                          location=args.location, bf16=args.bf16)
+                          location=args.location, bf16=args.bf16, lane_map=args.lane_map)
     print(f"wrote {len(result)} prediction(s) × {result.probs.shape[1]} mode(s) to {args.out}", file=sys.stdout)
     return 0

@@ -245,6 +245,16 @@ class LaneMap:
                        self.bin_m, self.min_rows, self.min_vehicles)
 
 
+def map_from_tables(table: Any, source: str) -> LaneMap:
+    """The map of every row of a cleaned track table (``trajpool map --tracks``): its caller vouches that
+    none of them is evaluated."""
+    roads = list(dict.fromkeys(map_key(r) for r in table.recordings))
+    code = np.array([roads.index(map_key(r)) for r in table.recordings] or [0], dtype=np.int64)
+    rec = np.asarray(table.recording, dtype=np.int64)
+    vehicle = (rec << 32) + (np.asarray(table.vehicle, dtype=np.int64) & 0xFFFFFFFF)
+    return LaneMap.from_rows(roads, code[rec], table.lane, table.x, table.y, vehicle, source)
+
+
 def _unpack(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(road, ybin, lane) of sorted ``_keys``."""
     road = keys >> 40
@@ -262,5 +272,6 @@ def _lanes_in_bin(present: np.ndarray, road: np.ndarray, ybin: np.ndarray, lane:
     lo, hi = np.searchsorted(present, _keys(road, ybin, first)), np.searchsorted(present, _keys(road, ybin + 1, first))
     key = _keys(road, ybin, lane) if key is None else key
     own = np.searchsorted(present, key)  # the first present lane with an id ≥ the row's
-    own_present = (own < len(present)) & (present[np.minimum(own, len(present) - 1)] == key)
+    own_present = ((own < len(present)) & (present[np.minimum(own, len(present) - 1)] == key) if len(present)
+                   else np.zeros(len(key), dtype=bool))
     return own - lo, hi - own - own_present, own_present, hi - lo

@@ -41,7 +41,6 @@ from pathlib import Path
 from typing import Any, cast
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 from torch.autograd.function import once_differentiable
 
@@ -250,37 +249,3 @@ def lstm_constant_input_inference(lstm: nn.LSTM, head: nn.Linear, x: torch.Tenso
     raw = torch.baddbmm(head.bias.view(1, -1, 1), w, hs)  # (T, P, N), no copy of hs
     return raw.permute(2, 0, 1)
 
-
-ROW_BLOCK = 64  # rows of a block of the fixed-order weight gradient (``head_linear``)
-
-
-class _FixedOrderLinear(torch.autograd.Function):
-    """``F.linear`` whose weight and bias gradients are sums over fixed blocks of ``ROW_BLOCK`` rows (one
-    small product per block, then the blocks summed in order), an order that does not depend on the
-    thread count. Why: the output layer's weight gradient is a product with a long inner dimension
-    (P × N·25 rows @ N·25 × H), which the BLAS splits across threads, so its float32 rounding — and the
-    trained weights — depended on how many threads a run had (measured: CSP's and Polar-Vr's NLL-phase
-    gradients of ``out.weight`` differed between 1 and 2 threads from the first step; every other
-    gradient was equal)."""
-
-    @staticmethod
-    def forward(ctx: Any, x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
-        ctx.save_for_backward(x, weight)
-        return F.linear(x, weight, bias)
-
-    @staticmethod
-    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor, torch.Tensor]:
-        x, weight = ctx.saved_tensors
-        g2, x2 = grad.reshape(-1, grad.shape[-1]), x.reshape(-1, x.shape[-1])
-        grad_x = (g2 @ weight).view_as(x) if ctx.needs_input_grad[0] else None
-        pad = (-len(g2)) % ROW_BLOCK  # zero rows add exactly nothing
-        gb = F.pad(g2, (0, 0, 0, pad)).view(-1, ROW_BLOCK, g2.shape[1])  # (blocks, R, P)
-        xb = F.pad(x2, (0, 0, 0, pad)).view(-1, ROW_BLOCK, x2.shape[1])  # (blocks, R, H)
-        grad_w = torch.bmm(gb.transpose(1, 2), xb).sum(0)  # (P, H): per block, then over blocks in order
-        return grad_x, grad_w, gb.sum(1).sum(0)
-
-
-def head_linear(x: torch.Tensor, head: nn.Linear) -> torch.Tensor:
-    """``head(x)`` with gradients in a thread-count-independent order (``_FixedOrderLinear``): the
-    output layer of CPU training."""
-    return _FixedOrderLinear.apply(x, head.weight, head.bias)

@@ -298,3 +298,27 @@ def confusion_figure(label: str, matrices: Mapping[str, np.ndarray]) -> Figure:
         acc = counts.trace() / counts.sum() if counts.sum() else float("nan")
         ax.set_title(f"{label}: {'lateral' if head == 'lat' else 'longitudinal'} (acc {acc:.2f})", fontsize=9)
     return fig
+
+
+def lane_map_figure(lane_map: Any, path: Any) -> None:
+    """The lane centres of a ``data.lanes.LaneMap``, one panel per road: x across, y along the road, a
+    line per lane through its present bins (open markers: below the support), equal axes."""
+    roads = list(lane_map.roads)
+    fig = new_figure(4.0 * len(roads), 6.0)
+    for i, name in enumerate(roads):
+        ax = fig.add_subplot(1, len(roads), i + 1)
+        sel = lane_map.road == i
+        for j, lane in enumerate(np.unique(lane_map.lane[sel])):
+            m = sel & (lane_map.lane == lane)
+            y = (lane_map.ybin[m] + 0.5) * lane_map.bin_m
+            present = lane_map.present[m]
+            c = colour(j, 8)
+            ax.plot(lane_map.centre[m][present], y[present], "o-", color=c, ms=3, label=f"lane {lane}")
+            ax.plot(lane_map.centre[m][~present], y[~present], "o", mfc="none", color=c, ms=3)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_title(name)
+        ax.set_xlabel("x (m, across)")
+        ax.set_ylabel("y (m, along the road)")
+        ax.legend(fontsize=7, loc="best")
+    with open(path, "wb") as f:
+        f.write(figure_png(fig))

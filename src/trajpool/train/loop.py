@@ -30,6 +30,7 @@ import json
 import logging
 import math
 import random
+import shutil
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, replace
@@ -41,7 +42,7 @@ import torch
 
 from trajpool import versions
 from trajpool.data.batch import BatchAssembler
-from trajpool.data.dataset import open_dataset, require_current
+from trajpool.data.dataset import LANE_MAP_FILE, open_dataset, require_current
 from trajpool.errors import TrajpoolError
 from trajpool.evaluate.evaluate import accumulate
 from trajpool.evaluate.metrics import finite_or_none, summarise
@@ -52,7 +53,7 @@ from trajpool.models.checkpoint import model_from_state, model_state
 from trajpool.models.normalization import feature_stats
 from trajpool.models.protocol import TrajectoryPredictor, as_module
 from trajpool.progress import StepProgress
-from trajpool.runtime import CpuShare, autocast, available_cpus, configure_cpu
+from trajpool.runtime import autocast, available_cpus, configure_cpu
 from trajpool.runtime_checks import check_output_dir, checkpoint_bytes
 from trajpool.train import distributed as D
 from trajpool.train.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
@@ -82,10 +83,12 @@ def phase_loss(model: torch.nn.Module, batch, phase: str, maneuver_weight: float
 
 
 def run_versions(ckpt: dict[str, Any] | None, dataset) -> dict[str, Any]:
-    """``{"versions", "dataset_versions"}`` the run records: the code's and its dataset's now, or on a
-    resume those the run started with (None when it predates versioning), so that a run shaped by two
-    versions never reads as current."""
-    now = {"versions": versions.all_versions()["code"], "dataset_versions": dataset.meta.get("versions")}
+    """``{"versions", "dataset_versions", "lane_map"}`` the run records: the code's and its dataset's
+    versions and the dataset's lane map (digest, source, roads: ``data/lanes.py``) now, or on a resume
+    those the run started with (None when it predates them), so that a run shaped by two versions
+    never reads as current."""
+    now = {"versions": versions.all_versions()["code"], "dataset_versions": dataset.meta.get("versions"),
+           "lane_map": dataset.meta.get("lane_map")}
     if ckpt is None:
         return now
     started = {k: ckpt.get(k) for k in now}
@@ -176,23 +179,33 @@ def default_threads(device: torch.device, processes: int = 1) -> int:
     return max(1, cores // max(processes, 1))
 
 
-def setup(cfg: TrainConfig, info: D.DistInfo) -> tuple[torch.device, CpuShare]:
-    """Seeds, the device (this process's GPU under DDP) and the threads."""
+def run_threads(cfg: TrainConfig, ckpt: dict[str, Any] | None, device: torch.device, processes: int) -> int:
+    """The run's intra-op thread count, fixed for the whole run: ``threads`` when given, on a resume the
+    count the run started with, else ``default_threads``. Fixed because a matrix product's rounding
+    depends on how many threads share it (measured: CSP's and Polar-Vr's NLL-phase gradient of the
+    output layer differs between 1 and 2 threads, the encoder's between 2 and 3), so a run whose threads
+    followed the machine's load gave other weights than the same seed on an idle machine."""
+    if cfg.threads is not None:
+        return cfg.threads
+    recorded = ckpt.get("threads") if ckpt is not None else None
+    return int(recorded) if isinstance(recorded, int) and recorded > 0 else default_threads(device, processes)
+
+
+def setup(cfg: TrainConfig, ckpt: dict[str, Any] | None, info: D.DistInfo) -> tuple[torch.device, int]:
+    """Seeds, the device (this process's GPU under DDP) and the threads (``run_threads``)."""
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed % 2**32)
     random.seed(cfg.seed)
     configure_cpu()  # denormals flushed, freed memory kept for the next step (trajpool/runtime.py)
     device = torch.device(cfg.device)
-    # CPU: the cores other processes leave free, re-checked every few seconds (trajpool/runtime.py);
-    # an explicit ``threads`` is kept as given
-    cpu_share = CpuShare(cfg.threads or default_threads(device, info.world),
-                         enabled=cfg.threads is None and device.type == "cpu")
+    threads = run_threads(cfg, ckpt, device, info.world)
+    torch.set_num_threads(threads)
     if device.type == "cuda":
         if not torch.cuda.is_available():
             raise TrajpoolError("--device cuda: no CUDA device is available (use --device cpu)")
         if info.enabled:
             device = torch.device("cuda", info.local_rank)
-    return device, cpu_share
+    return device, threads
 
 
 @dataclass(frozen=True)
@@ -266,7 +279,7 @@ class Training:
     cfg: TrainConfig
     info: D.DistInfo
     device: torch.device
-    cpu_share: CpuShare
+    threads: int  # intra-op threads, fixed for the run (``run_threads``)
     data: TrainData
     model: torch.nn.Module
     raw_model: TrajectoryPredictor
@@ -300,6 +313,8 @@ class Training:
                 with metrics_path.open("r+b") as f:
                     f.truncate(min(int(ckpt["metrics_bytes"]), metrics_path.stat().st_size))
         resolved = asdict(cfg)
+        if self.data.dataset.path is not None:  # the run carries its dataset's lane map (``predict`` reads it)
+            shutil.copyfile(self.data.dataset.path / LANE_MAP_FILE, out / LANE_MAP_FILE)
         write_text_atomic(out / "config.toml", to_toml(resolved))
         write_json_atomic(out / "config.json", {"train": resolved, "feature": asdict(cfg.features),
                                                 "world_size": self.info.world, "model": asdict(self.raw_model.config),
@@ -387,7 +402,6 @@ class Training:
                 raise TrajpoolError(_nonfinite_message("gradient norm", norm, self.state.step + 1, epoch, phase,
                                                        batch))
         self.optimizer.step()
-        self.cpu_share.poll()
         return value
 
     def validate(self) -> dict[str, Any]:
@@ -439,6 +453,7 @@ class Training:
         return {"model": model_state(self.raw_model), "optimizer": self.optimizer.state_dict(), "scheduler": None,
                 **self.state.to_checkpoint(), "config": asdict(self.cfg), "feature_config": asdict(self.cfg.features),
                 "world_size": self.info.world, "rng": rng_state(self.device), "metrics_bytes": metrics_bytes,
+                "threads": self.threads,
                 **self.recorded, **extra}
 
     def save_checkpoint(self, name: str, **extra: Any) -> None:
@@ -464,7 +479,7 @@ class Training:
             "train_s": s.train_s, "samples_seen": s.samples_seen,
             "epoch_train_s": _clean(float(np.mean(epoch_times))) if epoch_times else None,
             "steps_per_epoch": data.steps_per_epoch,
-            "threads": torch.get_num_threads(), "thread_changes": self.cpu_share.changes})
+            "threads": self.threads, "thread_changes": 0})
 
 
 # --- the loop ----------------------------------------------------------------------------------------
@@ -478,7 +493,7 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
         log.info("%s: the run has already finished; nothing to resume", cfg.out)
         D.teardown(info)
         return Path(cfg.out)
-    device, cpu_share = setup(cfg, info)
+    device, threads = setup(cfg, ckpt, info)
     data = load_data(cfg, ckpt, info)
 
     raw_model = make_model(cfg, ckpt)  # checkpoints are written from the unwrapped module
@@ -492,7 +507,7 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
     optimizer = torch.optim.Adam(raw_model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     state = LoopState.start(cfg) if ckpt is None else restore(ckpt, cfg, optimizer, device, data.steps_per_epoch)
 
-    run = Training(cfg, info, device, cpu_share, data, model, raw_model, assembler, optimizer, state,
+    run = Training(cfg, info, device, threads, data, model, raw_model, assembler, optimizer, state,
                    recorded=run_versions(ckpt, data.dataset))
     run.prepare_folder(ckpt)
     while not run.state.done:

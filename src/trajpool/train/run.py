@@ -19,6 +19,8 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from trajpool.config import resolve_aliases
+from trajpool.data.dataset import LANE_MAP_FILE
+from trajpool.data.lanes import LaneMap
 from trajpool.errors import CheckpointError, TrajpoolError
 from trajpool.features import FeatureConfig, feature_config_for, model_features
 from trajpool.io import load_torch, read_jsonl
@@ -40,6 +42,13 @@ class Run:
     folder: Path  # the folder that holds it
     summary: dict[str, Any] | None  # summary.json (None: not written, e.g. an interrupted run)
     phase: str | None  # the training phase of the checkpoint's model ("mse" | "nll"; None: not recorded)
+
+    @cached_property
+    def lane_map(self) -> LaneMap | None:
+        """The lane map the run was trained with (its folder's ``lane_map.npz``); None without one (a bare
+        model file, a run of older code)."""
+        path = self.folder / LANE_MAP_FILE
+        return LaneMap.load(path) if path.exists() else None
 
     @cached_property
     def metrics(self) -> list[dict[str, Any]]:
