@@ -13,7 +13,7 @@ wait is the share of the whole step spent blocked on the next batch.
 
 Dataset: ``--data`` (a prepared dataset folder), else one built here of six 15-minute recordings
 (``trajpool.data.synthetic.synthetic_table``, 1.5 M rows each, NGSIM-like density; ``--quick``: two of 200 k rows)
-written with the store's ``write_dataset``. The epoch is ``trajpool.train.train`` with one MSE epoch
+written with ``data.prepare.write_dataset``. The epoch is ``trajpool.train.train`` with one MSE epoch
 at ``--epoch-batch`` (default 1024), prefetch on, AMP on, validation on every 50th val frame.
 Goal (issue 7): ≤ 60 s per epoch on one H100.
 """

@@ -1,4 +1,4 @@
-"""Batch assembly: shapes, masks and features against hand-computed numbers (SPEC §4)."""
+"""Batch assembly: shapes, masks and features against hand-computed numbers (docs/reference.md §4)."""
 
 import math
 

@@ -150,7 +150,7 @@ def test_ngsim_csv_round_trip(tmp_path_factory, seed, n_veh, max_frames, eol, gz
     rng = np.random.default_rng(seed)
     cols = ngsim_rows(seed, n_veh, max_frames)
     header = list(NGSIM_COLUMNS + CSV_EXTRA)
-    if case:  # header names in any case (SPEC §2)
+    if case:  # header names in any case (docs/reference.md §2)
         header = [any_case(h, rng) for h in header]
     path = write_bytes(tmp_path_factory.mktemp("csv") / "ngsim.csv",
                        csv_bytes(header, csv_text(cols, header, "us-101"), eol), gz)

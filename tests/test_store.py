@@ -229,7 +229,7 @@ def test_cli_prepare_and_inspect_json(tmp_path, capsys):
 
 
 def test_heading_from_the_past_displacement_and_held_when_standing(table):
-    """The heading at t is the direction of the displacement t−10 → t (frames ≤ t only, SPEC §4)."""
+    """The heading at t is the direction of the displacement t−10 → t (frames ≤ t only, docs/reference.md §4)."""
     from trajpool.data.heading import causal_heading
     from trajpool.data.labels import track_index
 

@@ -1,4 +1,4 @@
-"""Units, rates and label names shared by every stage (SPEC §1, §3)."""
+"""Units, rates and label names shared by every stage (docs/reference.md §1, §3)."""
 
 FT = 0.3048  # metres per foot (NGSIM is in feet; trajpool is SI inside)
 

@@ -56,7 +56,7 @@ class Budget:
 # trains the maneuver heads, must run): quick ≈ 2 × 70 steps per model, full 2 × 611 at stride 12
 # (at lr 3e-3 twice stride 25's 2 × 292 steps paid on every set, three seeds: CSP × CV at 5 s 0.70 /
 # 0.91 / 0.82 → 0.64 / 0.86 / 0.73 in distribution / stop-and-go US-101 / free-flow I-80, Polar-Vr
-# 0.61 / 0.83 / 0.75 → 0.59 / 0.80 / 0.75; README "The learning curve").
+# 0.61 / 0.83 / 0.75 → 0.59 / 0.80 / 0.75; docs/generalisation.md "The learning curve").
 QUICK = Budget(minutes=2.0, max_steps=200, stride=25, epochs=2, eval_stride=40, val_stride=60, bootstrap=200)
 FULL = Budget(minutes=10.0, max_steps=2000, stride=12, epochs=2, eval_stride=20, val_stride=40)
 # The built-in benchmark (``trajpool demo --benchmark``): four 15-minute scenes (US-101 and I-80, each
@@ -66,8 +66,8 @@ FULL = Budget(minutes=10.0, max_steps=2000, stride=12, epochs=2, eval_stride=20,
 # vehicle id puts the recordings' last vehicles in test, whose tracks the recording end cuts short: on
 # three of these scenes it held 44 left-change vehicles. Three training seeds per variant give the
 # spread; each model trains 2 epochs of ~1,100 steps (stride 25: at the recipe's lr 3e-3 twice the
-# steps of stride 50 made every model but the polar ones better off the training scenes, README "The
-# learning curve"; about 1 h 40 min of training and evaluation on a 2-core laptop CPU). Twice that
+# steps of stride 50 made every model but the polar ones better off the training scenes, docs/generalisation.md
+# "The learning curve"; about 1 h 40 min of training and evaluation on a 2-core laptop CPU). Twice that
 # again (stride 12, --max-steps 5000) is still better for Polar-Vr and CSP on every set, but doubles
 # the training: the budget is held to a few CPU-hours, so that is a flag, not the default.
 BENCHMARK = Budget(minutes=15.0, max_steps=2400, stride=25, epochs=2, eval_stride=50, val_stride=100,
@@ -96,7 +96,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-steps", type=int, default=None, help="override the optimizer steps per model")
     parser.add_argument("--stride", type=int, default=None, metavar="K",
                         help="override the training sample stride (e.g. --benchmark --stride 12 --max-steps 5000: "
-                             "twice the benchmark's steps, README \"The learning curve\")")
+                             "twice the benchmark's steps, docs/generalisation.md \"The learning curve\")")
     parser.add_argument("--minutes", type=float, default=None, help="override the simulated minutes per scene")
 
 

@@ -33,7 +33,7 @@ SplitMethod = Literal["vehicle", "random_vehicle", "random_sample", "highd", "te
 
 @dataclass(frozen=True)
 class PrepareConfig:
-    """How samples are made from a track table (SPEC §3). Distances in metres."""
+    """How samples are made from a track table (docs/reference.md §3). Distances in metres."""
 
     lat_label: Literal["paper", "deo"] = "paper"  # first change in (t, t+5 s] | Deo's ±4 s rule
     lon_threshold: float = 0.2  # m/s², |mean future acceleration| above it → speeding / slowing

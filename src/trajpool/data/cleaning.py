@@ -15,14 +15,14 @@
    counted (``exact_duplicates``). Conflicting ones (same key, different values: e.g. two vehicles
    that share an id) keep the first row in source order, are counted (``conflicting_duplicates``) and
    logged as a warning with the first example; ``strict=True`` makes them an InputError instead.
-   A key is never silently doubled (SPEC §3).
+   A key is never silently doubled (docs/reference.md §3).
 3. Rows sorted by (recording, vehicle, frame).
 4. Gaps of at most ``max_gap`` missing frames (default 3) inside a track are filled by linear
    interpolation of x, y, speed and accel; lane, size and class are the previous row's. Longer gaps
-   stay frame jumps (counted as ``long_gaps``): the store starts a new track at each jump.
+   stay frame jumps (counted as ``long_gaps``): ``build_arrays`` starts a new track at each jump.
    One-row tracks are kept (they simply yield no samples).
 
-Causality (SPEC §4: a model input at t depends on frames ≤ t only). Every step is per row or per
+Causality (docs/reference.md §4: a model input at t depends on frames ≤ t only). Every step is per row or per
 key except the gap filling: a filled row r uses the rows just before and after the gap. For a
 sample at t whose own row exists, every filled row ≤ t of its track lies in a gap that ends at or
 before t, so it uses rows ≤ t only. The one remaining edge case: a *neighbour* whose row at t
@@ -106,7 +106,7 @@ class CleaningReport:
     conflicting_duplicates: int = 0
     gaps_interpolated: int = 0  # gaps (of ≤ max_gap missing frames) filled
     rows_interpolated: int = 0  # rows added by filling them
-    long_gaps: int = 0  # frame jumps left in place (the store splits the track there)
+    long_gaps: int = 0  # frame jumps left in place (``build_arrays`` splits the track there)
     tracks: int = 0  # (recording, vehicle) pairs after cleaning
     one_row_tracks: int = 0
 

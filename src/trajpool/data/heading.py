@@ -14,7 +14,7 @@ from trajpool.data import labels as lab
 def causal_heading(x: np.ndarray, y: np.ndarray, idx: lab.TrackIndex, window: int = 10,
                    min_speed: float = 0.5, rate_hz: float = RAW_RATE_HZ) -> np.ndarray:
     """Heading (N,) float32 rad in the axes of φ (atan2(Δy, Δx); π/2 = straight along +y), from
-    frames ≤ t only (SPEC §4: it is an input of Polar and Polar-Vr at t).
+    frames ≤ t only (docs/reference.md §4: it is an input of Polar and Polar-Vr at t).
 
     The direction of the displacement from frame t−``window`` to t (clipped at the track start, so
     the first rows use a shorter span), a backward difference that averages out NGSIM's position

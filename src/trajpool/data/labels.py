@@ -1,4 +1,4 @@
-"""Maneuver labels (SPEC §3): lateral keep/left/right, longitudinal constant/slowing/speeding, the
+"""Maneuver labels (docs/reference.md §3): lateral keep/left/right, longitudinal constant/slowing/speeding, the
 evaluation class keep/merge/left/right, and the lane-change events of a track table.
 
 Everything here is vectorised over rows. A *track* is a run of consecutive rows of one

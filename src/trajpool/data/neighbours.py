@@ -1,4 +1,4 @@
-"""Grid and distance neighbourhoods of every sample (SPEC §3), found without per-sample Python.
+"""Grid and distance neighbourhoods of every sample (docs/reference.md §3), found without per-sample Python.
 
 Candidates (rows with a full 16-point history) are sorted by one float key,
 ``group · span + (y − y_min)`` with group = (recording, frame); each ego's candidates are then one
@@ -8,7 +8,7 @@ written as CSR arrays. Within a sample the entries are ordered *grid only*, *bot
 (each by cell, then Δy), so each neighbourhood is one contiguous range:
 grid = [offsets[s], grid_end[s]), distance = [dist_start[s], offsets[s+1]).
 
-Causality (SPEC §4): who is a neighbour of a sample at t, its cell and its order depend on the rows
+Causality (docs/reference.md §4): who is a neighbour of a sample at t, its cell and its order depend on the rows
 at frame t only (positions and lanes at t; a candidate needs its 30 frames of history, which lie
 before t). The sort key's offsets (the table's min y and span) come from all rows, but they only
 shift the key: vehicles of one frame keep their order by y, except two whose y agree to ~1e-8 m,

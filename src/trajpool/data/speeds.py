@@ -5,7 +5,7 @@ Polar-Vr's Vr), and recorded speeds are not always a measurement. Deo's .mat fil
 the reader takes the difference of two successive positions; NGSIM's ``v_Vel`` is itself derived
 from noisy positions. A difference over 0.1 s turns 15 cm of position noise into 2.1 m/s of speed
 noise, 10 m at 5 s through the anchor alone, and a model trained on exact speeds trusts it
-(measured: 3–4× the constant-velocity error at 5 s, README "Noisy speeds").
+(measured: 3–4× the constant-velocity error at 5 s, docs/generalisation.md "Noisy recordings").
 
 A speed column is judged by its own *jitter*: the robust standard deviation (1.4826 × MAD) of its
 second difference over successive frames. Physical speeds change smoothly (|Δ²v| = |jerk|·dt², a few

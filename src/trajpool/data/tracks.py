@@ -1,4 +1,4 @@
-"""The one track table every reader returns (SPEC §2): one row per vehicle per frame, SI units.
+"""The one track table every reader returns (docs/reference.md §2): one row per vehicle per frame, SI units.
 
 Readers return a ``TrackTable`` and never build samples. ``clean`` (in ``data/cleaning.py``) makes
 frames consecutive per track and reports what it fixed; ``data/build.py`` builds samples from it.
@@ -11,14 +11,14 @@ from typing import Any
 
 import numpy as np
 
-# Lane roles of the two NGSIM freeways (SPEC §2). Lane 1 is the median (leftmost) lane.
+# Lane roles of the two NGSIM freeways (docs/reference.md §2). Lane 1 is the median (leftmost) lane.
 US101_LANE_ROLES: dict[int, str] = {1: "mainline", 2: "mainline", 3: "mainline", 4: "mainline",
                                     5: "mainline", 6: "auxiliary", 7: "onramp", 8: "offramp"}
 I80_LANE_ROLES: dict[int, str] = {1: "hov", 2: "mainline", 3: "mainline", 4: "mainline",
                                   5: "mainline", 6: "mainline", 7: "onramp"}
 LOCATION_LANE_ROLES: dict[str, dict[int, str]] = {"us101": US101_LANE_ROLES, "i80": I80_LANE_ROLES}
 
-# Roles from which a left lane change counts as a *merge* (SPEC §3).
+# Roles from which a left lane change counts as a *merge* (docs/reference.md §3).
 MERGE_FROM_ROLES = ("onramp", "auxiliary")
 
 COLUMNS: dict[str, type] = {

@@ -1,4 +1,4 @@
-"""Deterministic evaluation of a model over a whole split (SPEC §7), in fixed order, no sampling.
+"""Deterministic evaluation of a model over a whole split (docs/reference.md §7), in fixed order, no sampling.
 
 ``evaluate_model`` returns the JSON object of issue 5, extended by issue 13 (fields are only ever added):
 ``{"model", "horizon", "split", "stride", "keep_weight", "subsets": {"overall"|"keep"|"merge"|"left"|"right":

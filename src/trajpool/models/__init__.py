@@ -1,4 +1,4 @@
-"""Models (SPEC §5): the shared encoder–decoder, pooling registry, distributions, losses, checkpoints.
+"""Models (docs/reference.md §5): the shared encoder–decoder, pooling registry, distributions, losses, checkpoints.
 
 ``create_model(name, **kwargs)`` builds any registered model (``MODELS.names()``):
 slstm, csp, sgan, polar, polar_vr, vlstm, cv.

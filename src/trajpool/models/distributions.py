@@ -1,10 +1,10 @@
 """Gaussian output distributions: raw network outputs → (mean, scale_tril), log-densities, sampling.
 
 Every covariance is carried as its lower-triangular Cholesky factor L (Σ = L Lᵀ) with a strictly
-positive diagonal, so Σ is positive-definite by construction (SPEC §5: the references' shared, clipped
-ρ could make the 3-D Σ indefinite). Log-densities use a triangular solve (forward substitution over
-the D ≤ 3 dimensions, not over samples) and log|Σ| = 2 Σ log diag(L): nothing divides by a σ that can
-reach 0, because raw log-σ values are clamped to ``LOG_SIGMA_RANGE`` before ``exp``.
+positive diagonal, so Σ is positive-definite by construction (docs/reference.md §5; §8: the references'
+shared, clipped ρ could make the 3-D Σ indefinite). Log-densities use a triangular solve (forward
+substitution over the D ≤ 3 dimensions, not over samples) and log|Σ| = 2 Σ log diag(L): nothing divides
+by a σ that can reach 0, because raw log-σ values are clamped to ``LOG_SIGMA_RANGE`` before ``exp``.
 
 Shapes: ``raw`` is (…, P) with P = 5 (bivariate) or 9 (trivariate); ``mean`` (…, D); ``scale_tril``
 (…, D, D). Units are those of the model's output space (metres, radians, m/s), see ``features``.

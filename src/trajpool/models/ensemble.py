@@ -5,7 +5,7 @@ less; it costs the members' training and inference, said wherever a result of on
 
 What the ensemble predicts, per maneuver combination m (the members' modes are the same nine):
 - P(m) is the mean of the members' P_e(m) (``log_weights``; the point prediction is still the mean
-  of the most probable combination, SPEC §5), and P(lat), P(lon) the means of theirs (the logits);
+  of the most probable combination, docs/reference.md §5), and P(lat), P(lon) the means of theirs (the logits);
 - given m, the members' Gaussians form a mixture weighted by α_e = P_e(m) / Σ_e P_e(m) (which member
   the ensemble believes, given the maneuver); the ensemble's Gaussian for m is that mixture's exact
   mean Σ α_e μ_e and covariance Σ α_e (Σ_e + (μ_e − μ)(μ_e − μ)ᵀ), in the members' output space —

@@ -130,7 +130,7 @@ def lane_change_counts(columns: dict[str, np.ndarray], lane_roles: dict[int, str
     """Lane changes in NGSIM columns sorted by (Vehicle_ID, Frame_ID): left, right and merges.
 
     A change is a Lane_ID step between consecutive frames of a vehicle (left lowers it); a merge is a
-    left change out of an on-ramp or auxiliary lane (SPEC §3).
+    left change out of an on-ramp or auxiliary lane (docs/reference.md §3).
     """
     vid, lane = columns["Vehicle_ID"], columns["Lane_ID"]
     same = vid[1:] == vid[:-1]

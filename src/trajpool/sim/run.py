@@ -32,7 +32,8 @@ LATERAL_RESOLUTION = 0.4  # m, switches SUMO to the sub-lane model SL2015
 # s, how long an LC2013 lane change takes (SUMO's --lanechange.duration: a straight lateral ramp, 3.66 m in
 # 3 s = 1.2 m/s). SUMO's own default, 0, moves the vehicle to the next lane centre within one 0.1 s step:
 # a 3.66 m lateral jump that no recorded vehicle makes, which broke the heading and every constant-velocity
-# estimate of the samples after it (README, "Generalisation"). 0 keeps that behaviour.
+# estimate of the samples after it (docs/generalisation.md, "Cross-scene sets with instantaneous lane
+# changes"). 0 keeps that behaviour.
 LC_DURATION = 3.0
 
 

@@ -1,4 +1,4 @@
-"""Highway scenes as parameters (SPEC §2 "SUMO simulation"): geometry, demand and fleet.
+"""Highway scenes as parameters (docs/reference.md §2 "SUMO simulation"): geometry, demand and fleet.
 
 A scene is data, not XML: ``network.py`` turns it into plain-XML nodes/edges/connections and
 ``demand.py`` into Poisson routes. Coordinates are the study area's: y (m) along the direction of

@@ -1,4 +1,4 @@
-"""Raw-file readers: every source format becomes the one ``TrackTable`` of SPEC §2 (SI units).
+"""Raw-file readers: every source format becomes the one ``TrackTable`` of docs/reference.md §2 (SI units).
 
 Where things live:
 
@@ -85,7 +85,7 @@ def _expand(path: Path, fmt: str | None) -> list[tuple[Path, str]]:
 
 def _release_arrow_memory() -> None:
     """Hand pyarrow's freed parse buffers back to the OS: its allocator keeps them (~4× the file size)
-    and NumPy, which cleaning and the store use next, cannot reuse them, so they add to prepare's peak."""
+    and NumPy, which cleaning and ``build_arrays`` use next, cannot reuse them, so they add to prepare's peak."""
     try:
         pa.default_memory_pool().release_unused()
     except AttributeError:  # pragma: no cover - older pyarrow

@@ -25,7 +25,7 @@ NGSIM_COLUMNS: tuple[str, ...] = (
 INTEGER_COLUMNS = frozenset({"Vehicle_ID", "Frame_ID", "Total_Frames", "Global_Time", "v_Class",
                              "Lane_ID", "Preceding", "Following"})
 
-# The six NGSIM periods (SPEC §2) in 24 h time → location. Deo's dataset ids 1–6 follow this order.
+# The six NGSIM periods (docs/reference.md §2) in 24 h time → location. Deo's dataset ids 1–6 follow this order.
 NGSIM_PERIODS: tuple[tuple[str, str], ...] = (
     ("us101", "0750-0805"), ("us101", "0805-0820"), ("us101", "0820-0835"),
     ("i80", "1600-1615"), ("i80", "1700-1715"), ("i80", "1715-1730"),

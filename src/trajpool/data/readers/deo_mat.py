@@ -1,6 +1,6 @@
 """Deo-format ``.mat`` files (``TrainSet.mat``, ``ValSet.mat``, ``TestSet.mat``) → one TrackTable.
 
-The exchange format of Deo & Trivedi's CS-LSTM code (SPEC §2), all in FEET at 10 Hz:
+The exchange format of Deo & Trivedi's CS-LSTM code (docs/reference.md §2), all in FEET at 10 Hz:
 
 - ``traj``: one row per sample, ``[datasetId, vehicleId, frameId, localX, localY, laneId,
   latManeuver, lonManeuver, 39 grid neighbour ids]`` (47 columns, ``layout="deo"``), or the Pooling
@@ -12,12 +12,12 @@ Reading builds the track table from ``tracks`` (the full tracks) and takes, per 
 - lane: the ``traj`` row of the same (dataset, vehicle, frame); rows without one (the first 3 s of
   each track are never samples) take the nearest known lane of the same track (previous, else next),
   and tracks with no ``traj`` row at all the lane whose median x in that dataset is closest
-  (causality, SPEC §4: a lane is an input at t only through the grid cell of the ego and its
+  (causality, docs/reference.md §4: a lane is an input at t only through the grid cell of the ego and its
   neighbours at t; a row at t that has 3 s of history but no ``traj`` row before it in its track
   takes the *next* known lane, and a track without any the median x of the whole recording — the
   two places where a Deo file's lane at t can depend on later frames);
 - speed: ``v_Vel`` when present, else the backward difference of y (ft/s → m/s): the speed at a
-  row uses that row and the one before only, since speed is a model input at t (SPEC §4; a
+  row uses that row and the one before only, since speed is a model input at t (docs/reference.md §4; a
   track's first row takes the forward difference to its second, a row that precedes every
   sample's t); accel: ``v_Acc`` of the ``traj`` row when present, else (central) differences of
   speed — accel only feeds the labels, which may look ahead; ``extra["accel_recorded"]`` says

@@ -6,7 +6,7 @@ Image coordinates, already metres: X to the right, Y downward; ``x, y`` is the u
 the bounding box, whose ``width`` is the vehicle's length along the road and ``height`` its width.
 ``drivingDirection`` 1 = upper half driving left (−X), 2 = lower half driving right (+X).
 
-What the track table gets (SPEC §1–§3):
+What the track table gets (docs/reference.md §1–§2):
 - each driving direction is its own recording ``highd-NN-dir1`` / ``highd-NN-dir2`` (never neighbours
   of each other), turned so travel is along +y and x grows to the right of travel, away from the
   median. This is a rotation (by 0° or 180° after swapping the axes), never a mirror, so left stays left:
@@ -22,7 +22,7 @@ What the track table gets (SPEC §1–§3):
   between the two source frames around it; lane and size are the previous source frame's (at 25 Hz
   every 10 Hz frame is a source frame or exactly half-way between two). Source gaps of more than
   ``MAX_INTERP_GAP`` frames are not bridged (cleaning then sees a gap).
-  Causality (SPEC §4): a 10 Hz row half-way between two source frames uses the later one, 0.02 s
+  Causality (docs/reference.md §4): a 10 Hz row half-way between two source frames uses the later one, 0.02 s
   after its time — a sub-frame look-ahead the resampling cannot avoid without a lag; and X_ref
   (a per-recording constant) is the max over all rows, so a later row can move the origin of y
   by whole metres (relative positions are unchanged up to float64 rounding).
@@ -56,7 +56,7 @@ log = logging.getLogger(__name__)
 
 READER_NAME = "highd"
 
-TARGET_HZ = 10.0  # SPEC §1: raw frames at 10 Hz
+TARGET_HZ = 10.0  # docs/reference.md §1: raw frames at 10 Hz
 MAX_INTERP_GAP = 3  # source frames (0.12 s at 25 Hz) bridged by interpolation
 VCLASS = {"car": 2, "truck": 3, "bus": 3, "motorcycle": 1}
 

@@ -1,4 +1,4 @@
-"""NGSIM trajectory text files: 18 whitespace-separated numeric columns, feet, 10 Hz (SPEC §2).
+"""NGSIM trajectory text files: 18 whitespace-separated numeric columns, feet, 10 Hz (docs/reference.md §2).
 
 This module holds the reader (``read_ngsim_text``; ``NgsimTextReader`` is registered as ``ngsim_text``
 in ``trajpool.data.readers``) and the name → recording/location rules. The column list

@@ -2,7 +2,7 @@
 concatenated with the hidden state, MLP 256 + LeakyReLU, element-wise max over the neighbours.
 
 Which coordinates the relative position is in is decided by the model's representation: (Δx, Δy)
-for S-GAN, (r, φ) for Polar, (r, φ, Vr) for Polar-Vr (SPEC §5). Permutation invariant over
+for S-GAN, (r, φ) for Polar, (r, φ, Vr) for Polar-Vr (docs/reference.md §5). Permutation invariant over
 neighbours by construction (a masked max), zeros for a sample with no neighbour.
 """
 
