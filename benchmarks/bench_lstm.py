@@ -28,6 +28,7 @@ from trajpool.data.synthetic import random_batch
 from trajpool.models import MODELS
 from trajpool.models import lstm as L
 from trajpool.models.losses import maneuver_loss, nll_loss
+from trajpool.models.zoo import PHYSICS_BASELINES
 
 
 def train_step(name: str, batch_size: int) -> Callable[[int], None]:
@@ -144,7 +145,7 @@ def main() -> None:
                         ("recurrence decoder (H 128, 25 steps, 128 seq)", recurrence_step(128, 128, 25, True))):
         rows[label] = interleaved(step, a.rounds, a.steps)
     for name in MODELS.names():
-        if name in ("cv", "cv_raw"):
+        if name in PHYSICS_BASELINES:
             continue
         rows[f"train step {name} @{a.batch}"] = r = interleaved(train_step(name, a.batch), a.rounds, a.steps)
         r["fused_samples_s"], r["python_samples_s"] = a.batch / r["fused_s"], a.batch / r["python_s"]

@@ -12,6 +12,7 @@ from trajpool.errors import CheckpointError
 from trajpool.export import ExportWrapper, example_inputs, export_checkpoint, export_model, input_names
 from trajpool.models import MODELS, create_model
 from trajpool.models.checkpoint import model_state
+from trajpool.models.zoo import PHYSICS_BASELINES
 from trajpool.train.checkpoint import save_checkpoint
 
 ATOL = 1e-5
@@ -19,15 +20,19 @@ ATOL = 1e-5
 
 def _model(name: str, maneuvers: bool | None = None) -> torch.nn.Module:
     torch.manual_seed(0)
-    model = create_model(name, maneuvers=maneuvers) if name not in ("cv", "cv_raw") else create_model(name)
+    model = create_model(name, maneuvers=maneuvers) if name not in PHYSICS_BASELINES else create_model(name)
     if getattr(model, "trainable", True):
         f = model.input_dim
         model.set_normalization(torch.linspace(-1.0, 1.0, f), torch.linspace(2.0, 5.0, f))
     return model.eval()
 
 
-def _inputs(batch) -> tuple[torch.Tensor, ...]:
-    return batch.hist, batch.nbr_hist, batch.nbr_mask, batch.nbr_cell
+def _inputs(batch, model=None) -> tuple[torch.Tensor, ...]:
+    """The exported graph's inputs of ``batch`` (``model``: with the ego motion when it reads it)."""
+    base = (batch.hist, batch.nbr_hist, batch.nbr_mask, batch.nbr_cell)
+    if model is not None and input_names(model)[-1] == "ego_motion":
+        return base + (torch.stack((batch.ego_speed, batch.ego_heading), dim=1),)
+    return base
 
 
 def _close(a, b) -> float:
@@ -36,20 +41,20 @@ def _close(a, b) -> float:
 
 @pytest.mark.parametrize("name", MODELS.names())
 def test_wrapper_equals_model_on_a_real_batch(name):
-    model = _model(name, maneuvers=True if name not in ("cv", "cv_raw") else None)
+    model = _model(name, maneuvers=True if name not in PHYSICS_BASELINES else None)
     batch = random_batch(6, representation=model.representation, neighbourhood=model.neighbourhood, seed=3)
     with torch.no_grad():
         pred = model(batch, modes="all")
-        got = ExportWrapper(model)(*_inputs(batch))
+        got = ExportWrapper(model)(*_inputs(batch, model))
     assert got[0].shape == pred.mean.shape and got[2].shape == pred.log_weights.shape
     assert _close(got, (pred.mean, pred.scale_tril, pred.log_weights)) < ATOL
-    if name not in ("cv", "cv_raw"):
+    if name not in PHYSICS_BASELINES:
         assert got[2].shape[1] == 9  # every maneuver combination
 
 
 @pytest.mark.parametrize("name", MODELS.names())
 def test_torchscript_matches_pytorch(name, tmp_path):
-    model = _model(name, maneuvers=True if name not in ("cv", "cv_raw") else None)
+    model = _model(name, maneuvers=True if name not in PHYSICS_BASELINES else None)
     path = export_model(model, "torchscript", tmp_path / f"{name}.pt")
     loaded = torch.jit.load(str(path))
     wrapper = ExportWrapper(model)
@@ -61,7 +66,7 @@ def test_torchscript_matches_pytorch(name, tmp_path):
                 assert _close(loaded(*inputs), wrapper(*inputs)) < ATOL
         batch = random_batch(5, representation=model.representation, neighbourhood=model.neighbourhood, seed=7)
         with torch.no_grad():
-            assert _close(loaded(*_inputs(batch)), wrapper(*_inputs(batch))) < ATOL
+            assert _close(loaded(*_inputs(batch, model)), wrapper(*_inputs(batch, model))) < ATOL
 
 
 @pytest.mark.parametrize("name", ["csp", "polar_vr"])

@@ -16,6 +16,7 @@ import torch
 from trajpool.data.synthetic import random_batch
 from trajpool.models import MODELS, create_model
 from trajpool.models.losses import maneuver_loss, nll_loss
+from trajpool.models.zoo import PHYSICS_BASELINES
 
 pytestmark = [pytest.mark.gpu,
               pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")]
@@ -25,7 +26,7 @@ pytestmark = [pytest.mark.gpu,
 @pytest.mark.parametrize("anchor", ["none", "speed"])
 def test_forward_and_backward_equal_the_cpu(name: str, anchor: str) -> None:
     torch.manual_seed(0)
-    kwargs = {} if name in ("cv", "cv_raw") else {"maneuvers": True, "anchor": anchor}
+    kwargs = {} if name in PHYSICS_BASELINES else {"maneuvers": True, "anchor": anchor}
     cpu = create_model(name, **kwargs)
     gpu = create_model(name, **kwargs)
     gpu.load_state_dict(cpu.state_dict())

@@ -10,9 +10,10 @@ from trajpool.models import MODELS, create_model
 from trajpool.models.config import ModelConfig
 from trajpool.models.losses import maneuver_loss, mse_loss, nll_loss, nll_xy
 from trajpool.models.normalization import feature_stats
+from trajpool.models.zoo import PHYSICS_BASELINES
 from trajpool.removed import LAST_COMMIT
 
-KINEMATIC = ("cv", "cv_raw")  # constant-velocity baselines: nothing to train, no maneuver heads
+KINEMATIC = PHYSICS_BASELINES  # the physics baselines: nothing to train, no maneuver heads
 TRAINABLE = [n for n in MODELS.names() if n not in KINEMATIC]
 MAX_POOLS = ["sgan", "polar", "polar_vr"]
 
@@ -31,7 +32,7 @@ def _setup(name: str, b: int = 8, seed: int = 0, **kw):
 
 def test_registry_lists_the_paper_models_and_attributes():
     paper = {"slstm", "csp", "sgan", "polar", "polar_vr", "vlstm", "cv", "cv_raw"}
-    assert set(MODELS.names()) >= paper  # a new model is one more entry, and gets every test below
+    assert set(MODELS.names()) >= paper | set(PHYSICS_BASELINES)  # a new model: one more entry, every test below
     for name in MODELS.names():
         m = create_model(name)
         assert m.name == name and isinstance(m.config, ModelConfig)

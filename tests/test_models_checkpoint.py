@@ -17,13 +17,14 @@ from trajpool.errors import CheckpointError
 from trajpool.models import MODELS, create_model
 from trajpool.models.checkpoint import load_model, model_from_state, model_state, save_model
 from trajpool.models.normalization import feature_stats
+from trajpool.models.zoo import PHYSICS_BASELINES
 from trajpool.removed import LAST_COMMIT
 from trajpool.train.checkpoint import load_checkpoint, save_checkpoint
 
 
 @pytest.mark.parametrize("name", MODELS.names())
 def test_round_trip_restores_outputs_config_and_normalisation(tmp_path, name):
-    kw = {"maneuvers": True} if name not in ("cv", "cv_raw") else {}
+    kw = {"maneuvers": True} if name not in PHYSICS_BASELINES else {}
     model = create_model(name, **kw)
     batch = random_batch(4, model.representation, model.neighbourhood, seed=2)
     if model.trainable:

@@ -75,6 +75,7 @@ def test_cross_scene_sets_are_prepared_all_test_and_passed_to_the_benchmark(tmp_
 
     from train_data import make_tracks
     from trajpool.data.dataset import open_dataset
+    from trajpool.data.prepare import write_dataset
 
     calls = []
 
@@ -92,11 +93,13 @@ def test_cross_scene_sets_are_prepared_all_test_and_passed_to_the_benchmark(tmp_
     monkeypatch.setattr(demo, "_simulate_scene", fake_simulate_scene)
     monkeypatch.setattr(trajpool.data.prepare, "prepare", fake_prepare)
     budget = replace(demo.QUICK, cross_scenes=(("us101", 21, 1.3, "lc2013"),), cross_minutes=3.0)
-    sets = demo._cross_sets(budget, tmp_path)
+    training = open_dataset(write_dataset(make_tracks(per_lane=6, frames=200), tmp_path / "training"))
+    sets = demo._cross_sets(budget, tmp_path, tmp_path / "training" / "lane_map.npz")
     assert calls == [("us101", 21, 3.0, 1.3, "lc2013")]
     assert [p.name for p in sets] == ["cross-us101-s21-d1.3-lc2013"]
     ds = open_dataset(sets[0])
-    assert ds.config.split == "test" and len(ds.split_indices("test")) == ds.num_samples
+    assert ds.config.split == "test" and len(ds.split_indices("test")) == ds.num_samples  # the map is given
+    assert ds.lane_map.digest == training.lane_map.digest
     spec = demo.benchmark_spec(Path("d"), Path("b"), budget, tuple(sets))
     assert spec.test_data == (str(sets[0]),)
     assert demo.BENCHMARK.cross_scenes and all(lc == "lc2013" for *_, lc in demo.BENCHMARK.cross_scenes)
@@ -187,3 +190,21 @@ def test_the_command_line_overrides_the_budget(capsys):
     assert cli_main(["demo", "--quick", "--stride", "0", "--out", "never-made"]) == 2
     assert "--stride must be ≥ 1, got 0" in capsys.readouterr().err
     assert not Path("never-made").exists()
+
+
+def test_bad_budget_numbers_are_refused_and_the_sealed_sets_are_the_reported_ones(capsys):
+    from trajpool.cli import build_parser
+    from trajpool.cli import main as cli_main
+
+    for argv, message in ((["--minutes", "0"], "--minutes must be > 0 (simulated minutes per scene), got 0"),
+                          (["--minutes", "-3"], "--minutes must be > 0"),
+                          (["--max-steps", "0"], "--max-steps must be ≥ 1"),
+                          (["--quick", "--development"], "--development evaluates the development cross-scene sets")):
+        assert cli_main(["demo", *argv, "--out", "never-made"]) == 2
+        assert message in capsys.readouterr().err
+        assert not Path("never-made").exists()
+    bench = demo.budget_from_args(build_parser("demo").parse_args(["demo", "--benchmark"]))
+    dev = demo.budget_from_args(build_parser("demo").parse_args(["demo", "--benchmark", "--development"]))
+    assert bench.cross_scenes == demo.SEALED_SETS and dev.cross_scenes == demo.DEVELOPMENT_SETS
+    assert {s[1] for s in demo.SEALED_SETS}.isdisjoint({s[1] for s in demo.DEVELOPMENT_SETS})
+    assert [s[0::2] for s in demo.SEALED_SETS] == [s[0::2] for s in demo.DEVELOPMENT_SETS]  # the same settings

@@ -185,7 +185,7 @@ def test_stratified_header_and_old_results_still_render() -> None:
         r["subsets"]["keep"]["n_split"] = 900
         r["subsets"]["keep"]["vehicles"] = 12
     t = T.table2(res)
-    assert t.groups[1].header == "keep (n = 90 of 900, 12 vehicles)"
+    assert t.groups[1].header == "keep (n = 90 of 900, 12 vehicles, ⚠ fewer than 30 vehicles: never bold)"
     assert "±" not in T.to_markdown(t)  # results without rmse_ci: plain values
     rows = list(csv.DictReader(io.StringIO(T.to_csv(t))))
     pv = [r for r in rows if r["group"] == "overall" and r["column"] == "Polar-Vr" and r["horizon_s"] == "5"]

@@ -1,6 +1,6 @@
 """Every Markdown table and README of a benchmark folder, and ``tabulate``, which writes one evaluated
-dataset's tables (Tables I–III, the ratio to CV, the paired comparisons) into it. Numbers come from
-``stats``; this module only formats and writes them."""
+dataset's tables (Tables I–III, the ratio to the strongest physics baseline and to CV, the paired
+comparisons) into it. Numbers come from ``stats``; this module only formats and writes them."""
 
 from __future__ import annotations
 
@@ -9,10 +9,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
-from trajpool.benchmark.stats import pairwise, ratio_to_cv
+from trajpool.benchmark.stats import pairwise, ratio_to_baseline, ratio_to_cv
 from trajpool.data.dataset import Dataset
 from trajpool.evaluate.samples import SampleErrors
-from trajpool.evaluate.tables import DISPLAY, Table, paper_tables, to_markdown, write_tables
+from trajpool.evaluate.tables import DISPLAY, MIN_VEHICLES, Table, paper_tables, to_markdown, write_tables
 from trajpool.formatting import DASH, fmt
 from trajpool.io import write_json_atomic, write_text_atomic
 
@@ -30,10 +30,31 @@ def ratio_markdown(ratios: dict[str, dict[str, list[float | None]]], title: str)
     return "\n".join(lines) + "\n"
 
 
+def baseline_markdown(ratio: dict[str, Any], title: str) -> str:
+    """RMSE / the strongest physics baseline of the set at 3 s / 5 s per variant and subset, the baseline
+    named per column (below 1: better than every physics baseline there)."""
+    if not ratio or not ratio.get("baseline"):
+        return ""
+    subsets = list(ratio["baseline"])
+    named = [f"{s} (÷ {DISPLAY.get(ratio['baseline'][s][2], '—')} / {DISPLAY.get(ratio['baseline'][s][4], '—')})"
+             for s in subsets]
+    lines = [f"**{title}** RMSE relative to the strongest physics baseline of the set at 3 s / 5 s, named in each "
+             "column (below 1: better than every physics baseline).", "",
+             "| variant | " + " | ".join(named) + " |", "|---|" + "---:|" * len(subsets)]
+    for variant, per in ratio["ratio"].items():
+        cells = [f"{fmt(per[s][2])} / {fmt(per[s][4])}" for s in subsets]
+        lines.append(f"| {variant} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def pairwise_markdown(rows: list[dict[str, Any]], horizon: int = 5) -> str:
-    """The significant pairs per subset at ``horizon`` s, then how many pairs were ties."""
-    lines = [f"**Paired comparisons at {horizon} s** (RMSE difference, 95 % paired vehicle-bootstrap interval; "
-             "only pairs whose interval excludes zero are listed).", ""]
+    """The pairs called different per subset at ``horizon`` s (Holm-adjusted over the table), then how
+    many tie; a subset of too few vehicles is flagged."""
+    tests = len(rows)
+    lines = [f"**Paired comparisons at {horizon} s** (RMSE difference with its 95 % interval from a two-level "
+             "bootstrap over training seeds and vehicles on the same test samples; a pair is listed only when the "
+             f"interval excludes zero and its p-value, Holm-adjusted over all {tests} tests of this table, is below "
+             "0.05; raw and adjusted p-values in pairs.json).", ""]
     for subset in dict.fromkeys(r["subset"] for r in rows):
         sel = [r for r in rows if r["subset"] == subset and r["horizon_s"] == horizon]
         sig = [r for r in sel if r["verdict"] != "tie"]
@@ -42,9 +63,13 @@ def pairwise_markdown(rows: list[dict[str, Any]], horizon: int = 5) -> str:
             win, lose = (r["a"], r["b"]) if r["verdict"] == "a better" else (r["b"], r["a"])
             d = abs(r["difference_m"])
             lo, hi = sorted(abs(v) for v in r["ci"])
-            parts.append(f"{DISPLAY.get(win, win)} < {DISPLAY.get(lose, lose)} by {d:.2f} [{lo:.2f}, {hi:.2f}]")
-        lines.append(f"- *{subset}*: " + ("; ".join(parts) if parts else "no significant difference")
-                     + f" ({len(sel) - len(sig)} of {len(sel)} pairs tie).")
+            parts.append(f"{DISPLAY.get(win, win)} < {DISPLAY.get(lose, lose)} by {d:.2f} [{lo:.2f}, {hi:.2f}], "
+                         f"p_Holm {r['p_holm']:.2g}")
+        small = any(r.get("small") for r in sel)
+        vehicles = next((r.get("vehicles") for r in sel), None)
+        flag = f" ⚠ {vehicles} vehicles: too few to call any pair different." if small else ""
+        lines.append(f"- *{subset}*: " + ("; ".join(parts) if parts else "no difference called")
+                     + f" ({len(sel) - len(sig)} of {len(sel)} pairs tie).{flag}")
     return "\n".join(lines) + "\n"
 
 
@@ -56,11 +81,14 @@ class Tabulated:
     ratios: dict[str, dict[str, list[float | None]]]
     ratio_md: str  # "" without cv
     pairs_md: str  # "" without bootstrap
+    baseline: dict[str, Any] | None = None  # ``stats.ratio_to_baseline`` (None without physics baselines)
+    baseline_md: str = ""
 
 
 def tabulate(results: dict[str, dict], errors: dict[str, list[SampleErrors]], out: Path, title: str,
              bootstrap: int = 1000, ci_seed: int = 0) -> Tabulated:
-    """Tables I–III, the ratio to CV and the paired comparisons of one evaluated dataset, into ``out``."""
+    """Tables I–III, the ratios to the strongest physics baseline and to CV and the paired comparisons of
+    one evaluated dataset, into ``out``."""
     tables = paper_tables(results, errors)
     write_tables(tables, out)
     ratios = ratio_to_cv(results)
@@ -68,13 +96,18 @@ def tabulate(results: dict[str, dict], errors: dict[str, list[SampleErrors]], ou
     if ratios:
         write_json_atomic(out / "ratio_to_cv.json", ratios)
         write_text_atomic(out / "ratio_to_cv.md", ratio_md)
+    baseline = ratio_to_baseline(results)
+    baseline_md = baseline_markdown(baseline, title)
+    if baseline["baseline"]:
+        write_json_atomic(out / "ratio_to_baseline.json", baseline)
+        write_text_atomic(out / "ratio_to_baseline.md", baseline_md)
     pairs_md = ""
     if bootstrap > 0:
         pairs = pairwise(results, errors, bootstrap, ci_seed)
         pairs_md = pairwise_markdown(pairs, 3) + "\n" + pairwise_markdown(pairs, 5)
         write_json_atomic(out / "pairs.json", pairs)
         write_text_atomic(out / "pairs.md", pairs_md)
-    return Tabulated(tables, ratios, ratio_md, pairs_md)
+    return Tabulated(tables, ratios, ratio_md, pairs_md, baseline if baseline["baseline"] else None, baseline_md)
 
 
 def details_markdown(results: dict[str, dict], speed: dict[str, dict]) -> str:
@@ -123,10 +156,12 @@ def readme_markdown(report: dict[str, Any], dataset: Dataset, main: Tabulated, h
               f"{', '.join(map(str, spec['seeds']))}, torch threads {spec['threads'] or 'default'}, recipe "
               f"{spec['recipe']}, overrides {' '.join(spec['overrides']) or '—'}.  ",
               f"Test split: every merge / left / right sample; keep samples every {spec['eval_stride']}-th frame, "
-              "reweighted in *overall*. Intervals: 95 % bootstrap over vehicles "
-              f"({spec['bootstrap']} resamples, seed {spec['ci_seed']}); with several seeds the value is the mean "
-              "over seeds. Bold: better than every other column of its group by a paired bootstrap "
-              "(the 95 % interval of the difference excludes zero); ties stay plain.", "",
+              "reweighted in *overall*. With several seeds a value is the mean over them; intervals: 95 %, from a "
+              f"two-level bootstrap over training seeds and then vehicles ({spec['bootstrap']} resamples, seed "
+              f"{spec['ci_seed']}; a deterministic physics baseline: vehicles only). Bold: better than every "
+              "other column of its group by the same paired bootstrap (the interval of the difference excludes "
+              f"zero); a class of fewer than {MIN_VEHICLES} vehicles is flagged and never bold; ties stay plain. "
+              "Ratios are to the strongest physics baseline of the set and horizon, named beside them.", "",
               *(["Warnings:", "", *warnings, ""] if warnings else []),
               "Commands run into this folder (runs and evaluations are reused across them):", "",
               *[f"    {line}" for line in history], "",
@@ -135,7 +170,8 @@ def readme_markdown(report: dict[str, Any], dataset: Dataset, main: Tabulated, h
               "Versions: " + ", ".join(f"{k} {v}" for k, v in report["machine"].items())
               + "; code " + json.dumps(report["versions"]), ""]
     body = [to_markdown(t) for t in main.tables]
-    ratio = main.ratio_md + ("\n" + main.pairs_md if main.pairs_md else "")
+    ratio = main.baseline_md + ("\n" + main.ratio_md if main.ratio_md else "") + \
+        ("\n" + main.pairs_md if main.pairs_md else "")
     return "\n".join(header) + "\n" + "\n".join(body) + ("\n" + ratio if ratio else "") + \
         "\n## All variants (overall test set)\n\n" + details_markdown(report["results"], report["speed"])
 
@@ -146,8 +182,8 @@ def write_readme(out: Path, report: dict[str, Any], dataset: Dataset, main: Tabu
     cross-scene set; returns its text."""
     text = readme_markdown(report, dataset, main, history)
     for name, tab in cross.items():
-        text += f"\n## Cross-scene: {name} (not trained on; `cross/{name}/`)\n\n" + tab.ratio_md + "\n" + \
-            "\n".join(to_markdown(t) for t in tab.tables)
+        text += f"\n## Cross-scene: {name} (not trained on; `cross/{name}/`)\n\n" + tab.baseline_md + "\n" + \
+            tab.ratio_md + "\n" + "\n".join(to_markdown(t) for t in tab.tables)
     write_text_atomic(out / "tables.md", text)
     write_text_atomic(out / "README.md", text)
     return text

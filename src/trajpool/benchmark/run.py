@@ -276,7 +276,9 @@ def _report(spec: BenchmarkSpec, dataset_versions: dict[str, Any] | None, starte
             "data": str(spec.data), "epochs": spec.epochs, "max_steps": spec.max_steps, "stride": spec.stride,
             "eval_stride": spec.eval_stride, "seed": spec.seeds[0], "seeds": list(spec.seeds),
             "speed": speed, "results": sets[0].results, "ratio_to_cv": main.ratios,
-            "cross": {name: {"data": str(path), "results": s.results, "ratio_to_cv": cross[name].ratios}
+            "ratio_to_baseline": main.baseline,
+            "cross": {name: {"data": str(path), "results": s.results, "ratio_to_cv": cross[name].ratios,
+                             "ratio_to_baseline": cross[name].baseline}
                       for name, path, s in zip(cross, spec.test_data, sets[1:])},
             "started": started, "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
 

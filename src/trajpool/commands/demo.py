@@ -47,7 +47,8 @@ class Budget:
     train_seeds: tuple[int, ...] = (SEED,)  # one run per variant and seed
     bootstrap: int = 1000  # resamples of the intervals and paired tests
     split: SplitMethod = "vehicle"  # the dataset's split method (``PrepareConfig.split``)
-    # cross-scene sets, evaluated but never trained on: (scene, seed, demand scale, lane-change model)
+    # cross-scene sets, evaluated but never trained on: (scene, seed, demand scale, lane-change model);
+    # the reported ones are sealed (``SEALED_SETS``), ``--development`` evaluates the development ones
     cross_scenes: tuple[tuple[str, int, float, str], ...] = ()
     cross_minutes: float = 10.0
 
@@ -70,13 +71,18 @@ FULL = Budget(minutes=10.0, max_steps=2000, stride=12, epochs=2, eval_stride=20,
 # "The learning curve"; about 1 h 40 min of training and evaluation on a 2-core laptop CPU). Twice that
 # again (stride 12, --max-steps 5000) is still better for Polar-Vr and CSP on every set, but doubles
 # the training: the budget is held to a few CPU-hours, so that is a flag, not the default.
-BENCHMARK = Budget(minutes=15.0, max_steps=2400, stride=25, epochs=2, eval_stride=50, val_stride=100,
-                   scenes=tuple((s, seed) for seed in (7, 8) for s in SCENES), train_seeds=(0, 1, 2),
-                   split="random_vehicle",
-                   cross_scenes=(("us101", 21, 1.3, "lc2013"), ("i80", 22, 0.7, "lc2013")))
 # The cross-scene sets differ from every training scene in seed, demand (US-101 at 1.3× its flows:
 # stop-and-go; I-80 at 0.7×: free flow) and lane-change model (LC2013, lane-centred, against SL2015's
-# sub-lane motion in training); all their samples are test samples (``split=test``).
+# sub-lane motion in training); all their samples are test samples (``split=test``), their lane map the
+# training data's (the same roads). A sealed protocol (docs/results.md "Protocol"): options are chosen on
+# the validation split and the DEVELOPMENT sets (seeds 21, 22: every choice of trajpool's recipe was made
+# on them); the benchmark reports on the SEALED sets, the same settings with seeds fixed here (41, 42),
+# never used for a choice.
+DEVELOPMENT_SETS = (("us101", 21, 1.3, "lc2013"), ("i80", 22, 0.7, "lc2013"))
+SEALED_SETS = (("us101", 41, 1.3, "lc2013"), ("i80", 42, 0.7, "lc2013"))
+BENCHMARK = Budget(minutes=15.0, max_steps=2400, stride=25, epochs=2, eval_stride=50, val_stride=100,
+                   scenes=tuple((s, seed) for seed in (7, 8) for s in SCENES), train_seeds=(0, 1, 2),
+                   split="random_vehicle", cross_scenes=SEALED_SETS)
 
 # The demo's recipe: the paper's models and losses with six departures, each chosen by measurement
 # (configs/trajpool/: recipe.toml says why each one). ``trajpool benchmark`` keeps the paper's (configs/paper/).
@@ -98,6 +104,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="override the training sample stride (e.g. --benchmark --stride 12 --max-steps 5000: "
                              "twice the benchmark's steps, docs/generalisation.md \"The learning curve\")")
     parser.add_argument("--minutes", type=float, default=None, help="override the simulated minutes per scene")
+    parser.add_argument("--development", action="store_true",
+                        help="with --benchmark: evaluate on the development cross-scene sets (seeds "
+                             f"{', '.join(str(s[1]) for s in DEVELOPMENT_SETS)}), the ones to make choices on, "
+                             "instead of the sealed ones it reports (seeds "
+                             f"{', '.join(str(s[1]) for s in SEALED_SETS)})")
 
 
 def _simulate_scene(scene: str, seed: int, minutes: float, sim_dir: Path, demand_scale: float = 1.0,
@@ -127,18 +138,19 @@ def _simulate(budget: Budget, sim_dir: Path) -> list[Path]:
     return [_simulate_scene(scene, seed, budget.minutes, sim_dir) for scene, seed in budget.scenes]
 
 
-def _cross_sets(budget: Budget, out: Path) -> list[Path]:
-    """One prepared dataset (all samples test) per cross-scene set of the budget."""
+def _cross_sets(budget: Budget, out: Path, lane_map: Path) -> list[Path]:
+    """One prepared dataset (all samples test, the training data's ``lane_map``) per cross-scene set."""
     sets = []
     for scene, seed, demand, lc_model in budget.cross_scenes:
         path = _simulate_scene(scene, seed, budget.cross_minutes, out / "cross-sim", demand, lc_model)
-        sets.append(_prepare([path], out / f"cross-{scene}-s{seed}-d{demand:g}-{lc_model}", split="test"))
+        sets.append(_prepare([path], out / f"cross-{scene}-s{seed}-d{demand:g}-{lc_model}", split="test",
+                             lane_map=lane_map))
     return sets
 
 
-def _prepare(files: list[Path], data_dir: Path, split: SplitMethod = "vehicle") -> Path:
+def _prepare(files: list[Path], data_dir: Path, split: SplitMethod = "vehicle", lane_map: Path | None = None) -> Path:
     """The dataset of ``files``: reused when it was made by the current data versions with the same
-    split from the files as they are now, else rebuilt."""
+    split (and lane map) from the files as they are now, else rebuilt."""
     # heavy imports when the command runs (trajpool --help stays fast)
     from trajpool.data.build import PrepareConfig
     from trajpool.data.dataset import open_dataset
@@ -147,8 +159,10 @@ def _prepare(files: list[Path], data_dir: Path, split: SplitMethod = "vehicle") 
     if (data_dir / "meta.json").exists():
         try:
             ds = open_dataset(data_dir)
+            given = str(lane_map.resolve()) if lane_map is not None else None
             stale = ds.stale_versions() + ([f"split {ds.config.split}"] if ds.config.split != split else []) \
-                + [f"input {p} changed" for p in ds.changed_inputs()]
+                + [f"input {p} changed" for p in ds.changed_inputs()] \
+                + (["another lane map"] if (ds.meta.get("lane_map") or {}).get("given") != given else [])
         except InputError as exc:  # an older format or a damaged folder: the demo owns it, rebuild
             stale = [str(exc)]
         if not stale:
@@ -156,7 +170,8 @@ def _prepare(files: list[Path], data_dir: Path, split: SplitMethod = "vehicle") 
             return data_dir
         log.info("demo: dataset %s is out of date (%s); preparing it again", data_dir, ", ".join(stale))
     log.info("demo: preparing %s", data_dir)
-    return prepare(files, data_dir, config=PrepareConfig(split=split))
+    given = str(lane_map.resolve()) if lane_map is not None else ""
+    return prepare(files, data_dir, config=PrepareConfig(split=split, lane_map=given))
 
 
 def benchmark_spec(data: Path, out: Path, budget: Budget, test_data: tuple[Path, ...] = ()):
@@ -212,15 +227,27 @@ def budget_from_args(args: argparse.Namespace) -> Budget:
     checked before anything is simulated."""
     base = QUICK if args.quick else BENCHMARK if args.benchmark else FULL
     stride = base.stride if args.stride is None else args.stride
+    minutes = base.minutes if args.minutes is None else args.minutes
+    max_steps = base.max_steps if args.max_steps is None else args.max_steps
     if stride < 1:
         raise TrajpoolError(f"--stride must be ≥ 1, got {stride}")
-    return replace(base, minutes=args.minutes or base.minutes, max_steps=args.max_steps or base.max_steps,
-                   stride=stride)
+    if not minutes > 0:
+        raise TrajpoolError(f"--minutes must be > 0 (simulated minutes per scene), got {minutes:g}")
+    if max_steps < 1:
+        raise TrajpoolError(f"--max-steps must be ≥ 1, got {max_steps}")
+    budget = replace(base, minutes=minutes, max_steps=max_steps, stride=stride)
+    if getattr(args, "development", False):
+        if not budget.cross_scenes:
+            raise TrajpoolError("--development evaluates the development cross-scene sets of --benchmark; "
+                                "give --benchmark too")
+        budget = replace(budget, cross_scenes=DEVELOPMENT_SETS)
+    return budget
 
 
 def run(args: argparse.Namespace) -> int:
     # heavy imports when the command runs (trajpool --help stays fast)
     from trajpool.benchmark import run_benchmark
+    from trajpool.data.dataset import LANE_MAP_FILE
     from trajpool.recipes import find_recipe
     from trajpool.report.build import write_report
 
@@ -231,7 +258,7 @@ def run(args: argparse.Namespace) -> int:
     tag = f"{budget.minutes:g}min" + (f"x{len(budget.scenes)}" if len(budget.scenes) != len(SCENES) else "")
     files = _simulate(budget, out / f"sim-{budget.minutes:g}min")
     data = _prepare(files, out / f"data-{tag}", budget.split)
-    cross = _cross_sets(budget, out)
+    cross = _cross_sets(budget, out, data / LANE_MAP_FILE)
     # named by the recipe's settings too: a run of a former recipe is never reused (the reuse check compares
     # the budget, not every setting)
     recipe = f"-{RECIPE}-{find_recipe(RECIPE).digest()}"

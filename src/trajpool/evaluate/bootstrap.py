@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import copy
 import math
+import warnings
 from typing import Any, Sequence
 
 import numpy as np
@@ -163,7 +164,8 @@ def difference_p_value(point: np.ndarray, replicates: np.ndarray) -> np.ndarray:
     deviation (the normal approximation of the bootstrap distribution: it resolves the small p-values
     that a Holm adjustment over hundreds of tests needs, which 1,000 percentile replicates cannot);
     NaN where undefined, 0 where the replicates do not vary and d ≠ 0."""
-    with np.errstate(invalid="ignore", divide="ignore"):
+    with np.errstate(invalid="ignore", divide="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a horizon with < 2 finite replicates: NaN, said below
         se = np.nanstd(replicates, axis=0, ddof=1) if len(replicates) > 1 else np.full_like(point, np.nan)
         z = np.abs(point) / se
     p = np.array([math.erfc(v / math.sqrt(2)) if np.isfinite(v) else np.nan for v in np.ravel(z)]).reshape(z.shape)

@@ -54,6 +54,7 @@ class Group:
     errors: list[Any] | None = None  # [column] SampleErrors (or a list of seeds) for the paired test
     n_split: int | None = None  # samples of the subset in the split (differs from n when stratified)
     vehicles: int | None = None  # distinct vehicles evaluated in the subset
+    seeds: list[int | None] | None = None  # [column] training seeds its value is the mean of (None: not recorded)
     horizon: str = "deo"
     n_boot: int = 1000
     seed: int = 0
@@ -63,7 +64,7 @@ class Group:
         """The column whose value of ``row`` is lowest *and* significantly below every other present
         value (paired vehicle bootstrap of the difference excludes zero); empty otherwise."""
         vals = [(c, x) for c, v in enumerate(self.values) if (x := v[row]) is not None and math.isfinite(x)]
-        if len(vals) < 2 or self.errors is None:
+        if len(vals) < 2 or self.errors is None or self.small:
             return set()
         low = min(v for _, v in vals)
         winners = [c for c, v in vals if v == low]
@@ -92,12 +93,19 @@ class Group:
         return self.std[col][row] if self.std else None
 
     @property
+    def small(self) -> bool:
+        """Fewer than ``MIN_VEHICLES`` distinct vehicles: flagged, and never bold."""
+        return self.vehicles is not None and self.vehicles < MIN_VEHICLES
+
+    @property
     def header(self) -> str:
         if self.n is None:
             return self.label
         parts = [f"n = {self.n}" + (f" of {self.n_split}" if self.n_split not in (None, self.n) else "")]
         if self.vehicles is not None and self.n:
             parts.append(f"{self.vehicles} vehicle{'s' if self.vehicles != 1 else ''}")
+        if self.small:
+            parts.append(f"⚠ fewer than {MIN_VEHICLES} vehicles: never bold")
         return f"{self.label} ({', '.join(parts)})"
 
 
@@ -153,7 +161,8 @@ def _group(label: str, columns: list[str], variants: list[str], subset: str, res
                  ci=[_ci(r, subset) for r in picked], std=[_std(r, subset) for r in picked],
                  errors=None if errors is None else [errors.get(v) for v in variants],
                  n_split=_subset_field(results, subset, "n_split") if is_subset else None,
-                 vehicles=_subset_field(results, subset, "vehicles") if is_subset else None,
+                 vehicles=_subset_field(results, subset, "vehicles"),
+                 seeds=[len(r["seeds"]) if r and isinstance(r.get("seeds"), list) else None for r in picked],
                  horizon=horizons.pop() if len(horizons) == 1 else "deo")
 
 
@@ -161,16 +170,23 @@ def _significance_note(t: "Table", errors: Mapping[str, Any] | None) -> None:
     """Say in the caption what ± and bold mean for this table."""
     has_ci = any(g.ci and any(c is not None for col in g.ci for c in col) for g in t.groups)
     has_sd = any(g.std and any(v is not None for col in g.std for v in col) for g in t.groups)
+    counts = sorted({k for g in t.groups for k in (g.seeds or []) if k is not None})
     notes = []
+    if counts:
+        notes.append("Each trained model's value is the mean of " + " or ".join(map(str, counts))
+                     + (" training seed" if counts == [1] else " training seeds")
+                     + (" (one seed: no seed spread)" if 1 in counts else "")
+                     + "; a physics baseline is deterministic.")
     if has_ci:
-        notes.append("± is the half-width of the 95 % bootstrap interval over vehicles.")
+        notes.append("± is the half-width of the 95 % interval of a bootstrap over training seeds, then vehicles.")
     if has_sd:
         notes.append("sd: standard deviation over training seeds.")
     if errors is None:
         notes.append("Nothing is bold: no per-sample errors were given, so no difference was tested.")
     else:
         notes.append("Bold: lowest in its group and significantly below every other column of it (paired "
-                     "vehicle bootstrap of the difference on the same test samples, 95 %); ties stay plain.")
+                     "two-level bootstrap of the difference on the same test samples, 95 %); ties stay plain, and "
+                     f"so does a class of fewer than {MIN_VEHICLES} vehicles (⚠).")
     t.caption = " ".join([t.caption] + notes)
 
 
