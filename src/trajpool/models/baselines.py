@@ -64,9 +64,12 @@ CV_METHODS = ("kalman", "two_point")
 DEFAULT_METHOD = "kalman"  # chosen by the measurements above
 KALMAN_MEAS_STD = 0.1  # m, position noise per axis
 KALMAN_ACCEL_PSD = (0.04, 0.2)  # m²/s³, (lateral x, longitudinal y)
-# ``ca``: white-noise jerk of spectral density (lateral, longitudinal) m²/s⁵, chosen on the validation
-# split of the built-in data (docs/reference.md §7)
-KALMAN_JERK_PSD = (0.02, 0.5)
+# ``ca``: white-noise jerk of spectral density (lateral, longitudinal) m²/s⁵, chosen on the validation split
+# of the built-in benchmark's data (RMSE at 3 / 5 s overall, m: q_lon 0.5 → 2.42 / 6.24, 2 → 2.32 / 6.08,
+# 5 → 2.25 / 5.97, 10 → 2.21 / 5.91, 30 → 2.17 / 5.86; q_lat 0.005–0.1 within 0.05 m): the larger q, the
+# more the filter trusts the latest points, which noise-free simulated tracks reward and recorded ones do
+# not (an acceleration is a second difference of noisy positions), so it stops where the gain flattens
+KALMAN_JERK_PSD = (0.02, 10.0)
 
 
 def two_point_weights(n_hist: int = HIST_LEN, dt: float = MODEL_DT) -> np.ndarray:
