@@ -1,6 +1,6 @@
 """Shared by the property-based reader tests (test_readers_ngsim_text, test_readers_ngsim_csv,
 test_readers_deo_mat, test_highd): hypothesis draws small valid files (random vehicles, frames and
-values) and random corruptions of them. The contract (issue 8):
+values) and random corruptions of them. The contract:
 
 - a valid file (any line endings, gzip or not, rows in any order) reads back to the same values in
   SI (feet × 0.3048) — ``read_tracks`` sorts, so row order never matters;

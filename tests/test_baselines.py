@@ -99,7 +99,7 @@ def noisy_straight_dataset(sigma: float = 0.05, vehicles: int = 20, seed: int = 
     """Straight constant-speed tracks (30–90 ft/s, slight lateral drift) with ``sigma`` m of Gaussian
     position noise per axis, made as the readers' columns are and prepared as ``prepare`` does."""
     from trajpool.data.cleaning import clean
-    from trajpool.data.store import Dataset
+    from trajpool.data.dataset import Dataset
 
     rng = np.random.default_rng(seed)
     s = SceneBuilder()

@@ -1,5 +1,5 @@
 """Evaluation pass: polar predictions converted before the error, subsets partition the split, the
-issue's JSON object, stratified strides, per-sample errors and their intervals, the ``evaluate`` command
+evaluation's JSON object, stratified strides, per-sample errors and their intervals, the ``evaluate`` command
 (cv and a run)."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The CUDA path (issue 16 §1): skipped without a GPU, run with ``pytest -m gpu`` on a machine with one.
+"""The CUDA path: skipped without a GPU, run with ``pytest -m gpu`` on a machine with one.
 
 What must hold on a GPU: every model's forward and backward equal the CPU's (float32, within
 reduction-order tolerance), the anchors and feature options run on the device, a training run with

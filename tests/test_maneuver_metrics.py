@@ -1,4 +1,4 @@
-"""Maneuver recognition metrics under class imbalance (issue 14 §3) on hand-made examples with known
+"""Maneuver recognition metrics under class imbalance on hand-made examples with known
 answers: exact AUROC with ties, precision / recall, ECE, the keep weight, the SampleErrors file."""
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ def test_precision_recall_on_a_hand_made_confusion() -> None:
     precision, recall = MM.precision_recall(conf)
     np.testing.assert_allclose(precision, [1.0, 0.5, 0.5])
     np.testing.assert_allclose(recall, [2 / 3, 0.5, 1.0])
-    # a head that always answers class 0 (the lateral head of the issue): no precision for 1 and 2
+    # a head that always answers class 0 (a head blind to lane changes): no precision for 1 and 2
     precision, recall = MM.precision_recall(MM.weighted_confusion(true, np.zeros(6)))
     assert precision[0] == pytest.approx(0.5) and np.isnan(precision[1:]).all()
     np.testing.assert_allclose(recall, [1.0, 0.0, 0.0])

@@ -1,4 +1,4 @@
-"""Metrics on hand-made predictions with known answers (SPEC §7)."""
+"""Metrics on hand-made predictions with known answers (docs/reference.md §7)."""
 
 from __future__ import annotations
 

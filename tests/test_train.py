@@ -194,7 +194,7 @@ def steps_per_epoch(dataset: Path, tmp_path: Path) -> int:
 
 
 def test_max_steps_inside_the_nll_epoch_validates_and_keeps_the_nll_model(dataset: Path, tmp_path: Path) -> None:
-    """The issue's scenario at toy size: --max-steps ends the run inside its NLL epoch. best.pt must be
+    """The scenario at toy size: --max-steps ends the run inside its NLL epoch. best.pt must be
     the model where it stopped (an NLL checkpoint always replaces the MSE phase's), validated there."""
     spe = steps_per_epoch(dataset, tmp_path)
     stop = spe + spe // 2

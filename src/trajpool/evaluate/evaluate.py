@@ -1,10 +1,10 @@
 """Deterministic evaluation of a model over a whole split (docs/reference.md §7), in fixed order, no sampling.
 
-``evaluate_model`` returns the JSON object of issue 5, extended by issue 13 (fields are only ever added):
+``evaluate_model`` returns the evaluation's JSON object (fields are only ever added, never renamed):
 ``{"model", "horizon", "split", "stride", "keep_weight", "subsets": {"overall"|"keep"|"merge"|"left"|"right":
 {"n", "rmse": [5], "nll": [5], "ade", "fde", "min_ade", "min_fde", "n_split", "vehicles",
 "rmse_ci": [[low, high] | null × 5]}}, "maneuver_accuracy", "confusion", "maneuver_metrics", "bootstrap",
-"versions", …}``. ``maneuver_metrics`` (issue 14 §3, null without the maneuver module):
+"versions", …}``. ``maneuver_metrics`` (null without the maneuver module):
 ``{"lat"|"lon": {"precision"|"recall"|"auroc": {class name: v | null}, "ece": v | null}}``, defined in
 ``maneuvers.py``, on the same keep-weighted samples as "overall".
 All models are decoded with ``modes="all"`` (9 maneuver combinations when the model has the maneuver

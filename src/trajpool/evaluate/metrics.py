@@ -1,4 +1,4 @@
-"""Trajectory metrics as pure functions of tensors and masks (SPEC §7).
+"""Trajectory metrics as pure functions of tensors and masks (docs/reference.md §7).
 
 Conventions (all errors in Cartesian metres relative to O, after converting polar outputs):
 - ``deo`` horizon (default): RMSE at k s = sqrt(mean over samples that have future step 5k of the
@@ -264,7 +264,7 @@ def finite_or_none(x: float) -> float | None:
 
 
 def summarise(sums: SubsetSums, horizon: str = "deo", class_weights: np.ndarray | None = None) -> dict:
-    """The JSON-ready metrics object of issue 5 (``subsets``, ``maneuver_accuracy``, confusions).
+    """The JSON-ready metrics object (docs/reference.md §7: ``subsets``, ``maneuver_accuracy``, confusions).
 
     ``class_weights`` (4,): see the module docstring (stratified evaluation); ``None`` = all ones.
     """

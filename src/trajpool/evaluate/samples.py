@@ -1,6 +1,6 @@
 """Which samples an evaluation scores, and the per-sample errors it keeps for the bootstrap.
 
-Stratified evaluation (issue 13 §4): ``evaluate --stride K`` thins only the *keep* samples (frames
+Stratified evaluation: ``evaluate --stride K`` thins only the *keep* samples (frames
 t ≡ 0 mod K, the rule of ``Dataset.split_indices(split, K)``); every merge, left and right sample of the
 split is evaluated, because those classes are rare and their rows are the point of the tables. The
 keep samples that are evaluated stand for all keep samples of the split: each carries the weight
@@ -10,7 +10,7 @@ keep samples that are evaluated stand for all keep samples of the split: each ca
 index, class, vehicle and squared error per future step, plus the keep weight. A vehicle is
 (recording, vehicle) — its samples overlap in time, so they are resampled together. For a model with
 maneuver recognition it also keeps each sample's lateral / longitudinal probabilities and true labels
-(issue 14 §3: ``maneuvers.maneuver_metrics``); these are optional, so files written before them (and
+(``maneuvers.maneuver_metrics``); these are optional, so files written before them (and
 files of models without the heads) load with them absent. Their arrays are only ever added to the
 ``.npz``, which older readers ignore, so the format version stays 1.
 """

@@ -1,7 +1,7 @@
 """``write_report``: find the results under a run or benchmark folder and write the HTML report + PNGs.
 
 What is looked for (recursively, a few levels deep):
-- evaluation JSON objects (issue 5: ``{"model", "horizon", "subsets": {...}, ...}``), one per model run;
+- evaluation JSON objects (``{"model", "horizon", "subsets": {...}, ...}``), one per model run;
 - ``metrics.jsonl`` training records, one file per run;
 - the benchmark's Markdown tables (``*.md`` with pipe tables);
 - checkpoints (``best.pt``, else ``last.pt``) for the scene pictures, which also need the dataset

@@ -1,4 +1,4 @@
-"""Report figures from result files: evaluation JSON objects (issue 5) and ``metrics.jsonl`` records.
+"""Report figures from result files: evaluation JSON objects and ``metrics.jsonl`` records.
 
 Every function takes plain dicts/lists and returns a Matplotlib ``Figure`` drawn on the Agg canvas
 (no pyplot, no global backend state), so figures can be made in tests and on headless machines.
@@ -18,7 +18,7 @@ from matplotlib.figure import Figure
 
 from trajpool.constants import CLASS_NAMES, LAT_NAMES, LON_NAMES
 
-SUBSETS = ("overall",) + CLASS_NAMES  # the evaluation subsets of issue 5, in table order
+SUBSETS = ("overall",) + CLASS_NAMES  # the evaluation subsets, in table order
 HORIZONS_S = (1, 2, 3, 4, 5)
 
 
