@@ -7,9 +7,12 @@ frames consecutive per track and reports what it fixed; ``data/build.py`` builds
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from fractions import Fraction
 from typing import Any
 
 import numpy as np
+
+from trajpool.constants import FT, RAW_RATE_HZ
 
 # Lane roles of the two NGSIM freeways (docs/reference.md §2). Lane 1 is the median (leftmost) lane.
 US101_LANE_ROLES: dict[int, str] = {1: "mainline", 2: "mainline", 3: "mainline", 4: "mainline",
@@ -34,6 +37,95 @@ COLUMNS: dict[str, type] = {
     "width": np.float64,  # vehicle width, m
     "vclass": np.int8,  # 1 motorcycle, 2 auto, 3 truck
 }
+
+
+TRAJPOOL_AXES = "x lateral (right of travel), y longitudinal (direction of travel)"
+LENGTH_UNITS: dict[str, float] = {"m": 1.0, "ft": 1.0 / FT}  # source units per metre
+
+
+@dataclass(frozen=True)
+class SourceFrame:
+    """How a recording's rows map back to its source's coordinates, units and frame numbers.
+
+    The readers turn every source into trajpool's frame (docs/reference.md §1) and record this inverse
+    (``RecordingInfo.extra["source_frame"]``) so predictions can be given where the user's data live:
+    source (X, Y) = ``scale`` · R · (x, y) + ``offset`` (R a rotation or flip with entries 0/±1, the
+    offset in source units), source frame = ``frame_step`` · frame + ``frame_offset``. A covariance
+    maps as (scale · R) Σ (scale · R)ᵀ. The rows themselves are never changed by it.
+    """
+
+    units: str = "m"  # the source's length unit: "m" or "ft"
+    rotation: tuple[tuple[float, float], tuple[float, float]] = ((1.0, 0.0), (0.0, 1.0))
+    offset: tuple[float, float] = (0.0, 0.0)  # source units
+    frame_step: float = 1.0  # source frames per 10 Hz frame (2.5 for highD's 25 Hz)
+    frame_offset: float = 0.0
+    names: tuple[str, str, str] = ("x", "y", "frame")  # the source's names of X, Y and the frame number
+    axes: str = TRAJPOOL_AXES
+    point: str = "front-bumper centre"
+
+    def __post_init__(self) -> None:
+        if self.units not in LENGTH_UNITS:
+            raise ValueError(f"source units {self.units!r}: expected one of {', '.join(LENGTH_UNITS)}")
+
+    @property
+    def scale(self) -> float:
+        return LENGTH_UNITS[self.units]
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """(2, 2) source units per metre along each trajpool axis: scale · R."""
+        return self.scale * np.asarray(self.rotation, dtype=np.float64)
+
+    @property
+    def frame_rate(self) -> float:
+        """Hz of the source's frame numbers."""
+        return RAW_RATE_HZ * self.frame_step
+
+    def positions(self, xy: np.ndarray) -> np.ndarray:
+        """(..., 2) trajpool positions (m) → source coordinates."""
+        return np.asarray(xy, np.float64) @ self.matrix.T + np.asarray(self.offset)
+
+    def displacements(self, dxy: np.ndarray) -> np.ndarray:
+        """(..., 2) trajpool displacements (m) → source axes and units (no offset)."""
+        return np.asarray(dxy, np.float64) @ self.matrix.T
+
+    def covariances(self, cov: np.ndarray) -> np.ndarray:
+        """(..., 2, 2) trajpool covariances (m²) → source axes and units²."""
+        a = self.matrix
+        return a @ np.asarray(cov, np.float64) @ a.T
+
+    def frames(self, frame: np.ndarray) -> np.ndarray:
+        """10 Hz frames → source frame numbers (float: a 10 Hz frame may fall between two source frames)."""
+        return self.frame_step * np.asarray(frame, np.float64) + self.frame_offset
+
+    def on_grid(self, frame: np.ndarray) -> np.ndarray:
+        """The latest 10 Hz frame at or before each ``frame`` whose time is a whole source frame (every
+        frame for NGSIM; every 2nd for highD's 25 Hz: a prediction at source frame 2.5 k has no number)."""
+        q = Fraction(self.frame_step).limit_denominator(1000).denominator
+        frame = np.asarray(frame, np.int64)
+        return frame - np.mod(frame, q)
+
+    def from_frames(self, source_frame: np.ndarray) -> np.ndarray:
+        """Source frame numbers → the latest 10 Hz frame on the grid (``on_grid``) at or before each."""
+        k = np.floor((np.asarray(source_frame, np.float64) - self.frame_offset) / self.frame_step + 1e-9)
+        return self.on_grid(k.astype(np.int64))
+
+    def to_json(self) -> dict[str, Any]:
+        return {"units": self.units, "rotation": [list(r) for r in self.rotation], "offset": list(self.offset),
+                "frame_step": self.frame_step, "frame_offset": self.frame_offset, "names": list(self.names),
+                "axes": self.axes, "point": self.point}
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> "SourceFrame":
+        rot, names = d.get("rotation", ((1.0, 0.0), (0.0, 1.0))), d.get("names", ("x", "y", "frame"))
+        return cls(units=d.get("units", "m"), rotation=(_pair(rot[0]), _pair(rot[1])),
+                   offset=_pair(d.get("offset", (0.0, 0.0))), frame_step=float(d.get("frame_step", 1.0)),
+                   frame_offset=float(d.get("frame_offset", 0.0)), names=(str(names[0]), str(names[1]), str(names[2])),
+                   axes=str(d.get("axes", TRAJPOOL_AXES)), point=str(d.get("point", "front-bumper centre")))
+
+
+def _pair(v: Any) -> tuple[float, float]:
+    return float(v[0]), float(v[1])
 
 
 def normalise_location(name: str | None) -> str | None:
@@ -63,6 +155,12 @@ class RecordingInfo:
         return {"name": self.name, "source": self.source, "location": self.location,
                 "lane_roles": None if self.lane_roles is None else {str(k): v for k, v in self.lane_roles.items()},
                 "frame_rate": self.frame_rate, "extra": self.extra}
+
+    def source_frame(self) -> SourceFrame:
+        """The map back to the source's coordinates, units and frames its reader recorded (trajpool's own
+        frame where none was: an older dataset's recordings)."""
+        d = self.extra.get("source_frame")
+        return SourceFrame.from_json(d) if isinstance(d, dict) else SourceFrame()
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> "RecordingInfo":

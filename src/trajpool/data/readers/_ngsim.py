@@ -1,4 +1,4 @@
-"""What the NGSIM formats share: the 18 trajectory columns, the six periods, NGSIM → SI.
+"""What the NGSIM formats share: the 18 trajectory columns, the six periods, NGSIM → SI and back.
 
 Used by the text reader (``ngsim_text``), the combined-CSV reader (``ngsim_csv``), the Deo ``.mat``
 reader (dataset ids 1–6 are the periods) and the writers (``trajpool.data.writers``). Private to
@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from trajpool.constants import FT
+from trajpool.data.readers.units import lane_spacing
+from trajpool.data.tracks import SourceFrame
 
 log = logging.getLogger(__name__)
 
@@ -30,6 +32,12 @@ NGSIM_PERIODS: tuple[tuple[str, str], ...] = (
     ("us101", "0750-0805"), ("us101", "0805-0820"), ("us101", "0820-0835"),
     ("i80", "1600-1615"), ("i80", "1700-1715"), ("i80", "1715-1730"),
 )
+
+# Where NGSIM's rows live: feet, Local_X/Local_Y (trajpool's x/y are them in metres), 10 Hz Frame_ID.
+NGSIM_SOURCE_FRAME = SourceFrame(
+    units="ft", names=("Local_X", "Local_Y", "Frame_ID"),
+    axes="Local_X lateral (right of travel, from the section's left edge), Local_Y longitudinal (direction of "
+         "travel, from the section's entry edge)")
 
 # A field that is a number (as pyarrow's float cast reads it): used to point at the first one that is not.
 NUMBER_RE = r"(?i)^[+-]?((\d+\.?\d*)|(\.\d+))(e[+-]?\d+)?$|^[+-]?(nan|inf|infinity)$"
@@ -52,13 +60,9 @@ def warn_if_metres_sampled(path: Path, c: dict[str, np.ndarray]) -> None:
     reasons = []
     if len(length) and np.median(length) < 8.0:
         reasons.append(f"median v_Length {np.median(length):.1f} ft")
-    x, lane = c["Local_X"], c["Lane_ID"]
-    lanes = np.unique(lane[np.isfinite(lane) & (lane >= 1) & (lane <= 12)])
-    if len(lanes) >= 3:
-        centres = np.array([np.median(x[lane == k]) for k in lanes])  # ≤ 12 lanes: not a hot loop
-        spacing = np.median(np.diff(centres) / np.diff(lanes))
-        if 0 < spacing < 7.0:
-            reasons.append(f"lane spacing {spacing:.1f} ft")
+    spacing = lane_spacing(c["Local_X"], c["Lane_ID"])
+    if spacing is not None and 0 < spacing < 7.0:
+        reasons.append(f"lane spacing {spacing:.1f} ft")
     y, frames = c["Local_Y"], c["Frame_ID"]
     if len(y) > 2000 and np.ptp(frames) > 3000 and np.ptp(y[np.isfinite(y)]) < 800:
         reasons.append(f"Local_Y range {np.ptp(y[np.isfinite(y)]):.0f} ft")

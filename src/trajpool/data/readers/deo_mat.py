@@ -47,7 +47,7 @@ from __future__ import annotations
 import io
 import json
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -55,7 +55,7 @@ import numpy as np
 
 from trajpool.constants import FT, GRID_COLS, GRID_ROWS, RAW_RATE_HZ
 from trajpool.data.cleaning import MAX_ACCEL
-from trajpool.data.readers._ngsim import NGSIM_PERIODS
+from trajpool.data.readers._ngsim import NGSIM_PERIODS, NGSIM_SOURCE_FRAME
 from trajpool.data.readers.base import head_bytes, read_bytes
 from trajpool.data.tracks import RecordingInfo, TrackTable, lane_roles_for, normalise_location
 from trajpool.errors import InputError
@@ -69,6 +69,8 @@ NUM_GRID = GRID_ROWS * GRID_COLS  # 39
 LAYOUT_COLUMNS = {"deo": 8 + NUM_GRID, "toolbox": 10 + NUM_GRID}  # 47, 49
 SPLIT_FILES = {"train": "TrainSet.mat", "val": "ValSet.mat", "test": "TestSet.mat"}
 _MAT_MAGIC = (b"MATLAB 5.0 MAT-file", b"MATLAB 7.3 MAT-file")
+# NGSIM's feet, axes and 10 Hz frames, under the names of the traj columns
+SOURCE_FRAME = replace(NGSIM_SOURCE_FRAME, names=("localX", "localY", "frameId"))
 
 
 def _split_of(path: Path) -> str | None:
@@ -370,7 +372,7 @@ def _recordings(loaded: list[dict[str, Any]], ds_ids: np.ndarray, traj: np.ndarr
                  # only the toolbox layout carries v_Acc; otherwise accel is a difference of speeds,
                  # and lon_rule=auto labels with the speed rule (data/labels.py)
                  "accel_recorded": bool(np.any(toolbox[traj[:, 0] == d])),
-                 "files": [f["path"].name for f in loaded],
+                 "files": [f["path"].name for f in loaded], "source_frame": SOURCE_FRAME.to_json(),
                  "defaults": {"length_ft": DEFAULT_LENGTH_FT, "width_ft": DEFAULT_WIDTH_FT,
                               "vclass": DEFAULT_VCLASS,
                               "why": "vehicle size and class are not in the Deo format"}}

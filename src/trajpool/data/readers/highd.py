@@ -49,7 +49,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 
-from trajpool.data.tracks import RecordingInfo, TrackTable, lane_roles_for, normalise_location
+from trajpool.data.tracks import RecordingInfo, SourceFrame, TrackTable, lane_roles_for, normalise_location
 from trajpool.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -376,6 +376,21 @@ def to_road_frame(t: dict[str, np.ndarray], direction: np.ndarray, upper: np.nda
     return lat, lon, speed, accel, lane, x_ref
 
 
+def source_frame(direction: int, x_ref: float, meta: dict[str, Any]) -> SourceFrame:
+    """The inverse of ``to_road_frame`` for one direction, and of the resampling: 10 Hz frame k is
+    source frame k · rate / 10. The point is the front-bumper centre, in highD's image axes."""
+    if direction == 2:  # X_front = y, Y_centre = x + m
+        rotation, offset = ((0.0, 1.0), (1.0, 0.0)), (0.0, float(meta["lower"][0]))
+    else:  # X_front = X_ref − y, Y_centre = m − x
+        rotation, offset = ((0.0, -1.0), (-1.0, 0.0)), (float(x_ref), float(meta["upper"][-1]))
+    return SourceFrame(units="m", rotation=rotation, offset=offset, frame_step=meta["frame_rate"] / TARGET_HZ,
+                       names=("x", "y", "frame"),
+                       axes=f"highD image axes: x to the right, y downward (m); this direction drives towards "
+                            f"{'+' if direction == 2 else '-'}x",
+                       point="front-bumper centre: (x + width, y + height/2) of highD's box driving right "
+                             "(drivingDirection 2), (x, y + height/2) driving left (1)")
+
+
 def _resample(new_group: np.ndarray, frame: np.ndarray, values: dict[str, np.ndarray],
               held: dict[str, np.ndarray], rate: float) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Resample rows sorted by (group, frame) from ``rate`` Hz onto the 10 Hz grid k/10 s.
@@ -532,6 +547,7 @@ def _read(files: RecordingFiles, location: str | None) -> TrackTable:
                    "axes": ("y = x_ref - x_image (front bumper), x = median - y_centre" if d == 1 else
                             "y = x_image + width (front bumper), x = y_centre - median"),
                    "x_ref": x_ref, "n_lanes": n_lanes, "share_outside_markings": outside,
+                   "source_frame": source_frame(d, x_ref, meta).to_json(),
                    "lane_role_evidence": None if ev is None else ev.__dict__}))
     table = TrackTable(recording=rec_col, vehicle=cols["vehicle"], frame=k, x=cols["x"], y=cols["y"],
                        speed=cols["speed"], accel=cols["accel"], lane=cols["lane"], length=cols["length"],

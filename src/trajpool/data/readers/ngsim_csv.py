@@ -27,7 +27,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 
-from trajpool.data.readers._ngsim import NUMBER_RE, table_from_ngsim, warn_if_metres
+from trajpool.data.readers._ngsim import NGSIM_SOURCE_FRAME, NUMBER_RE, table_from_ngsim, warn_if_metres
 from trajpool.data.readers.base import GZIP_MAGIC, head_bytes, read_bytes
 from trajpool.data.tracks import RecordingInfo, TrackTable, lane_roles_for, normalise_location
 from trajpool.errors import InputError
@@ -206,7 +206,7 @@ def read_ngsim_csv(path: str | Path, location: str | None = None) -> TrackTable:
         recordings.append(RecordingInfo(
             name=name, source=str(path), location=loc, lane_roles=roles, frame_rate=10.0,
             extra={"format": "ngsim_csv", "csv_location": raw_loc,
-                   "global_time_ms": [int(first[r]), int(last[r])]}))
+                   "global_time_ms": [int(first[r]), int(last[r])], "source_frame": NGSIM_SOURCE_FRAME.to_json()}))
     log.debug("%s: %d rows → %d recordings", path.name, n, n_rec)
     return TrackTable.from_columns(table_from_ngsim(cols, rec), recordings)
 

@@ -29,6 +29,7 @@ from trajpool.constants import FT, LANE_ROLES
 from trajpool.data.readers._ngsim import (
     NGSIM_COLUMNS,
     NGSIM_PERIODS,
+    NGSIM_SOURCE_FRAME,
     NUMBER_RE,
     table_from_ngsim,
     warn_if_metres,
@@ -149,7 +150,7 @@ def _sidecar_roles(path: Path, roles: object) -> dict[int, str]:
 def recording_info(path: Path, location: str | None, fmt: str) -> RecordingInfo:
     """Name, location and lane roles of a one-recording file: explicit ``location`` > sidecar > name."""
     name, loc = recording_from_name(path)
-    extra: dict = {"format": fmt}
+    extra: dict = {"format": fmt, "source_frame": NGSIM_SOURCE_FRAME.to_json()}
     roles = None
     side = _sidecar(path)
     if side is not None:
