@@ -15,7 +15,7 @@ from trajpool.data.tracks import COLUMNS, US101_LANE_ROLES, RecordingInfo, Track
 from trajpool.errors import CheckpointError, InputError
 from trajpool.models import create_model
 from trajpool.models.checkpoint import model_state
-from trajpool.predict import Predictor, as_track_table
+from trajpool.predict import NoPrediction, Predictor, as_track_table
 from trajpool.train.checkpoint import save_checkpoint
 
 LANE = 3.66
@@ -119,9 +119,9 @@ def test_dataframe_and_dict_inputs_give_the_same_result(tmp_path):
     ref = predictor.predict(scene_table(), at=160)
     cols = scene_columns()
     frame = pd.DataFrame(cols).sample(frac=1.0, random_state=0)  # any row order
-    from_df = predictor.predict(frame, at=160, location="us101")
+    from_df = predictor.predict(frame, at=160, location="us101", units="m")
     no_speed = {k: v for k, v in cols.items() if k not in ("speed", "recording", "length", "width", "vclass")}
-    from_dict = predictor.predict(no_speed, at=160, location="us101")  # speed estimated from positions
+    from_dict = predictor.predict(no_speed, at=160, location="us101", units="m")  # speed estimated from positions
     assert np.array_equal(from_df.vehicle, ref.vehicle)
     assert np.allclose(from_df.mean, ref.mean, atol=1e-4)
     assert np.allclose(from_dict.mean, ref.mean, atol=1e-3)
@@ -129,16 +129,17 @@ def test_dataframe_and_dict_inputs_give_the_same_result(tmp_path):
 
 def test_as_track_table_errors_and_speed_estimate():
     with pytest.raises(InputError, match="missing column"):
-        as_track_table({"vehicle": np.array([1]), "frame": np.array([1])})
+        as_track_table({"vehicle": np.array([1]), "frame": np.array([1])}, units="m")
     t = as_track_table({"vehicle": np.array([1, 1, 1]), "frame": np.array([0, 1, 2]), "x": np.zeros(3),
-                        "y": np.array([0.0, 2.0, 4.0]), "lane": np.ones(3)})
+                        "y": np.array([0.0, 2.0, 4.0]), "lane": np.ones(3)}, units="m")
     assert t.speed == pytest.approx([20.0, 20.0, 20.0])
     # causal: each row's speed from the displacement to the row before (a track's first row: to the next)
     y = np.array([0.0, 1.0, 3.0, 6.0, 10.0])
-    full = as_track_table({"vehicle": np.ones(5), "frame": np.arange(5), "x": np.zeros(5), "y": y, "lane": np.ones(5)})
+    full = as_track_table({"vehicle": np.ones(5), "frame": np.arange(5), "x": np.zeros(5), "y": y, "lane": np.ones(5)},
+                          units="m")
     assert full.speed == pytest.approx([10.0, 10.0, 20.0, 30.0, 40.0])
     cut = as_track_table({"vehicle": np.ones(3), "frame": np.arange(3), "x": np.zeros(3), "y": y[:3],
-                          "lane": np.ones(3)})
+                          "lane": np.ones(3)}, units="m")
     np.testing.assert_array_equal(cut.speed, full.speed[:3])  # the rows after frame 2 change nothing before
 
 
@@ -179,8 +180,9 @@ def test_refuses_incompatible_checkpoint_and_empty_selection(tmp_path):
     with pytest.raises(CheckpointError, match="newer than this trajpool"):
         Predictor.from_checkpoint(tmp_path / "future.pt")
     write_checkpoint(tmp_path / "ok.pt", "cv")
-    with pytest.raises(InputError, match="no vehicle with 3 s of history"):
+    with pytest.raises(NoPrediction, match=r"nothing to predict: vehicle 1 at frame 110: 1\.0 s of history") as err:
         Predictor.from_checkpoint(tmp_path / "ok.pt").predict(scene_table(), at=110)
+    assert {s["reason"] for s in err.value.skipped} == {"short_history"} and len(err.value.skipped) == 5
 
 
 def write_ngsim_scene(folder: Path) -> Path:
@@ -212,7 +214,8 @@ def test_cli_predict_reads_an_ngsim_file(tmp_path):
     obj = json.loads(out.read_text())
     assert [p["vehicle"] for p in obj["predictions"]] == [2, 4]
     p = obj["predictions"][0]
-    assert p["modes"][0]["mean"][-1][1] - p["origin"][1] == pytest.approx(18.0 * 5.0, abs=0.05)  # 5 s at 18 m/s
+    assert obj["units"]["position"] == "ft" and obj["coordinates"] == "source"  # NGSIM's own, by default
+    assert p["modes"][0]["mean"][-1][1] - p["origin"][1] == pytest.approx(18.0 * 5.0 / FT, abs=0.1)  # 5 s at 18 m/s
     assert main(["predict", str(tmp_path / "run"), "--tracks", str(path), "--out", str(tmp_path / "x.csv")]) == 2
 
 

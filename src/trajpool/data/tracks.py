@@ -11,6 +11,7 @@ from fractions import Fraction
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from trajpool.constants import FT, RAW_RATE_HZ
 
@@ -81,31 +82,31 @@ class SourceFrame:
         """Hz of the source's frame numbers."""
         return RAW_RATE_HZ * self.frame_step
 
-    def positions(self, xy: np.ndarray) -> np.ndarray:
+    def positions(self, xy: npt.ArrayLike) -> np.ndarray:
         """(..., 2) trajpool positions (m) → source coordinates."""
         return np.asarray(xy, np.float64) @ self.matrix.T + np.asarray(self.offset)
 
-    def displacements(self, dxy: np.ndarray) -> np.ndarray:
+    def displacements(self, dxy: npt.ArrayLike) -> np.ndarray:
         """(..., 2) trajpool displacements (m) → source axes and units (no offset)."""
         return np.asarray(dxy, np.float64) @ self.matrix.T
 
-    def covariances(self, cov: np.ndarray) -> np.ndarray:
+    def covariances(self, cov: npt.ArrayLike) -> np.ndarray:
         """(..., 2, 2) trajpool covariances (m²) → source axes and units²."""
         a = self.matrix
         return a @ np.asarray(cov, np.float64) @ a.T
 
-    def frames(self, frame: np.ndarray) -> np.ndarray:
+    def frames(self, frame: npt.ArrayLike) -> np.ndarray:
         """10 Hz frames → source frame numbers (float: a 10 Hz frame may fall between two source frames)."""
         return self.frame_step * np.asarray(frame, np.float64) + self.frame_offset
 
-    def on_grid(self, frame: np.ndarray) -> np.ndarray:
+    def on_grid(self, frame: npt.ArrayLike) -> np.ndarray:
         """The latest 10 Hz frame at or before each ``frame`` whose time is a whole source frame (every
         frame for NGSIM; every 2nd for highD's 25 Hz: a prediction at source frame 2.5 k has no number)."""
         q = Fraction(self.frame_step).limit_denominator(1000).denominator
         frame = np.asarray(frame, np.int64)
         return frame - np.mod(frame, q)
 
-    def from_frames(self, source_frame: np.ndarray) -> np.ndarray:
+    def from_frames(self, source_frame: npt.ArrayLike) -> np.ndarray:
         """Source frame numbers → the latest 10 Hz frame on the grid (``on_grid``) at or before each."""
         k = np.floor((np.asarray(source_frame, np.float64) - self.frame_offset) / self.frame_step + 1e-9)
         return self.on_grid(k.astype(np.int64))
