@@ -303,10 +303,20 @@ def test_maneuver_metrics_end_to_end_layout_weights_and_strict_json(dataset: Pat
     layout = {"lat": ("keep", "left", "right"), "lon": ("constant", "slowing", "speeding")}
     assert set(mm) == set(layout)
     for head, names in layout.items():
-        assert set(mm[head]) == {"precision", "recall", "auroc", "ece", "balanced", "ece_class", "auroc_ci"}
+        assert set(mm[head]) == ({"precision", "recall", "auroc", "ece", "balanced", "ece_class", "auroc_ci"}
+                                 | ({"detection"} if head == "lat" else set()))
         for key in ("precision", "recall", "auroc"):
             assert tuple(mm[head][key]) == names
         assert isinstance(mm[head]["ece"], float) and 0 <= mm[head]["ece"] <= 1
+    # the lane-change phases: lateral and longitudinal parts add up to the RMSE; every sample near a change counted once
+    near = ~np.isnan(err.lc_tau)
+    assert sum(p["n"] for c in res["phases"].values() for p in c.values()) == near.sum() > 0
+    for per_phase in res["phases"].values():
+        for entry in per_phase.values():
+            for r, lat, lon in zip(entry["rmse"], entry["rmse_lat"], entry["rmse_lon"]):
+                assert (r is None) or r ** 2 == pytest.approx(lat ** 2 + lon ** 2, rel=1e-5)
+    det = mm["lat"]["detection"]
+    assert all(v is None or 0 <= v <= 1 for v in det["recall"].values())
     text = json.dumps(res, allow_nan=False)  # strict JSON: no NaN anywhere
     assert json.loads(text)["maneuver_metrics"] == mm
     # the per-sample fields: true labels of the dataset, the heads' softmax, in the order of the samples

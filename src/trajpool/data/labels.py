@@ -77,7 +77,7 @@ def lane_changes(table: TrackTable, idx: TrackIndex | None = None) -> dict[str, 
             "direction": np.sign(to_lane.astype(np.int64) - from_lane).astype(np.int8)}
 
 
-def _merge_lane_mask(lane: np.ndarray, recording: np.ndarray, recordings: list[RecordingInfo]) -> np.ndarray:
+def merge_lane_mask(lane: np.ndarray, recording: np.ndarray, recordings: list[RecordingInfo]) -> np.ndarray:
     """True where ``lane`` of ``recording`` has an on-ramp/auxiliary role (never without lane roles)."""
     out = np.zeros(len(lane), dtype=bool)
     for r, info in enumerate(recordings):
@@ -231,6 +231,6 @@ def evaluation_class(lat: np.ndarray, from_lane: np.ndarray, recording: np.ndarr
     cls[lat == LAT_RIGHT] = CLS_RIGHT
     left = lat == LAT_LEFT
     cls[left] = CLS_LEFT
-    merge = left & _merge_lane_mask(from_lane, recording, recordings)
+    merge = left & merge_lane_mask(from_lane, recording, recordings)
     cls[merge] = CLS_MERGE
     return cls

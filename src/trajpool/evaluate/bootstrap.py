@@ -39,6 +39,7 @@ import numpy as np
 
 from trajpool.evaluate.maneuvers import auroc_intervals
 from trajpool.evaluate.metrics import HORIZONS, NUM_SECONDS, STEPS_PER_SECOND, _by_horizon, finite_or_none
+from trajpool.evaluate.phases import detection_intervals
 from trajpool.evaluate.resampling import (
     LEVEL,
     N_BOOT,
@@ -245,7 +246,8 @@ def combine_seeds(results: list[dict[str, Any]], errors: list[SampleErrors], see
     Each subset: ``rmse`` (and nll, ade, fde, min_ade, min_fde, rmse_lat, rmse_lon) the mean over seeds,
     ``rmse_std`` [5] the sample std over seeds, ``rmse_ci`` the vehicle-bootstrap interval of the seed-mean RMSE. Also
     ``maneuver_accuracy``, ``confusion`` and ``maneuver_metrics`` (each precision, recall, AUROC and ECE)
-    are means over seeds (so confusion entries may be fractional; a metric null for any seed stays null).
+    are means over seeds (so confusion entries may be fractional; a metric null for any seed stays null),
+    and so are ``phases`` and the lane-change ``detection`` (whose intervals are two-level).
     The registered sample metrics (``subsets.*.metrics``) are means over seeds too.
     ``per_seed`` keeps each seed's RMSE per subset (and its training record). One seed: that result
     unchanged, plus ``"seeds"``. ``ValueError`` when the seeds were not evaluated on the same samples.
@@ -277,6 +279,12 @@ def combine_seeds(results: list[dict[str, Any]], errors: list[SampleErrors], see
         intervals = auroc_intervals(errors, n_boot, ci_seed) if out["maneuver_metrics"] else None
         for head, per_class in (intervals or {}).items():  # the seed-mean AUROC's two-level interval
             out["maneuver_metrics"][head]["auroc_ci"] = per_class
+        found = (out["maneuver_metrics"] or {}).get("lat", {}).get("detection")
+        spans = detection_intervals(errors, n_boot, ci_seed) if found else None
+        if found and spans:  # the seed-mean recall's and lead time's two-level intervals
+            found.update(spans)
+    if any("phases" in r for r in results):
+        out["phases"] = _mean_nested([r.get("phases") for r in results])
     out["bootstrap"] = {**(out.get("bootstrap") or {}), "resamples": int(n_boot), "seed": int(ci_seed),
                         "statistic": "mean over seeds of the RMSE",
                         "levels": ["training seeds", "vehicles"]}

@@ -32,6 +32,7 @@ from trajpool.data.batch import BatchAssembler
 from trajpool.evaluate.bootstrap import LEVEL, interval_json, rmse_cis
 from trajpool.evaluate.maneuvers import maneuver_metrics
 from trajpool.evaluate.metrics import HORIZONS, SubsetSums, keep_class_weights, squared_error, summarise
+from trajpool.evaluate.phases import lane_change_times, phase_table
 from trajpool.evaluate.sample_metrics import SAMPLE_METRICS
 from trajpool.evaluate.samples import SUBSETS, SampleErrors, split_class_counts, stratified_indices, vehicle_ids
 from trajpool.features import feature_config_for
@@ -94,6 +95,7 @@ def accumulate(model: PredictingModule, assembler: Callable, indices: np.ndarray
                loss_fn: Callable | None = None,
                sample_errors: list[np.ndarray] | None = None,
                maneuver_probs: list[np.ndarray] | None = None,
+               lateral_errors: list[np.ndarray] | None = None,
                progress: bool | str = False) -> tuple[SubsetSums, float, int]:
     """One pass over ``indices`` in order (``predictions``): metric sums, and Σ of ``loss_fn(model, batch)``
     × batch size.
@@ -128,6 +130,9 @@ def accumulate(model: PredictingModule, assembler: Callable, indices: np.ndarray
             if sample_errors is not None:
                 sq = squared_error(pred.point_xy.float(), batch.fut_xy.float(), batch.fut_mask)
                 sample_errors.append(torch.where(batch.fut_mask, sq, torch.nan).cpu().numpy().astype(np.float32))
+            if lateral_errors is not None:  # the x part of each squared error (the lane-change phases)
+                dx2 = (pred.point_xy[..., 0].float() - batch.fut_xy[..., 0].float()) ** 2
+                lateral_errors.append(torch.where(batch.fut_mask, dx2, torch.nan).cpu().numpy().astype(np.float32))
             if maneuver_probs is not None and lat_pred is not None and lon_pred is not None:
                 maneuver_probs.append(maneuver_rows(pred, batch))
             n += len(chunk)
@@ -195,16 +200,21 @@ def evaluate_model(model: PredictingModule, dataset, split: str = "test", horizo
     model = model.to(device)
     parts: list[np.ndarray] = []
     probs: list[np.ndarray] = []
+    lateral: list[np.ndarray] = []
     sums, _, _ = accumulate(model, BatchAssembler(dataset, fc), indices, batch_size=batch_size,
-                            device=device, amp=amp, sample_errors=parts, maneuver_probs=probs,
+                            device=device, amp=amp, sample_errors=parts, maneuver_probs=probs, lateral_errors=lateral,
                             progress=f"evaluating {getattr(model, 'name', 'model')}")
+    tau, lc_cls, lc_event = lane_change_times(dataset, indices)
     errors = SampleErrors(indices, np.asarray(dataset.samples["cls"])[indices], vehicle_ids(dataset, indices),
                           np.concatenate(parts) if parts else np.zeros((0, 25), np.float32), keep_weight,
-                          split_class_counts(dataset, split), **maneuver_fields(probs, len(indices)))
+                          split_class_counts(dataset, split), **maneuver_fields(probs, len(indices)),
+                          sq_lat=np.concatenate(lateral) if lateral else np.zeros((0, 25), np.float32),
+                          lc_tau=tau, lc_cls=lc_cls, lc_event=lc_event)
     out = {"model": str(getattr(model, "name", type(model).__name__)), "horizon": horizon, "split": split,
            "stride": int(stride), "keep_weight": keep_weight}
     out.update(summarise(sums, horizon, class_weights=keep_class_weights(keep_weight)))
     out["maneuver_metrics"] = maneuver_metrics(errors, bootstrap, ci_seed)
+    out["phases"] = phase_table(errors)  # the lane-change classes by time to the crossing
     add_sample_counts(out, errors)
     add_intervals(out, errors, bootstrap, ci_seed)
     out["maneuvers"] = bool(getattr(model, "maneuvers", False))

@@ -45,6 +45,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from trajpool.constants import LAT_NAMES, LON_NAMES
+from trajpool.evaluate.phases import detection, detection_intervals
 from trajpool.evaluate.resampling import (
     check_same_samples,
     percentile_interval,
@@ -209,7 +210,8 @@ def auroc_intervals(members: Sequence[Any], n_boot: int = 1000, seed: int = 0,
 def maneuver_metrics(errors, n_boot: int = 0, seed: int = 0) -> dict[str, Any] | None:
     """``{"lat": head_metrics, "lon": head_metrics}`` of a ``SampleErrors`` that holds the heads'
     probabilities (keep samples weighted by its keep weight), each head with ``auroc_ci`` from
-    ``n_boot`` vehicle resamples (none with 0); None without them (no maneuver module)."""
+    ``n_boot`` vehicle resamples (none with 0), and ``lat.detection`` when the errors hold the lane-change
+    times; None without the heads (no maneuver module)."""
     if not errors.has_maneuvers:
         return None
     w = errors.weights("overall")
@@ -218,4 +220,8 @@ def maneuver_metrics(errors, n_boot: int = 0, seed: int = 0) -> dict[str, Any] |
     intervals = auroc_intervals([errors], n_boot, seed)
     for head in out:
         out[head]["auroc_ci"] = intervals[head] if intervals else {name: None for name in HEADS[head]}
+    found = detection(errors)
+    if found is not None:  # lane-change detection at a fixed false-alarm rate (``evaluate.phases``)
+        spans = detection_intervals([errors], n_boot, seed)
+        out["lat"]["detection"] = {**found, **(spans or {"recall_ci": {}, "lead_time_ci": {}})}
     return out

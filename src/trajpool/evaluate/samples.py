@@ -11,8 +11,10 @@ index, class, vehicle and squared error per future step, plus the keep weight. A
 (recording, vehicle) — its samples overlap in time, so they are resampled together. For a model with
 maneuver recognition it also keeps each sample's lateral / longitudinal probabilities and true labels
 (``maneuvers.maneuver_metrics``); these are optional, so files written before them (and
-files of models without the heads) load with them absent. Their arrays are only ever added to the
-``.npz``, which older readers ignore, so the format version stays 1.
+files of models without the heads) load with them absent. Also optional: the lateral part of each
+squared error (``sq_lat``) and, for the lane-change phases and detection (``evaluate.phases``), each
+sample's time to its vehicle's nearest lane change and that change's class. Their arrays are only ever
+added to the ``.npz``, which older readers ignore, so the format version stays 1.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ SUBSETS = ("overall",) + CLASS_NAMES  # the order of the result's "subsets"
 FORMAT = "trajpool-sample-errors"
 FORMAT_VERSION = 1
 MANEUVER_FIELDS = ("lat", "lon", "lat_prob", "lon_prob")  # optional: all four or none
+PHASE_FIELDS = ("sq_lat", "lc_tau", "lc_cls", "lc_event")  # optional: all four or none
 
 
 def split_class_counts(dataset, split: str) -> np.ndarray:
@@ -80,7 +83,11 @@ class SampleErrors:
     per future step with NaN where the step is masked, ``keep_weight`` the stratification weight of
     keep samples in "overall", ``n_split`` (4,) samples per class in the split. Optional, for models
     with maneuver recognition (all four or none): ``lat`` / ``lon`` (n,) int8 true labels,
-    ``lat_prob`` / ``lon_prob`` (n, 3) float32 softmax probabilities of the heads.
+    ``lat_prob`` / ``lon_prob`` (n, 3) float32 softmax probabilities of the heads. Optional (all four or
+    none): ``sq_lat`` (n, 25) float32 the lateral part (Δx²) of ``sq_err``; ``lc_tau`` (n,) float32 seconds
+    from t to the crossing of the vehicle's nearest lane change (positive: ahead; NaN: none within 5 s
+    either way), ``lc_cls`` (n,) int8 its class (merge, left, right codes of ``CLASS_NAMES``; 0 none) and
+    ``lc_event`` (n,) int64 its id (−1 none).
     """
 
     index: np.ndarray
@@ -93,6 +100,10 @@ class SampleErrors:
     lon: np.ndarray | None = None
     lat_prob: np.ndarray | None = None
     lon_prob: np.ndarray | None = None
+    sq_lat: np.ndarray | None = None
+    lc_tau: np.ndarray | None = None
+    lc_cls: np.ndarray | None = None
+    lc_event: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.index = np.asarray(self.index, dtype=np.int64)
@@ -108,6 +119,28 @@ class SampleErrors:
         if not (np.isfinite(self.keep_weight) and self.keep_weight > 0):
             raise ValueError(f"SampleErrors: keep weight must be finite and > 0, got {self.keep_weight}")
         self._check_maneuvers()
+        self._check_phases()
+
+    def _check_phases(self) -> None:
+        """Coerce the optional lane-change fields; ``ValueError`` unless all four or none, of matching shape."""
+        present = [getattr(self, k) is not None for k in PHASE_FIELDS]
+        if not any(present):
+            return
+        if not all(present):
+            raise ValueError("SampleErrors: the lane-change fields come together; missing "
+                             + ", ".join(k for k, p in zip(PHASE_FIELDS, present) if not p))
+        n = len(self.index)
+        self.sq_lat = np.asarray(self.sq_lat, dtype=np.float32).reshape(n, FUT_LEN)
+        for key, dtype in (("lc_tau", np.float32), ("lc_cls", np.int8), ("lc_event", np.int64)):
+            value = np.asarray(getattr(self, key), dtype=dtype).reshape(-1)
+            if len(value) != n:
+                raise ValueError(f"SampleErrors: {key} must be ({n},), got {value.shape}")
+            setattr(self, key, value)
+
+    @property
+    def has_phases(self) -> bool:
+        """True when the lateral errors and the lane-change times are held."""
+        return self.sq_lat is not None
 
     def _check_maneuvers(self) -> None:
         """Coerce the optional maneuver arrays; ``ValueError`` unless all four or none, of matching shape."""
@@ -168,10 +201,9 @@ class SampleErrors:
                             self.keep_weight, self.n_split, **self._maneuver_arrays(order))
 
     def _maneuver_arrays(self, order: np.ndarray | None = None) -> dict[str, np.ndarray]:
-        """The optional maneuver fields that are present (reordered by ``order``): {} without them."""
-        if not self.has_maneuvers:
-            return {}
-        return {k: getattr(self, k) if order is None else getattr(self, k)[order] for k in MANEUVER_FIELDS}
+        """The optional fields that are present (reordered by ``order``): {} without them."""
+        fields = (MANEUVER_FIELDS if self.has_maneuvers else ()) + (PHASE_FIELDS if self.has_phases else ())
+        return {k: getattr(self, k) if order is None else getattr(self, k)[order] for k in fields}
 
     def save(self, path: str | Path) -> Path:
         """Write a compressed ``.npz`` (plain arrays, no pickles), atomically; returns the path."""
@@ -198,7 +230,7 @@ class SampleErrors:
         if int(arrays["format_version"]) > FORMAT_VERSION:
             raise ValueError(f"{path}: sample-errors format {int(arrays['format_version'])} is newer than "
                              f"this trajpool understands")
-        optional: dict[str, Any] = {k: arrays[k] for k in MANEUVER_FIELDS if k in arrays}
+        optional: dict[str, Any] = {k: arrays[k] for k in MANEUVER_FIELDS + PHASE_FIELDS if k in arrays}
         try:
             return cls(arrays["index"], arrays["cls"], arrays["group"], arrays["sq_err"],
                        float(arrays["keep_weight"]), arrays["n_split"], **optional)
