@@ -231,6 +231,66 @@ def test_labels_left_and_right_in_both_directions(main_recording):
     assert sorted(zip(events["vehicle"].tolist(), events["direction"].tolist())) == [(1, -1), (2, 1), (3, -1), (4, 1)]
 
 
+def front_centre(v: dict, frame: int) -> tuple[float, float]:
+    """The fixture vehicle's front-bumper centre in highD's image axes at source ``frame``."""
+    i = int(np.flatnonzero(v["frame"] == frame)[0])
+    front = v["x"][i] + v["length"] if v["direction"] == 2 else v["x"][i]
+    return front, v["y"][i] + v["width"] / 2
+
+
+def test_the_recorded_source_frame_maps_every_row_back_to_the_highd_file(main_recording):
+    """extra["source_frame"] inverts the rotation/flip and the resampling: each 10 Hz row on a whole source
+    frame (every 2nd: frame 2.5 k) is the source row's front-bumper centre, the rows themselves unchanged."""
+    table = highd.read(main_recording)
+    by_id = {v["id"]: v for v in main_vehicles()}
+    checked = 0
+    for r, info in enumerate(table.recordings):
+        sf = info.source_frame()
+        assert sf.units == "m" and sf.frame_step == 2.5 and sf.frame_rate == 25.0
+        assert np.linalg.det(np.asarray(sf.rotation)) == -1.0  # image y points down: a flip of trajpool's axes
+        for i in np.flatnonzero((table.recording == r) & (table.frame % 2 == 0)):
+            v = by_id[int(table.vehicle[i])]
+            source = sf.frames(table.frame[i])
+            assert sf.positions([table.x[i], table.y[i]]) == pytest.approx(front_centre(v, int(source)), abs=1e-5)
+            checked += 1
+    assert checked == 4 * 50 + 40  # the even 10 Hz frames of vehicles 1–4 (1–100) and 5 (1–80)
+    assert sf.from_frames([200, 201, 202, 204, 205]).tolist() == [80, 80, 80, 80, 82]  # latest whole frame, ≤ f
+
+
+def test_prediction_in_highd_frame_round_trip(main_recording, tmp_path: Path):
+    """A prediction in highD's frame (the default) is the trajpool-frame one through the recorded inverse:
+    positions, covariances (a flip, no scale) and 25 Hz frame numbers; the origin is the file's vehicle."""
+    from test_predict import write_checkpoint
+    from trajpool.predict import Predictor
+
+    write_checkpoint(tmp_path / "csp.pt", "csp")
+    predictor = Predictor.from_checkpoint(tmp_path / "csp.pt")
+    table = highd.read(main_recording)
+    own = predictor.predict(table, at=200)  # highD frame 200 = 8 s = 10 Hz frame 80
+    ours = predictor.predict(table, at=80, frame="trajpool")
+    assert own.units == "m" and own.coordinates == "source" and len(own) == 5
+    np.testing.assert_array_equal(own.vehicle, ours.vehicle)
+    assert set(own.frame.tolist()) == {200} and set(ours.frame.tolist()) == {80}
+    by_id = {v["id"]: v for v in main_vehicles()}
+    for i, name in enumerate(own.recording):
+        assert name == ours.recording[i]
+        sf = table.recordings[[r.name for r in table.recordings].index(name)].source_frame()
+        a = sf.matrix
+        np.testing.assert_allclose(own.origin[i], sf.positions(ours.origin[i]), atol=1e-9)
+        np.testing.assert_allclose(own.mean[i], sf.positions(ours.mean[i]), atol=1e-9)
+        np.testing.assert_allclose(own.cov[i], a @ ours.cov[i] @ a.T, atol=1e-12)
+        np.testing.assert_allclose(np.linalg.eigvalsh(own.cov[i]), np.linalg.eigvalsh(ours.cov[i]), atol=1e-9)
+        v = by_id[int(own.vehicle[i])]
+        assert own.origin[i] == pytest.approx(front_centre(v, 200), abs=1e-5)
+        ahead = own.mean[i, :, -1, 0] - own.origin[i, 0]  # along image x: + driving right (2), − driving left (1)
+        assert np.all(np.sign(ahead) == (1 if v["direction"] == 2 else -1))
+    assert predictor.predict(table, at=201).frame.tolist() == own.frame.tolist()  # to the latest whole frame ≤ 201
+    obj = own.to_json()
+    assert obj["units"]["position"] == "m" and obj["axes"] == "per recording (see recordings)"
+    assert {r["frame_rate_hz"] for r in obj["recordings"]} == {25.0}
+    assert all("highD image axes" in r["axes"] for r in obj["recordings"])
+
+
 def onramp_vehicles() -> list[dict]:
     """dir 2, three lanes, lane 3 an acceleration lane over X 0 … 150 m of a 400 m section."""
     out = []

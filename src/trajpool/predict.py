@@ -396,8 +396,10 @@ class Predictor:
         skipped = explain_skips(raw, table, pairs, vehicles, triples, own)
         if not len(triples):
             ready = len(self._samples(table, pairs, None)) if vehicles is not None else 0
+            there = ("other vehicle(s) have 3 s of history at that frame" if len(pairs) == 1 else
+                     "other (vehicle, frame) pair(s) have 3 s of history at those frames")
             raise NoPrediction(_sources(raw), "nothing to predict: " + describe_skips(skipped, len(skipped))
-                               + (f" ({ready} other vehicle(s) have 3 s of history there)" if ready else ""), skipped)
+                               + (f" ({ready} {there})" if ready else ""), skipped)
         if skipped:
             (log.warning if vehicles is not None else log.info)(
                 "%d asked-for (vehicle, frame) pair(s) without a prediction: %s", len(skipped),
@@ -514,7 +516,7 @@ def explain_skips(raw: TrackTable, table: TrackTable, pairs: np.ndarray, vehicle
 
 def describe_skips(skipped: list[dict[str, Any]], limit: int) -> str:
     """The first ``limit`` skipped pairs in words, and how many more there are."""
-    several = len({s["recording"] for s in skipped}) > 1
+    several = len({s["recording"] for s in skipped} - {None}) > 1
     words = [f"vehicle {s['vehicle']} at frame {s['frame']}"
              + (f" of {s['recording']}" if several and s["recording"] else "") + f": {s['detail']}"
              for s in skipped[:limit]]
