@@ -203,8 +203,7 @@ class PredictionResult:
         if len(units) > 1:
             raise InputError("<tracks>", f"the recordings are in different units ({', '.join(sorted(units))}): "
                                          "predict them separately, or in trajpool's frame")
-        origin, mean_rel = self.origin.copy(), self.mean_rel.copy()
-        cov = None if self.cov is None else self.cov.copy()
+        origin, mean_rel, cov = self.origin.copy(), self.mean_rel.copy(), None if self.cov is None else self.cov.copy()
         frame = self.frame.astype(np.float64)
         names = np.asarray(self.recording, dtype=object)
         for name in set(self.recording):
@@ -232,12 +231,12 @@ class PredictionResult:
 
     def header(self) -> dict[str, Any]:
         """What the file says about itself: version, model, coordinates, units, axes, content."""
-        axes = {r["axes"] for r in self.recordings_json()}
-        u = self.units
+        recordings, u = self.recordings_json(), self.units
+        axes = {r["axes"] for r in recordings}
         return {"schema_version": SCHEMA_VERSION, "model": self.model, "coordinates": self.coordinates,
                 "units": {"position": u, "covariance": f"{u}^2", "time": "s"},
                 "axes": axes.pop() if len(axes) == 1 else "per recording (see recordings)",
-                "recordings": self.recordings_json(), "times_s": np.round(self.times_s, 3).tolist(),
+                "recordings": recordings, "times_s": np.round(self.times_s, 3).tolist(),
                 "modes_per_prediction": int(self.probs.shape[1]), "covariances": self.cov is not None}
 
     def to_json(self) -> dict[str, Any]:
@@ -391,14 +390,15 @@ class Predictor:
             """The number the user sees for 10 Hz frame ``k`` of recording ``r``."""
             return float(frames_of[r].frames(k))
 
-        pairs = self._pairs(raw, table, at, frame == "source", own)
+        pairs = self._pairs(table, frames_of, at)
         triples = self._samples(table, pairs, vehicles)
         skipped = explain_skips(raw, table, pairs, vehicles, triples, own)
         if not len(triples):
             ready = len(self._samples(table, pairs, None)) if vehicles is not None else 0
             there = ("other vehicle(s) have 3 s of history at that frame" if len(pairs) == 1 else
                      "other (vehicle, frame) pair(s) have 3 s of history at those frames")
-            raise NoPrediction(_sources(raw), "nothing to predict: " + describe_skips(skipped, len(skipped))
+            raise NoPrediction(", ".join(dict.fromkeys(r.source for r in raw.recordings)) or "<tracks>",
+                               "nothing to predict: " + describe_skips(skipped, len(skipped))
                                + (f" ({ready} {there})" if ready else ""), skipped)
         if skipped:
             (log.warning if vehicles is not None else log.info)(
@@ -435,25 +435,23 @@ class Predictor:
             n_modes=probs.shape[1], sources=sources, skipped=skipped)
 
     @staticmethod
-    def _pairs(raw: TrackTable, table: TrackTable, at, own_frames: bool,
-               own: Callable[[int, int], float]) -> np.ndarray:
-        """(P, 2) unique (recording, 10 Hz frame) asked for. ``at`` None: each recording's last frame;
-        with ``own_frames`` ``at`` is in each recording's source frame numbers, taken to the latest 10 Hz
-        frame on its grid (``SourceFrame.from_frames``), and a frame moved that way is logged."""
+    def _pairs(table: TrackTable, frames_of: list[SourceFrame], at) -> np.ndarray:
+        """(P, 2) unique (recording, 10 Hz frame) asked for: ``at`` in each recording's ``frames_of`` numbers,
+        taken to the latest 10 Hz frame on its grid (``SourceFrame.from_frames``; a frame moved is logged),
+        or None: each recording's last frame."""
         out = []
-        for r, info in enumerate(raw.recordings):
-            sf = info.source_frame() if own_frames else SourceFrame()  # the same frames as ``own``
+        for r, (info, sf) in enumerate(zip(table.recordings, frames_of)):
             if at is None:
                 present = table.frame[table.recording == r]
                 if len(present):
                     out.append((r, int(sf.on_grid(present.max()))))
                 continue
             asked = np.atleast_1d(np.asarray(at))
-            for f, k in zip(asked.tolist(), sf.from_frames(asked).tolist()):
-                if own(r, k) != f:
+            ks = sf.from_frames(asked)
+            for f, k, used in zip(asked.tolist(), ks.tolist(), sf.frames(ks).tolist()):
+                if used != f:
                     log.info("%s: frame %g is not a time the model sees (its 10 Hz grid of whole source frames): "
-                             "predicting at frame %g, %.2f s earlier", info.name, f, own(r, k),
-                             (f - own(r, k)) / sf.frame_rate)
+                             "predicting at frame %g, %.2f s earlier", info.name, f, used, (f - used) / sf.frame_rate)
                 out.append((r, int(k)))
         return np.unique(np.asarray(out, np.int64).reshape(-1, 2), axis=0)
 
@@ -502,7 +500,8 @@ def explain_skips(raw: TrackTable, table: TrackTable, pairs: np.ndarray, vehicle
         for v in want:
             if (r, v, k) in done:
                 continue
-            entry: dict[str, Any] = {"recording": names[r], "vehicle": v, "frame": _number(own(r, k))}
+            f = own(r, k)
+            entry: dict[str, Any] = {"recording": names[r], "vehicle": v, "frame": int(f) if f.is_integer() else f}
             lo, hi = _block(raw, r, v)
             if v not in in_file and vehicles is not None:
                 entry.update(recording=None, reason="not_in_file",
@@ -527,22 +526,22 @@ def describe_skips(skipped: list[dict[str, Any]], limit: int) -> str:
 def _why(raw: TrackTable, table: TrackTable, r: int, v: int, k: int, own: Callable[[int], float]) -> dict[str, Any]:
     """The reason vehicle ``v`` of recording ``r`` has no prediction at 10 Hz frame ``k``."""
     lo, hi = _block(table, r, v)
-    frames = table.frame[lo:hi]
+    frames = table.frame[lo:hi]  # cleaned
+    rlo, rhi = _block(raw, r, v)
+    rf = raw.frame[rlo:rhi]  # as read
     j = int(np.searchsorted(frames, k))
     if j < len(frames) and frames[j] == k:
         breaks = np.flatnonzero(np.diff(frames[: j + 1]) != 1)
-        start = int(breaks[-1]) + 1 if len(breaks) else 0
-        have = j - start
-        return {"reason": "short_history", "history_s": round(have / RAW_RATE_HZ, 1),
-                "detail": f"{have / RAW_RATE_HZ:.1f} s of history at this frame, {HIST_FRAMES / RAW_RATE_HZ:g} s "
-                          f"needed: {_track_start(raw, frames, r, v, int(frames[start]), k, own)}"}
-    rlo, rhi = _block(raw, r, v)
-    rf = raw.frame[rlo:rhi]
-    at_k = np.flatnonzero(rf == k)
+        start = int(frames[int(breaks[-1]) + 1 if len(breaks) else 0])
+        have = (k - start) / RAW_RATE_HZ
+        return {"reason": "short_history", "history_s": round(have, 1),
+                "detail": f"{have:.1f} s of history at this frame, {HIST_FRAMES / RAW_RATE_HZ:g} s needed: "
+                          + _track_start(raw, rlo + np.flatnonzero((rf >= k - HIST_FRAMES) & (rf < start)), frames,
+                                         rf[rf < start], start, own)}
+    at_k = rlo + np.flatnonzero(rf == k)
     if len(at_k):
-        i = rlo + int(at_k[0])
-        rule = _rules(raw, np.array([i])).most_common(1)[0][0]
-        column, value, valid = _first_violation(raw, i)
+        rule = _rules(raw, at_k[:1]).most_common(1)[0][0]
+        column, value, valid = _first_violation(raw, int(at_k[0]))
         unit = f" {SI_UNITS[column]}" if SI_UNITS.get(column) else ""
         what = f"{column} is {value:g}" if valid == "finite" else f"{column} {value:g}{unit} is outside {valid}{unit}"
         return {"reason": "dropped_by_cleaning", "rule": rule,
@@ -557,17 +556,14 @@ def _why(raw: TrackTable, table: TrackTable, r: int, v: int, k: int, own: Callab
     return {"reason": "not_present", "detail": f"not present at this frame ({where})"}
 
 
-def _track_start(raw: TrackTable, frames: np.ndarray, r: int, v: int, start: int, k: int,
+def _track_start(raw: TrackTable, window: np.ndarray, frames: np.ndarray, before: np.ndarray, start: int,
                  own: Callable[[int], float]) -> str:
-    """Why the cleaned track of (``r``, ``v``) that holds frame ``k`` starts at ``start``."""
-    rlo, rhi = _block(raw, r, v)
-    rf = raw.frame[rlo:rhi]
-    window = rlo + np.flatnonzero((rf >= k - HIST_FRAMES) & (rf < start))
+    """Why a cleaned track (``frames``) starts at ``start``: rows as read in the 3 s before it (``window``)
+    that cleaning dropped, or a gap after the ``before`` rows, or none before."""
     dropped = window[~np.isin(raw.frame[window], frames)]
     if len(dropped):
         rules = ", ".join(f"{rule} {n}" for rule, n in _rules(raw, dropped).most_common())
         return f"{len(dropped)} of its rows before frame {own(start):g} were dropped by cleaning ({rules})"
-    before = rf[rf < start]
     if len(before):
         return (f"its track restarts at frame {own(start):g} after {(start - before[-1]) / RAW_RATE_HZ:.1f} s without "
                 f"rows (gaps of more than {MAX_GAP} frames are not filled)")
@@ -585,14 +581,6 @@ def _block(t: TrackTable, r: int, v: int) -> tuple[int, int]:
     lo_r, hi_r = np.searchsorted(t.recording, r, "left"), np.searchsorted(t.recording, r, "right")
     veh = t.vehicle[lo_r:hi_r]
     return int(lo_r + np.searchsorted(veh, v, "left")), int(lo_r + np.searchsorted(veh, v, "right"))
-
-
-def _number(f: float) -> int | float:
-    return int(f) if float(f).is_integer() else float(f)
-
-
-def _sources(table: TrackTable) -> str:
-    return ", ".join(dict.fromkeys(r.source for r in table.recordings)) or "<tracks>"
 
 
 def predict_file(checkpoint: str | Path | Sequence[str | Path], tracks_path: str | Path, out: str | Path, at=None,
