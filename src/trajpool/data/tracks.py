@@ -2,6 +2,8 @@
 
 Readers return a ``TrackTable`` and never build samples. ``clean`` (in ``data/cleaning.py``) makes
 frames consecutive per track and reports what it fixed; ``data/build.py`` builds samples from it.
+Each recording's ``SourceFrame`` (in ``RecordingInfo.extra``) records how its reader's rows map back
+to the source's coordinates, units and frame numbers (predictions are given there).
 """
 
 from __future__ import annotations

@@ -28,6 +28,8 @@ What the track table gets (docs/reference.md §1–§2):
   by whole metres (relative positions are unchanged up to float64 rounding).
 - lane roles from the data (``lane_roles_from_data``): every lane mainline, except that the outermost
   lane is an on-ramp (off-ramp) only when the traffic in it shows one.
+- the way back, per direction, in ``extra["source_frame"]`` (``source_frame``: the rotation/flip, the
+  offset and the frame step above), so a prediction can be given in highD's axes and 25 Hz frames.
 
 ``HighDReader`` is registered as ``highd`` in ``trajpool.data.readers``. The split used by the most
 quoted highD results (``split=highd``) is ``highd_split`` in ``trajpool.data.splits``.
