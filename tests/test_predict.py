@@ -392,6 +392,10 @@ def test_each_skip_reason_is_given(tmp_path, caplog):
     assert got[155]["detail"] == ("0.5 s of history at this frame, 3 s needed: its track restarts at frame 150 after "
                                   "1.1 s without rows (gaps of more than 3 frames are not filled)")
     assert "(7 other (vehicle, frame) pair(s) have 3 s of history at those frames)" in str(gap.value)
+    with pytest.raises(NoPrediction, match=r"vehicle 1009 at frame 150: not in the tracks [^;]*; and 5 more \(") \
+            as many:
+        predictor.predict(skip_scene(), at=150, vehicles=range(1000, 1015))  # the message names 10, the error all
+    assert len(many.value.skipped) == 15
     every = predictor.predict(skip_scene(), at=170)  # no vehicles given: every vehicle with a row there
     assert {(s["vehicle"], s["reason"]) for s in every.skipped} == {
         (3, "short_history"), (4, "short_history"), (5, "dropped_by_cleaning"), (6, "short_history")}

@@ -398,7 +398,7 @@ class Predictor:
             there = ("other vehicle(s) have 3 s of history at that frame" if len(pairs) == 1 else
                      "other (vehicle, frame) pair(s) have 3 s of history at those frames")
             raise NoPrediction(", ".join(dict.fromkeys(r.source for r in raw.recordings)) or "<tracks>",
-                               "nothing to predict: " + describe_skips(skipped, len(skipped))
+                               "nothing to predict: " + describe_skips(skipped, LOGGED_SKIPS, "")
                                + (f" ({ready} {there})" if ready else ""), skipped)
         if skipped:
             (log.warning if vehicles is not None else log.info)(
@@ -513,14 +513,14 @@ def explain_skips(raw: TrackTable, table: TrackTable, pairs: np.ndarray, vehicle
     return out
 
 
-def describe_skips(skipped: list[dict[str, Any]], limit: int) -> str:
-    """The first ``limit`` skipped pairs in words, and how many more there are."""
+def describe_skips(skipped: list[dict[str, Any]], limit: int, rest: str = " (all in the output's 'skipped')") -> str:
+    """The first ``limit`` skipped pairs in words, and how many more there are (listed where ``rest`` says)."""
     several = len({s["recording"] for s in skipped} - {None}) > 1
     words = [f"vehicle {s['vehicle']} at frame {s['frame']}"
              + (f" of {s['recording']}" if several and s["recording"] else "") + f": {s['detail']}"
              for s in skipped[:limit]]
     more = len(skipped) - limit
-    return "; ".join(words) + (f"; and {more} more (every one in the output's 'skipped' list)" if more > 0 else "")
+    return "; ".join(words) + (f"; and {more} more{rest}" if more > 0 else "")
 
 
 def _why(raw: TrackTable, table: TrackTable, r: int, v: int, k: int, own: Callable[[int], float]) -> dict[str, Any]:

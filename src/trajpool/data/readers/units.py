@@ -96,7 +96,8 @@ def _message(rule: Plausible, column: str, values: np.ndarray, stat: float, unit
         hint = ("speed and x, y are in different units, or the frames are not 10 Hz frame numbers; "
                 "give every length-based column in the units passed")
     elif too_big and units == "m":
-        hint = "the values look like feet: pass units='ft'"
+        hint = ("the values look like feet (or km/h): a table in feet takes units='ft'" if rule is SPEED else
+                "the values look like feet: pass units='ft'")
     elif not too_big and units == "ft":
         hint = "the values look like metres: pass units='m'"
     else:
