@@ -5,10 +5,11 @@ spells its paths."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, Sequence
 
 from trajpool.errors import TrajpoolError
 from trajpool.evaluate.samples import SampleErrors
+from trajpool.train.run import portable_path, recorded_path, same_path
 
 if TYPE_CHECKING:
     from trajpool.benchmark.spec import BenchmarkSpec
@@ -17,6 +18,33 @@ if TYPE_CHECKING:
 def run_dir(spec: BenchmarkSpec, variant: str, seed: int) -> Path:
     base = Path(spec.out) / "runs" / variant
     return base / f"seed{seed}" if spec.seed_dirs else base
+
+
+def recorded_paths(out: str | Path, data: str | Path, checkpoints: Sequence[str | Path] = ()) -> dict[str, Any]:
+    """An evaluation's ``"paths"`` entry: its dataset and checkpoints relative to the benchmark folder
+    ``out`` (``train.run.portable_path``; the dataset's absolute path beside it), so that a benchmark folder
+    moved or copied with its datasets reuses what it evaluated (``same_dataset``, ``same_checkpoints``)."""
+    return {"data": portable_path(data, out), "data_absolute": str(Path(data).absolute()),
+            "checkpoints": [portable_path(c, out) for c in checkpoints]}
+
+
+def same_dataset(result: dict[str, Any], out: str | Path, data: str | Path) -> bool:
+    """Whether ``result`` (an evaluation in the benchmark folder ``out``) was made on the dataset ``data``:
+    by its recorded ``paths``, or for one written before them, by the path as given."""
+    paths = result.get("paths")
+    if not isinstance(paths, dict) or not isinstance(paths.get("data"), str):
+        return result.get("data") == str(data)
+    return same_path(recorded_path(paths["data"], out, paths.get("data_absolute")), data)
+
+
+def same_checkpoints(result: dict[str, Any], out: str | Path, checkpoints: Sequence[str | Path]) -> bool:
+    """Whether ``result``'s ensemble members (``paths.checkpoints``, relative to ``out``) are ``checkpoints``."""
+    paths = result.get("paths")
+    if not isinstance(paths, dict) or not isinstance(paths.get("checkpoints"), list):
+        return result.get("ensemble") == [str(c) for c in checkpoints]
+    recorded = paths["checkpoints"]
+    return len(recorded) == len(checkpoints) and all(same_path(recorded_path(r, out), c)
+                                                      for r, c in zip(recorded, checkpoints))
 
 
 def ensemble_name(variant: str, members: int) -> str:

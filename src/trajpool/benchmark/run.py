@@ -18,7 +18,13 @@ import numpy
 import torch
 
 from trajpool import __version__
-from trajpool.benchmark.layout import ensemble_name, result_paths
+from trajpool.benchmark.layout import (
+    ensemble_name,
+    recorded_paths,
+    result_paths,
+    same_checkpoints,
+    same_dataset,
+)
 from trajpool.benchmark.render import Tabulated, tabulate, write_readme
 from trajpool.benchmark.spec import BenchmarkSpec, variant_config
 from trajpool.data.dataset import Dataset, open_dataset, require_current
@@ -33,7 +39,7 @@ from trajpool.models import create_model
 from trajpool.progress import Progress
 from trajpool.runtime import available_cpus
 from trajpool.train import train
-from trajpool.train.run import find_checkpoint, load_ensemble, open_run
+from trajpool.train.run import find_checkpoint, load_ensemble, open_run, portable_path, run_dataset, same_path
 from trajpool.versions import RUN_VERSIONS, all_versions, describe_stale, stale_keys
 
 log = logging.getLogger(__name__)
@@ -73,9 +79,12 @@ def train_or_reuse(spec: BenchmarkSpec, variant: str, seed: int, dataset_version
             raise TrajpoolError(f"{run} was made by other versions ({why}); its numbers cannot enter these tables. "
                                 f"Remove it and run again: rm -r {shlex.quote(str(run))}")
     if (run / "config.json").exists():
-        saved = json.loads((run / "config.json").read_text())["train"]
-        want = asdict(cfg)
-        diff = [k for k in BUDGET_KEYS if saved.get(k) != want.get(k)] + \
+        record = json.loads((run / "config.json").read_text())
+        saved, want = record["train"], asdict(cfg)
+        # the dataset by where it is (recorded relative to the run folder, which may have moved with it)
+        same_data = same_path(run_dataset(saved.get("data", ""), run, record.get("data_absolute")), cfg.data)
+        diff = ([] if same_data else ["data"]) + \
+            [k for k in BUDGET_KEYS if k != "data" and saved.get(k) != want.get(k)] + \
             [f"features.{k}" for k in OPTION_KEYS if (saved.get("features") or {}).get(k) != want["features"][k]]
         if diff:
             raise TrajpoolError(f"{run} was trained with a different {', '.join(diff)}; "
@@ -117,7 +126,8 @@ def _reusable(result_path: Path, errors_path: Path, ckpt: Path | None, settings:
     if not (result_path.exists() and errors_path.exists()):
         return None
     res = json.loads(result_path.read_text())
-    if any(res.get(k) != v for k, v in settings.items()) or not _same_bootstrap(res, spec):
+    if any(res.get(k) != v for k, v in settings.items() if k != "data") or not _same_bootstrap(res, spec) \
+            or not same_dataset(res, spec.out, settings["data"]):  # the dataset by where it is, not as spelled
         return None
     if ckpt is not None and ckpt.stat().st_mtime > result_path.stat().st_mtime:
         return None
@@ -134,7 +144,8 @@ def evaluate_or_reuse(spec: BenchmarkSpec, dataset: Dataset, variant: str, model
     members = [str(c) for c in ckpts] if len(ckpts) > 1 else None  # an ensemble's, in its result's "ensemble"
     newest = max(ckpts, key=lambda c: c.stat().st_mtime) if ckpts else None
     previous = _reusable(result_path, errors_path, newest, settings, spec)
-    if previous is not None and previous[0].get("ensemble") == members:
+    if previous is not None and (same_checkpoints(previous[0], spec.out, ckpts) if members is not None
+                                 else previous[0].get("ensemble") is None):
         log.info("%s: reusing the evaluation %s", variant, result_path)  # before loading anything: two reads
         return previous
     features = None
@@ -155,7 +166,7 @@ def evaluate_or_reuse(spec: BenchmarkSpec, dataset: Dataset, variant: str, model
                                  feature_config=features, bootstrap=spec.bootstrap,
                                  ci_seed=spec.ci_seed, return_errors=True)
     res.update(variant=variant, checkpoint=", ".join(map(str, ckpts)) if ckpts else None,
-               eval_s=time.perf_counter() - t0, **settings)
+               eval_s=time.perf_counter() - t0, **settings, paths=recorded_paths(spec.out, settings["data"], ckpts))
     if members is not None:
         res["ensemble"] = members
     if training is not None:
@@ -182,7 +193,8 @@ def evaluate_variant(spec: BenchmarkSpec, dataset: Dataset, variant: str, runs: 
         errors.append(err)
     combined = combine_seeds(per_seed, errors, list(runs), n_boot=spec.bootstrap, ci_seed=spec.ci_seed)
     combined.update(variant=variant, training=[r.get("training") for r in per_seed],
-                    **_eval_settings(spec, dataset))
+                    **_eval_settings(spec, dataset),
+                    paths=recorded_paths(spec.out, str(dataset.path), [find_checkpoint(p) for p in runs.values()]))
     write_json_atomic(results_dir / f"{variant}.json", combined)
     return combined, errors
 
@@ -273,7 +285,9 @@ def _report(spec: BenchmarkSpec, dataset_versions: dict[str, Any] | None, starte
     """The ``benchmark.json`` object: the spec, versions, machine, speed and every set's results."""
     return {"command": spec.command, "spec": {k: v for k, v in asdict(spec).items() if k != "command"},
             "versions": all_versions(), "dataset_versions": dataset_versions, "machine": machine(),
-            "data": str(spec.data), "epochs": spec.epochs, "max_steps": spec.max_steps, "stride": spec.stride,
+            "data": str(spec.data), "paths": {"data": portable_path(spec.data, spec.out),  # relative to the folder
+                                              "test_data": [portable_path(p, spec.out) for p in spec.test_data]},
+            "epochs": spec.epochs, "max_steps": spec.max_steps, "stride": spec.stride,
             "eval_stride": spec.eval_stride, "seed": spec.seeds[0], "seeds": list(spec.seeds),
             "speed": speed, "results": sets[0].results, "ratio_to_cv": main.ratios,
             "ratio_to_baseline": main.baseline,

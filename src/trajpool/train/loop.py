@@ -29,6 +29,7 @@ import gc
 import json
 import logging
 import math
+import os
 import random
 import shutil
 import time
@@ -58,6 +59,7 @@ from trajpool.runtime_checks import check_output_dir, checkpoint_bytes
 from trajpool.train import distributed as D
 from trajpool.train.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from trajpool.train.config import TrainConfig, to_toml
+from trajpool.train.run import portable_path, recorded_path
 from trajpool.train.state import LoopState, end_of_epoch, phases_run, take_best
 
 log = logging.getLogger(__name__)
@@ -155,7 +157,9 @@ def configure(config: TrainConfig, resume: str | Path | None) -> tuple[TrainConf
     if resume is not None:
         ckpt = load_checkpoint(Path(resume) / "last.pt")
         saved = TrainConfig.from_dict(ckpt["config"])
-        config = replace(saved, out=str(resume), max_steps=config.max_steps)
+        absolute = ckpt.get("data_absolute")  # recorded relative to the run folder (older runs: to where they started)
+        data = str(recorded_path(saved.data, resume, absolute)) if isinstance(absolute, str) else saved.data
+        config = replace(saved, out=str(resume), max_steps=config.max_steps, data=data)
     config.validate()
     out = Path(config.out)
     info = D.setup(config.device)
@@ -286,7 +290,7 @@ class Training:
     assembler: Any  # data.batch.BatchAssembler
     optimizer: torch.optim.Optimizer
     state: LoopState
-    recorded: dict[str, Any]  # versions and dataset_versions, in every file the run writes
+    recorded: dict[str, Any]  # versions, dataset_versions and data_absolute, in every file the run writes
 
     @property
     def out(self) -> Path:
@@ -295,6 +299,12 @@ class Training:
     @property
     def metrics_path(self) -> Path:
         return self.out / "metrics.jsonl"
+
+    def stored_config(self) -> dict[str, Any]:
+        """The config as the run's files record it: ``data`` relative to the run folder, so that the folder
+        moved or copied with its dataset still finds it (``train.run.recorded_path``; ``data_absolute``
+        beside it says where it was)."""
+        return {**asdict(self.cfg), "data": portable_path(self.cfg.data, self.out)}
 
     def prepare_folder(self, ckpt: dict[str, Any] | None) -> None:
         """The run folder before any work (main process): room for two checkpoints, metrics.jsonl as
@@ -312,11 +322,12 @@ class Training:
                 # lines written after last.pt (by a run killed later) are redone by this one: drop them
                 with metrics_path.open("r+b") as f:
                     f.truncate(min(int(ckpt["metrics_bytes"]), metrics_path.stat().st_size))
-        resolved = asdict(cfg)
+        stored = self.stored_config()
         if self.data.dataset.path is not None:  # the run carries its dataset's lane map (``predict`` reads it)
             shutil.copyfile(self.data.dataset.path / LANE_MAP_FILE, out / LANE_MAP_FILE)
-        write_text_atomic(out / "config.toml", to_toml(resolved))
-        write_json_atomic(out / "config.json", {"train": resolved, "feature": asdict(cfg.features),
+        origin = f"# paths relative to this folder (data: {self.recorded['data_absolute']} when trained)\n"
+        write_text_atomic(out / "config.toml", origin + to_toml(stored))
+        write_json_atomic(out / "config.json", {"train": stored, "feature": asdict(cfg.features),
                                                 "world_size": self.info.world, "model": asdict(self.raw_model.config),
                                                 **self.recorded})
         m = self.raw_model
@@ -451,7 +462,8 @@ class Training:
         """The run checkpoint of where training stands (``extra`` replaces or adds entries)."""
         metrics_bytes = self.metrics_path.stat().st_size if self.metrics_path.exists() else 0  # resume truncates to it
         return {"model": model_state(self.raw_model), "optimizer": self.optimizer.state_dict(), "scheduler": None,
-                **self.state.to_checkpoint(), "config": asdict(self.cfg), "feature_config": asdict(self.cfg.features),
+                **self.state.to_checkpoint(), "config": self.stored_config(),
+                "feature_config": asdict(self.cfg.features),
                 "world_size": self.info.world, "rng": rng_state(self.device), "metrics_bytes": metrics_bytes,
                 "threads": self.threads,
                 **self.recorded, **extra}
@@ -508,7 +520,7 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
     state = LoopState.start(cfg) if ckpt is None else restore(ckpt, cfg, optimizer, device, data.steps_per_epoch)
 
     run = Training(cfg, info, device, threads, data, model, raw_model, assembler, optimizer, state,
-                   recorded=run_versions(ckpt, data.dataset))
+                   recorded={**run_versions(ckpt, data.dataset), "data_absolute": os.path.abspath(cfg.data)})
     run.prepare_folder(ckpt)
     while not run.state.done:
         if run.run_epoch():  # max_steps

@@ -8,11 +8,17 @@ model (strictly, in eval mode); refuses feature settings recorded with it that d
 was trained with (flat keys of older runs in their nested place), its summary, metrics and how far it
 trained (``Run.training``). evaluate, benchmark, predict, report and export all open runs with it.
 ``load_ensemble`` opens several runs of one model as one deep ensemble (``models/ensemble.py``).
+
+Run and benchmark folders record the paths they point to (the dataset) relative to themselves
+(``portable_path``) with the absolute path beside it, and read them back from wherever the folder is now
+(``recorded_path``): a folder moved or copied with its dataset finds the copy, one moved alone the
+original. Runs of older code recorded the path as given, relative to where they were started.
 """
 
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -42,6 +48,15 @@ class Run:
     folder: Path  # the folder that holds it
     summary: dict[str, Any] | None  # summary.json (None: not written, e.g. an interrupted run)
     phase: str | None  # the training phase of the checkpoint's model ("mse" | "nll"; None: not recorded)
+    data_absolute: str | None = None  # the dataset's absolute path when trained; None: ``config["data"]`` is
+    # relative to where the run was started (older code), not to the run folder
+
+    @property
+    def data(self) -> Path | None:
+        """The dataset the run was trained on, found from where the run folder is now (``recorded_path``);
+        None for a bare model file."""
+        value = self.config.get("data")
+        return run_dataset(value, self.folder, self.data_absolute) if isinstance(value, str) and value else None
 
     @cached_property
     def lane_map(self) -> LaneMap | None:
@@ -99,10 +114,40 @@ def open_run(path: str | Path, checkpoint: str = "best.pt") -> Run:
         features = feature_config_for(model, recorded)
     except ValueError as exc:  # a removed feature option (trajpool.removed)
         raise CheckpointError(f"{file}: {exc}") from None
-    phase = state.get("phase")
+    phase, absolute = state.get("phase"), state.get("data_absolute")
     return Run(model=model, config=config, features=features, checkpoint=file,
                folder=file.parent, summary=_read_json(file.parent / "summary.json"),
-               phase=phase if isinstance(phase, str) else None)
+               phase=phase if isinstance(phase, str) else None,
+               data_absolute=absolute if isinstance(absolute, str) else None)
+
+
+def portable_path(path: str | Path, folder: str | Path) -> str:
+    """``path`` as ``folder`` records it: relative to ``folder`` (POSIX separators), so that the two moved
+    or copied together still find each other; absolute where no relative path exists (another drive)."""
+    try:
+        return Path(os.path.relpath(os.path.abspath(path), os.path.abspath(folder))).as_posix()
+    except ValueError:
+        return os.path.abspath(path)
+
+
+def recorded_path(value: str | Path, folder: str | Path, absolute: str | None = None) -> Path:
+    """A path that ``folder`` recorded with ``portable_path``, from where ``folder`` is now; ``absolute``
+    (the path when it was recorded) where the relative one is gone: the folder moved without it."""
+    path = Path(os.path.normpath(Path(folder) / value))  # an absolute value stays itself
+    if not path.exists() and absolute and Path(absolute).exists():
+        return Path(absolute)
+    return path
+
+
+def run_dataset(data: str, folder: str | Path, absolute: str | None) -> Path:
+    """The dataset a run folder records: ``data`` of its config, relative to the folder, with
+    ``data_absolute`` beside it (``recorded_path``); without that, a run of older code, as it was given."""
+    return recorded_path(data, folder, absolute) if absolute else Path(data)
+
+
+def same_path(a: str | Path, b: str | Path) -> bool:
+    """Whether two paths name the same file or folder (symbolic links and ``..`` followed)."""
+    return Path(a).resolve() == Path(b).resolve()
 
 
 def load_ensemble(targets: Sequence[str], name: str | None = None) -> tuple[Ensemble, FeatureConfig, list[Run]]:
