@@ -34,7 +34,7 @@ import random
 import shutil
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Iterable, Iterator
 
@@ -60,6 +60,7 @@ from trajpool.train import distributed as D
 from trajpool.train.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from trajpool.train.config import TrainConfig, to_toml
 from trajpool.train.run import portable_path, recorded_path
+from trajpool.train.scalars import Scalars
 from trajpool.train.state import LoopState, end_of_epoch, phases_run, take_best
 
 log = logging.getLogger(__name__)
@@ -291,6 +292,7 @@ class Training:
     optimizer: torch.optim.Optimizer
     state: LoopState
     recorded: dict[str, Any]  # versions, dataset_versions and data_absolute, in every file the run writes
+    scalars: Scalars = field(default_factory=Scalars)  # the metrics as TensorBoard scalars (``prepare_folder``)
 
     @property
     def out(self) -> Path:
@@ -305,6 +307,11 @@ class Training:
         moved or copied with its dataset still finds it (``train.run.recorded_path``; ``data_absolute``
         beside it says where it was)."""
         return {**asdict(self.cfg), "data": portable_path(self.cfg.data, self.out)}
+
+    def record(self, record: dict[str, Any]) -> None:
+        """One metrics.jsonl line (main process), and its numbers as TensorBoard scalars."""
+        _append_jsonl(self.metrics_path, record)
+        self.scalars.add(record)
 
     def prepare_folder(self, ckpt: dict[str, Any] | None) -> None:
         """The run folder before any work (main process): room for two checkpoints, metrics.jsonl as
@@ -322,6 +329,9 @@ class Training:
                 # lines written after last.pt (by a run killed later) are redone by this one: drop them
                 with metrics_path.open("r+b") as f:
                     f.truncate(min(int(ckpt["metrics_bytes"]), metrics_path.stat().st_size))
+        # TensorBoard beside metrics.jsonl, from the step training continues at (later events of an
+        # earlier attempt hidden, like the metrics lines truncated above)
+        self.scalars = Scalars.open(out / "tensorboard", purge_step=self.state.step)
         stored = self.stored_config()
         if self.data.dataset.path is not None:  # the run carries its dataset's lane map (``predict`` reads it)
             shutil.copyfile(self.data.dataset.path / LANE_MAP_FILE, out / LANE_MAP_FILE)
@@ -361,8 +371,8 @@ class Training:
             sps = (pos + 1 - start) * gb / max(time.perf_counter() - t0, 1e-9)
             progress.step(pos + 1, value, sps)
             if is_main and cfg.log_every and s.step % cfg.log_every == 0:
-                _append_jsonl(self.metrics_path, {"event": "step", "epoch": epoch + 1, "phase": phase,
-                                                  "step": s.step, "loss": _clean(value), "samples_per_s": sps})
+                self.record({"event": "step", "epoch": epoch + 1, "phase": phase, "step": s.step,
+                             "loss": _clean(value), "samples_per_s": sps})
             if cfg.max_steps and s.step >= cfg.max_steps and pos + 1 < data.steps_per_epoch:
                 stopped = True
                 break
@@ -380,8 +390,8 @@ class Training:
             self.validate_and_checkpoint(phase, epoch, start, train_loss, train_time, partial=True)
             if is_main:
                 self.save_checkpoint("last.pt", rng=rng)
-                _append_jsonl(self.metrics_path, {"event": "stop", "reason": "max_steps", "epoch": epoch + 1,
-                                                  "phase": phase, "step": s.step, "train_loss": _clean(train_loss)})
+                self.record({"event": "stop", "reason": "max_steps", "epoch": epoch + 1, "phase": phase,
+                             "step": s.step, "train_loss": _clean(train_loss)})
             return True
         # the end of the epoch: validation, best checkpoint, early stopping, phase change
         self.validate_and_checkpoint(phase, epoch, start, train_loss, train_time, partial=False)
@@ -451,7 +461,7 @@ class Training:
                   "train_loss": _clean(train_loss), **{k: _clean(v) for k, v in val.items()},
                   "best": best, "epoch_train_s": train_time, "val_s": val_time, "train_samples_per_s": rate}
         if self.info.is_main:
-            _append_jsonl(self.metrics_path, record)
+            self.record(record)
             log.info("epoch %d (%s)%s: train loss %.4g, val loss %.4g, val RMSE %s m, %.1f s, %.0f samples/s%s",
                      epoch + 1, phase, f", stopped at step {s.step} ({s.epoch_pos} of {self.data.steps_per_epoch})"
                      if partial else "", train_loss, val["val_loss"],
@@ -521,11 +531,14 @@ def train(config: TrainConfig, *, resume: str | Path | None = None) -> Path:
 
     run = Training(cfg, info, device, threads, data, model, raw_model, assembler, optimizer, state,
                    recorded={**run_versions(ckpt, data.dataset), "data_absolute": os.path.abspath(cfg.data)})
-    run.prepare_folder(ckpt)
-    while not run.state.done:
-        if run.run_epoch():  # max_steps
-            break
-    run.finish()
+    try:
+        run.prepare_folder(ckpt)
+        while not run.state.done:
+            if run.run_epoch():  # max_steps
+                break
+        run.finish()
+    finally:
+        run.scalars.close()  # what was logged reaches the event file, also when training failed
     out = run.out
     D.barrier(info)
     if info.enabled:  # the DDP wrapper holds the process group (gloo's worker threads): free it, and any
