@@ -13,6 +13,7 @@ import pytest
 import torch
 
 from trajpool.models.prediction import Prediction
+from trajpool.report import curves as C
 from trajpool.report import figures as F
 from trajpool.report.build import discover, markdown_tables, rmse_table, write_report
 from trajpool.report.html import table_html
@@ -102,7 +103,7 @@ def test_figures_are_pngs():
     evals = {"a": evaluation("a", 1.0), "b": evaluation("b", 0.7, merge_n=0)}
     for fig in (F.rmse_vs_horizon(evals), F.rmse_bars(evals, 3), F.rmse_bars(evals, 5),
                 F.confusion_figure("a", F.confusion_matrices(evals["a"])),
-                F.training_curves({"a": [{"step": 1, "train_loss": 2.0},
+                C.training_curves({"a": [{"step": 1, "train_loss": 2.0},
                                          {"step": 2, "val_loss": 1.0, "val_rmse": 3.0}]})):
         png = F.figure_png(fig)
         assert png.startswith(PNG_MAGIC) and len(png) > 5000
@@ -120,10 +121,10 @@ def test_many_series_get_distinct_colours_and_a_legend_in_columns():
 
 
 def test_metric_keys_prefers_known_names():
-    losses, rmses = F.metric_keys([{"step": 1, "train_loss": 1.0, "lr": 1e-3}, {"val_loss": 2.0, "val_rmse": 1.0,
+    losses, rmses = C.metric_keys([{"step": 1, "train_loss": 1.0, "lr": 1e-3}, {"val_loss": 2.0, "val_rmse": 1.0,
                                                                                "val_rmse_5s": 4.0}])
     assert losses == ["train_loss", "val_loss"] and rmses[0] == "val_rmse"
-    x, y, xkey = F._series([{"step": 3, "val_rmse": [1.0, 2.0, None, 4.0, 5.5]}, {"step": 4, "loss": 1.0}], "val_rmse")
+    x, y, xkey = C._series([{"step": 3, "val_rmse": [1.0, 2.0, None, 4.0, 5.5]}, {"step": 4, "loss": 1.0}], "val_rmse")
     assert list(x) == [3.0] and list(y) == [5.5] and xkey == "step"  # per-horizon list: the 5 s value
 
 
@@ -181,6 +182,12 @@ def test_scene_figure_from_batch_and_prediction():
     assert s.probs.sum() == pytest.approx(1.0) and s.probs.argmax() == 0
     png = F.figure_png(scene_figure([s, SceneSample.from_batch(b, pred, 4)]))
     assert png.startswith(PNG_MAGIC)
+    keyed = SceneSample.from_batch(b, pred, 1, key=("us101-sim-s7", 1234, 5678))
+    fig = scene_figure([keyed])
+    ax = fig.axes[0]
+    assert ax.get_aspect() == 1.0  # a metre as long across the road as along it: ellipses undistorted
+    assert ax.get_title(loc="left") == "keep · vehicle 1234 at frame 5678 (us101-sim-s7) · true keep/constant"
+    assert ax.get_legend() is not None and fig.legends  # the modes beside the panel, the rest below
 
 
 def test_markdown_tables_and_html_escaping():
@@ -199,12 +206,16 @@ def test_discover_and_write_report(tmp_path):
     html = html_path.read_text()
     pngs = sorted(p.name for p in (tmp_path / "rep" / "figures").glob("*.png"))
     assert {"rmse_horizon_overall.png", "rmse_horizon_classes.png", "rmse_bars_3s.png", "rmse_bars_5s.png",
-            "training_curves.png", "confusion_csp.png", "confusion_polar_vr.png"} == set(pngs)
+            "rmse_horizon_group1.png", "rmse_bars_5s_group1.png",  # the physics baselines, folded away
+            "training_curves.png", "confusion.png"} == set(pngs)
     assert html.count("data:image/png;base64,") == len(pngs)
     assert not re.search(r"""(src|href)=["'](https?:|//)""", html)  # nothing external
-    assert html.count("<table>") >= 5 + 1 + 1  # five subsets, maneuver accuracy, the benchmark table
-    assert html.count("maneuver recognition per class") == 2  # beside each model's confusion matrices
-    assert html.index("confusion matrices (rows true") < html.index("csp: maneuver recognition per class")
+    assert html.count("<table") >= 1 + 5 + 1 + 1  # against CV, five subsets, accuracy, per-class metrics
+    assert "table_2" not in html and "<pre>" not in html  # the Markdown copy of the same numbers: not again
+    assert html.index("confusion matrices (rows true") < html.index("precision / recall / AUROC")
+    lead = re.search(r'<p class="lead">(.*?)</p>', html).group(1)
+    assert lead.startswith("<b>Best of the five poolings with maneuver recognition: Polar-Vr</b>")
+    assert "× CV at 3 / 5 s" in lead  # the only physics baseline, no pairs: no interval, no verdict
 
 
 def test_discover_joins_benchmark_results_to_runs(tmp_path):
@@ -228,7 +239,7 @@ def test_discover_joins_benchmark_results_to_runs(tmp_path):
 
 
 def test_maneuver_metric_rows_and_older_results(tmp_path):
-    from trajpool.report.build import MANEUVER_METRICS_HEADER, maneuver_metric_rows
+    from trajpool.report.sections import MANEUVER_METRICS_HEADER, maneuver_metric_rows
 
     rows = maneuver_metric_rows(evaluation("csp", 1.0))
     assert len(rows) == 6 and all(len(r) == len(MANEUVER_METRICS_HEADER) for r in rows)
@@ -244,8 +255,9 @@ def test_maneuver_metric_rows_and_older_results(tmp_path):
     del old["maneuver_metrics"]
     (root / "csp" / "evaluation.json").write_text(json.dumps(old))
     html = write_report(root, tmp_path / "rep", scenes=False).read_text()
-    assert (tmp_path / "rep" / "figures" / "confusion_csp.png").exists()
-    assert html.count("maneuver recognition per class") == 1  # polar_vr only
+    assert (tmp_path / "rep" / "figures" / "confusion.png").exists()
+    table = re.search(r"<th>head</th><th>class</th>(.*?)</tr>", html).group(1)
+    assert table == "<th>Polar-Vr</th>"  # polar_vr only
     assert "AUROC" in html
 
 
@@ -286,14 +298,16 @@ def test_report_renders_in_headless_chromium(tmp_path):
     n_png = len(list((tmp_path / "rep" / "figures").glob("*.png")))
     assert int(attrs["images"]) == n_png and int(attrs["rendered"]) == n_png  # every image decoded
     assert int(attrs["tables"]) >= 7
-    assert "RMSE against horizon" in dom and "table_2" in dom
+    assert "RMSE against horizon" in dom and "Best of the five poolings" in dom
+    assert "images rendered" not in dom  # the check is for tests, not for the reader
     assert shot.read_bytes().startswith(PNG_MAGIC) and shot.stat().st_size > 10_000
     shutil.copy(shot, tmp_path / "keep.png")
 
 
 def test_generalisation_side_by_side(tmp_path):
     """A benchmark folder with results/ and cross/<set>/results/: per model the RMSE at 5 s on every set
-    and its ratio to CV (hand-computed from the fake evaluations: the RMSEs scale with ``scale``)."""
+    and its ratio to the strongest physics baseline, here CV (hand-computed from the fake evaluations: the
+    RMSEs scale with ``scale``)."""
     from trajpool.report.build import generalisation_table
 
     root = tmp_path / "bench"
@@ -306,8 +320,8 @@ def test_generalisation_side_by_side(tmp_path):
     header, rows, ratios = generalisation_table(root)
     assert header[0] == "model" and header[1].startswith("in distribution") and header[3].startswith("heavy")
     by_model = {r[0]: r for r in rows}
-    assert by_model["csp"][1] == "4.40" and by_model["csp"][2] == "0.80 / 0.80"
-    assert by_model["csp"][4] == "1.10 / 1.10"  # 2.2 / 2.0: worse than CV off the training scenes
+    assert by_model["CSP"][1] == "4.40" and by_model["CSP"][2] == "0.80 / 0.80"  # ÷ CV, the only baseline
+    assert by_model["CSP"][4] == "1.10 / 1.10"  # 2.2 / 2.0: worse than CV off the training scenes
     assert ratios["heavy"]["polar_vr"] == pytest.approx(0.8) and ratios["in distribution"]["cv"] == 1.0
     assert generalisation_table(tmp_path / "nothing") is None
     html = write_report(root, tmp_path / "rep", scenes=False).read_text()

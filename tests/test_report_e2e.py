@@ -91,6 +91,9 @@ def test_scene_samples_cover_the_test_classes(pipeline):
         assert ["keep", "merge", "left", "right"][s.cls] == name
         assert s.mean_xy.shape == (9, 25, 2) and s.probs.sum() == pytest.approx(1.0)
         assert s.lane_bounds is not None and min(s.lane_bounds) < 0 < max(s.lane_bounds)  # ego between markings
+        keys = dataset.sample_keys(np.array([s.index]))  # named by where it is, not by its index
+        assert (s.recording, s.vehicle, s.frame) == ("toy-us101", int(keys["vehicle"][0]), int(keys["frame"][0]))
+        assert s.where == f"vehicle {s.vehicle} at frame {s.frame} (toy-us101)"
 
 
 def test_report_with_scenes_from_the_run_config(pipeline, tmp_path):
@@ -103,10 +106,43 @@ def test_report_with_scenes_from_the_run_config(pipeline, tmp_path):
     scenes = sorted(p.name for p in (out / "figures").glob("scene_*.png"))
     assert "scene_keep.png" in scenes
     assert html.count("data:image/png;base64,") == len(list((out / "figures").glob("*.png")))
-    assert "Model polar_vr (best.pt)" in html
+    assert re.search(r"Polar-Vr \([^)]*polar_vr/best\.pt\) on the test split", html)
     if CHROMIUM.exists():
         from test_report import render_in_chromium
 
         dom, shot = render_in_chromium(out / "report.html", tmp_path)
         attrs = dict(re.findall(r'data-([a-z]+)="(-?\d+)"', re.search(r'id="render-check"[^>]*', dom).group(0)))
         assert int(attrs["rendered"]) == int(attrs["images"]) == len(list((out / "figures").glob("*.png")))
+
+
+def test_a_single_run_is_evaluated_here_with_the_baselines(pipeline, tmp_path):
+    """``trajpool report runs/X``: the run and the four physics baselines evaluated on its dataset's test
+    split (the one its config names), with the same numbers as its own evaluation (deterministic), the
+    summary against the strongest baseline, the paired comparisons and its scenes."""
+    from trajpool.cli import main
+    from trajpool.evaluate.tables import PHYSICS
+
+    root, _, _ = pipeline
+    run = root / "bench" / "polar_vr"
+    out = tmp_path / "report"
+    assert main(["report", str(run), "--out", str(out), "--scene-samples", "200"]) == 0
+    html = (out / "report.html").read_text()
+    evaluated = {p.stem for p in (out / "evaluations").glob("*.json")}
+    assert evaluated == {"polar_vr", *PHYSICS}
+    again = json.loads((out / "evaluations" / "polar_vr.json").read_text())
+    saved = json.loads((run / "evaluation.json").read_text())
+    assert again["subsets"]["overall"]["rmse"] == pytest.approx(saved["subsets"]["overall"]["rmse"])
+    assert re.search(r"<title>Polar-Vr · data \(1 recording\)</title>", html)
+    lead = re.search(r'<p class="lead">(.*?)</p>', html).group(1)
+    assert lead.startswith("<b>Polar-Vr</b> — RMSE relative to the strongest physics baseline")  # one run: no "best"
+    assert re.search(r"overall [\d.]+ \[[\d.]+, [\d.]+\] / [\d.]+ \[[\d.]+, [\d.]+\] × ", lead)  # ratios, intervals
+    assert "Evaluated when this report was made" in html and "scene_keep.png" in html
+    assert "minADE_K" in html and "MR@2 m" in html
+    # without a dataset: what the folder holds, and how to see more
+    lone = tmp_path / "lone"
+    lone.mkdir()
+    for name in ("best.pt", "metrics.jsonl"):
+        (lone / name).write_bytes((run / name).read_bytes())
+    html = (main(["report", str(lone), "--out", str(tmp_path / "r2"), "--no-scenes"]) == 0
+            and (tmp_path / "r2" / "report.html").read_text())
+    assert "pass --data DATASET" in html and "Training curves" in html

@@ -2,24 +2,41 @@
 
 Every function takes plain dicts/lists and returns a Matplotlib ``Figure`` drawn on the Agg canvas
 (no pyplot, no global backend state), so figures can be made in tests and on headless machines.
-RMSE values are metres, horizons seconds.
+RMSE values are metres, horizons seconds. Evaluations are keyed by variant name (``polar_vr``), shown
+by ``naming.display``; each variant keeps one look (colour, line style, marker) in every figure: the
+Okabe–Ito palette, which colour-blind readers tell apart, for the trained models and black or grey with
+their own dash pattern (and hatched bars) for the physics baselines.
 """
 
 from __future__ import annotations
 
 import io
 import math
-from typing import Any, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 from matplotlib import colormaps
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
 
 from trajpool.constants import CLASS_NAMES, LAT_NAMES, LON_NAMES
+from trajpool.evaluate.tables import MIN_VEHICLES
+from trajpool.report.naming import NOMANEUVER, base_name, count, display, ensemble_members, is_physics
 
 SUBSETS = ("overall",) + CLASS_NAMES  # the evaluation subsets, in table order
 HORIZONS_S = (1, 2, 3, 4, 5)
+
+# Okabe & Ito (2008), "Color universal design": distinct under the common colour-vision deficiencies
+OKABE_ITO = ("#0072B2", "#E69F00", "#009E73", "#CC79A7", "#D55E00", "#56B4E9", "#F0E442")
+MODEL_COLOURS = {"polar_vr": "#0072B2", "slstm": "#E69F00", "sgan": "#009E73", "polar": "#CC79A7",
+                 "vlstm": "#D55E00", "csp": "#56B4E9"}
+BASELINE_LOOKS = {"cv": ("#000000", (0, (6, 2)), "//"), "cv_raw": ("#000000", (0, (1, 1.5)), ".."),
+                  "cv_speed": ("#555555", (0, (6, 2, 1, 2)), "\\\\"),
+                  "ca": ("#555555", (0, (3, 1.5, 1, 1.5, 1, 1.5)), "xx")}
+LEGEND_FONT = 8
 
 
 def new_figure(width: float, height: float) -> Figure:
@@ -37,8 +54,8 @@ def figure_png(fig: Figure, dpi: int = 100) -> bytes:
 
 
 def colour(j: int, n: int) -> Any:
-    """Distinct colours for up to 60 series: tab10; tab20 above 10; tab20, tab20b and tab20c above 20
-    (a benchmark with its ensembles draws 24)."""
+    """Distinct colours for up to 60 anonymous series (lane maps, scripts): tab10; tab20 above 10;
+    tab20, tab20b and tab20c above 20."""
     if n <= 10:
         return f"C{j % 10}"
     if n <= 20:
@@ -46,217 +63,233 @@ def colour(j: int, n: int) -> Any:
     return colormaps[("tab20", "tab20b", "tab20c")[(j // 20) % 3]](j % 20)
 
 
+@dataclass(frozen=True)
+class Look:
+    """How one variant is drawn: line colour and dash, marker, and for a bar its hatch (baselines)."""
+
+    colour: str
+    ls: Any
+    marker: str
+    hatch: str | None = None
+
+
+def looks(names: Sequence[str]) -> dict[str, Look]:
+    """The look of each variant of a figure: a fixed colour per model (its variants without maneuvers
+    dashed, its ensembles with diamonds), a fixed black/grey dash per physics baseline, and for names
+    the report does not know the Okabe–Ito colours no known name of the figure uses."""
+    out: dict[str, Look] = {}
+    taken = {MODEL_COLOURS[base_name(n)] for n in names if base_name(n) in MODEL_COLOURS}
+    free = [c for c in OKABE_ITO if c not in taken] or list(OKABE_ITO)
+    unknown = 0
+    for n in names:
+        if is_physics(n):
+            c, ls, hatch = BASELINE_LOOKS[n]
+            out[n] = Look(c, ls, "s", hatch)
+            continue
+        known = MODEL_COLOURS.get(base_name(n))
+        c = known if known is not None else free[unknown % len(free)]
+        unknown += known is None
+        if ensemble_members(n) is not None:
+            out[n] = Look(c, "-", "D")
+        elif n.endswith(NOMANEUVER):
+            out[n] = Look(c, (0, (4, 1.5)), "v")
+        else:
+            out[n] = Look(c, "-", "o")
+    return out
+
+
 def _finite(values: Any) -> np.ndarray:
     """A float array where None/missing entries are NaN."""
-    if values is None:
+    if not isinstance(values, (list, tuple)):
         return np.full(len(HORIZONS_S), np.nan)
-    return np.array([np.nan if v is None else float(v) for v in values], dtype=float)
+    return np.array([np.nan if not isinstance(v, (int, float)) else float(v) for v in values], dtype=float)
 
 
-def subset_stats(evaluation: Mapping[str, Any], subset: str) -> tuple[int, np.ndarray]:
-    """(n, rmse (5,) metres) of one subset; (0, NaNs) when the subset is absent or empty."""
+def subset_stats(evaluation: Mapping[str, Any], subset: str, key: str = "rmse") -> tuple[int, np.ndarray]:
+    """(n, ``key`` (5,) metres: rmse, rmse_lat or rmse_lon) of one subset; (0, NaNs) when the subset
+    is absent or empty."""
     entry = (evaluation.get("subsets") or {}).get(subset) or {}
     n = int(entry.get("n") or 0)
-    rmse = _finite(entry.get("rmse"))
+    values = _finite(entry.get(key))
     if n == 0:
-        rmse = np.full(len(HORIZONS_S), np.nan)
-    return n, rmse
+        values = np.full(len(HORIZONS_S), np.nan)
+    return n, values
 
 
-def rmse_vs_horizon(evaluations: Mapping[str, Mapping[str, Any]],
-                    subsets: Sequence[str] = SUBSETS) -> Figure:
-    """One panel per subset: RMSE (m) against horizon (s), one line per model.
+def interval(evaluation: Mapping[str, Any], subset: str, k: int) -> tuple[float, float] | None:
+    """The 95 % interval (``rmse_ci``) of the RMSE at horizon index ``k``; None where there is none."""
+    raw = (((evaluation.get("subsets") or {}).get(subset) or {}).get("rmse_ci") or [None] * 5)
+    c = raw[k] if isinstance(raw, list) and k < len(raw) else None
+    if isinstance(c, (list, tuple)) and len(c) == 2 and all(isinstance(x, (int, float)) for x in c):
+        return float(c[0]), float(c[1])
+    return None
 
-    ``evaluations`` maps a display label to an evaluation JSON object. An empty subset shows
-    "no samples" instead of a line at zero.
-    """
-    cols = len(subsets)
-    fig = new_figure(6.5, 4.0) if cols == 1 else new_figure(3.2 * cols, 3.2)
-    axes = fig.subplots(1, cols, squeeze=False)[0]
-    for ax, subset in zip(axes, subsets):
-        drawn = False
-        for j, (label, ev) in enumerate(evaluations.items()):
-            n, rmse = subset_stats(ev, subset)
-            if n == 0 or not np.isfinite(rmse).any():
-                continue
-            ax.plot(HORIZONS_S[: len(rmse)], rmse, marker="o", label=label, color=colour(j, len(evaluations)),
-                    ls="--" if label.endswith("nomaneuver") else "-")
-            drawn = True
-        ns = {subset_stats(ev, subset)[0] for ev in evaluations.values()}
-        ax.set_title(f"{subset} (n={'/'.join(str(n) for n in sorted(ns))})", fontsize=10)
-        ax.set_xlabel("horizon (s)")
-        ax.set_xticks(HORIZONS_S)
-        ax.grid(alpha=0.3)
-        if not drawn:
-            ax.text(0.5, 0.5, "no samples", ha="center", va="center", transform=ax.transAxes)
-    axes[0].set_ylabel("RMSE (m)")
-    handles, labels = [], []
-    for ax in axes:  # every model once, in the order given (a model may be absent from some panels)
-        for h, lab in zip(*ax.get_legend_handles_labels()):
-            if lab not in labels:
-                handles.append(h)
-                labels.append(lab)
-    order = [labels.index(lab) for lab in evaluations if lab in labels]
-    handles, labels = [handles[i] for i in order], [labels[i] for i in order]
+
+def subset_counts(evaluations: Mapping[str, Mapping[str, Any]], subset: str) -> tuple[int, int | None]:
+    """(samples, distinct vehicles) of a subset from the first evaluation that has it: the same samples
+    were evaluated for every variant."""
+    for ev in evaluations.values():
+        entry = (ev.get("subsets") or {}).get(subset) or {}
+        if entry.get("n"):
+            vehicles = entry.get("vehicles")
+            return int(entry["n"]), int(vehicles) if isinstance(vehicles, (int, float)) else None
+    return 0, None
+
+
+def subset_title(evaluations: Mapping[str, Mapping[str, Any]], subset: str, sep: str = " ") -> str:
+    """"left: 1,303 samples of 30 vehicles", flagged where fewer than ``MIN_VEHICLES`` vehicles."""
+    n, vehicles = subset_counts(evaluations, subset)
+    if n == 0:
+        return f"{subset}: no samples"
+    text = f"{subset}: {count(n)} samples" + ("" if vehicles is None else f"{sep}of {count(vehicles)} vehicles")
+    if vehicles is not None and vehicles < MIN_VEHICLES:
+        text += f"{sep}⚠ fewer than {MIN_VEHICLES} vehicles"
+    return text
+
+
+def _legend(fig: Figure, handles: list[Any], labels: list[str]) -> None:
+    """One legend for the figure, outside the axes on the right (never over the data)."""
     if handles:
-        fig.legend(handles, labels, loc="outside right center", fontsize=8)
+        fig.legend(handles, labels, loc="outside right center", fontsize=LEGEND_FONT,
+                   ncols=math.ceil(len(labels) / 14), frameon=False)
+
+
+def _line_handle(look: Look) -> Line2D:
+    return Line2D([], [], color=look.colour, ls=look.ls, marker=look.marker, ms=5, lw=1.6)
+
+
+def horizon_grid(evaluations: Mapping[str, Mapping[str, Any]], subsets: Sequence[str] = SUBSETS,
+                 per_subset: Mapping[str, Sequence[str]] | None = None,
+                 keys: Sequence[tuple[str, str]] = (("rmse", "RMSE (m)"),)) -> Figure:
+    """Panels of RMSE (m) against horizon (s): one column per subset, one row per (key, y label)
+    (``rmse``; ``rmse_lat`` and ``rmse_lon`` for the lateral and longitudinal parts), one line per
+    variant. ``per_subset`` names the variants of each column (default: all); an empty subset shows
+    "no samples" instead of a line at zero."""
+    cols, rows = len(subsets), len(keys)
+    fig = new_figure(6.5 + 1.8, 4.0) if cols == 1 and rows == 1 else new_figure(2.9 * cols + 1.8, 2.9 * rows + 0.5)
+    axes = fig.subplots(rows, cols, squeeze=False, sharey="row" if rows > 1 else False)
+    drawn_names: list[str] = []
+    style = looks(list(evaluations))
+    for r, (key, ylabel) in enumerate(keys):
+        for c, subset in enumerate(subsets):
+            ax = axes[r][c]
+            names = [n for n in (per_subset or {}).get(subset, list(evaluations)) if n in evaluations]
+            drawn = False
+            for name in names:
+                n, values = subset_stats(evaluations[name], subset, key)
+                if n == 0 or not np.isfinite(values).any():
+                    continue
+                lk = style[name]
+                ax.plot(HORIZONS_S[: len(values)], values, color=lk.colour, ls=lk.ls, marker=lk.marker, ms=4,
+                        lw=1.6 if not is_physics(name) else 1.3)
+                drawn = True
+                if name not in drawn_names:
+                    drawn_names.append(name)
+            if r == 0:
+                ax.set_title(subset_title(evaluations, subset, sep="\n" if cols > 1 else " "), fontsize=9)
+            ax.set_xlabel("horizon (s)")
+            ax.set_xticks(HORIZONS_S)
+            ax.grid(alpha=0.3)
+            if c == 0:
+                ax.set_ylabel(ylabel)
+            if not drawn:
+                ax.text(0.5, 0.5, "no samples", ha="center", va="center", transform=ax.transAxes)
+    order = [n for n in evaluations if n in drawn_names]
+    _legend(fig, [_line_handle(style[n]) for n in order], [display(n) for n in order])
     return fig
 
 
-def _grouped_bars(groups: Sequence[str], labels: Sequence[str], height) -> tuple[Figure, Any, np.ndarray]:
-    """A figure with one group of bars per ``groups`` entry, one bar per label, ``height(label, group)``
-    tall ("n/a" where not finite); returns (figure, axes, group centres)."""
-    fig = new_figure(min(14.0, max(6.0, 1.2 * len(groups) + 0.25 * len(labels) * len(groups))), 3.8)
+def rmse_vs_horizon(evaluations: Mapping[str, Mapping[str, Any]], subsets: Sequence[str] = SUBSETS,
+                    per_subset: Mapping[str, Sequence[str]] | None = None) -> Figure:
+    """One panel per subset: RMSE (m) against horizon (s), one line per variant (``horizon_grid``)."""
+    return horizon_grid(evaluations, subsets, per_subset)
+
+
+def rmse_bars(evaluations: Mapping[str, Mapping[str, Any]], horizon_s: int, subsets: Sequence[str] = SUBSETS,
+              per_subset: Mapping[str, Sequence[str]] | None = None) -> Figure:
+    """Grouped bars: RMSE (m) at ``horizon_s`` per subset (groups) and variant (bars), each with the
+    error bar of its 95 % interval (``rmse_ci``) where the evaluation has one; a group's label says
+    its samples and vehicles."""
+    k = HORIZONS_S.index(horizon_s)
+    per = {s: [n for n in (per_subset or {}).get(s, list(evaluations)) if n in evaluations] for s in subsets}
+    widest = max([len(v) for v in per.values()] + [1])
+    fig = new_figure(min(15.0, 1.9 + len(subsets) * (0.5 + 0.28 * widest)), 4.2)
     ax = fig.subplots()
-    width = 0.8 / max(1, len(labels))
-    x = np.arange(len(groups), dtype=float)
-    for j, label in enumerate(labels):
-        heights = np.array([height(label, g) for g in groups], dtype=float)
-        pos = x + (j - (len(labels) - 1) / 2) * width
-        ax.bar(pos, np.where(np.isfinite(heights), heights, 0.0), width, label=label, color=colour(j, len(labels)))
+    width = 0.8 / widest
+    style = looks(list(evaluations))
+    shown: list[str] = []
+    for i, subset in enumerate(subsets):
+        names = per[subset]
+        if all(subset_stats(evaluations[n], subset)[0] == 0 for n in names):
+            ax.text(i, 0, "no samples", ha="center", va="bottom", fontsize=8)
+            continue
+        for j, name in enumerate(names):
+            pos = i + (j - (len(names) - 1) / 2) * width
+            n, values = subset_stats(evaluations[name], subset)
+            v = values[k]
+            if not np.isfinite(v):
+                ax.text(pos, 0, "n/a", ha="center", va="bottom", fontsize=7, rotation=90)
+                continue
+            lk = style[name]
+            ci = interval(evaluations[name], subset, k)
+            yerr = None if ci is None else [[max(v - ci[0], 0.0)], [max(ci[1] - v, 0.0)]]
+            ax.bar(pos, v, width, facecolor="white" if lk.hatch else lk.colour, edgecolor=lk.colour,
+                   hatch=lk.hatch, lw=0.8, yerr=yerr, capsize=2, error_kw={"elinewidth": 0.9, "ecolor": "0.15"})
+            if name not in shown:
+                shown.append(name)
+    ax.set_xticks(range(len(subsets)), [subset_title(evaluations, s, sep="\n") for s in subsets], fontsize=8)
+    ax.set_ylabel(f"RMSE at {horizon_s} s (m)")
+    ax.set_title(f"RMSE at {horizon_s} s per maneuver class (error bars: 95 % intervals)", fontsize=10)
+    ax.grid(axis="y", alpha=0.3)
+    order = [n for n in evaluations if n in shown]
+    handles = [Patch(facecolor="white" if style[n].hatch else style[n].colour, edgecolor=style[n].colour,
+                     hatch=style[n].hatch) for n in order]
+    _legend(fig, handles, [display(n) for n in order])
+    return fig
+
+
+def ratio_bars(ratios: Mapping[str, Mapping[str, float]], horizon_s: int,
+               reference: str = "the strongest physics baseline") -> Figure:
+    """Grouped bars: RMSE relative to ``reference`` at ``horizon_s`` (overall), one group per data
+    set (in distribution, then each cross-scene set), one bar per variant; the line at 1 is the reference."""
+    sets = list(ratios)
+    names = list(dict.fromkeys(v for per_set in ratios.values() for v in per_set))
+    style = looks(names)
+    fig = new_figure(min(14.0, max(6.0, 1.2 * len(sets) + 0.25 * len(names) * len(sets))), 3.8)
+    ax = fig.subplots()
+    width = 0.8 / max(1, len(names))
+    for j, name in enumerate(names):
+        heights = np.array([ratios[s].get(name, np.nan) for s in sets], dtype=float)
+        pos = np.arange(len(sets)) + (j - (len(names) - 1) / 2) * width
+        lk = style[name]
+        ax.bar(pos, np.where(np.isfinite(heights), heights, 0.0), width, facecolor="white" if lk.hatch else lk.colour,
+               edgecolor=lk.colour, hatch=lk.hatch, lw=0.8, label=display(name))
         for p in pos[~np.isfinite(heights)]:
             ax.text(p, 0, "n/a", ha="center", va="bottom", fontsize=7, rotation=90)
-    return fig, ax, x
-
-
-def _finish_bars(fig: Figure, ax: Any, x: np.ndarray, groups: Sequence[str], labels: Sequence[str],
-                 ylabel: str, title: str) -> Figure:
-    """Group names under the bars, the axis label and title, a grid and the legend."""
-    ax.set_xticks(x, list(groups), fontsize=8)
-    ax.set_ylabel(ylabel)
-    ax.set_title(title)
-    ax.grid(axis="y", alpha=0.3)
-    if labels:  # at most 14 entries a column: a benchmark with ensembles has 24, more than the height holds
-        fig.legend(loc="outside right center", fontsize=8, ncols=math.ceil(len(labels) / 14))
-    return fig
-
-
-def rmse_bars(evaluations: Mapping[str, Mapping[str, Any]], horizon_s: int,
-              subsets: Sequence[str] = SUBSETS) -> Figure:
-    """Grouped bars: RMSE (m) at ``horizon_s`` per subset (groups) and model (bars)."""
-    k = HORIZONS_S.index(horizon_s)
-    labels = list(evaluations)
-    fig, ax, x = _grouped_bars(list(subsets), labels,
-                               lambda label, subset: subset_stats(evaluations[label], subset)[1][k])
-    for i, subset in enumerate(subsets):
-        if all(subset_stats(ev, subset)[0] == 0 for ev in evaluations.values()):
-            ax.text(x[i], 0, "no samples", ha="center", va="bottom", rotation=90, fontsize=8)
-    return _finish_bars(fig, ax, x, list(subsets), labels, f"RMSE at {horizon_s} s (m)",
-                        f"RMSE at {horizon_s} s per maneuver class")
-
-
-def ratio_bars(ratios: Mapping[str, Mapping[str, float]], horizon_s: int) -> Figure:
-    """Grouped bars: RMSE relative to constant velocity at ``horizon_s`` (overall), one group per data
-    set (in distribution, then each cross-scene set), one bar per model; the line at 1 is CV."""
-    sets = list(ratios)
-    labels = list(dict.fromkeys(v for per_set in ratios.values() for v in per_set))
-    fig, ax, x = _grouped_bars(sets, labels, lambda label, name: ratios[name].get(label, np.nan))
     ax.axhline(1.0, color="black", lw=0.8, ls="--")
-    return _finish_bars(fig, ax, x, sets, labels, f"RMSE at {horizon_s} s / CV",
-                        f"In distribution and off the training scenes: RMSE at {horizon_s} s relative to CV")
-
-
-def _series(records: Iterable[Mapping[str, Any]], key: str) -> tuple[np.ndarray, np.ndarray, str]:
-    """(x, y, x-label) of one metric over the records that have it (x = step, else epoch, else index)."""
-    xs, ys = [], []
-    xkey = "index"
-    for i, rec in enumerate(records):
-        value = rec.get(key)
-        if isinstance(value, (list, tuple)) and value:  # per-horizon values (RMSE at 1…5 s): the last one
-            value = value[-1]
-        if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
-            continue
-        if "step" in rec:
-            xs.append(float(rec["step"]))
-            xkey = "step"
-        elif "epoch" in rec:
-            xs.append(float(rec["epoch"]))
-            xkey = "epoch" if xkey == "index" else xkey
-        else:
-            xs.append(float(i))
-        ys.append(float(value))
-    return np.array(xs), np.array(ys), xkey
-
-
-LOSS_KEYS = ("loss", "train_loss", "val_loss")
-RMSE_KEYS = ("val_rmse", "val_rmse_5s", "val_rmse_3s", "rmse")
-
-
-def metric_keys(records: Sequence[Mapping[str, Any]]) -> tuple[list[str], list[str]]:
-    """The loss-like and RMSE-like numeric keys present in the records (best known names first)."""
-    present: list[str] = []
-    for rec in records:
-        for k, v in rec.items():
-            if isinstance(v, (list, tuple)) and v:
-                v = v[-1]
-            if isinstance(v, (int, float)) and not isinstance(v, bool) and k not in present:
-                present.append(k)
-    losses = [k for k in LOSS_KEYS if k in present] + sorted(
-        k for k in present if "loss" in k and k not in LOSS_KEYS)
-    rmses = [k for k in RMSE_KEYS if k in present] + sorted(
-        k for k in present if "rmse" in k and k not in RMSE_KEYS)
-    return losses, rmses
-
-
-def training_curves(runs: Mapping[str, Sequence[Mapping[str, Any]]]) -> Figure:
-    """Two panels: losses (train and validation) and validation RMSE (m), one colour per run.
-
-    ``runs`` maps a run label to its ``metrics.jsonl`` records (dicts with ``step`` or ``epoch``).
-    """
-    fig = new_figure(11, 3.6)
-    ax_loss, ax_rmse = fig.subplots(1, 2)
-    colours = [colour(i, len(runs)) for i in range(len(runs))]
-    styles = ["-", "--", ":", "-."]
-    loss_keys: dict[str, str] = {}
-    xlabel = "step"
-    for col, (label, records) in zip(colours, runs.items()):
-        losses, rmses = metric_keys(records)
-        phases = list(dict.fromkeys(r.get("phase") for r in records))
-        named = False
-        for s, key in enumerate(losses[:4]):
-            for phase in phases:  # MSE and NLL losses are different quantities: never join them by a line
-                x, y, xlabel = _series([r for r in records if r.get("phase") == phase], key)
-                if len(x):
-                    ax_loss.plot(x, y, styles[s], color=col, marker="." if len(x) < 30 else None,
-                                 label=None if named else label)  # one legend entry per run
-                    named = True
-        if losses:
-            loss_keys.update({k: styles[i] for i, k in enumerate(losses[:4]) if k not in loss_keys})
-        for key in rmses[:1]:
-            x, y, xlabel = _series(records, key)
-            if len(x):
-                ax_rmse.plot(x, y, color=col, marker="o" if len(x) < 30 else None, label=label)
-        switch = next((r.get("step") for r in records if r.get("phase") == "nll" and "step" in r), None)
-        if switch is not None and any(r.get("phase") == "mse" for r in records):
-            ax_loss.axvline(float(switch), color=col, lw=0.6, ls="-.", alpha=0.5)  # MSE → NLL phase change
-    two_phases = any(r.get("phase") == "nll" for rs in runs.values() for r in rs) and \
-        any(r.get("phase") == "mse" for rs in runs.values() for r in rs)
-    style_names = {"-": "solid", "--": "dashed", ":": "dotted", "-.": "dash-dot"}
-    keys_text = ", ".join(f"{style_names[st]} {k}" for k, st in loss_keys.items())
-    ax_loss.set_title(("loss, MSE then NLL phase" if two_phases else "loss") + (f" ({keys_text})" if keys_text else ""),
-                      fontsize=9)
-    if two_phases:
-        ax_loss.set_yscale("symlog", linthresh=1.0)  # MSE (m²) and NLL (nats, may be < 0) on one axis
-    ax_rmse.set_title("validation RMSE at the longest horizon (m)")
-    for ax in (ax_loss, ax_rmse):
-        ax.set_xlabel(xlabel)
-        ax.grid(alpha=0.3)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=7, ncols=2 if len(runs) > 6 else 1)
-        else:
-            ax.text(0.5, 0.5, "no records", ha="center", va="center", transform=ax.transAxes)
+    ax.set_xticks(range(len(sets)), sets, fontsize=8)
+    ax.set_ylabel(f"RMSE at {horizon_s} s / reference")
+    ax.set_title(f"RMSE at {horizon_s} s relative to {reference} of each set (1: as good)", fontsize=10)
+    ax.grid(axis="y", alpha=0.3)
+    _legend(fig, *ax.get_legend_handles_labels())
     return fig
 
 
-def confusion_matrices(evaluation: Mapping[str, Any]) -> dict[str, np.ndarray]:
-    """The lateral/longitudinal confusion matrices (3×3 counts, rows = true) of an evaluation, if any.
+def confusion_matrices(evaluation: Mapping[str, Any], weighted: bool = False) -> dict[str, np.ndarray]:
+    """The lateral/longitudinal confusion matrices (3×3, rows = true) of an evaluation, if any: the
+    counts of the evaluated samples, or with ``weighted`` the keep-reweighted ones (``confusion
+    ["weighted"]``, what ``maneuver_accuracy`` is computed from; {} where the evaluation has none).
 
     Accepted places: ``evaluation["confusion"]``, ``evaluation["confusion_matrices"]`` or inside
     ``evaluation["maneuver_accuracy"]`` (``{"lat": [[…]], "lon": [[…]]}`` or ``lat_confusion`` keys).
     """
     found: dict[str, np.ndarray] = {}
-    candidates = [evaluation.get("confusion"), evaluation.get("confusion_matrices"),
-                  evaluation.get("maneuver_confusion"), evaluation.get("maneuver_accuracy")]
+    if weighted:
+        part = (evaluation.get("confusion") or {}).get("weighted")
+        candidates = [part]
+    else:
+        candidates = [evaluation.get("confusion"), evaluation.get("confusion_matrices"),
+                      evaluation.get("maneuver_confusion"), evaluation.get("maneuver_accuracy")]
     for cand in candidates:
         if not isinstance(cand, Mapping):
             continue
@@ -269,34 +302,67 @@ def confusion_matrices(evaluation: Mapping[str, Any]) -> dict[str, np.ndarray]:
                         found[head] = arr
     for head in ("lat", "lon"):
         value = evaluation.get(f"{head}_confusion")
-        if head not in found and isinstance(value, (list, tuple)):
+        if not weighted and head not in found and isinstance(value, (list, tuple)):
             arr = np.asarray(value, dtype=float)
             if arr.shape == (3, 3):
                 found[head] = arr
     return found
 
 
-def confusion_figure(label: str, matrices: Mapping[str, np.ndarray]) -> Figure:
-    """Row-normalised confusion matrices with counts (rows = true maneuver, columns = predicted)."""
-    heads = [h for h in ("lat", "lon") if h in matrices]
-    fig = new_figure(4.2 * len(heads), 3.8)
-    axes = fig.subplots(1, len(heads), squeeze=False)[0]
-    for ax, head in zip(axes, heads):
-        counts = np.asarray(matrices[head], dtype=float)
-        rows = counts.sum(axis=1, keepdims=True)
-        frac = np.divide(counts, rows, out=np.zeros_like(counts), where=rows > 0)
-        ax.imshow(frac, vmin=0, vmax=1, cmap="Blues")
-        names = LAT_NAMES if head == "lat" else LON_NAMES
-        ax.set_xticks(range(3), names, rotation=30)
-        ax.set_yticks(range(3), names)
-        ax.set_xlabel("predicted")
-        ax.set_ylabel("true")
-        for i in range(3):
-            for j in range(3):
-                ax.text(j, i, f"{frac[i, j]:.2f}\n({int(counts[i, j])})", ha="center", va="center",
-                        fontsize=8, color="white" if frac[i, j] > 0.5 else "black")
-        acc = counts.trace() / counts.sum() if counts.sum() else float("nan")
-        ax.set_title(f"{label}: {'lateral' if head == 'lat' else 'longitudinal'} (acc {acc:.2f})", fontsize=9)
+def _confusion_panel(ax: Any, head: str, mat: np.ndarray, shown: np.ndarray, title: str, fontsize: float = 8) -> None:
+    """One row-normalised confusion matrix, each cell its share and, in brackets, ``shown``'s count."""
+    rows = mat.sum(axis=1, keepdims=True)
+    frac = np.divide(mat, rows, out=np.zeros_like(mat), where=rows > 0)
+    ax.imshow(frac, vmin=0, vmax=1, cmap="Blues")
+    names = LAT_NAMES if head == "lat" else LON_NAMES
+    ax.set_xticks(range(3), names, rotation=30, fontsize=fontsize)
+    ax.set_yticks(range(3), names, fontsize=fontsize)
+    ax.set_xlabel("predicted", fontsize=fontsize)
+    ax.set_ylabel("true", fontsize=fontsize)
+    for i in range(3):
+        for j in range(3):
+            ax.text(j, i, f"{frac[i, j]:.2f}\n({shown[i, j]:,.0f})", ha="center", va="center",
+                    fontsize=fontsize - 1, color="white" if frac[i, j] > 0.5 else "black")
+    ax.set_title(title, fontsize=fontsize + 1)
+
+
+def _accuracy(mat: np.ndarray, accuracy: Mapping[str, float | None] | None, head: str) -> float:
+    acc = (accuracy or {}).get(head)
+    if isinstance(acc, (int, float)):
+        return float(acc)
+    return float(mat.trace() / mat.sum()) if mat.sum() else float("nan")
+
+
+def confusion_figure(label: str, matrices: Mapping[str, np.ndarray], counts: Mapping[str, np.ndarray] | None = None,
+                     accuracy: Mapping[str, float | None] | None = None, accuracy_name: str = "accuracy") -> Figure:
+    """Row-normalised confusion matrices (rows = true maneuver, columns = predicted) of ``matrices``,
+    each cell with its count from ``counts`` (default: ``matrices``'), the panel titled with the one
+    accuracy given per head (default: the matrix's trace over its sum), named ``accuracy_name``."""
+    return confusion_grid({label: (matrices, counts, accuracy)}, accuracy_name)
+
+
+ConfusionEntry = tuple[Mapping[str, np.ndarray], Mapping[str, np.ndarray] | None, Mapping[str, float | None] | None]
+
+
+def confusion_grid(entries: Mapping[str, ConfusionEntry], accuracy_name: str = "accuracy") -> Figure:
+    """The confusion matrices of several variants side by side (a column each; rows lateral,
+    longitudinal): {variant: (matrices, counts, accuracy)} as ``confusion_figure`` takes them."""
+    heads = [h for h in ("lat", "lon") if any(h in m for m, _, _ in entries.values())]
+    single = len(entries) == 1
+    fig = new_figure(4.2 * len(heads), 3.9) if single else new_figure(2.7 * len(entries) + 0.4, 2.9 * len(heads))
+    shape = (1, len(heads)) if single else (len(heads), len(entries))
+    axes = fig.subplots(*shape, squeeze=False)
+    for c, (label, (matrices, counts, accuracy)) in enumerate(entries.items()):
+        for r, head in enumerate(heads):
+            ax = axes[0][r] if single else axes[r][c]
+            if head not in matrices:
+                ax.set_axis_off()
+                continue
+            mat = np.asarray(matrices[head], dtype=float)
+            shown = np.asarray((counts or matrices).get(head, mat), dtype=float)
+            what = "lateral" if head == "lat" else "longitudinal"
+            _confusion_panel(ax, head, mat, shown, f"{display(label)}: {what}\n{accuracy_name} "
+                             f"{_accuracy(mat, accuracy, head):.3f}", fontsize=8 if single else 7)
     return fig
 
 

@@ -71,17 +71,20 @@ def scene_samples(checkpoint: str | Path, data: str | Path, split: str = "test",
     picked = pick_samples(err, cls_all[indices])
     marks = lane_markings(dataset)
     rows = np.asarray(dataset.samples["row"])
+    names = [r.name for r in dataset.recordings]
     out: dict[str, dict[str, Any]] = {}
     for name, pos in picked.items():
         chosen = np.array([indices[pos["chosen"]], indices[pos["worst"]]], dtype=np.int64)
         [(_, batch, pred)] = predictions(model, assembler, chosen, batch_size=len(chosen))
+        keys = dataset.sample_keys(chosen)
         samples = []
         for i, index in enumerate(chosen):
             row = rows[index]
-            rec = int(dataset.tracks["recording"][row])
+            rec = int(keys["recording"][i])
             bounds = marks.get(rec)
             rel = None if bounds is None else bounds - float(dataset.tracks["x"][row])
-            samples.append(SceneSample.from_batch(batch, pred, i, lane_bounds=rel))
+            key = (names[rec] if 0 <= rec < len(names) else str(rec), int(keys["vehicle"][i]), int(keys["frame"][i]))
+            samples.append(SceneSample.from_batch(batch, pred, i, lane_bounds=rel, key=key))
         out[name] = {"chosen": samples[0], "worst": samples[1], "chosen_error": float(err[pos["chosen"]]),
                      "worst_error": float(err[pos["worst"]])}
     log.info("scene samples from %d %s samples: %s", len(indices), split,

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -40,11 +40,15 @@ class SceneSample:
     lon: int = 0
     index: int = -1  # sample index in the dataset
     lane_bounds: tuple[float, ...] | None = None  # lateral positions (m, relative to O) of lane markings
+    recording: str | None = None  # where the sample is: its recording's name, vehicle id and frame at t
+    vehicle: int | None = None
+    frame: int | None = None
 
     @classmethod
-    def from_batch(cls, batch, pred, i: int,
-                   lane_bounds: Sequence[float] | np.ndarray | None = None) -> "SceneSample":
-        """Sample ``i`` of a ``Batch`` and its ``Prediction`` (any M)."""
+    def from_batch(cls, batch, pred, i: int, lane_bounds: Sequence[float] | np.ndarray | None = None,
+                   key: tuple[str, int, int] | None = None) -> "SceneSample":
+        """Sample ``i`` of a ``Batch`` and its ``Prediction`` (any M); ``key``: (recording name, vehicle,
+        frame) of the sample (``Dataset.sample_keys``)."""
         mask = batch.nbr_mask[i].detach().cpu().numpy().astype(bool)
         return cls(
             hist_xy=batch.hist_xy[i].detach().cpu().numpy(),
@@ -57,7 +61,21 @@ class SceneSample:
             if pred.log_weights.shape[1] > 1 else np.ones(1),
             cls=int(batch.cls[i]), lat=int(batch.lat[i]), lon=int(batch.lon[i]), index=int(batch.index[i]),
             lane_bounds=None if lane_bounds is None else tuple(float(b) for b in lane_bounds),
+            recording=None if key is None else str(key[0]), vehicle=None if key is None else int(key[1]),
+            frame=None if key is None else int(key[2]),
         )
+
+    @property
+    def truth(self) -> str:
+        """"true left/constant": the sample's lateral and longitudinal maneuver ("" where unknown)."""
+        return f"true {LAT_NAMES[self.lat]}/{LON_NAMES[self.lon]}" if 0 <= self.lat < 3 and 0 <= self.lon < 3 else ""
+
+    @property
+    def where(self) -> str:
+        """"vehicle 1234 at frame 5678 (us101-sim-s7)", or the sample index where the key is unknown."""
+        if self.vehicle is None or self.frame is None:
+            return f"sample {self.index}"
+        return f"vehicle {self.vehicle} at frame {self.frame}" + (f" ({self.recording})" if self.recording else "")
 
 
 def default_lane_bounds(nbr_x_now: np.ndarray, lane_width: float = LANE_WIDTH) -> tuple[float, ...]:
@@ -87,14 +105,20 @@ def mode_name(m: int, num_modes: int) -> str:
     return f"{LAT_NAMES[m // 3]}/{LON_NAMES[m % 3]}"
 
 
-def draw_scene(ax: Axes, s: SceneSample, max_modes: int = 3, min_prob: float = 0.05,
-               title: str | None = None) -> None:
-    """Draw one scene on ``ax`` (see the module docstring for the axes)."""
+MODE_COLOURS = ("#D55E00", "#E69F00", "#009E73", "#CC79A7")  # Okabe–Ito, most probable first
+EGO_COLOUR = "#0072B2"
+SCENE_WIDTH_IN = 12.0
+MARGIN_M = 6.0  # road shown beyond the farthest point drawn, along the road
+MIN_PROB = 0.05  # modes less probable than this are not drawn
+
+
+def scene_limits(s: SceneSample) -> tuple[tuple[float, float], tuple[float, ...]]:
+    """((y_lo, y_hi) along the road, the lane markings drawn): everything drawn plus a margin, and the
+    markings of the lanes near the scene (every lane a point lies in, plus one either side)."""
     nbr_now = s.nbr_xy[:, -1] if len(s.nbr_xy) else np.zeros((0, 2))
     bounds = s.lane_bounds if s.lane_bounds is not None else default_lane_bounds(nbr_now[:, 0])
-    # only the lanes near the scene: everything drawn plus one lane either side
-    xs = np.concatenate([s.hist_xy[:, 0], s.fut_xy[s.fut_mask][:, 0], s.nbr_xy[..., 0].ravel(),
-                         s.mean_xy[np.argmax(s.probs), :, 0]])
+    shown = s.mean_xy[s.probs >= MIN_PROB] if (s.probs >= MIN_PROB).any() else s.mean_xy[[int(np.argmax(s.probs))]]
+    xs = np.concatenate([s.hist_xy[:, 0], s.fut_xy[s.fut_mask][:, 0], s.nbr_xy[..., 0].ravel(), shown[..., 0].ravel()])
     lo, hi = min(float(xs.min()), -LANE_WIDTH) - LANE_WIDTH, max(float(xs.max()), LANE_WIDTH) + LANE_WIDTH
     near = tuple(b for b in bounds if lo <= b <= hi)
     bounds = near if len(near) >= 2 else default_lane_bounds(nbr_now[:, 0])
@@ -103,7 +127,14 @@ def draw_scene(ax: Axes, s: SceneSample, max_modes: int = 3, min_prob: float = 0
     if len(s.nbr_xy):
         ys.append(s.nbr_xy[..., 1].ravel())
     y_all = np.concatenate([v for v in ys if len(v)])
-    y_lo, y_hi = float(np.min(y_all)) - 8.0, float(np.max(y_all)) + 8.0
+    return (float(np.min(y_all)) - MARGIN_M, float(np.max(y_all)) + MARGIN_M), bounds
+
+
+def draw_scene(ax: Axes, s: SceneSample, max_modes: int = 3, min_prob: float = MIN_PROB,
+               title: str | None = None) -> None:
+    """Draw one scene on ``ax`` (see the module docstring for the axes), one metre the same length
+    along and across the road, so that the ellipses keep their shape."""
+    (y_lo, y_hi), bounds = scene_limits(s)
     for b in bounds:
         ax.axhline(b, color="0.6", lw=0.8, ls="--", zorder=0)
     ax.axhspan(min(bounds), max(bounds), color="0.94", zorder=-1)
@@ -113,18 +144,19 @@ def draw_scene(ax: Axes, s: SceneSample, max_modes: int = 3, min_prob: float = 0
         ax.plot(track[:, 1], track[:, 0], color="0.45", lw=1, label="neighbour history" if k == 0 else None)
         x0, y0 = track[-1]
         ax.add_patch(Rectangle((y0 - 4.5, x0 - 0.9), 4.5, 1.8, facecolor="0.7", edgecolor="0.3", lw=0.6))
-    ax.add_patch(Rectangle((-4.5, -0.9), 4.5, 1.8, facecolor="tab:blue", edgecolor="k", lw=0.8, zorder=5))
-    ax.plot(s.hist_xy[:, 1], s.hist_xy[:, 0], color="tab:blue", lw=2, label="ego history (3 s)")
+    ax.add_patch(Rectangle((-4.5, -0.9), 4.5, 1.8, facecolor=EGO_COLOUR, edgecolor="k", lw=0.8, zorder=5))
+    ax.plot(s.hist_xy[:, 1], s.hist_xy[:, 0], color=EGO_COLOUR, lw=2, label="ego history (3 s)")
+    fut = s.fut_xy[s.fut_mask]
     if len(fut):
         ax.plot(fut[:, 1], fut[:, 0], color="k", lw=2, label="ground truth (5 s)")
 
     order = np.argsort(-s.probs)
     shown = [m for m in order[:max_modes] if s.probs[m] >= min_prob] or [int(order[0])]
     for rank, m in enumerate(shown):
-        colour = ("tab:red", "tab:orange", "tab:green", "tab:purple")[rank % 4]
+        colour = MODE_COLOURS[rank % len(MODE_COLOURS)]
         mean = s.mean_xy[m]
         ax.plot(mean[:, 1], mean[:, 0], color=colour, lw=1.8, ls="-" if rank == 0 else "--",
-                label=f"{mode_name(int(m), len(s.probs))} p={s.probs[m]:.2f}")
+                label=f"mode {rank + 1}: {mode_name(int(m), len(s.probs))} p={s.probs[m]:.2f}")
         for step in ELLIPSE_STEPS:
             for nsig, alpha in ((1.0, 0.35), (2.0, 0.15)):
                 w, h, ang = ellipse_params(s.cov_xy[m, step], nsig)
@@ -132,20 +164,34 @@ def draw_scene(ax: Axes, s: SceneSample, max_modes: int = 3, min_prob: float = 0
                                      alpha=alpha, edgecolor=colour, lw=0.5))
     ax.set_xlim(y_lo, y_hi)
     ax.set_ylim(max(bounds) + 0.5, min(bounds) - 0.5)  # lateral axis downwards: median lane on top
-    ax.set_xlabel("longitudinal y (m, relative to ego at t)")
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_xlabel("longitudinal y (m, relative to the ego at t)")
     ax.set_ylabel("lateral x (m)")
     cls_name = CLASS_NAMES[s.cls] if 0 <= s.cls < len(CLASS_NAMES) else str(s.cls)
-    truth = f"true {LAT_NAMES[s.lat]}/{LON_NAMES[s.lon]}" if 0 <= s.lat < 3 and 0 <= s.lon < 3 else ""
-    ax.set_title(title or f"sample {s.index} · class {cls_name} · {truth}", fontsize=9)
-    ax.legend(fontsize=7, loc="upper left", ncols=3, framealpha=0.8)
+    ax.set_title(title or f"{cls_name} · {s.where} · {s.truth}", fontsize=9, loc="left")
 
 
 def scene_figure(samples: Sequence[SceneSample], titles: Sequence[str] | None = None) -> Figure:
-    """Scenes stacked vertically, one panel each."""
-    fig = new_figure(11, 2.9 * max(1, len(samples)))
-    axes = fig.subplots(max(1, len(samples)), 1, squeeze=False)[:, 0]
+    """Scenes stacked vertically, one panel each at equal scale along and across the road (each
+    panel's height follows its lanes' width), one legend below them."""
+    samples = list(samples)
+    axes_in = SCENE_WIDTH_IN - 3.4  # the axes' width, less the lateral label and the modes' legend
+    heights = []
+    for s in samples:
+        (y_lo, y_hi), bounds = scene_limits(s)
+        heights.append(max(0.8, axes_in * (max(bounds) - min(bounds) + 1.0) / max(y_hi - y_lo, 1.0)))
+    fig = new_figure(SCENE_WIDTH_IN, sum(h + 0.8 for h in heights) + 0.5)
+    axes = fig.subplots(max(1, len(samples)), 1, squeeze=False, gridspec_kw={"height_ratios": heights})[:, 0]
+    common: dict[str, Any] = {}
     for i, (ax, s) in enumerate(zip(axes, samples)):
         draw_scene(ax, s, title=None if titles is None else titles[i])
+        modes = [(h, label) for h, label in zip(*ax.get_legend_handles_labels()) if label.startswith("mode ")]
+        for h, label in zip(*ax.get_legend_handles_labels()):
+            if not label.startswith("mode "):
+                common.setdefault(label, h)
+        ax.legend([h for h, _ in modes], [label for _, label in modes], loc="upper left", bbox_to_anchor=(1.01, 1.0),
+                  fontsize=7, frameon=False, borderaxespad=0.0)
+    fig.legend(list(common.values()), list(common), loc="outside lower center", ncols=4, fontsize=7, frameon=False)
     return fig
 
 
