@@ -105,7 +105,7 @@ def test_train_parses_as_before(here: Path) -> None:
 
 
 PREPARE_DEFAULTS = dict(command="prepare", verbose=False, quiet=False, out="DS", fmt=None, location=None, config=None,
-                        strict=False, overrides=[])
+                        strict=False, allow_unknown_location=False, overrides=[])
 
 
 def test_prepare_parses_as_before(here: Path) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import warnings
 
 import pytest
@@ -9,7 +10,15 @@ import torch
 
 from trajpool.data.synthetic import random_batch
 from trajpool.errors import CheckpointError
-from trajpool.export import ExportWrapper, example_inputs, export_checkpoint, export_model, input_names
+from trajpool.export import (
+    EXPORTER_LOGGERS,
+    ExportWrapper,
+    _quiet,
+    example_inputs,
+    export_checkpoint,
+    export_model,
+    input_names,
+)
 from trajpool.models import MODELS, create_model
 from trajpool.models.checkpoint import model_state
 from trajpool.models.zoo import PHYSICS_BASELINES
@@ -70,10 +79,14 @@ def test_torchscript_matches_pytorch(name, tmp_path):
 
 
 @pytest.mark.parametrize("name", ["csp", "polar_vr"])
-def test_onnx_matches_pytorch(name, tmp_path):
+def test_onnx_matches_pytorch(name, tmp_path, caplog, capfd):
     ort = pytest.importorskip("onnxruntime")
     model = _model(name, maneuvers=True)
-    path = export_model(model, "onnx", tmp_path / f"{name}.onnx")
+    with caplog.at_level(logging.INFO):
+        path = export_model(model, "onnx", tmp_path / f"{name}.onnx")
+    # quiet: not one of the exporter's ~1,600 log lines (verbose=True lets them through)
+    assert not [r for r in caplog.records if r.name.startswith(EXPORTER_LOGGERS)]
+    assert capfd.readouterr().err == ""
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     assert [i.name for i in session.get_inputs()] == ["hist", "nbr_hist", "nbr_mask", "nbr_cell"]
     wrapper = ExportWrapper(model)
@@ -85,6 +98,14 @@ def test_onnx_matches_pytorch(name, tmp_path):
         with torch.no_grad():
             ref = wrapper(*inputs)
         assert _close([torch.from_numpy(g) for g in got], ref) < ATOL
+
+
+def test_the_exporters_loggers_are_quiet_inside_and_as_before_after():
+    named = logging.getLogger("onnxscript.optimizer")
+    before = [logging.getLogger(n).level for n in EXPORTER_LOGGERS]
+    with _quiet(EXPORTER_LOGGERS):
+        assert not named.isEnabledFor(logging.WARNING) and named.isEnabledFor(logging.ERROR)
+    assert [logging.getLogger(n).level for n in EXPORTER_LOGGERS] == before
 
 
 def test_export_checkpoint_and_refusals(tmp_path):

@@ -3,7 +3,9 @@
 Each sub-command lives in ``trajpool/commands/<name>.py`` with ``configure(parser)`` and
 ``run(args) -> int``; only the chosen one is imported, so ``trajpool inspect`` never pays for torch.
 A command whose ``configure`` calls ``accept_overrides(parser)`` takes ``key=value`` config overrides
-anywhere among its flags (``split_overrides`` says which tokens are overrides).
+anywhere among its flags (``split_overrides`` says which tokens are overrides). What ``trajpool
+--help`` says to users is ``DESCRIPTION`` and ``STAGES``; every option's help shows its default
+(``HelpFormatter``) and every number is checked against its range while parsing (``number``).
 """
 
 from __future__ import annotations
@@ -14,7 +16,9 @@ import logging
 import os
 import re
 import sys
-from collections.abc import Mapping, Sequence
+import textwrap
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
 from trajpool import __version__
 from trajpool.errors import TrajpoolError
@@ -36,6 +40,23 @@ COMMANDS: dict[str, str] = {
     "export": "export a trained model to TorchScript or ONNX",
     "demo": "from nothing to results: simulate, prepare, train, evaluate, report",
 }
+
+# the commands as ``trajpool --help`` lists them: by pipeline stage, in the order a user meets them
+STAGES: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("data", ("simulate", "realism", "prepare", "inspect", "map", "export-mat")),
+    ("training", ("models", "train")),
+    ("results", ("evaluate", "benchmark", "report")),
+    ("use", ("predict", "export")),
+    ("all at once", ("demo",)),
+)
+
+DESCRIPTION = ("trajpool predicts where the vehicles around an automated car on a highway drive in the next "
+               "5 s: LSTM encoder-decoders with maneuver-aware pooling (Hasan et al.), trained on NGSIM, highD, "
+               "Deo-format .mat files or simulated scenes; tables per maneuver class with intervals, an HTML "
+               "report, and models exported for deployment.")
+EPILOG = ("Run 'trajpool COMMAND --help' for a command's flags; any configuration field can also be given as "
+          "key=value (prepare, train, benchmark). Documentation: README.md and docs/cli.md (every flag, the "
+          "key=value grammar, exit codes) in the trajpool repository.")
 
 
 _NAME = r"[A-Za-z_][A-Za-z0-9_]*"
@@ -82,6 +103,79 @@ def _values_taken(token: str, option_values: Mapping[str, int]) -> int:
         return option_values[token]
     named = [o for o in option_values if token.startswith("--") and token != "--" and o.startswith(token)]
     return option_values[named[0]] if len(named) == 1 else 0
+
+
+def command_list(width: int = 78) -> str:
+    """The commands grouped by pipeline stage, one line each with its summary (``STAGES``)."""
+    name_w = max(len(c) for c in COMMANDS) + 2
+    lines = ["commands, by pipeline stage:"]
+    for stage, names in STAGES:
+        lines.append(f"  {stage}:")
+        for name in names:
+            wrapped = textwrap.wrap(COMMANDS[name], width - name_w - 4) or [""]
+            lines.append(f"    {name:<{name_w}}{wrapped[0]}")
+            lines.extend(" " * (name_w + 4) + more for more in wrapped[1:])
+    return "\n".join(lines)
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Every option's help ends with ``(default: …)`` unless it already names its default, or has
+    none worth printing: a flag (off unless given), ``None`` (the help says what happens) or an empty list."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        if "default" in text.lower() or action.nargs == 0 or action.default in (None, [], ()):
+            return text
+        return super()._get_help_string(action)
+
+
+class MainHelpFormatter(argparse.RawDescriptionHelpFormatter, HelpFormatter):
+    """``trajpool --help``: the description and the grouped command list as written (``command_list``)."""
+
+
+def number(kind: Callable[[str], Any], low: float, *, strict: bool = False) -> Callable[[str], Any]:
+    """An argparse ``type``: a number of ``kind`` (int or float) ≥ ``low`` (> with ``strict``). Anything
+    else is a usage error that names the flag (argparse adds it), the value and what is valid:
+    ``argument --epochs: must be an integer ≥ 1, got 0``."""
+    what = "an integer" if kind is int else "a number"
+    valid = f"{what} {'>' if strict else '≥'} {low:g}"
+
+    def parse(text: str) -> Any:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {valid}, got {text!r}") from None
+        if not (value > low if strict else value >= low):  # NaN fails too
+            raise argparse.ArgumentTypeError(f"must be {valid}, got {text}")
+        return value
+
+    parse.__name__ = f"{kind.__name__} {'>' if strict else '≥'} {low:g}"  # argparse's name for the type
+    return parse
+
+
+positive_int = number(int, 1)  # counts that must be at least one: epochs, steps, strides, batches, threads
+non_negative_int = number(int, 0)  # seeds (numpy refuses negative ones) and counts that may be 0 (bootstrap)
+positive_float = number(float, 0, strict=True)  # minutes, scales
+non_negative_float = number(float, 0)  # durations that may be 0
+
+
+def add_dataset_argument(parser: argparse.ArgumentParser, help_text: str) -> None:
+    """``--data DATASET`` as every command spells it, and the positional DATASET of older command lines
+    as its alias (``dataset_argument`` reads the one given)."""
+    parser.add_argument("dataset", nargs="?", metavar="DATASET", help="the same as --data (kept for older "
+                                                                      "command lines)")
+    parser.add_argument("--data", metavar="DATASET", help=f"{help_text} (required: --data or the positional "
+                                                          "DATASET)")
+
+
+def dataset_argument(args: argparse.Namespace) -> str:
+    """The dataset of ``add_dataset_argument``: ``--data`` or the positional, not two different ones."""
+    given = [p for p in (args.data, args.dataset) if p is not None]
+    if not given:
+        raise TrajpoolError("give the dataset: --data DATASET")
+    if len(set(given)) > 1:
+        raise TrajpoolError(f"two datasets given: --data {args.data} and {args.dataset}; give one")
+    return given[0]
 
 
 class CommandParser(argparse.ArgumentParser):
@@ -134,15 +228,19 @@ def add_log_flags(parser: argparse.ArgumentParser, default: object = False) -> N
 
 
 def build_parser(command: str | None) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="trajpool", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="trajpool", usage="%(prog)s [-h] [--version] [-v | -q] COMMAND [ARGS ...]",
+                                     description=f"{textwrap.fill(DESCRIPTION, 78)}\n\n{command_list()}",
+                                     epilog=textwrap.fill(EPILOG, 78), formatter_class=MainHelpFormatter)
     parser.add_argument("--version", action="version", version=f"trajpool {__version__}")
     add_log_flags(parser)
     # the same flags after the sub-command's name (a CommandParser as the sub-parsers are; only its actions are copied)
     common = CommandParser(add_help=False)
     add_log_flags(common, default=argparse.SUPPRESS)
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=CommandParser)
+    # listed by stage in the description (command_list), not once more under "positional arguments"
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=CommandParser, prog="trajpool",
+                                help=argparse.SUPPRESS)
     for name, help_text in COMMANDS.items():
-        p = sub.add_parser(name, help=help_text, description=help_text, parents=[common])
+        p = sub.add_parser(name, description=help_text, parents=[common], formatter_class=HelpFormatter)
         if name == command:
             module = importlib.import_module(f"trajpool.commands.{name.replace('-', '_')}")
             module.configure(p)

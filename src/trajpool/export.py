@@ -17,11 +17,12 @@ for tracing.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import warnings
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Iterator
 
 import torch
 from torch import nn
@@ -48,6 +49,9 @@ INPUT_NAMES = ("hist", "nbr_hist", "nbr_mask", "nbr_cell")
 CONTEXT_INPUT = "ego_context"  # an input only for models with the lane context
 MOTION_INPUT = "ego_motion"  # an input only for models that read the ego's speed and heading at t
 OUTPUT_NAMES = ("mean", "scale_tril", "log_weights")
+# the loggers of the ONNX exporter and its optimiser: ~1,600 INFO lines (every folded constant, every
+# deduplicated initializer) and a warning per torchvision operator it cannot register, for one model
+EXPORTER_LOGGERS = ("torch.onnx", "torch.export", "torch._export", "onnxscript", "onnx_ir")
 
 
 def needs_ego_motion(model: TrajectoryPredictor, frame: str = "fixed") -> bool:
@@ -151,9 +155,11 @@ def example_inputs(model: TrajectoryPredictor, batch: int = 4, neighbours: int =
     return inputs
 
 
-def export_model(model: TrajectoryPredictor, fmt: str, out: str | Path, frame: str = "fixed") -> Path:
+def export_model(model: TrajectoryPredictor, fmt: str, out: str | Path, frame: str = "fixed",
+                 verbose: bool = False) -> Path:
     """Write ``model`` as TorchScript (``.pt``) or ONNX (``.onnx``) to ``out``; returns the path.
-    ``frame``: the frame of the features it was trained on (``FeatureConfig.frame``)."""
+    ``frame``: the frame of the features it was trained on (``FeatureConfig.frame``); ``verbose``: let the
+    ONNX exporter's own log lines through (``EXPORTER_LOGGERS``; errors always pass)."""
     if fmt not in FORMATS:
         raise TrajpoolError(f"unknown export format {fmt!r}; valid: {', '.join(FORMATS)}")
     out = Path(out)
@@ -166,7 +172,8 @@ def export_model(model: TrajectoryPredictor, fmt: str, out: str | Path, frame: s
                 traced = torch.jit.trace(wrapper, example, check_trace=False)
             traced.save(str(tmp))
         else:
-            _export_onnx(wrapper, example, tmp, input_names(model, frame))
+            with contextlib.nullcontext() if verbose else _quiet(EXPORTER_LOGGERS):
+                _export_onnx(wrapper, example, tmp, input_names(model, frame))
     log.debug("exported %s as %s to %s", model.name, fmt, out)
     return out
 
@@ -191,12 +198,26 @@ def _export_onnx(wrapper: nn.Module, example: tuple[torch.Tensor, ...], path: Pa
     onnx_program.save(str(path))
 
 
-def export_checkpoint(checkpoint: str | Path, fmt: str, out: str | Path | None = None) -> Path:
+@contextlib.contextmanager
+def _quiet(names: tuple[str, ...]) -> Iterator[None]:
+    """Only errors from the loggers ``names`` (and their children) while inside; their levels restored after."""
+    loggers = [logging.getLogger(n) for n in names]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        for lg, level in zip(loggers, levels):
+            lg.setLevel(level)
+
+
+def export_checkpoint(checkpoint: str | Path, fmt: str, out: str | Path | None = None, verbose: bool = False) -> Path:
     """A run folder or checkpoint → exported file (default: beside it, ``<model>.pt`` / ``<model>.onnx``)."""
-    return export_run(open_run(checkpoint), fmt, out)
+    return export_run(open_run(checkpoint), fmt, out, verbose)
 
 
-def export_run(run: Run, fmt: str, out: str | Path | None = None) -> Path:
+def export_run(run: Run, fmt: str, out: str | Path | None = None, verbose: bool = False) -> Path:
     """``export_checkpoint`` of a run already open (``train.run.open_run``)."""
     model, file = run.model, run.checkpoint
     if fmt not in FORMATS:
@@ -205,4 +226,4 @@ def export_run(run: Run, fmt: str, out: str | Path | None = None) -> Path:
         out = file.with_name(f"{model.name}.{'pt' if fmt == 'torchscript' else 'onnx'}")
     if Path(out).resolve() == Path(file).resolve():
         raise CheckpointError(f"{out}: refusing to overwrite the checkpoint itself")
-    return export_model(model, fmt, out, frame=run.features.frame)
+    return export_model(model, fmt, out, frame=run.features.frame, verbose=verbose)

@@ -11,26 +11,32 @@ import argparse
 import shlex
 import sys
 
-from trajpool.benchmark import BenchmarkSpec, run_benchmark
-from trajpool.cli import accept_overrides
+from trajpool.benchmark import BenchmarkSpec, run_benchmark, variant_config
+from trajpool.cli import accept_overrides, non_negative_int, positive_int
+from trajpool.commands.train import refuse_small_dataset
 from trajpool.errors import TrajpoolError
 from trajpool.recipes import DEFAULT
 
 
 def _seeds(text: str) -> tuple[int, ...]:
     try:
-        return tuple(int(s) for s in text.split(",") if s.strip())
+        seeds = tuple(int(s) for s in text.split(",") if s.strip())
     except ValueError:
-        raise TrajpoolError(f"--seeds: expected comma-separated integers such as 0,1,2, got {text!r}") from None
+        raise TrajpoolError(f"--seeds: expected comma-separated integers ≥ 0 such as 0,1,2, got {text!r}") from None
+    if any(s < 0 for s in seeds):
+        raise TrajpoolError(f"--seeds: every seed must be ≥ 0, got {text}")
+    return seeds
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", required=True, help="prepared dataset folder")
     parser.add_argument("--out", required=True, metavar="DIR", help="benchmark folder (runs are reused from it)")
-    parser.add_argument("--epochs", type=int, metavar="N", help="epochs per model (split MSE:NLL 5:3; default 8)")
-    parser.add_argument("--max-steps", type=int, metavar="N", help="optimizer steps per model at most")
-    parser.add_argument("--stride", type=int, default=1, metavar="K", help="training sample stride")
-    parser.add_argument("--eval-stride", type=int, default=1, metavar="K",
+    parser.add_argument("--epochs", type=positive_int, metavar="N",
+                        help="epochs per model (split MSE:NLL 5:3; default 8)")
+    parser.add_argument("--max-steps", type=positive_int, metavar="N",
+                        help="optimizer steps per model at most (default: no limit)")
+    parser.add_argument("--stride", type=positive_int, default=1, metavar="K", help="training sample stride")
+    parser.add_argument("--eval-stride", type=positive_int, default=1, metavar="K",
                         help="keep samples of the test split every K-th frame (reweighted in 'overall'); "
                              "every merge, left and right sample is always evaluated (default 1: all)")
     parser.add_argument("--recipe", default=DEFAULT, metavar="NAME|FOLDER",
@@ -38,22 +44,26 @@ def configure(parser: argparse.ArgumentParser) -> None:
                              f"the demo's) or a folder of <variant>.toml files over a recipe.toml (default {DEFAULT})")
     parser.add_argument("--models", metavar="a,b,...",
                         help="variants of the recipe to run (default all: the stems of its <variant>.toml files)")
-    parser.add_argument("--seed", type=int, default=0, help="one training seed (runs in runs/<variant>/)")
+    parser.add_argument("--seed", type=non_negative_int, default=0,
+                        help="one training seed (runs in runs/<variant>/)")
     parser.add_argument("--seeds", metavar="a,b,...",
                         help="train every variant once per seed (runs in runs/<variant>/seed<k>/); the tables "
-                             "show the mean over seeds, results/<variant>.json adds seeds and rmse_std")
+                             "show the mean over seeds, results/<variant>.json adds seeds and rmse_std "
+                             "(default: --seed alone)")
     parser.add_argument("--ensemble", action="store_true",
                         help="also evaluate each trained variant's seeds as one deep ensemble "
                              "(results/<variant>_ens<N>.json; in ratio_to_cv and the paired comparisons against "
                              "its variant and cv; needs --seeds with at least 2)")
-    parser.add_argument("--bootstrap", type=int, default=1000, metavar="N",
+    parser.add_argument("--bootstrap", type=non_negative_int, default=1000, metavar="N",
                         help="bootstrap resamples (over vehicles) of the intervals and paired tests (0: none)")
-    parser.add_argument("--ci-seed", type=int, default=0, metavar="S", help="seed of the bootstrap resamples")
+    parser.add_argument("--ci-seed", type=non_negative_int, default=0, metavar="S",
+                        help="seed of the bootstrap resamples")
     parser.add_argument("--test-data", nargs="+", default=[], metavar="DS",
                         help="other prepared datasets to evaluate every variant on (never trained on): "
-                             "cross/<DS folder name>/ holds their results and tables, with the ratio to CV")
-    parser.add_argument("--device", default="cpu")
-    parser.add_argument("--threads", type=int,
+                             "cross/<DS folder name>/ holds their results and tables, with the ratio to CV "
+                             "(default: none)")
+    parser.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N: where every model trains and runs")
+    parser.add_argument("--threads", type=positive_int,
                         help="torch threads per model (default: as train, all cores on a CPU)")
     parser.add_argument("overrides", nargs="*", metavar="key=value",
                         help="TrainConfig overrides for every model, after the recipe's files; SCOPE:key=value for the "
@@ -73,6 +83,11 @@ def spec_from_args(args: argparse.Namespace) -> BenchmarkSpec:
 
 
 def run(args: argparse.Namespace) -> int:
-    report = run_benchmark(spec_from_args(args))
+    spec = spec_from_args(args)
+    for variant in spec.variants:  # before anything trains: a dataset too small for any of them
+        if not spec.resolved_recipe.is_baseline(variant):
+            cfg = variant_config(spec, variant, spec.seeds[0])
+            refuse_small_dataset(cfg.data, cfg.batch_size, cfg.stride)
+    report = run_benchmark(spec)
     print(report["text"], file=sys.stdout)
     return 0

@@ -99,11 +99,19 @@ def configure(parser: argparse.ArgumentParser) -> None:
                       help=f"the built-in benchmark: {len(BENCHMARK.scenes)} scenes of {BENCHMARK.minutes:g} min, "
                            f"training seeds {','.join(map(str, BENCHMARK.train_seeds))} (hours on a laptop CPU)")
     parser.add_argument("--out", default=None, help="output folder (default out/demo; out/benchmark with --benchmark)")
-    parser.add_argument("--max-steps", type=int, default=None, help="override the optimizer steps per model")
+    parser.add_argument("--max-steps", type=int, default=None,
+                        help="override the optimizer steps per model (default: the budget's: "
+                             f"{FULL.max_steps}, {QUICK.max_steps} with --quick, {BENCHMARK.max_steps} with "
+                             "--benchmark)")
     parser.add_argument("--stride", type=int, default=None, metavar="K",
                         help="override the training sample stride (e.g. --benchmark --stride 12 --max-steps 5000: "
-                             "twice the benchmark's steps, docs/generalisation.md \"The learning curve\")")
-    parser.add_argument("--minutes", type=float, default=None, help="override the simulated minutes per scene")
+                             "twice the benchmark's steps, docs/generalisation.md \"The learning curve\"; default: "
+                             f"the budget's: {FULL.stride}, {QUICK.stride} with --quick, {BENCHMARK.stride} with "
+                             "--benchmark)")
+    parser.add_argument("--minutes", type=float, default=None,
+                        help="override the simulated minutes per scene (default: the budget's: "
+                             f"{FULL.minutes:g}, {QUICK.minutes:g} with --quick, {BENCHMARK.minutes:g} with "
+                             "--benchmark)")
     parser.add_argument("--development", action="store_true",
                         help="with --benchmark: evaluate on the development cross-scene sets (seeds "
                              f"{', '.join(str(s[1]) for s in DEVELOPMENT_SETS)}), the ones to make choices on, "

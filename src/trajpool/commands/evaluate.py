@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
+from trajpool.cli import non_negative_int, positive_int
 from trajpool.errors import TrajpoolError
 from trajpool.formatting import fmt
 from trajpool.io import write_json_atomic
@@ -27,22 +28,25 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="a run folder (its best.pt is used), a checkpoint file, or `cv`; several runs of "
                              "one model (other seeds) are evaluated as one deep ensemble (models/ensemble.py)")
     parser.add_argument("--data", required=True, help="prepared dataset folder")
-    parser.add_argument("--split", default="test", choices=("train", "val", "test"))
+    parser.add_argument("--split", default="test", choices=("train", "val", "test"), help="the split evaluated")
     parser.add_argument("--horizon", default="deo", choices=("deo", "bucket"),
                         help="deo: error at exactly 1, 2, …, 5 s (default); bucket: the seed paper's "
                              "mean of the five per-step RMSEs inside each second")
     parser.add_argument("--json", action="store_true", help="print the result as one JSON object")
-    parser.add_argument("--stride", type=int, default=1, metavar="K",
+    parser.add_argument("--stride", type=positive_int, default=1, metavar="K",
                         help="evaluate the keep samples at every K-th frame only (every merge, left and right "
                              "sample is always evaluated; \"overall\" reweights the keep samples)")
-    parser.add_argument("--bootstrap", type=int, default=1000, metavar="N",
+    parser.add_argument("--bootstrap", type=non_negative_int, default=1000, metavar="N",
                         help="vehicle-bootstrap resamples for the 95 %% RMSE intervals (0: no intervals)")
-    parser.add_argument("--ci-seed", type=int, default=0, metavar="S", help="seed of the bootstrap resamples")
+    parser.add_argument("--ci-seed", type=non_negative_int, default=0, metavar="S",
+                        help="seed of the bootstrap resamples")
     parser.add_argument("--errors", metavar="FILE",
-                        help="also write the per-sample squared errors (.npz) for paired comparisons")
-    parser.add_argument("--device", default="cpu")
-    parser.add_argument("--batch-size", type=int, default=512)
-    parser.add_argument("--out", metavar="FILE", help="also write the JSON object to FILE")
+                        help="also write the per-sample squared errors (.npz) for paired comparisons "
+                             "(default: not written)")
+    parser.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N: where the model runs")
+    parser.add_argument("--batch-size", type=positive_int, default=512, metavar="B",
+                        help="samples per forward pass (memory, not the result)")
+    parser.add_argument("--out", metavar="FILE", help="also write the JSON object to FILE (default: printed only)")
 
 
 class Target(NamedTuple):
@@ -160,10 +164,6 @@ def run(args: argparse.Namespace) -> int:
     from trajpool.data.dataset import open_dataset, require_current
     from trajpool.evaluate.evaluate import evaluate_model
 
-    if args.stride < 1:
-        raise TrajpoolError("--stride must be ≥ 1")
-    if args.bootstrap < 0:
-        raise TrajpoolError("--bootstrap must be ≥ 0 resamples")
     target = load_target(args.target)
     dataset = open_dataset(args.data)
     require_current(dataset)

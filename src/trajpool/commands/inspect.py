@@ -1,17 +1,18 @@
-"""``trajpool inspect DATASET [--json]``: the counts of a prepared dataset, the data versions that
-made it (``"versions"``; stale ones are named) and the longitudinal label rule it used."""
+"""``trajpool inspect --data DATASET [--json]`` (or ``inspect DATASET``): the counts of a prepared dataset,
+the data versions that made it (``"versions"``; stale ones are named) and the longitudinal label rule it used."""
 
 from __future__ import annotations
 
 import argparse
 import json
 
+from trajpool.cli import add_dataset_argument, dataset_argument
 from trajpool.commands.prepare import describe_lon_rule
 from trajpool.versions import DATA_VERSIONS, describe_stale
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("dataset", metavar="DATASET", help="a folder written by `trajpool prepare`")
+    add_dataset_argument(parser, "a folder written by `trajpool prepare`")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -42,14 +43,15 @@ def run(args: argparse.Namespace) -> int:
     # heavy imports when the command runs (trajpool --help stays fast)
     from trajpool.data.dataset import open_dataset
 
-    ds = open_dataset(args.dataset)
+    path = dataset_argument(args)
+    ds = open_dataset(path)
     summary = ds.summary()
     versions = ds.meta.get("versions")
     stale = ds.stale_versions()
     if args.json:
         print(json.dumps({**summary, "versions": versions, "stale_versions": stale}))
     else:
-        print(f"dataset {args.dataset} (trajpool {ds.meta.get('trajpool_version')}, "
+        print(f"dataset {path} (trajpool {ds.meta.get('trajpool_version')}, "
               f"lat_label={ds.config.lat_label}, split={ds.config.split})")
         print(format_table(summary))
         print(f"{'versions':<24} {describe_versions(versions)}")

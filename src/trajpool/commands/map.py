@@ -15,6 +15,8 @@ import argparse
 import json
 import sys
 
+from trajpool.commands.prepare import add_location_arguments, checked_location
+
 
 def configure(parser: argparse.ArgumentParser) -> None:
     source = parser.add_mutually_exclusive_group(required=True)
@@ -22,10 +24,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     source.add_argument("--run", metavar="RUN_DIR", help="a run folder: the lane map it was trained with")
     source.add_argument("--file", metavar="FILE", help="a lane map file (.npz)")
     source.add_argument("--tracks", nargs="+", metavar="FILE", help="track files: a map of all their rows")
-    parser.add_argument("--location", default=None, help="with --tracks: the files' location (us101, i80)")
-    parser.add_argument("--format", dest="fmt", default=None, help="with --tracks: force the reader")
-    parser.add_argument("--out", default=None, metavar="FILE.npz", help="write the map here")
-    parser.add_argument("--plot", default=None, metavar="FILE.png", help="draw the lane centres (matplotlib)")
+    add_location_arguments(parser, "with --tracks: the files' location (us101, i80)")
+    parser.add_argument("--format", dest="fmt", default=None,
+                        help="with --tracks: force the reader (default: detected from the content)")
+    parser.add_argument("--out", default=None, metavar="FILE.npz", help="write the map here (default: not written)")
+    parser.add_argument("--plot", default=None, metavar="FILE.png",
+                        help="draw the lane centres (matplotlib; default: not drawn)")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
 
@@ -53,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
         from trajpool.data.cleaning import clean
         from trajpool.data.readers import read_tracks
 
-        table, _ = clean(read_tracks([Path(p) for p in args.tracks], fmt=args.fmt, location=args.location))
+        table, _ = clean(read_tracks([Path(p) for p in args.tracks], fmt=args.fmt, location=checked_location(args)))
         lane_map = map_from_tables(table, f"every row of {', '.join(Path(p).name for p in args.tracks)}")
     if args.out:
         lane_map.save(args.out)

@@ -1,8 +1,10 @@
-"""``trajpool prepare PATH... --out DATASET_DIR [--format F] [--location L] [--strict] [--config TOML]
-[key=value ...]``.
+"""``trajpool prepare PATH... --out DATASET_DIR [--format F] [--location L [--allow-unknown-location]]
+[--strict] [--config TOML] [key=value ...]``.
 
 ``--out`` may name an existing dataset folder: it is replaced atomically (the old one stays until the
-new one is complete), so the command a stale dataset's error message prints rebuilds it in place."""
+new one is complete), so the command a stale dataset's error message prints rebuilds it in place. A
+``--location`` with no known lane roles is refused (a typo would silently lose the merge class);
+``add_location_arguments`` and ``checked_location`` give realism and map the same rule."""
 
 from __future__ import annotations
 
@@ -11,7 +13,7 @@ import dataclasses
 
 from trajpool.cli import accept_overrides
 from trajpool.config import load_config
-from trajpool.errors import InputError
+from trajpool.errors import InputError, TrajpoolError
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -26,14 +28,37 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, metavar="DATASET_DIR", help="dataset folder to write")
     parser.add_argument("--format", dest="fmt", default=None, metavar="F",
                         help="force a reader (default: detected from the content)")
-    parser.add_argument("--location", default=None, metavar="L",
-                        help="us101 or i80: sets the lane roles (and so the merge class)")
-    parser.add_argument("--config", default=None, metavar="TOML", help="PrepareConfig values in a TOML file")
+    add_location_arguments(parser, "us101 or i80: sets the lane roles (and so the merge class)")
+    parser.add_argument("--config", default=None, metavar="TOML",
+                        help="PrepareConfig values in a TOML file (default: none, the defaults below)")
     parser.add_argument("--strict", action="store_true",
                         help="refuse an input with an impossible value (negative speed, lane 0, …) or a conflicting "
                              "duplicate row, naming the file, vehicle, frame, column and valid range "
                              "(default: such rows are dropped and counted in the cleaning report)")
     accept_overrides(parser)  # items keeps the paths (an existing path is never an override)
+
+
+def add_location_arguments(parser: argparse.ArgumentParser, help_text: str) -> None:
+    """``--location L`` and ``--allow-unknown-location``, read by ``checked_location``."""
+    parser.add_argument("--location", default=None, metavar="L",
+                        help=f"{help_text} (default: from the file names, a JSON sidecar or the CSV's Location column)")
+    parser.add_argument("--allow-unknown-location", action="store_true",
+                        help="take a --location with no known lane roles as a plain name (its recordings get no "
+                             "merge class) instead of refusing it")
+
+
+def checked_location(args: argparse.Namespace) -> str | None:
+    """``--location`` as given; one that names no known lane-role table is refused, listing the known ones,
+    unless ``--allow-unknown-location``."""
+    # the data stage (numpy) once this command is chosen: inspect imports this module, its --help stays fast
+    from trajpool.data.tracks import LOCATION_LANE_ROLES, normalise_location
+
+    location = args.location
+    if location is None or args.allow_unknown_location or normalise_location(location) in LOCATION_LANE_ROLES:
+        return location
+    known = ", ".join(sorted(LOCATION_LANE_ROLES))
+    raise TrajpoolError(f"--location {location}: no such location; known: {known} (their lane roles give the merge "
+                        f"class); --allow-unknown-location takes {location!r} as a plain name with no lane roles")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -42,11 +67,12 @@ def run(args: argparse.Namespace) -> int:
     from trajpool.data.dataset import open_dataset
     from trajpool.data.prepare import prepare
 
+    location = checked_location(args)
     try:
         config = load_config(PrepareConfig, args.config, args.overrides)
     except (ValueError, FileNotFoundError) as exc:
         raise InputError(args.config or "(command line)", str(exc)) from None
-    out = prepare(args.items, args.out, fmt=args.fmt, location=args.location, config=config,
+    out = prepare(args.items, args.out, fmt=args.fmt, location=location, config=config,
                   strict=getattr(args, "strict", False))
     s = open_dataset(out).summary()
     smp, cls = s["samples"], s["classes"]

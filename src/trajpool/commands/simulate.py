@@ -10,25 +10,27 @@ from __future__ import annotations
 import argparse
 import json
 
+from trajpool.cli import non_negative_float, non_negative_int, positive_float
 from trajpool.sim.scenes import SCENES
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scene", required=True, choices=SCENES.names(), help="us101 or i80")
-    parser.add_argument("--minutes", type=float, default=15.0, help="recorded minutes (default 15)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of demand and SUMO (default 0)")
-    parser.add_argument("--demand-scale", type=float, default=1.0, metavar="F",
+    parser.add_argument("--minutes", type=positive_float, default=15.0, help="recorded minutes (default 15)")
+    parser.add_argument("--seed", type=non_negative_int, default=0, help="seed of demand and SUMO (default 0)")
+    parser.add_argument("--demand-scale", type=positive_float, default=1.0, metavar="F",
                         help="multiply the scene's flows by F (default 1)")
     parser.add_argument("--lc-model", default="sl2015", choices=("sl2015", "lc2013"),
                         help="sl2015: sub-lane model, realistic lateral motion (default); "
                              "lc2013: lane-centred, about 3x faster")
-    parser.add_argument("--lc-duration", type=float, default=None, metavar="S",
+    parser.add_argument("--lc-duration", type=non_negative_float, default=None, metavar="S",
                         help="lc2013 only: seconds a lane change takes, a straight lateral ramp (default 3; "
                              "0: SUMO's instantaneous change, a one-step jump to the next lane)")
-    parser.add_argument("--warmup", type=float, default=None, metavar="S",
+    parser.add_argument("--warmup", type=non_negative_float, default=None, metavar="S",
                         help="unrecorded warm-up in seconds (default: the scene's, 180 s)")
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    parser.add_argument("--keep-work", metavar="DIR", help="keep SUMO's network, routes and raw outputs here")
+    parser.add_argument("--keep-work", metavar="DIR",
+                        help="keep SUMO's network, routes and raw outputs here (default: removed)")
     parser.add_argument("--json", action="store_true", help="print the sidecar as JSON")
 
 

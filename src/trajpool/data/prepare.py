@@ -11,7 +11,7 @@ import json
 import logging
 import os
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -29,13 +29,18 @@ from trajpool.data.dataset import (
 )
 from trajpool.data.lanes import LaneMap, map_key
 from trajpool.data.readers import iter_track_units
-from trajpool.data.tracks import RecordingInfo, TrackTable
+from trajpool.data.tracks import LOCATION_LANE_ROLES, RecordingInfo, TrackTable
 from trajpool.errors import InputError, TrajpoolError
 from trajpool.io import atomic_dir
 from trajpool.progress import Progress
 from trajpool.runtime_checks import check_output_dir, estimated_dataset_bytes
 
 log = logging.getLogger(__name__)
+
+# samples in one optimizer step at TrainConfig's default batch_size: a training split smaller than this
+# (at stride 1) cannot train a model with the default settings. (train/config.py imports torch and prepare
+# stays torch-free, so the number is repeated here; tests/test_prepare_checks.py keeps the two equal.)
+DEFAULT_BATCH = 128
 
 
 def _merge_reports(reports: list[Any]) -> Any:
@@ -173,11 +178,44 @@ def write_units(units: Iterable[tuple[TrackTable, Any]], out_dir: str | Path, co
         if ds.num_samples == 0:
             log.warning("no samples: no track has %g s of history and a future point", HIST_FRAMES / RAW_RATE_HZ)
         meta["counts"] = ds.summary()
+        for line in split_warnings(meta["counts"]["samples"], config.split) if ds.num_samples else ():
+            log.warning("%s: %s", out_dir, line)
         n_rows = int(len(ds.tracks["frame"]))
         del ds
         (tmp / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
     log.info("wrote %s: %d rows, %d samples", out_dir, n_rows, sum(meta["counts"]["samples"].values()))
     return out_dir
+
+
+def split_warnings(samples: Mapping[str, int], split: str, batch: int = DEFAULT_BATCH) -> list[str]:
+    """What stops the dataset's splits from training and evaluating a model, one line each: an empty
+    split, a training split smaller than one ``batch`` (at stride 1). A ``split=test`` dataset is only
+    evaluated on, so only an empty test split counts there."""
+    counts = f"train {samples['train']:,} / val {samples['val']:,} / test {samples['test']:,} samples"
+    lines = []
+    if split != "test" and samples["train"] < batch:
+        lines.append(f"the training split has {samples['train']:,} samples ({counts}), fewer than one batch of "
+                     f"{batch}: too small to train on; prepare longer or more recordings, or another split= "
+                     "(split=random_vehicle puts 72/10/18 % of the vehicles in train/val/test whatever their ids)")
+    if split != "test" and samples["val"] == 0:
+        lines.append(f"the validation split is empty ({counts}): training would have no validation loss to "
+                     "choose best.pt or stop early by")
+    if samples["test"] == 0:
+        lines.append(f"the test split is empty ({counts}): nothing to evaluate on")
+    return lines
+
+
+def too_small_to_train(dataset: Dataset, batch: int, stride: int) -> str | None:
+    """Why ``dataset`` cannot train a model at ``batch`` samples a step: its training split holds fewer
+    samples than one batch at stride 1 (a property of the dataset, which no smaller stride mends);
+    None when it can (a stride that thins it below one batch is the training loop's to say)."""
+    n = len(dataset.split_indices("train"))
+    if n >= batch:
+        return None
+    return (f"{dataset.path}: the training split has {n:,} samples ({len(dataset.split_indices('train', stride)):,} "
+            f"at stride {stride}), fewer than one batch of {batch} (batch_size): too small to train on; prepare the "
+            "dataset from longer or more recordings, or with another split= (split=random_vehicle puts 72 % of the "
+            "vehicles in train whatever their ids; trajpool inspect shows the splits)")
 
 
 def write_lane_map(ds: Dataset, folder: Path, config: PrepareConfig, name: str) -> dict[str, Any]:
@@ -234,9 +272,9 @@ def prepare(paths: Sequence[str | Path] | str | Path, out_dir: str | Path, *, fm
 
     def cleaned(table: TrackTable) -> tuple[TrackTable, Any]:
         for info in table.recordings:
-            if info.lane_roles is None:
-                log.info("recording %s: location unknown, so no lane roles and no merge class "
-                         "(give --location us101 or i80)", info.name)
+            if info.lane_roles is None:  # the location as the reader named it, so that two lines never disagree
+                log.info("recording %s: location %s has no known lane roles, so no merge class (known: %s; give "
+                         "--location)", info.name, info.location or "unknown", ", ".join(sorted(LOCATION_LANE_ROLES)))
         return clean(table, max_gap=max_gap, strict=strict)
 
     # a lazy map: only the unit being written is alive (the raw table is freed once cleaned)
