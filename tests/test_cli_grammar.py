@@ -85,6 +85,8 @@ def test_the_main_help_is_for_users_and_lists_the_commands_by_stage(capsys) -> N
     (["simulate", "--scene", "us101", "--out", "S", "--demand-scale", "-1"], "--demand-scale", "a number > 0"),
     (["simulate", "--scene", "us101", "--out", "S", "--warmup", "-5"], "--warmup", "a number ≥ 0, got -5"),
     (["simulate", "--scene", "us101", "--out", "S", "--seed", "-1"], "--seed", "an integer ≥ 0, got -1"),
+    (["plot", "--data", "D", "--vehicle", "1", "--frame", "1", "--out", "p.png", "--modes", "0"], "--modes",
+     "an integer ≥ 1, got 0"),
 ])
 def test_numbers_out_of_range_are_usage_errors_naming_flag_value_and_range(argv, flag, valid, capsys) -> None:
     with pytest.raises(SystemExit) as exit_:

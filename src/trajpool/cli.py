@@ -38,6 +38,7 @@ COMMANDS: dict[str, str] = {
     "report": "write the HTML report with figures for a run or benchmark folder",
     "predict": "predict trajectories of vehicles in a track file",
     "export": "export a trained model to TorchScript or ONNX",
+    "plot": "draw one scene: a vehicle's history and future, its neighbours, and a run's predicted modes",
     "demo": "from nothing to results: simulate, prepare, train, evaluate, report",
 }
 
@@ -45,7 +46,7 @@ COMMANDS: dict[str, str] = {
 STAGES: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("data", ("simulate", "realism", "prepare", "inspect", "map", "export-mat")),
     ("training", ("models", "train")),
-    ("results", ("evaluate", "benchmark", "report")),
+    ("results", ("evaluate", "benchmark", "report", "plot")),
     ("use", ("predict", "export")),
     ("all at once", ("demo",)),
 )
