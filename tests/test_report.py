@@ -202,6 +202,8 @@ def test_discover_and_write_report(tmp_path):
     runs, tables = discover(root)
     labels = {r.label for r in runs}
     assert labels == {"csp", "polar_vr", "cv"} and [t.name for t in tables] == ["table_2.md"]
+    (tmp_path / "rep" / "figures").mkdir(parents=True)
+    (tmp_path / "rep" / "figures" / "confusion_csp.png").write_bytes(PNG_MAGIC)  # an earlier report's
     html_path = write_report(root, tmp_path / "rep", scenes=False)
     html = html_path.read_text()
     pngs = sorted(p.name for p in (tmp_path / "rep" / "figures").glob("*.png"))

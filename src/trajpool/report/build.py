@@ -109,6 +109,8 @@ def write_report(root: str | Path, out: str | Path | None = None, data: str | Pa
     page.paragraph("The figures as PNG files: " + ", ".join(p.name for p in written) + f" (in {fig_dir})."
                    + (" The benchmark's own tables (Tables I–III in Markdown, CSV, JSON and LaTeX), README and "
                       f"pairs.json are in {root}." if found.benchmark is not None else ""), cls="note")
+    for old in set(fig_dir.glob("*.png")) - set(written):  # an earlier report's figures: not this page's
+        old.unlink()
     html_path = out / "report.html"
     write_text_atomic(html_path, page.render())
     progress.close()

@@ -33,9 +33,10 @@ HORIZONS_S = (1, 2, 3, 4, 5)
 OKABE_ITO = ("#0072B2", "#E69F00", "#009E73", "#CC79A7", "#D55E00", "#56B4E9", "#F0E442")
 MODEL_COLOURS = {"polar_vr": "#0072B2", "slstm": "#E69F00", "sgan": "#009E73", "polar": "#CC79A7",
                  "vlstm": "#D55E00", "csp": "#56B4E9"}
-BASELINE_LOOKS = {"cv": ("#000000", (0, (6, 2)), "//"), "cv_raw": ("#000000", (0, (1, 1.5)), ".."),
-                  "cv_speed": ("#555555", (0, (6, 2, 1, 2)), "\\\\"),
-                  "ca": ("#555555", (0, (3, 1.5, 1, 1.5, 1, 1.5)), "xx")}
+# (colour, dash, marker, bar hatch) per physics baseline: no two alike in any of them but the colour
+BASELINE_LOOKS = {"cv": ("#000000", (0, (6, 2)), "s", "//"), "cv_raw": ("#000000", (0, (1, 1.5)), "X", ".."),
+                  "cv_speed": ("#555555", (0, (6, 2, 1, 2)), "^", "\\\\"),
+                  "ca": ("#555555", (0, (10, 2, 1, 2, 1, 2)), "P", "xx")}
 LEGEND_FONT = 8
 
 
@@ -83,8 +84,8 @@ def looks(names: Sequence[str]) -> dict[str, Look]:
     unknown = 0
     for n in names:
         if is_physics(n):
-            c, ls, hatch = BASELINE_LOOKS[n]
-            out[n] = Look(c, ls, "s", hatch)
+            c, ls, marker, hatch = BASELINE_LOOKS[n]
+            out[n] = Look(c, ls, marker, hatch)
             continue
         known = MODEL_COLOURS.get(base_name(n))
         c = known if known is not None else free[unknown % len(free)]
