@@ -11,6 +11,7 @@ from typing import Any, Sequence
 
 from trajpool.benchmark.stats import pairwise, ratio_to_baseline, ratio_to_cv
 from trajpool.data.dataset import Dataset
+from trajpool.evaluate.phases import PHASES
 from trajpool.evaluate.samples import SampleErrors
 from trajpool.evaluate.tables import DISPLAY, MIN_VEHICLES, Table, paper_tables, to_markdown, write_tables
 from trajpool.formatting import DASH, fmt
@@ -44,6 +45,71 @@ def baseline_markdown(ratio: dict[str, Any], title: str) -> str:
     for variant, per in ratio["ratio"].items():
         cells = [f"{fmt(per[s][2])} / {fmt(per[s][4])}" for s in subsets]
         lines.append(f"| {variant} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def axes_markdown(results: dict[str, dict], title: str) -> str:
+    """Total RMSE with its lateral (across the lanes) and longitudinal part per variant and class at 3 s
+    and 5 s: where a lane change is lost, across the road or along it."""
+    subsets = ("overall", "keep", "merge", "left", "right")
+    lines = [f"**{title}** RMSE at 3 s / 5 s (m): total, then (lateral, longitudinal); "
+             "total² = lateral² + longitudinal².", "",
+             "| variant | " + " | ".join(subsets) + " |", "|---|" + "---:|" * len(subsets)]
+    for variant, r in results.items():
+        cells = []
+        for name in subsets:
+            e = r["subsets"].get(name, {})
+            lat, lon = e.get("rmse_lat") or [None] * 5, e.get("rmse_lon") or [None] * 5
+            cells.append(" / ".join(f"{fmt(e['rmse'][k])} ({fmt(lat[k])}, {fmt(lon[k])})" for k in (2, 4)))
+        lines.append(f"| {variant} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def phases_markdown(results: dict[str, dict], title: str) -> str:
+    """Per lane-change class, each variant's lateral RMSE at 3 s / 5 s and total at 5 s by the time from the
+    sample to the crossing (``evaluate.phases``); "" when no result has the phases."""
+    have = {v: r["phases"] for v, r in results.items() if r.get("phases")}
+    if not have:
+        return ""
+    heads = {"before_2s": "more than 2 s before", "last_2s": "last 2 s before", "first_2s_after": "first 2 s after",
+             "after_2s": "2–5 s after"}
+    out = [f"**{title}** lane changes by phase (time from the sample to the lane crossing): lateral RMSE at "
+           "3 s / 5 s, then the total at 5 s (m); n samples / vehicles in the header.", ""]
+    first = next(iter(have.values()))
+    for cls_name, per_phase in first.items():
+        cols = [f"{heads[p]} (n {per_phase[p]['n']} / {per_phase[p]['vehicles']})" for p in PHASES]
+        out += [f"*{cls_name}*", "", "| variant | " + " | ".join(cols) + " |", "|---|" + "---:|" * len(cols)]
+        for variant, phases in have.items():
+            cells = [f"{fmt(e['rmse_lat'][2])} / {fmt(e['rmse_lat'][4])}; {fmt(e['rmse'][4])}"
+                     for e in (phases[cls_name][p] for p in PHASES)]
+            out.append(f"| {variant} | " + " | ".join(cells) + " |")
+        out.append("")
+    return "\n".join(out)
+
+
+def detection_markdown(results: dict[str, dict], title: str) -> str:
+    """Lane-change detection per variant with maneuver heads: recall at a 5 % false-alarm rate on keep samples
+    and the mean lead time, with their 95 % intervals; "" when no variant has it."""
+    have = {v: (r.get("maneuver_metrics") or {}).get("lat", {}).get("detection") for v, r in results.items()}
+    have = {v: d for v, d in have.items() if d}
+    if not have:
+        return ""
+
+    def cell(d: dict[str, Any], key: str, cls_name: str, digits: int) -> str:
+        ci = (d.get(f"{key}_ci") or {}).get(cls_name)
+        value = d["recall" if key == "recall" else "lead_time_s"].get(cls_name)
+        return fmt(value, digits) + (f" [{fmt(ci[0], digits)}, {fmt(ci[1], digits)}]" if ci else "")
+
+    classes = ("merge", "left", "right")
+    lines = [f"**{title}** lane-change detection: the lateral head's probability of the direction above the "
+             "threshold that 5 % of keep samples exceed; recall (share of lane changes recognised before the "
+             "crossing) and mean lead time (s before the crossing when first recognised), 95 % intervals.", "",
+             "| variant | " + " | ".join(f"{c} recall | {c} lead (s)" for c in classes) + " |",
+             "|---|" + "---:|" * (2 * len(classes))]
+    for variant, d in have.items():
+        cells = [f"{cell(d, 'recall', c, 2)} | {cell(d, 'lead_time', c, 1)}" for c in classes]
+        lines.append(f"| {variant} (events {' / '.join(str(d['events'][c]) for c in classes)}) | "
+                     + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -83,12 +149,13 @@ class Tabulated:
     pairs_md: str  # "" without bootstrap
     baseline: dict[str, Any] | None = None  # ``stats.ratio_to_baseline`` (None without physics baselines)
     baseline_md: str = ""
+    lane_md: str = ""  # RMSE across / along the road, lane changes by phase, detection
 
 
 def tabulate(results: dict[str, dict], errors: dict[str, list[SampleErrors]], out: Path, title: str,
              bootstrap: int = 1000, ci_seed: int = 0) -> Tabulated:
-    """Tables I–III, the ratios to the strongest physics baseline and to CV and the paired comparisons of
-    one evaluated dataset, into ``out``."""
+    """Tables I–III, the ratios to the strongest physics baseline and to CV, the paired comparisons and the
+    lane-change tables (``lane_changes.md``) of one evaluated dataset, into ``out``."""
     tables = paper_tables(results, errors)
     write_tables(tables, out)
     ratios = ratio_to_cv(results)
@@ -107,7 +174,11 @@ def tabulate(results: dict[str, dict], errors: dict[str, list[SampleErrors]], ou
         pairs_md = pairwise_markdown(pairs, 3) + "\n" + pairwise_markdown(pairs, 5)
         write_json_atomic(out / "pairs.json", pairs)
         write_text_atomic(out / "pairs.md", pairs_md)
-    return Tabulated(tables, ratios, ratio_md, pairs_md, baseline if baseline["baseline"] else None, baseline_md)
+    lane_md = "\n".join(part for part in (axes_markdown(results, title), phases_markdown(results, title),
+                                           detection_markdown(results, title)) if part)
+    write_text_atomic(out / "lane_changes.md", lane_md)
+    return Tabulated(tables, ratios, ratio_md, pairs_md, baseline if baseline["baseline"] else None, baseline_md,
+                     lane_md)
 
 
 def details_markdown(results: dict[str, dict], speed: dict[str, dict]) -> str:
@@ -172,7 +243,9 @@ def readme_markdown(report: dict[str, Any], dataset: Dataset, main: Tabulated, h
     body = [to_markdown(t) for t in main.tables]
     ratio = main.baseline_md + ("\n" + main.ratio_md if main.ratio_md else "") + \
         ("\n" + main.pairs_md if main.pairs_md else "")
-    return "\n".join(header) + "\n" + "\n".join(body) + ("\n" + ratio if ratio else "") + \
+    lanes = ("\n## Lane changes (across and along the road, by phase, detection)\n\n" + main.lane_md
+             if main.lane_md else "")
+    return "\n".join(header) + "\n" + "\n".join(body) + ("\n" + ratio if ratio else "") + lanes + \
         "\n## All variants (overall test set)\n\n" + details_markdown(report["results"], report["speed"])
 
 
@@ -183,7 +256,8 @@ def write_readme(out: Path, report: dict[str, Any], dataset: Dataset, main: Tabu
     text = readme_markdown(report, dataset, main, history)
     for name, tab in cross.items():
         text += f"\n## Cross-scene: {name} (not trained on; `cross/{name}/`)\n\n" + tab.baseline_md + "\n" + \
-            tab.ratio_md + "\n" + "\n".join(to_markdown(t) for t in tab.tables)
+            tab.ratio_md + "\n" + "\n".join(to_markdown(t) for t in tab.tables) + \
+            ("\n" + tab.lane_md if tab.lane_md else "")
     write_text_atomic(out / "tables.md", text)
     write_text_atomic(out / "README.md", text)
     return text

@@ -24,6 +24,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from trajpool.cli import positive_int
 from trajpool.errors import InputError, TrajpoolError
 
 if TYPE_CHECKING:
@@ -112,6 +113,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="override the simulated minutes per scene (default: the budget's: "
                              f"{FULL.minutes:g}, {QUICK.minutes:g} with --quick, {BENCHMARK.minutes:g} with "
                              "--benchmark)")
+    parser.add_argument("--threads", type=positive_int, default=None, metavar="N",
+                        help="torch threads per model (default: all free cores; 1 leaves a core to other work "
+                             "without slowing the training, docs/performance.md)")
     parser.add_argument("--development", action="store_true",
                         help="with --benchmark: evaluate on the development cross-scene sets (seeds "
                              f"{', '.join(str(s[1]) for s in DEVELOPMENT_SETS)}), the ones to make choices on, "
@@ -182,7 +186,8 @@ def _prepare(files: list[Path], data_dir: Path, split: SplitMethod = "vehicle", 
     return prepare(files, data_dir, config=PrepareConfig(split=split, lane_map=given))
 
 
-def benchmark_spec(data: Path, out: Path, budget: Budget, test_data: tuple[Path, ...] = ()):
+def benchmark_spec(data: Path, out: Path, budget: Budget, test_data: tuple[Path, ...] = (),
+                   threads: int | None = None):
     """The benchmark of the demo's budget; the demo owns its folders, so stale runs are retrained. With
     several seeds it also evaluates each variant's seeds as one deep ensemble (``--ensemble``)."""
     # heavy imports when the command runs (trajpool --help stays fast)
@@ -192,7 +197,7 @@ def benchmark_spec(data: Path, out: Path, budget: Budget, test_data: tuple[Path,
     return BenchmarkSpec(data=str(data), out=str(out), recipe=RECIPE, seeds=seeds, seed_dirs=len(seeds) > 1,
                          ensemble=len(seeds) > 1, epochs=budget.epochs, max_steps=budget.max_steps,
                          stride=budget.stride, eval_stride=budget.eval_stride, bootstrap=budget.bootstrap,
-                         overrides=(f"val_stride={budget.val_stride}",), on_stale="rebuild",
+                         overrides=(f"val_stride={budget.val_stride}",), on_stale="rebuild", threads=threads,
                          test_data=tuple(str(p) for p in test_data),
                          command="trajpool " + " ".join(sys.argv[1:]) if len(sys.argv) > 1 else "(python API)")
 
@@ -272,7 +277,7 @@ def run(args: argparse.Namespace) -> int:
     recipe = f"-{RECIPE}-{find_recipe(RECIPE).digest()}"
     seeds = f"-seeds{len(budget.train_seeds)}" if len(budget.train_seeds) > 1 else ""
     bench = out / f"bench-{tag}-s{budget.stride}e{budget.epochs}m{budget.max_steps}{recipe}{seeds}"
-    spec = benchmark_spec(data, bench, budget, tuple(cross))
+    spec = benchmark_spec(data, bench, budget, tuple(cross), threads=args.threads)
     log.info("demo: benchmark into %s", bench)
     run_benchmark(spec)
     report = write_report(bench, out / "report", data=data)
