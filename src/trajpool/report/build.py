@@ -152,10 +152,11 @@ def _against_baseline(page: Page, found: Collected) -> None:
         return
     page.heading("Against the strongest physics baseline")
     page.paragraph("Per class, the physics baseline (CV, CV (2-point), CV (speed at t), CA (Kalman)) with the "
-                   "lowest RMSE at that horizon. Intervals: 95 %, from a two-level bootstrap over training seeds "
-                   "and then vehicles; a ratio's interval is its paired difference's interval divided by the "
-                   "baseline's RMSE. Verdict: the paired test of the pairs table, Holm-adjusted over all its pairs "
-                   "(tie: not called different); a class of fewer than 30 vehicles (⚠) is never called different.",
+                   "lowest RMSE at that horizon. Intervals: 95 %, from a bootstrap over training seeds (where a "
+                   "variant has several) and then vehicles; a ratio's interval is its paired difference's interval "
+                   "divided by the baseline's RMSE. Verdict: the paired test of the pairs table, Holm-adjusted over "
+                   "all its pairs (tie: not called different); a class of fewer than 30 vehicles (⚠) is never called "
+                   "different.",
                    cls="note")
     page.table(*table)
     names = list(found.evals)
