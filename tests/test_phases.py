@@ -189,3 +189,16 @@ def test_lane_change_markdown_shows_the_phase_and_detection_figures():
     det = detection_markdown(results, "T")
     assert "| polar_vr (events 0 / 2 / 0) | — | — | 0.50 [" in det and "| 3.0 [3.0, 3.0] |" in det
     assert detection_markdown({"cv": results["cv"]}, "T") == "" == phases_markdown({"cv": results["cv"]}, "T")
+
+
+def test_conventions_markdown_shows_the_three_points():
+    from trajpool.benchmark.render import conventions_markdown
+
+    entry = lambda r: {"rmse": [r] * 5, "rmse_lat": [r / 10] * 5, "rmse_lon": [r] * 5}  # noqa: E731
+    subsets = ("overall",) + CLASS_NAMES
+    results = {"csp": {"subsets": {s: entry(4.0) for s in subsets},
+                       "point_conventions": {"mixture_mean": {s: entry(3.5) for s in subsets},
+                                             "true_lateral_mode": {s: entry(2.0) for s in subsets}}},
+               "cv": {"subsets": {s: entry(5.0) for s in subsets}, "point_conventions": None}}
+    text = conventions_markdown(results, "T")
+    assert "| csp | 4.00 (0.40) · 3.50 (0.35) · 2.00 (0.20) |" in text and "| cv |" not in text

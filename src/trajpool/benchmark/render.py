@@ -65,6 +65,28 @@ def axes_markdown(results: dict[str, dict], title: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def conventions_markdown(results: dict[str, dict], title: str) -> str:
+    """Per variant with the nine maneuver modes, RMSE at 5 s per class (lateral part in brackets) of Deo's most
+    probable mode (the headline), the mixture mean and the most probable mode of the true lateral maneuver
+    (a diagnostic that reads the label: what a perfect lateral choice would give); "" without any."""
+    have = {v: r["point_conventions"] for v, r in results.items() if r.get("point_conventions")}
+    if not have:
+        return ""
+    subsets = ("overall", "keep", "merge", "left", "right")
+    lines = [f"**{title}** point conventions, RMSE at 5 s (lateral part) in m: the most probable mode (Deo's, "
+             "the headline) · the mixture mean · the most probable mode of the true lateral maneuver (reads the "
+             "label: the gain a perfect lateral choice would bring).", "",
+             "| variant | " + " | ".join(subsets) + " |", "|---|" + "---:|" * len(subsets)]
+    for variant, conv in have.items():
+        cells = []
+        for name in subsets:
+            parts = [results[variant]["subsets"][name]] + [conv[c][name] for c in ("mixture_mean", "true_lateral_mode")]
+            cells.append(" · ".join(f"{fmt(e['rmse'][4])} ({fmt((e.get('rmse_lat') or [None] * 5)[4])})"
+                                    for e in parts))
+        lines.append(f"| {variant} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def phases_markdown(results: dict[str, dict], title: str) -> str:
     """Per lane-change class, each variant's lateral RMSE at 3 s / 5 s and total at 5 s by the time from the
     sample to the crossing (``evaluate.phases``); "" when no result has the phases."""
@@ -175,7 +197,8 @@ def tabulate(results: dict[str, dict], errors: dict[str, list[SampleErrors]], ou
         write_json_atomic(out / "pairs.json", pairs)
         write_text_atomic(out / "pairs.md", pairs_md)
     lane_md = "\n".join(part for part in (axes_markdown(results, title), phases_markdown(results, title),
-                                           detection_markdown(results, title)) if part)
+                                           detection_markdown(results, title), conventions_markdown(results, title))
+                         if part)
     write_text_atomic(out / "lane_changes.md", lane_md)
     return Tabulated(tables, ratios, ratio_md, pairs_md, baseline if baseline["baseline"] else None, baseline_md,
                      lane_md)

@@ -247,7 +247,8 @@ def combine_seeds(results: list[dict[str, Any]], errors: list[SampleErrors], see
     ``rmse_std`` [5] the sample std over seeds, ``rmse_ci`` the vehicle-bootstrap interval of the seed-mean RMSE. Also
     ``maneuver_accuracy``, ``confusion`` and ``maneuver_metrics`` (each precision, recall, AUROC and ECE)
     are means over seeds (so confusion entries may be fractional; a metric null for any seed stays null),
-    and so are ``phases`` and the lane-change ``detection`` (whose intervals are two-level).
+    and so are ``phases``, ``point_conventions`` and the lane-change ``detection`` (whose intervals are
+    two-level).
     The registered sample metrics (``subsets.*.metrics``) are means over seeds too.
     ``per_seed`` keeps each seed's RMSE per subset (and its training record). One seed: that result
     unchanged, plus ``"seeds"``. ``ValueError`` when the seeds were not evaluated on the same samples.
@@ -283,8 +284,9 @@ def combine_seeds(results: list[dict[str, Any]], errors: list[SampleErrors], see
         spans = detection_intervals(errors, n_boot, ci_seed) if found else None
         if found and spans:  # the seed-mean recall's and lead time's two-level intervals
             found.update(spans)
-    if any("phases" in r for r in results):
-        out["phases"] = _mean_nested([r.get("phases") for r in results])
+    for key in ("phases", "point_conventions"):
+        if any(key in r for r in results):
+            out[key] = _mean_nested([r.get(key) for r in results])
     out["bootstrap"] = {**(out.get("bootstrap") or {}), "resamples": int(n_boot), "seed": int(ci_seed),
                         "statistic": "mean over seeds of the RMSE",
                         "levels": ["training seeds", "vehicles"]}

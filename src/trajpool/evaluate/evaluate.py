@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from trajpool.data.batch import BatchAssembler
+from trajpool.evaluate import conventions
 from trajpool.evaluate.bootstrap import LEVEL, interval_json, rmse_cis
 from trajpool.evaluate.maneuvers import maneuver_metrics
 from trajpool.evaluate.metrics import HORIZONS, SubsetSums, keep_class_weights, squared_error, summarise
@@ -96,6 +97,7 @@ def accumulate(model: PredictingModule, assembler: Callable, indices: np.ndarray
                sample_errors: list[np.ndarray] | None = None,
                maneuver_probs: list[np.ndarray] | None = None,
                lateral_errors: list[np.ndarray] | None = None,
+               point_sums: dict[str, SubsetSums] | None = None,
                progress: bool | str = False) -> tuple[SubsetSums, float, int]:
     """One pass over ``indices`` in order (``predictions``): metric sums, and Σ of ``loss_fn(model, batch)``
     × batch size.
@@ -106,6 +108,8 @@ def accumulate(model: PredictingModule, assembler: Callable, indices: np.ndarray
     point prediction, NaN where masked, in the order of ``indices`` (for the bootstrap).
     ``maneuver_probs`` (optional): a list that receives, for a model with maneuver heads, each batch's
     (B, 8) float32 rows of ``maneuver_rows`` (split them with ``maneuver_fields``); nothing otherwise.
+    ``point_sums`` (optional): the sums of the other point conventions (``evaluate.conventions``), filled
+    for a model with the nine maneuver modes.
     ``progress``: passed to ``predictions`` (off for validation).
     """
     device = torch.device(device)
@@ -133,6 +137,8 @@ def accumulate(model: PredictingModule, assembler: Callable, indices: np.ndarray
             if lateral_errors is not None:  # the x part of each squared error (the lane-change phases)
                 dx2 = (pred.point_xy[..., 0].float() - batch.fut_xy[..., 0].float()) ** 2
                 lateral_errors.append(torch.where(batch.fut_mask, dx2, torch.nan).cpu().numpy().astype(np.float32))
+            if point_sums is not None and conventions.applies(pred):
+                conventions.add_points(point_sums, pred, batch)
             if maneuver_probs is not None and lat_pred is not None and lon_pred is not None:
                 maneuver_probs.append(maneuver_rows(pred, batch))
             n += len(chunk)
@@ -201,9 +207,10 @@ def evaluate_model(model: PredictingModule, dataset, split: str = "test", horizo
     parts: list[np.ndarray] = []
     probs: list[np.ndarray] = []
     lateral: list[np.ndarray] = []
+    point_sums: dict[str, SubsetSums] = {}
     sums, _, _ = accumulate(model, BatchAssembler(dataset, fc), indices, batch_size=batch_size,
                             device=device, amp=amp, sample_errors=parts, maneuver_probs=probs, lateral_errors=lateral,
-                            progress=f"evaluating {getattr(model, 'name', 'model')}")
+                            point_sums=point_sums, progress=f"evaluating {getattr(model, 'name', 'model')}")
     tau, lc_cls, lc_event = lane_change_times(dataset, indices)
     errors = SampleErrors(indices, np.asarray(dataset.samples["cls"])[indices], vehicle_ids(dataset, indices),
                           np.concatenate(parts) if parts else np.zeros((0, 25), np.float32), keep_weight,
@@ -215,6 +222,7 @@ def evaluate_model(model: PredictingModule, dataset, split: str = "test", horizo
     out.update(summarise(sums, horizon, class_weights=keep_class_weights(keep_weight)))
     out["maneuver_metrics"] = maneuver_metrics(errors, bootstrap, ci_seed)
     out["phases"] = phase_table(errors)  # the lane-change classes by time to the crossing
+    out["point_conventions"] = conventions.convention_table(point_sums, horizon, keep_class_weights(keep_weight))
     add_sample_counts(out, errors)
     add_intervals(out, errors, bootstrap, ci_seed)
     out["maneuvers"] = bool(getattr(model, "maneuvers", False))

@@ -47,7 +47,18 @@ class Prediction:
     @property
     def point_xy(self) -> torch.Tensor:
         """(B, 25, 2) mean of the most probable mode, Cartesian metres."""
-        idx = self.best_mode.view(-1, 1, 1, 1).expand(-1, 1, *self.mean.shape[2:3], 2)
+        return self.mode_xy(self.best_mode)
+
+    @property
+    def mixture_xy(self) -> torch.Tensor:
+        """(B, 25, 2) the mixture's mean in Cartesian metres, Σ_m P(m) μ_m: the squared-error-optimal point
+        of the model's own distribution (a named point convention beside the most probable mode's mean)."""
+        w = torch.softmax(self.log_weights, dim=1)
+        return (w[:, :, None, None] * self.mean_xy).sum(1)
+
+    def mode_xy(self, mode: torch.Tensor) -> torch.Tensor:
+        """(B, 25, 2) the mean of mode ``mode`` (B,) of each sample, Cartesian metres."""
+        idx = mode.long().view(-1, 1, 1, 1).expand(-1, 1, self.mean.shape[2], 2)
         return self.mean_xy.gather(1, idx).squeeze(1)
 
     @property
