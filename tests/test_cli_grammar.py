@@ -25,8 +25,7 @@ def _in_required_group(parser: argparse.ArgumentParser, action: argparse.Action)
     return any(g.required and action in g._group_actions for g in parser._mutually_exclusive_groups)
 
 
-# commands/predict.py is edited elsewhere: its --location and --device show no default yet
-ELSEWHERE = {"predict": "predict's --location and --device help show no default (commands/predict.py)"}
+ELSEWHERE: dict[str, str] = {}  # a command whose help is known not to show its defaults yet (none now)
 
 
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.xfail(reason=ELSEWHERE[n])) if n in ELSEWHERE

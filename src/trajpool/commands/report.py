@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from trajpool.cli import positive_int
+
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("folder", metavar="RUN_OR_BENCHMARK_DIR",
@@ -16,11 +18,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scene-model", default=None,
                         help="variant or model name whose scenes to draw (default: the best with maneuver "
                              "recognition at 5 s)")
-    parser.add_argument("--scene-samples", type=int, default=2048, metavar="N",
+    parser.add_argument("--scene-samples", type=positive_int, default=2048, metavar="N",
                         help="test samples searched for typical and worst cases (shared between classes)")
     parser.add_argument("--no-evaluate", action="store_true",
                         help="never evaluate here: a run folder without physics baselines shows only what it holds")
-    parser.add_argument("--eval-stride", type=int, default=None, metavar="K",
+    parser.add_argument("--eval-stride", type=positive_int, default=None, metavar="K",
                         help="when a run is evaluated here: keep samples every K-th frame, reweighted (default: "
                              "its own evaluation's stride, else 50; every lane-change sample is evaluated)")
 

@@ -44,6 +44,7 @@ import torch
 from trajpool import versions
 from trajpool.data.batch import BatchAssembler
 from trajpool.data.dataset import LANE_MAP_FILE, open_dataset, require_current
+from trajpool.data.prepare import too_small_to_train
 from trajpool.errors import TrajpoolError
 from trajpool.evaluate.evaluate import accumulate
 from trajpool.evaluate.metrics import finite_or_none, summarise
@@ -233,6 +234,9 @@ def load_data(cfg: TrainConfig, ckpt: dict[str, Any] | None, info: D.DistInfo) -
     val_idx = dataset.split_indices("val", cfg.val_stride or cfg.stride)
     global_batch = cfg.batch_size * info.world
     steps_per_epoch = len(train_idx) // global_batch
+    why = too_small_to_train(dataset, global_batch, cfg.stride)  # no stride or batch_size mends that
+    if why:
+        raise TrajpoolError(why)
     if steps_per_epoch == 0:
         raise TrajpoolError(f"the training split has {len(train_idx)} samples (stride {cfg.stride}), fewer than "
                             f"one global batch of {global_batch}; lower batch_size or stride")
