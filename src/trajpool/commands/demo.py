@@ -116,6 +116,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=positive_int, default=None, metavar="N",
                         help="torch threads per model (default: all free cores; 1 leaves a core to other work "
                              "without slowing the training, docs/performance.md)")
+    parser.add_argument("--no-ensemble", action="store_true",
+                        help="with --benchmark: skip the deep ensembles of each variant's seeds (their evaluation "
+                             "is a third of the benchmark's time; a later run without the flag adds them and "
+                             "reuses the rest)")
     parser.add_argument("--development", action="store_true",
                         help="with --benchmark: evaluate on the development cross-scene sets (seeds "
                              f"{', '.join(str(s[1]) for s in DEVELOPMENT_SETS)}), the ones to make choices on, "
@@ -187,15 +191,15 @@ def _prepare(files: list[Path], data_dir: Path, split: SplitMethod = "vehicle", 
 
 
 def benchmark_spec(data: Path, out: Path, budget: Budget, test_data: tuple[Path, ...] = (),
-                   threads: int | None = None):
+                   threads: int | None = None, ensemble: bool = True):
     """The benchmark of the demo's budget; the demo owns its folders, so stale runs are retrained. With
-    several seeds it also evaluates each variant's seeds as one deep ensemble (``--ensemble``)."""
+    several seeds it also evaluates each variant's seeds as one deep ensemble (unless ``--no-ensemble``)."""
     # heavy imports when the command runs (trajpool --help stays fast)
     from trajpool.benchmark import BenchmarkSpec
 
     seeds = budget.train_seeds
     return BenchmarkSpec(data=str(data), out=str(out), recipe=RECIPE, seeds=seeds, seed_dirs=len(seeds) > 1,
-                         ensemble=len(seeds) > 1, epochs=budget.epochs, max_steps=budget.max_steps,
+                         ensemble=ensemble and len(seeds) > 1, epochs=budget.epochs, max_steps=budget.max_steps,
                          stride=budget.stride, eval_stride=budget.eval_stride, bootstrap=budget.bootstrap,
                          overrides=(f"val_stride={budget.val_stride}",), on_stale="rebuild", threads=threads,
                          test_data=tuple(str(p) for p in test_data),
@@ -277,7 +281,7 @@ def run(args: argparse.Namespace) -> int:
     recipe = f"-{RECIPE}-{find_recipe(RECIPE).digest()}"
     seeds = f"-seeds{len(budget.train_seeds)}" if len(budget.train_seeds) > 1 else ""
     bench = out / f"bench-{tag}-s{budget.stride}e{budget.epochs}m{budget.max_steps}{recipe}{seeds}"
-    spec = benchmark_spec(data, bench, budget, tuple(cross), threads=args.threads)
+    spec = benchmark_spec(data, bench, budget, tuple(cross), threads=args.threads, ensemble=not args.no_ensemble)
     log.info("demo: benchmark into %s", bench)
     run_benchmark(spec)
     report = write_report(bench, out / "report", data=data)
