@@ -3,6 +3,8 @@
 Besides the metrics, the result says how far the run trained (``"training"``: the checkpoint's phase,
 whether the NLL phase ever ran, why training stopped) and warns when a model whose maneuver heads or
 predicted uncertainty are learnt in the NLL phase is scored without that phase ever having run.
+With ``--scenes`` the result also holds ``scenes`` (``evaluate/scenes.py``), computed first so that a split
+without any scene is refused before the long pass.
 """
 
 from __future__ import annotations
@@ -47,6 +49,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch-size", type=positive_int, default=512, metavar="B",
                         help="samples per forward pass (memory, not the result)")
     parser.add_argument("--out", metavar="FILE", help="also write the JSON object to FILE (default: printed only)")
+    parser.add_argument("--scenes", action="store_true",
+                        help="also score the vehicles of one frame together (the result's \"scenes\": minSADE and "
+                             "minSFDE of the joint modes, overlap rate of the most likely futures; "
+                             "docs/reference.md §7)")
+    parser.add_argument("--scene-stride", type=positive_int, default=50, metavar="K",
+                        help="with --scenes: a scene at every frame t ≡ 0 mod K (50: every 5 s)")
 
 
 class Target(NamedTuple):
@@ -139,7 +147,31 @@ def render(result: dict[str, Any]) -> str:
     if acc:
         lines.append(f"maneuver accuracy: lateral {fmt(acc['lat'])}, longitudinal {fmt(acc['lon'])}")
     lines += maneuver_lines(result.get("maneuver_metrics"))
+    lines += scene_lines(result.get("scenes"))
     return "\n".join(lines)
+
+
+def scene_lines(scenes: dict[str, Any] | None) -> list[str]:
+    """The scene block: how many scenes, minSADE / minSFDE of the K joint modes and the overlap rates,
+    each with its 95 % interval."""
+    if not isinstance(scenes, dict) or not scenes.get("n_scenes"):
+        return []
+
+    def cell(value: float | None, ci: list[float] | None) -> str:
+        return fmt(value) + (f" [{fmt(ci[0])}, {fmt(ci[1])}]" if ci else "")
+
+    per = scenes["vehicles_per_scene"]
+    ks = [str(k) for k in scenes["K"]]
+    rate, rate_ci = scenes["overlap_rate"], scenes["overlap_rate_ci"]
+    return [f"scenes: {scenes['n_scenes']} frames t ≡ 0 mod {scenes['stride']} ({scenes['stride'] / 10:g} s apart), "
+            f"{fmt(per['mean'], 1)} vehicles each (max {per['max']}); joint modes = product of each vehicle's "
+            f"{scenes['modes']} mode{'s' if scenes['modes'] != 1 else ''}, K = {', '.join(ks)}",
+            "  " + " · ".join(f"minSADE_{k} {cell(scenes['minSADE'][k], scenes['minSADE_ci'][k])}" for k in ks)
+            + " · " + " · ".join(f"minSFDE_{k} {cell(scenes['minSFDE'][k], scenes['minSFDE_ci'][k])}" for k in ks)
+            + " m",
+            f"  overlap of the most likely futures: scenes {cell(rate['scenes'], rate_ci['scenes'])}, neighbouring "
+            f"pairs {cell(rate['pairs'], rate_ci['pairs'])}; recorded futures: scenes {fmt(rate['recorded_scenes'])}, "
+            f"pairs {fmt(rate['recorded_pairs'])}"]
 
 
 def maneuver_lines(metrics: dict[str, Any] | None) -> list[str]:
@@ -162,11 +194,16 @@ def maneuver_lines(metrics: dict[str, Any] | None) -> list[str]:
 def run(args: argparse.Namespace) -> int:
     # heavy imports when the command runs (trajpool --help stays fast)
     from trajpool.data.dataset import open_dataset, require_current
-    from trajpool.evaluate.evaluate import evaluate_model
+    from trajpool.evaluate.evaluate import evaluate_model, evaluate_scenes
 
     target = load_target(args.target)
     dataset = open_dataset(args.data)
     require_current(dataset)
+    scenes = None
+    if args.scenes:  # first: a split without a scene is refused before the long pass
+        scenes, _ = evaluate_scenes(target.model, dataset, args.split, stride=args.scene_stride,
+                                    batch_size=args.batch_size, device=args.device, feature_config=target.features,
+                                    bootstrap=args.bootstrap, ci_seed=args.ci_seed)
     result, errors = evaluate_model(target.model, dataset, args.split, args.horizon, stride=args.stride,
                                     batch_size=args.batch_size, device=args.device,
                                     feature_config=target.features,
@@ -176,6 +213,8 @@ def run(args: argparse.Namespace) -> int:
     result["data"] = str(args.data)
     result["training"] = target.training
     result["warnings"] = training_warnings(target.model, target.training)
+    if scenes is not None:
+        result["scenes"] = scenes
     if args.errors:
         errors.save(args.errors)
         result["errors_file"] = str(args.errors)

@@ -17,6 +17,9 @@ keep samples by ``keep_weight`` so that it estimates the whole split (every metr
 maneuver accuracy; ``confusion`` keeps the raw counts of the evaluated samples, ``confusion["weighted"]``
 the reweighted ones). ``rmse_ci`` is a 95 % vehicle
 (cluster) bootstrap interval (``bootstrap.py``), seeded by ``ci_seed``; ``bootstrap=0`` gives nulls.
+
+``evaluate_scenes`` is the scene pass (``scenes.py``): the model run on the samples of the split's scenes
+only, and the ``scenes`` object of the result with its ``SceneErrors``.
 """
 
 from __future__ import annotations
@@ -36,6 +39,17 @@ from trajpool.evaluate.metrics import HORIZONS, SubsetSums, keep_class_weights, 
 from trajpool.evaluate.phases import lane_change_times, phase_table
 from trajpool.evaluate.sample_metrics import SAMPLE_METRICS
 from trajpool.evaluate.samples import SUBSETS, SampleErrors, split_class_counts, stratified_indices, vehicle_ids
+from trajpool.evaluate.scenes import (
+    JOINT_K,
+    SCENE_STRIDE,
+    SceneErrors,
+    collect,
+    join_batches,
+    require_scenes,
+    scene_errors,
+    scene_groups,
+    scene_summary,
+)
 from trajpool.features import feature_config_for
 from trajpool.models.losses import nll_xy
 from trajpool.progress import Progress
@@ -249,3 +263,22 @@ def add_intervals(result: dict[str, Any], errors: SampleErrors, n_boot: int, see
         entry["rmse_ci"] = interval_json(cis[name], entry["rmse"])
     result["bootstrap"] = {"resamples": int(n_boot), "seed": int(seed), "level": LEVEL, "unit": "vehicle",
                            "interval": "percentile"}
+
+
+@torch.no_grad()
+def evaluate_scenes(model: PredictingModule, dataset, split: str = "test", *, stride: int = SCENE_STRIDE,
+                    batch_size: int = 512, device: torch.device | str = "cpu", amp: bool = False, feature_config=None,
+                    bootstrap: int = 1000, ci_seed: int = 0) -> tuple[dict[str, Any], SceneErrors]:
+    """(the ``scenes`` object, its ``SceneErrors``) of ``model`` on the scenes of ``split`` at frames
+    t ≡ 0 mod ``stride`` (``scenes.py``): only the scenes' samples are predicted. ``scenes.NoScenes``
+    (a ``TrajpoolError`` saying why) when the split has no scene."""
+    groups = require_scenes(scene_groups(dataset, split, stride))
+    fc = feature_config if feature_config is not None else feature_config_for(model)
+    log.info("scenes of %s: %d frames (every %d), %d samples", getattr(model, "name", "model"), len(groups), stride,
+             len(groups.index))
+    model = model.to(device)
+    kept = [collect(_float(pred), batch) for _, batch, pred in
+            predictions(model, BatchAssembler(dataset, fc), groups.index, batch_size=batch_size, device=device,
+                        amp=amp, progress=f"scenes of {getattr(model, 'name', 'model')}")]
+    errors = scene_errors(dataset, groups, join_batches(kept), JOINT_K)
+    return scene_summary(errors, bootstrap, ci_seed), errors
