@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import torch
 
+from train_data import make_dataset
 from trajpool.cli import main as cli_main
 from trajpool.evaluate.scenes import (
     RATES,
@@ -299,3 +300,27 @@ def test_evaluate_scenes_on_the_command_line(dataset: Path, capsys) -> None:
     captured = capsys.readouterr()
     assert captured.out == "" and "has no scene" in captured.err and "--scene-stride" in captured.err
     assert issubclass(NoScenes, Exception)
+
+
+def test_benchmark_writes_the_scene_table(tmp_path: Path, capsys) -> None:
+    data = make_dataset(tmp_path / "ds")
+    out = tmp_path / "bench"
+    args = ["benchmark", "--data", str(data), "--out", str(out), "--models", "slstm,cv", "--seeds", "0,1",
+            "--epochs", "1", "--max-steps", "2", "--stride", "5", "--eval-stride", "4", "--threads", "1",
+            "--bootstrap", "50", "batch_size=32", "model_args.enc_dim=16", "model_args.dec_dim=16"]
+    assert cli_main(args) == 0
+    table = (out / "scenes.md").read_text()
+    assert "| slstm |" in table and "| cv |" in table and "minSADE_9" in table and "Recorded futures" in table
+    assert "## Scenes" in (out / "README.md").read_text()
+    slstm = json.loads((out / "results" / "slstm.json").read_text())["scenes"]
+    assert slstm["bootstrap"]["levels"] == ["training seeds", "scenes"] and slstm["modes"] == 9
+    per_seed = [json.loads((out / "results" / "per_seed" / "slstm" / f"seed{s}.json").read_text())["scenes"]
+                for s in (0, 1)]
+    assert slstm["minSADE"]["9"] == pytest.approx((per_seed[0]["minSADE"]["9"] + per_seed[1]["minSADE"]["9"]) / 2)
+    assert slstm["minSADE"]["9"] <= slstm["minSADE"]["1"]
+    assert (out / "results" / "per_seed" / "slstm" / "seed0.scenes.npz").exists()
+    assert (out / "results" / "cv.scenes.npz").exists()
+    mtime = (out / "results" / "cv.json").stat().st_mtime
+    capsys.readouterr()
+    assert cli_main(args) == 0  # the evaluations and their scenes are reused
+    assert (out / "results" / "cv.json").stat().st_mtime == mtime

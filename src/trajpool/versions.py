@@ -18,7 +18,8 @@ Bump a number in the same commit as the change it describes:
 - ``models``: the model code (``models/``), including the constant-velocity baseline;
 - ``training``: the training loop and its checkpoint choice (``train/``);
 - ``evaluation``: the metrics (``evaluate/``; 3: intervals over training seeds and vehicles, AUROC
-  intervals, class-wise calibration; 4: the lane-change phases and detection; 5: the point conventions).
+  intervals, class-wise calibration; 4: the lane-change phases and detection; 5: the point conventions;
+  6: the scene metrics, which the benchmark computes and reuses with every evaluation).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from __future__ import annotations
 from typing import Any, Mapping
 
 DATA_VERSIONS: dict[str, int] = {"format": 2, "cleaning": 2, "labels": 2, "heading": 2, "speed": 1}
-CODE_VERSIONS: dict[str, int] = {"features": 3, "models": 3, "training": 3, "evaluation": 5}
+CODE_VERSIONS: dict[str, int] = {"features": 3, "models": 3, "training": 3, "evaluation": 6}
 # what shapes a trained run's weights (``evaluation`` shapes only the results computed from them, so a
 # change of the metrics re-evaluates runs but never retrains them)
 RUN_VERSIONS: dict[str, int] = {k: CODE_VERSIONS[k] for k in ("features", "models", "training")}

@@ -1,6 +1,7 @@
 """Every Markdown table and README of a benchmark folder, and ``tabulate``, which writes one evaluated
 dataset's tables (Tables I–III, the ratio to the strongest physics baseline and to CV, the paired
-comparisons) into it. Numbers come from ``stats``; this module only formats and writes them."""
+comparisons, the scene metrics) into it. Numbers come from ``stats`` and the results; this module only
+formats and writes them."""
 
 from __future__ import annotations
 
@@ -161,6 +162,45 @@ def pairwise_markdown(rows: list[dict[str, Any]], horizon: int = 5) -> str:
     return "\n".join(lines) + "\n"
 
 
+def scenes_markdown(results: dict[str, dict], title: str) -> str:
+    """The scene table (``evaluate.scenes``): per variant minSADE and minSFDE of its K = 1 and K = 9 joint
+    modes and the overlap rate of its most likely futures (scenes, neighbouring pairs), 95 % intervals;
+    the recorded futures' overlap rate once, below. A set without any scene says so."""
+    have = {v: r["scenes"] for v, r in results.items() if (r.get("scenes") or {}).get("n_scenes")}
+    if not have:
+        notes = {(r.get("scenes") or {}).get("note") for r in results.values()} - {None}
+        return f"**{title}** scenes: none" + (f" ({next(iter(notes))})" if notes else "") + ".\n"
+    first = next(iter(have.values()))
+    ks = [str(k) for k in first["K"]]
+
+    def cell(value: float | None, ci: list[float] | None) -> str:
+        return fmt(value) + (f" [{fmt(ci[0])}, {fmt(ci[1])}]" if ci else "")
+
+    hood = first.get("neighbourhood") or {}
+    per = first["vehicles_per_scene"]
+    cols = [f"minSADE_{k} (m)" for k in ks] + [f"minSFDE_{k} (m)" for k in ks] + ["overlap: scenes",
+                                                                                  "overlap: neighbouring pairs"]
+    lines = [f"**{title}** scenes: {first['n_scenes']} frames t ≡ 0 mod {first['stride']} of the {first['split']} "
+             f"split with at least two of its vehicles that have the full 5 s of future ({fmt(per['mean'], 1)} "
+             f"vehicles a scene, at most {per['max']}). Joint modes: the product of each vehicle's marginal modes, "
+             f"the K = {', '.join(ks)} most probable; minSADE / minSFDE: over them, the lowest mean over the scene's "
+             "vehicles of ADE / FDE at 5 s, averaged over scenes. Overlap: the most probable joint mode's "
+             "length × width boxes intersect at a step, as a share of scenes (any pair) and of neighbouring "
+             f"pairs (|Δx| ≤ {fmt(hood.get('d_lat'))} m, |Δy| ≤ {fmt(hood.get('d_lon'))} m at t). 95 % intervals: "
+             "bootstrap over scenes (two-level over training seeds and scenes where a variant has several).", "",
+             "| variant | " + " | ".join(cols) + " |", "|---|" + "---:|" * len(cols)]
+    for variant, sc in have.items():
+        cells = [cell(sc["minSADE"][k], sc["minSADE_ci"][k]) for k in ks] + \
+            [cell(sc["minSFDE"][k], sc["minSFDE_ci"][k]) for k in ks] + \
+            [cell(sc["overlap_rate"][key], sc["overlap_rate_ci"][key]) for key in ("scenes", "pairs")]
+        lines.append(f"| {variant} | " + " | ".join(cells) + " |")
+    rate = first["overlap_rate"]
+    lines += ["", f"Recorded futures (the same boxes, a check of them and of the data): overlap in "
+                  f"{fmt(rate['recorded_scenes'])} of the scenes and {fmt(rate['recorded_pairs'])} of the neighbouring "
+                  f"pairs ({first['neighbour_pairs']} neighbouring pairs of {first['pairs']})."]
+    return "\n".join(lines) + "\n"
+
+
 @dataclass
 class Tabulated:
     """What ``tabulate`` wrote for one evaluated dataset, for the benchmark's README."""
@@ -172,12 +212,14 @@ class Tabulated:
     baseline: dict[str, Any] | None = None  # ``stats.ratio_to_baseline`` (None without physics baselines)
     baseline_md: str = ""
     lane_md: str = ""  # RMSE across / along the road, lane changes by phase, detection
+    scenes_md: str = ""  # the scene metrics (scenes.md)
 
 
 def tabulate(results: dict[str, dict], errors: dict[str, list[SampleErrors]], out: Path, title: str,
              bootstrap: int = 1000, ci_seed: int = 0) -> Tabulated:
-    """Tables I–III, the ratios to the strongest physics baseline and to CV, the paired comparisons and the
-    lane-change tables (``lane_changes.md``) of one evaluated dataset, into ``out``."""
+    """Tables I–III, the ratios to the strongest physics baseline and to CV, the paired comparisons, the
+    lane-change tables (``lane_changes.md``) and the scene table (``scenes.md``) of one evaluated dataset,
+    into ``out``."""
     tables = paper_tables(results, errors)
     write_tables(tables, out)
     ratios = ratio_to_cv(results)
@@ -200,8 +242,10 @@ def tabulate(results: dict[str, dict], errors: dict[str, list[SampleErrors]], ou
                                            detection_markdown(results, title), conventions_markdown(results, title))
                          if part)
     write_text_atomic(out / "lane_changes.md", lane_md)
+    scenes_md = scenes_markdown(results, title)
+    write_text_atomic(out / "scenes.md", scenes_md)
     return Tabulated(tables, ratios, ratio_md, pairs_md, baseline if baseline["baseline"] else None, baseline_md,
-                     lane_md)
+                     lane_md, scenes_md)
 
 
 def details_markdown(results: dict[str, dict], speed: dict[str, dict]) -> str:
@@ -268,7 +312,9 @@ def readme_markdown(report: dict[str, Any], dataset: Dataset, main: Tabulated, h
         ("\n" + main.pairs_md if main.pairs_md else "")
     lanes = ("\n## Lane changes (across and along the road, by phase, detection)\n\n" + main.lane_md
              if main.lane_md else "")
-    return "\n".join(header) + "\n" + "\n".join(body) + ("\n" + ratio if ratio else "") + lanes + \
+    scenes = ("\n## Scenes (the futures of one frame's vehicles together)\n\n" + main.scenes_md
+              if main.scenes_md else "")
+    return "\n".join(header) + "\n" + "\n".join(body) + ("\n" + ratio if ratio else "") + lanes + scenes + \
         "\n## All variants (overall test set)\n\n" + details_markdown(report["results"], report["speed"])
 
 
@@ -280,7 +326,7 @@ def write_readme(out: Path, report: dict[str, Any], dataset: Dataset, main: Tabu
     for name, tab in cross.items():
         text += f"\n## Cross-scene: {name} (not trained on; `cross/{name}/`)\n\n" + tab.baseline_md + "\n" + \
             tab.ratio_md + "\n" + "\n".join(to_markdown(t) for t in tab.tables) + \
-            ("\n" + tab.lane_md if tab.lane_md else "")
+            ("\n" + tab.lane_md if tab.lane_md else "") + ("\n" + tab.scenes_md if tab.scenes_md else "")
     write_text_atomic(out / "tables.md", text)
     write_text_atomic(out / "README.md", text)
     return text

@@ -1,5 +1,9 @@
 """The benchmark stage: train or reuse each variant's runs, evaluate or reuse them on every dataset,
-then tabulate (``render``) and record (``benchmark.json``). ``run_benchmark`` is the entry point."""
+then tabulate (``render``) and record (``benchmark.json``). ``run_benchmark`` is the entry point.
+
+Every evaluation also scores the set's scenes (``evaluate.scenes``: the model run on the scenes' samples
+only) into its result's ``scenes`` and keeps the per-scene numbers beside its sample errors
+(``<name>.scenes.npz``), so that it is reused with them and a variant's seeds are combined at two levels."""
 
 from __future__ import annotations
 
@@ -30,8 +34,9 @@ from trajpool.benchmark.spec import BenchmarkSpec, variant_config
 from trajpool.data.dataset import Dataset, open_dataset, require_current
 from trajpool.errors import TrajpoolError
 from trajpool.evaluate.bootstrap import combine_seeds
-from trajpool.evaluate.evaluate import evaluate_model
+from trajpool.evaluate.evaluate import evaluate_model, evaluate_scenes
 from trajpool.evaluate.samples import SampleErrors
+from trajpool.evaluate.scenes import SCENE_STRIDE, NoScenes, SceneErrors, no_scene_summary, scene_summary
 from trajpool.features import OPTION_KEYS
 from trajpool.formatting import fmt
 from trajpool.io import write_json_atomic
@@ -120,6 +125,18 @@ def _same_bootstrap(res: dict[str, Any], spec: BenchmarkSpec) -> bool:
     return boot.get("resamples") == spec.bootstrap and boot.get("seed") == spec.ci_seed
 
 
+def scene_errors_path(errors_path: Path) -> Path:
+    """Where the per-scene numbers of the evaluation whose sample errors are ``errors_path`` lie."""
+    return errors_path.with_name(errors_path.name.removesuffix(".errors.npz") + ".scenes.npz")
+
+
+def _has_scenes(res: dict[str, Any], errors_path: Path) -> bool:
+    """Whether an earlier evaluation scored the scenes at today's stride (and kept their numbers, if any)."""
+    scenes = res.get("scenes")
+    return isinstance(scenes, dict) and scenes.get("stride") == SCENE_STRIDE and \
+        (scenes.get("n_scenes") == 0 or scene_errors_path(errors_path).exists())
+
+
 def _reusable(result_path: Path, errors_path: Path, ckpt: Path | None, settings: dict[str, Any],
               spec: BenchmarkSpec) -> Evaluation | None:
     """(result, errors) of an earlier evaluation of the same checkpoint under the same settings, else None."""
@@ -128,6 +145,8 @@ def _reusable(result_path: Path, errors_path: Path, ckpt: Path | None, settings:
     res = json.loads(result_path.read_text())
     if any(res.get(k) != v for k, v in settings.items() if k != "data") or not _same_bootstrap(res, spec) \
             or not same_dataset(res, spec.out, settings["data"]):  # the dataset by where it is, not as spelled
+        return None
+    if not _has_scenes(res, errors_path):
         return None
     if ckpt is not None and ckpt.stat().st_mtime > result_path.stat().st_mtime:
         return None
@@ -165,8 +184,18 @@ def evaluate_or_reuse(spec: BenchmarkSpec, dataset: Dataset, variant: str, model
     res, errors = evaluate_model(model, dataset, "test", "deo", stride=spec.eval_stride, device=spec.device,
                                  feature_config=features, bootstrap=spec.bootstrap,
                                  ci_seed=spec.ci_seed, return_errors=True)
+    eval_s = time.perf_counter() - t0
+    try:  # the scenes' samples only: a small share of the evaluation's time
+        res["scenes"], scenes = evaluate_scenes(model, dataset, "test", stride=SCENE_STRIDE, device=spec.device,
+                                                feature_config=features, bootstrap=spec.bootstrap,
+                                                ci_seed=spec.ci_seed)
+        scenes.save(scene_errors_path(errors_path))
+    except NoScenes as exc:
+        log.warning("%s: %s", variant, exc)
+        res["scenes"] = no_scene_summary(SCENE_STRIDE, "test", str(exc))
     res.update(variant=variant, checkpoint=", ".join(map(str, ckpts)) if ckpts else None,
-               eval_s=time.perf_counter() - t0, **settings, paths=recorded_paths(spec.out, settings["data"], ckpts))
+               eval_s=eval_s, scene_eval_s=time.perf_counter() - t0 - eval_s, **settings,
+               paths=recorded_paths(spec.out, settings["data"], ckpts))
     if members is not None:
         res["ensemble"] = members
     if training is not None:
@@ -192,6 +221,10 @@ def evaluate_variant(spec: BenchmarkSpec, dataset: Dataset, variant: str, runs: 
         per_seed.append(res)
         errors.append(err)
     combined = combine_seeds(per_seed, errors, list(runs), n_boot=spec.bootstrap, ci_seed=spec.ci_seed)
+    if all((r.get("scenes") or {}).get("n_scenes") for r in per_seed):  # the seeds' scenes at two levels
+        combined["scenes"] = scene_summary(
+            [SceneErrors.load(scene_errors_path(result_paths(results_dir, variant, seed)[1])) for seed in runs],
+            spec.bootstrap, spec.ci_seed)
     combined.update(variant=variant, training=[r.get("training") for r in per_seed],
                     **_eval_settings(spec, dataset),
                     paths=recorded_paths(spec.out, str(dataset.path), [find_checkpoint(p) for p in runs.values()]))
