@@ -155,7 +155,9 @@ def test_step_headings_follow_the_motion_and_hold_when_standing() -> None:
 def test_recorded_futures_of_a_simulated_scene_never_overlap(tmp_path: Path) -> None:
     """SUMO's cars keep their gaps: the recorded futures give no overlap, a check of the boxes (front
     bumper, length behind it, along the motion) and of the reader's sizes. (The training fixture's
-    synthetic vehicles drive through each other, so its recorded futures do overlap.)"""
+    synthetic vehicles drive through each other, so its recorded futures do overlap; in a 5-minute
+    simulation 2 of 794 neighbouring test pairs do: a motorcycle sharing a lane with a car (SUMO's
+    sub-lanes) that crawls sideways, so that its direction of motion, 105–150°, is not its body's.)"""
     pytest.importorskip("sumo")
     from trajpool.data.dataset import Dataset
     from trajpool.data.readers import read_tracks
