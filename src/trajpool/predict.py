@@ -26,8 +26,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
 
-from trajpool.constants import FUT_LEN, HIST_FRAMES, LAT_NAMES, LON_NAMES, MODEL_DT, RAW_RATE_HZ
+from trajpool.constants import FUT_LEN, HIST_FRAMES, LAT_NAMES, LON_NAMES, MODEL_DT, NUM_MODES, RAW_RATE_HZ
 from trajpool.data.batch import BatchAssembler
+from trajpool.data.build import PrepareConfig
 from trajpool.data.cleaning import MAX_GAP, _first_violation, _impossible, clean
 from trajpool.data.dataset import Dataset
 from trajpool.data.lanes import LaneMap
@@ -318,6 +319,13 @@ def resolve_device(spec: str | torch.device) -> torch.device:
     return device
 
 
+def _check_options(frame: str, top_k: int | None) -> None:
+    if frame not in FRAMES:
+        raise InputError("frame", f"expected one of {', '.join(FRAMES)}, got {frame!r}")
+    if top_k is not None and top_k < 1:
+        raise InputError("top_k", f"expected at least 1 mode, got {top_k}")
+
+
 class Predictor:
     """A trained model plus the feature settings it was trained with."""
 
@@ -376,14 +384,30 @@ class Predictor:
         needs 3 s of history at t; each asked-for pair without a prediction is in ``skipped`` with why
         (and logged); no prediction at all is a ``NoPrediction`` error with the reasons.
         """
-        if frame not in FRAMES:
-            raise InputError("frame", f"expected one of {', '.join(FRAMES)}, got {frame!r}")
-        if top_k is not None and top_k < 1:
-            raise InputError("top_k", f"expected at least 1 mode, got {top_k}")
+        _check_options(frame, top_k)  # before the table is read: the cheap refusals first
         raw = as_track_table(tracks, location, units)
-        raw = raw if is_sorted(raw) else raw.sort()
-        table, report = clean(raw)
-        log.debug("cleaning: %s", report.summary())
+        return self.predict_rows(raw if is_sorted(raw) else raw.sort(), at, vehicles, frame=frame, top_k=top_k,
+                                 point_only=point_only)
+
+    def predict_rows(self, raw: TrackTable, at: int | Sequence[int] | None = None,
+                     vehicles: Sequence[int] | None = None, *, frame: str = "source", top_k: int | None = None,
+                     point_only: bool = False, cleaned: TrackTable | None = None,
+                     config: PrepareConfig | None = None, refuse_empty: bool = True,
+                     log_skips: bool = True) -> PredictionResult:
+        """The one way from rows to predictions: ``predict`` after reading its input, and
+        ``streaming.StreamingPredictor`` with the rows it holds, so both build every input alike.
+
+        ``raw``: a track table sorted by (recording, vehicle, frame), in metres; ``cleaned``: ``clean(raw)``'s
+        table when the caller made it already; ``config``: how samples are made (``PrepareConfig``; the
+        streaming predictor fixes its ``speed_source``); ``refuse_empty``: no prediction at all is a
+        ``NoPrediction`` error (``predict``), else an empty result with the skipped pairs; ``log_skips``: log
+        them (a stream of frames would log every vehicle that enters). The rest as ``predict``.
+        """
+        _check_options(frame, top_k)
+        if cleaned is None:
+            cleaned, report = clean(raw)
+            log.debug("cleaning: %s", report.summary())
+        table = cleaned
         frames_of = [r.source_frame() if frame == "source" else SourceFrame() for r in raw.recordings]
 
         def own(r: int, k: int) -> float:
@@ -393,6 +417,9 @@ class Predictor:
         pairs = self._pairs(table, frames_of, at)
         triples = self._samples(table, pairs, vehicles)
         skipped = explain_skips(raw, table, pairs, vehicles, triples, own)
+        sources = {r.name: r.source_frame() for r in raw.recordings}
+        if not len(triples) and not refuse_empty:
+            return self._empty(sources, frame, skipped, point_only, top_k)
         if not len(triples):
             ready = len(self._samples(table, pairs, None)) if vehicles is not None else 0
             there = ("other vehicle(s) have 3 s of history at that frame" if len(pairs) == 1 else
@@ -400,19 +427,37 @@ class Predictor:
             raise NoPrediction(", ".join(dict.fromkeys(r.source for r in raw.recordings)) or "<tracks>",
                                "nothing to predict: " + describe_skips(skipped, LOGGED_SKIPS, "")
                                + (f" ({ready} {there})" if ready else ""), skipped)
-        if skipped:
+        if skipped and log_skips:
             (log.warning if vehicles is not None else log.info)(
                 "%d asked-for (vehicle, frame) pair(s) without a prediction: %s", len(skipped),
                 describe_skips(skipped, LOGGED_SKIPS))
-        result = self._run(table, triples, {r.name: r.source_frame() for r in raw.recordings}, skipped)
+        result = self._run(table, triples, sources, skipped, config)
         if top_k is not None or point_only:
             result = result.top(1 if point_only else int(top_k or 1), covariances=not point_only)
         return result.to_source() if frame == "source" else result
 
+    @property
+    def n_modes(self) -> int:
+        """Modes per prediction: 9 for a model with maneuver recognition, else 1."""
+        return NUM_MODES if getattr(self.model, "maneuvers", False) else 1
+
+    def _empty(self, sources: dict[str, SourceFrame], frame: str, skipped: list[dict[str, Any]], point_only: bool,
+               top_k: int | None) -> PredictionResult:
+        """No prediction, in the coordinates asked for (``to_source`` cannot tell an empty result's units)."""
+        m = 1 if point_only else min(self.n_modes, top_k or self.n_modes)
+        units = {sf.units for sf in sources.values()} if frame == "source" else {"m"}
+        return PredictionResult(
+            model=str(getattr(self.model, "name", type(self.model).__name__)), recording=[],
+            vehicle=np.zeros(0, np.int64), frame=np.zeros(0, np.int64), origin=np.zeros((0, 2)),
+            probs=np.zeros((0, m)), mean_rel=np.zeros((0, m, FUT_LEN, 2)),
+            cov=None if point_only else np.zeros((0, m, FUT_LEN, 2, 2)), modes=np.zeros((0, m), np.int64),
+            n_modes=self.n_modes, sources=sources, coordinates=frame, units=units.pop() if len(units) == 1 else "m",
+            skipped=skipped)
+
     def _run(self, table: TrackTable, triples: np.ndarray, sources: dict[str, SourceFrame],
-             skipped: list[dict[str, Any]]) -> PredictionResult:
+             skipped: list[dict[str, Any]], config: PrepareConfig | None = None) -> PredictionResult:
         """The model over the samples ``triples`` of the cleaned ``table``, in trajpool's frame."""
-        dataset = Dataset.from_tracks(table, samples=triples, lane_map=self.lane_map)
+        dataset = Dataset.from_tracks(table, config, samples=triples, lane_map=self.lane_map)
         assembler = BatchAssembler(dataset, FeatureConfig.from_mapping(self.features))
         out: dict[str, list[np.ndarray]] = {k: [] for k in ("probs", "mean_rel", "cov")}
         for _, _, pred in predictions(self.model, assembler, np.arange(dataset.num_samples), batch_size=self.batch_size,
