@@ -225,6 +225,8 @@ def evaluate_variant(spec: BenchmarkSpec, dataset: Dataset, variant: str, runs: 
         combined["scenes"] = scene_summary(
             [SceneErrors.load(scene_errors_path(result_paths(results_dir, variant, seed)[1])) for seed in runs],
             spec.bootstrap, spec.ci_seed)
+    elif per_seed and "scenes" in per_seed[0]:  # the set has no scene: every seed says so alike
+        combined["scenes"] = per_seed[0]["scenes"]
     combined.update(variant=variant, training=[r.get("training") for r in per_seed],
                     **_eval_settings(spec, dataset),
                     paths=recorded_paths(spec.out, str(dataset.path), [find_checkpoint(p) for p in runs.values()]))

@@ -257,6 +257,7 @@ def combine_seeds(results: list[dict[str, Any]], errors: list[SampleErrors], see
     if len(results) == 1:
         return {**copy.deepcopy(results[0]), "seeds": [int(seeds[0])]}
     out = copy.deepcopy(results[0])
+    out.pop("scenes", None)  # seed 0's alone; the caller combines the seeds' scenes (``evaluate.scenes``)
     out["seeds"] = [int(s) for s in seeds]
     horizon = out["horizon"]
     for name in SUBSETS:
