@@ -20,15 +20,16 @@ reads back to t−49 (``data/speeds.py``), its heading to t−40 (``data/heading
 
 What the offline path reads from the whole table and a stream cannot hold is kept as a running summary:
 the speed column's jitter (``data/speeds.py``), which chooses between the recorded speed and the one
-fitted to the positions, is the median of a histogram of every second difference seen (bins of 1 mm/s),
-and the units are checked once (``readers/units.py``), on the rows held at the first frame predicted.
-Where speed is not given it is the displacement since the vehicle's previous row, as ``as_track_table``
-derives it; where lane is not given it comes from ``lane_markings`` as the highD reader derives it.
-Two differences remain, both documented in docs/predictions.md: a vehicle forgotten and back (or seen
-first) takes the speed of its next row at its first row, where the offline path would difference across
-the gap; and a vehicle that has stood still (moved less than 0.5 m/s over 1 s) since before the rows
-held takes the heading π/2 (along the road) where the offline path holds the heading of its last moving
-row, however long ago.
+fitted to the positions, is the median of a histogram of every second difference seen (bins of 1 mm/s);
+and pushes in a source's units are checked once (``readers/units.py``), on the 3 s of rows held at the
+first frame that has them. Where speed is not pushed it is the displacement since the vehicle's previous
+row, as ``as_track_table`` derives it; where lane is not pushed it comes from ``lane_markings``, as the
+highD reader derives it. Two differences remain (docs/predictions.md, "Streaming"): without pushed speeds,
+the first row of a vehicle forgotten and back takes the speed of its next row, where the offline path
+differences across the gap; and a vehicle that has stood still (moved less than 0.5 m/s over 1 s,
+``data/heading.py``) from before t−43 up to one of its history points holds the heading of a row held
+(π/2, along the road, when none moved), where the offline path holds that of its last moving row, however
+long ago.
 """
 
 from __future__ import annotations
@@ -239,7 +240,7 @@ class StreamingPredictor:
         cleaned, _ = clean(raw)
         if self.speed_source == "auto":
             self._count_jitter(cleaned, order)
-        if not self._units_checked and k - self._first_k >= HIST_FRAMES:
+        if self.inputs == "source" and not self._units_checked and k - self._first_k >= HIST_FRAMES:
             self._check_units(raw, given={"x", "y", "lane"} | {c for c, v in (("speed", speed), ("length", length),
                                                                              ("width", width)) if v is not None})
         at = int(round(float(self.source_frame.frames(k)))) if self.frame == "source" else k
