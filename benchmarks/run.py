@@ -21,6 +21,9 @@ processes the CPU-time figure is the stable one.
    float32 and (CPU) bfloat16 autocast, with the largest difference of the means between the two.
 5. flops: an analytic FLOP count per sample (forward; training = 3 × forward) per model and the
    fraction of this CPU's measured float32 peak (a 4096² matmul with the same threads) reached.
+6. scene: whole-scene latency (``scene_latency.py``): one frame of 10–200 vehicles batched and vehicle by
+   vehicle, the streaming predictor on a 100-vehicle recording at 10 Hz, the forward pass's matmul-bound
+   limit; on 1 thread and ``--threads``.
 
 ``--quick`` (~1–2 minutes): a 300 k-row synthetic scene, no full-NGSIM input, one short run each.
 """
@@ -425,12 +428,16 @@ def markdown(res: dict[str, Any]) -> str:
                          f"{g('batch_128_gflops')} | {fr('batch_128_fraction_of_peak')} | {g('batch_1024_gflops')} | "
                          f"{fr('batch_1024_fraction_of_peak')} |")
         lines.append("")
+    if "scene" in res:
+        from scene_latency import markdown as scene_markdown
+
+        lines += ["## scene latency (scene_latency.py)", "", *scene_markdown(res["scene"])[4:], ""]
     return "\n".join(lines)
 
 
 # ---- main ------------------------------------------------------------------------------------------
 
-SECTIONS = ("prepare", "assembly", "train", "infer", "flops")
+SECTIONS = ("prepare", "assembly", "train", "infer", "flops", "scene")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -466,14 +473,15 @@ def main(argv: list[str] | None = None) -> int:
     if "prepare" in args.sections:
         res["prepare"], made = bench_prepare(args.work, quick, repeats)
         dataset = dataset or made
-    if dataset is None:
+    if dataset is None and set(args.sections) & {"assembly", "train", "infer", "flops"}:  # scene makes its own
         made = args.work / "dataset-scene"
         if not (made / "meta.json").exists():
             _child("prepare", str(made), *map(str, next(iter(scene_inputs(args.work, quick).values()))))
         dataset = made
-    ds = open_dataset(dataset)
-    res["dataset"] = {"path": str(dataset), "samples": int(ds.num_samples),
-                      "neighbours_per_sample": ds.summary()["neighbours_per_sample"]}
+    ds = open_dataset(dataset) if dataset is not None else None
+    if ds is not None:
+        res["dataset"] = {"path": str(dataset), "samples": int(ds.num_samples),
+                          "neighbours_per_sample": ds.summary()["neighbours_per_sample"]}
     if "assembly" in args.sections:
         res["assembly"] = bench_assembly_all(ds, 128, 0.5 if quick else 2.0, repeats)
         log.info("assembly: %s", {k: round(v["cpu"]["median"]) for k, v in res["assembly"].items()})
@@ -504,6 +512,13 @@ def main(argv: list[str] | None = None) -> int:
     if "flops" in args.sections:
         res["peak"] = matmul_peak(args.threads, 2048 if quick else 4096)
         res["flops"] = flops_table(ds, res.get("train", {}), res["peak"])
+    if "scene" in args.sections:
+        from scene_latency import run_all
+
+        res["scene"] = run_all([10, 50] if quick else [10, 50, 100, 200], sorted({1, args.threads}),
+                               [m for m in ("polar_vr", "csp") if not args.models or m in args.models] or ["polar_vr"],
+                               5 if quick else 30, 2 if quick else 5, 8.0 if quick else 30.0, 100, True)
+        torch.set_num_threads(args.threads)
     res["machine"]["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "results.json").write_text(json.dumps(res, indent=2) + "\n")
