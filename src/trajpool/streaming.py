@@ -103,6 +103,8 @@ class StreamingPredictor:
             raise InputError("inputs", f"expected one of {', '.join(INPUTS)}, got {inputs!r}")
         if frame not in FRAMES:
             raise InputError("frame", f"expected one of {', '.join(FRAMES)}, got {frame!r}")
+        if top_k is not None and top_k < 1:
+            raise InputError("top_k", f"expected at least 1 mode, got {top_k}")
         if speed_source not in SPEED_SOURCES:
             raise InputError("speed_source", f"expected one of {', '.join(SPEED_SOURCES)}, got {speed_source!r}")
         forget = round(forget_after_s * RAW_RATE_HZ)
