@@ -36,7 +36,7 @@ COMMANDS: dict[str, str] = {
     "evaluate": "evaluate a trained model (or the constant-velocity baseline)",
     "benchmark": "train and evaluate every paper variant and write the paper's tables",
     "report": "write the HTML report with figures for a run or benchmark folder",
-    "predict": "predict trajectories of vehicles in a track file",
+    "predict": "predict trajectories of vehicles in a track file, or follow a growing one frame by frame",
     "export": "export a trained model to TorchScript or ONNX",
     "plot": "draw one scene: a vehicle's history and future, its neighbours, and a run's predicted modes",
     "demo": "from nothing to results: simulate, prepare, train, evaluate, report",
