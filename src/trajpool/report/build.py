@@ -3,7 +3,9 @@ is in it).
 
 The page reads from the top: the title and one line naming the best model against the strongest
 physics baseline per class, then figures of at most six lines (the five poolings with maneuver
-recognition and the strongest baseline; every other variant folded away below), then the tables.
+recognition and the strongest baseline; every other variant folded away below), then the tables, the
+training curves, the per-sample scenes and the whole scenes (``report.scene_picks``: one frame's vehicles
+together, the best model's and the strongest baseline's futures with their overlaps marked).
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ from trajpool.report.html import Page, markdown_tables
 from trajpool.report.naming import MAX_LINES, display, groups, is_physics, main_models, ordered
 from trajpool.report.samples import scene_samples
 from trajpool.report.scene import scene_figure
+from trajpool.report.scene_picks import add_whole_scenes
 from trajpool.report.sections import (
     MANEUVER_METRICS_NOTE,
     METRICS_NOTE,
@@ -65,7 +68,8 @@ def write_report(root: str | Path, out: str | Path | None = None, data: str | Pa
                  evaluate: bool = True, eval_stride: int | None = None) -> Path:
     """Write ``report.html`` and ``figures/*.png`` into ``out`` (default ``root/report``); returns the
     HTML path. ``evaluate``: evaluate a folder of runs without baselines here (``report.live``, on the
-    test split with keep samples every ``eval_stride``-th frame)."""
+    test split with keep samples every ``eval_stride``-th frame). ``scenes``: the per-sample and the
+    whole-scene pictures (at most ``max_scene_samples`` samples predicted for each kind and set)."""
     root = Path(root)
     out = Path(out) if out is not None else root / "report"
     found = collect(root, out, data, evaluate, eval_stride)
@@ -104,6 +108,7 @@ def write_report(root: str | Path, out: str | Path | None = None, data: str | Pa
         _curves(page, emit, found)
     if scenes:
         _scenes(page, emit, found, scene_model, max_scene_samples)
+        add_whole_scenes(page, emit, found, scene_model, max_scene_samples)
     _provenance(page, found)
     page.heading("Files")
     page.paragraph("The figures as PNG files: " + ", ".join(p.name for p in written) + f" (in {fig_dir})."
