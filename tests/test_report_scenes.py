@@ -1,5 +1,5 @@
 """Whole-scene pictures: the overlap marks of a hand-built scene, which scenes a set shows, the report's
-section on a tiny benchmark (and its absence where there is no scene)."""
+section on a tiny benchmark (and its absence where there is no scene), and ``trajpool plot --scene``."""
 
 from __future__ import annotations
 
@@ -198,3 +198,35 @@ def test_a_folder_without_scenes_renders_without_the_section(run: Path, small_da
     add_whole_scenes(page, lambda *a: pytest.fail("no picture expected"), collect(results_only, tmp_path / "r2", None,
                                                                                False, None))
     assert page.parts == []
+
+
+# --- trajpool plot --scene -------------------------------------------------------------------------------
+
+def test_plot_draws_a_whole_scene(dataset: Path, run: Path, tmp_path: Path, capsys) -> None:
+    from trajpool.cli import main as cli_main
+
+    out = tmp_path / "scene.png"
+    base = ["plot", "--data", str(dataset), "--frame", "100", "--scene"]
+    assert cli_main([*base, "--out", str(out)]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    line = capsys.readouterr().out
+    assert "test · synthetic · frame 100 · 6 vehicles" in line and "recorded tracks only" in line
+    assert cli_main([*base, "--recording", "0", "--run", str(run), "--out", str(tmp_path / "run.png")]) == 0
+    line = capsys.readouterr().out
+    assert "Polar-Vr: minSADE_1 " in line and "predicted overlaps:" in line and (tmp_path / "run.png").stat().st_size
+
+
+def test_plot_scene_says_where_the_scenes_are(dataset: Path, tmp_path: Path, capsys) -> None:
+    from trajpool.cli import main as cli_main
+
+    out = tmp_path / "x.png"
+    assert cli_main(["plot", "--data", str(dataset), "--frame", "120", "--scene", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "no scene at frame 120" in err and "t ≡ 0 mod 50" in err
+    assert "its scenes lie at frames 50, 100, 150, 200" in err
+    assert cli_main(["plot", "--data", str(dataset), "--frame", "100", "--scene", "--vehicle", "3",
+                     "--out", str(out)]) == 2
+    assert "leave --vehicle out" in capsys.readouterr().err
+    assert cli_main(["plot", "--data", str(dataset), "--frame", "100", "--out", str(out)]) == 2
+    assert "give the vehicle: --vehicle V (or --scene" in capsys.readouterr().err
+    assert not out.exists()

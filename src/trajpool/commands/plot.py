@@ -1,10 +1,16 @@
-"""``trajpool plot --data DATASET --vehicle V --frame F [--recording R] [--run RUN_DIR] --out FILE.png``.
+"""``trajpool plot --data DATASET --vehicle V --frame F [--recording R] [--run RUN_DIR] --out FILE.png``, or
+``trajpool plot --data DATASET --frame F [--recording R] --scene [--run RUN_DIR] --out FILE.png``.
 
-One chosen scene, drawn as the report draws its scenes (``report/scene.py``): the lanes, the vehicle's
+One chosen sample, drawn as the report draws its scenes (``report/scene.py``): the lanes, the vehicle's
 3 s of history and recorded 5 s future, its neighbours' histories and recorded futures (dotted), and
 with ``--run`` the run's most probable modes with their 1σ / 2σ ellipses. The sample is the one of
 vehicle V at frame F (``--recording`` where two recordings have that vehicle and frame); without
 ``--data`` the run's own dataset is drawn from.
+
+With ``--scene``: the whole scene at frame F (``evaluate/scenes.py``: every test vehicle there with the
+full 5 s of future, at frames t ≡ 0 mod ``--scene-stride``), drawn as the report's whole scenes
+(``report/whole_scene.py``): each vehicle's history, recorded future and box at t, and with ``--run`` the
+run's most likely future (K = 1) with the predicted boxes that overlap marked at their first step.
 """
 
 from __future__ import annotations
@@ -20,9 +26,15 @@ from trajpool.errors import TrajpoolError
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", metavar="DATASET",
                         help="a folder made by `trajpool prepare` (default: the dataset --run was trained on)")
-    parser.add_argument("--vehicle", type=int, required=True, metavar="V", help="vehicle id, as in the raw file")
+    parser.add_argument("--vehicle", type=int, metavar="V",
+                        help="vehicle id, as in the raw file (needed unless --scene)")
     parser.add_argument("--frame", type=int, required=True, metavar="F",
                         help="the frame t the scene is drawn at (the vehicle needs 3 s of history there)")
+    parser.add_argument("--scene", action="store_true",
+                        help="draw the whole scene at frame F instead: every test vehicle there (the scene metrics' "
+                             "scene), with --run its most likely futures and their overlaps")
+    parser.add_argument("--scene-stride", type=positive_int, default=50, metavar="K",
+                        help="with --scene: scenes lie at frames t ≡ 0 mod K (50, as evaluate --scenes)")
     parser.add_argument("--recording", type=non_negative_int, metavar="R",
                         help="recording index (0, 1, … in the order prepare read them; default: the one recording "
                              "with that vehicle and frame)")
@@ -81,6 +93,13 @@ def neighbour_futures(dataset: Any, index: int, neighbourhood: str, nbr_now: Any
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.scene:
+        if args.vehicle is not None:
+            raise TrajpoolError("--scene draws every vehicle of the frame: leave --vehicle out (or --scene, for one "
+                                "vehicle's sample)")
+        return run_scene(args)
+    if args.vehicle is None:
+        raise TrajpoolError("give the vehicle: --vehicle V (or --scene for the whole scene at the frame)")
     # heavy imports when the command runs (trajpool --help stays fast)
     import numpy as np
 
@@ -141,6 +160,64 @@ def run(args: argparse.Namespace) -> int:
     with atomic_path(args.out) as tmp:  # cropped to what is drawn: the lanes' height, not the figure's
         fig.savefig(tmp, format="png", dpi=150, bbox_inches="tight")
     print(f"wrote {args.out}: {title}", file=sys.stdout)
+    return 0
+
+
+def find_scene(dataset: Any, frame: int, recording: int | None = None, stride: int = 50) -> tuple[Any, int]:
+    """(the test split's scenes, the position of the one at ``frame`` in ``recording``), or an error that
+    names the frame and says at which frames the scenes are."""
+    # heavy imports when the command runs (trajpool --help stays fast)
+    import numpy as np
+
+    from trajpool.evaluate.scenes import require_scenes, scene_groups
+
+    groups = require_scenes(scene_groups(dataset, "test", stride))
+    mine = np.ones(len(groups), bool) if recording is None else groups.recording == recording
+    where = f" of recording {recording} ({dataset.recordings[recording].name})" \
+        if recording is not None and 0 <= recording < len(dataset.recordings) else \
+        f" of recording {recording}" if recording is not None else ""
+    hit = np.flatnonzero(mine & (groups.frame == frame))
+    if len(hit) == 1:
+        return groups, int(hit[0])
+    if len(hit) > 1:
+        recs = ", ".join(f"{int(r)} ({dataset.recordings[int(r)].name})" for r in groups.recording[hit])
+        raise TrajpoolError(f"{dataset.path}: frame {frame} has a scene in recordings {recs}; choose one with "
+                            "--recording")
+    frames = groups.frame[mine]
+    shown = ", ".join(str(int(f)) for f in frames) if len(frames) <= 6 else \
+        f"{', '.join(str(int(f)) for f in frames[:3])}, …, {int(frames[-1])} ({len(frames)} scenes)"
+    why = (f"scenes are the frames t ≡ 0 mod {stride} where two or more test vehicles have the full 5 s of future "
+           "(evaluate/scenes.py)")
+    if not len(frames):
+        raise TrajpoolError(f"{dataset.path}: no scene at frame {frame}{where}: {why}, and it has none")
+    raise TrajpoolError(f"{dataset.path}: no scene at frame {frame}{where}: {why}; its scenes lie at frames {shown}")
+
+
+def run_scene(args: argparse.Namespace) -> int:
+    """``plot --scene``: the whole scene at ``--frame``, with ``--run`` its most likely futures."""
+    # heavy imports when the command runs (trajpool --help stays fast)
+    from trajpool.data.dataset import open_dataset
+    from trajpool.io import atomic_path
+    from trajpool.report.naming import display
+    from trajpool.report.samples import lane_markings
+    from trajpool.report.scene_picks import Drawer, scene_of
+    from trajpool.report.whole_scene import MODEL_COLOUR, scene_title, whole_scene_figure
+    from trajpool.train.run import open_run
+
+    opened = open_run(args.run) if args.run else None
+    data = args.data or (opened.data if opened is not None else None)
+    if data is None:
+        raise TrajpoolError("give the dataset: --data DATASET (or --run RUN_DIR, whose dataset is drawn from)")
+    dataset = open_dataset(data)
+    groups, g = find_scene(dataset, args.frame, args.recording, args.scene_stride)
+    drawer = None if opened is None else Drawer(display(opened.model.name), MODEL_COLOUR, opened.model,
+                                                opened.features)
+    scene = scene_of(dataset, groups, g, drawer, "test", lane_markings(dataset))
+    title = scene_title([scene]) + (f" · {opened.checkpoint}" if opened is not None else "")
+    fig = whole_scene_figure([scene], title)
+    with atomic_path(args.out) as tmp:
+        fig.savefig(tmp, format="png", dpi=150, bbox_inches="tight")
+    print(f"wrote {args.out}: " + title.replace("\n", " · "), file=sys.stdout)
     return 0
 
 
