@@ -200,6 +200,22 @@ def test_a_folder_without_scenes_renders_without_the_section(run: Path, small_da
     assert page.parts == []
 
 
+def test_each_cross_scene_set_is_drawn_from_its_own_dataset(dataset: Path, small_dataset: Path, tmp_path: Path) -> None:
+    from test_report_benchmark import AT_5S, result
+    from trajpool.benchmark.layout import recorded_paths
+    from trajpool.report.collect import collect
+    from trajpool.report.scene_picks import scene_sets
+
+    root = small_benchmark(tmp_path / "bench", data=dataset)
+    cross = root / "cross" / "unseen" / "results"
+    cross.mkdir(parents=True)
+    (cross / "cv.json").write_text(json.dumps({**result("cv", AT_5S["cv"], False), **{"paths": recorded_paths(
+        root, small_dataset)}}))
+    sets = scene_sets(collect(root, tmp_path / "report", None, False, None))
+    assert [(name, Path(data).resolve() if data else None, folder) for name, data, folder in sets] == [
+        ("test", dataset.resolve(), root / "results"), ("unseen", small_dataset.resolve(), cross)]
+
+
 # --- trajpool plot --scene -------------------------------------------------------------------------------
 
 def test_plot_draws_a_whole_scene(dataset: Path, run: Path, tmp_path: Path, capsys) -> None:
@@ -223,7 +239,7 @@ def test_plot_scene_says_where_the_scenes_are(dataset: Path, tmp_path: Path, cap
     assert cli_main(["plot", "--data", str(dataset), "--frame", "120", "--scene", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "no scene at frame 120" in err and "t ≡ 0 mod 50" in err
-    assert "its scenes lie at frames 50, 100, 150, 200" in err
+    assert "the scenes lie at frames 50, 100, 150, 200" in err
     assert cli_main(["plot", "--data", str(dataset), "--frame", "100", "--scene", "--vehicle", "3",
                      "--out", str(out)]) == 2
     assert "leave --vehicle out" in capsys.readouterr().err

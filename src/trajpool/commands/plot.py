@@ -27,7 +27,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", metavar="DATASET",
                         help="a folder made by `trajpool prepare` (default: the dataset --run was trained on)")
     parser.add_argument("--vehicle", type=int, metavar="V",
-                        help="vehicle id, as in the raw file (needed unless --scene)")
+                        help="vehicle id, as in the raw file (required unless --scene)")
     parser.add_argument("--frame", type=int, required=True, metavar="F",
                         help="the frame t the scene is drawn at (the vehicle needs 3 s of history there)")
     parser.add_argument("--scene", action="store_true",
@@ -190,7 +190,8 @@ def find_scene(dataset: Any, frame: int, recording: int | None = None, stride: i
            "(evaluate/scenes.py)")
     if not len(frames):
         raise TrajpoolError(f"{dataset.path}: no scene at frame {frame}{where}: {why}, and it has none")
-    raise TrajpoolError(f"{dataset.path}: no scene at frame {frame}{where}: {why}; its scenes lie at frames {shown}")
+    whose = "its scenes" if recording is not None else "the scenes"
+    raise TrajpoolError(f"{dataset.path}: no scene at frame {frame}{where}: {why}; {whose} lie at frames {shown}")
 
 
 def run_scene(args: argparse.Namespace) -> int:
