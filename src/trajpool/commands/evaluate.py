@@ -55,6 +55,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
                              "docs/reference.md §7)")
     parser.add_argument("--scene-stride", type=positive_int, default=50, metavar="K",
                         help="with --scenes: a scene at every frame t ≡ 0 mod K (50: every 5 s)")
+    parser.add_argument("--joint", choices=("product", "collision_free"), default="product",
+                        help="with --scenes: the scene distribution whose joint modes are scored: the product of "
+                             "each vehicle's marginals, or it conditioned on no two vehicles' futures overlapping "
+                             "(evaluate/consistency.py)")
 
 
 class Target(NamedTuple):
@@ -165,7 +169,9 @@ def scene_lines(scenes: dict[str, Any] | None) -> list[str]:
     rate, rate_ci = scenes["overlap_rate"], scenes["overlap_rate_ci"]
     return [f"scenes: {scenes['n_scenes']} frames t ≡ 0 mod {scenes['stride']} ({scenes['stride'] / 10:g} s apart), "
             f"{fmt(per['mean'], 1)} vehicles each (max {per['max']}); joint modes = product of each vehicle's "
-            f"{scenes['modes']} mode{'s' if scenes['modes'] != 1 else ''}, K = {', '.join(ks)}",
+            f"{scenes['modes']} mode{'s' if scenes['modes'] != 1 else ''}"
+            + (", conditioned on no overlap" if scenes.get("joint_name") == "collision_free" else "")
+            + f", K = {', '.join(ks)}",
             "  " + " · ".join(f"minSADE_{k} {cell(scenes['minSADE'][k], scenes['minSADE_ci'][k])}" for k in ks)
             + " · " + " · ".join(f"minSFDE_{k} {cell(scenes['minSFDE'][k], scenes['minSFDE_ci'][k])}" for k in ks)
             + " m",
@@ -203,7 +209,9 @@ def run(args: argparse.Namespace) -> int:
     if args.scenes:  # first: a split without a scene is refused before the long pass
         scenes, _ = evaluate_scenes(target.model, dataset, args.split, stride=args.scene_stride,
                                     batch_size=args.batch_size, device=args.device, feature_config=target.features,
-                                    bootstrap=args.bootstrap, ci_seed=args.ci_seed)
+                                    bootstrap=args.bootstrap, ci_seed=args.ci_seed, joint=args.joint)
+    elif args.joint != "product":
+        raise TrajpoolError("--joint chooses the joint modes of the scene metrics: give --scenes with it")
     result, errors = evaluate_model(target.model, dataset, args.split, args.horizon, stride=args.stride,
                                     batch_size=args.batch_size, device=args.device,
                                     feature_config=target.features,

@@ -34,6 +34,7 @@ import torch
 from trajpool.data.batch import BatchAssembler
 from trajpool.evaluate import conventions
 from trajpool.evaluate.bootstrap import LEVEL, interval_json, rmse_cis
+from trajpool.evaluate.consistency import JOINT_MODES
 from trajpool.evaluate.maneuvers import maneuver_metrics
 from trajpool.evaluate.metrics import HORIZONS, SubsetSums, keep_class_weights, squared_error, summarise
 from trajpool.evaluate.phases import lane_change_times, phase_table
@@ -268,10 +269,15 @@ def add_intervals(result: dict[str, Any], errors: SampleErrors, n_boot: int, see
 @torch.no_grad()
 def evaluate_scenes(model: PredictingModule, dataset, split: str = "test", *, stride: int = SCENE_STRIDE,
                     batch_size: int = 512, device: torch.device | str = "cpu", amp: bool = False, feature_config=None,
-                    bootstrap: int = 1000, ci_seed: int = 0) -> tuple[dict[str, Any], SceneErrors]:
+                    bootstrap: int = 1000, ci_seed: int = 0,
+                    joint: str = "product") -> tuple[dict[str, Any], SceneErrors]:
     """(the ``scenes`` object, its ``SceneErrors``) of ``model`` on the scenes of ``split`` at frames
     t ≡ 0 mod ``stride`` (``scenes.py``): only the scenes' samples are predicted. ``scenes.NoScenes``
-    (a ``TrajpoolError`` saying why) when the split has no scene."""
+    (a ``TrajpoolError`` saying why) when the split has no scene. ``joint``: the scene distribution whose
+    joint modes are scored (``scenes.JOINTS``: the product of the marginals, or it conditioned on
+    collision-free futures, ``consistency.py``)."""
+    if joint not in JOINT_MODES:
+        raise ValueError(f"joint must be one of {sorted(JOINT_MODES)}, got {joint!r}")
     groups = require_scenes(scene_groups(dataset, split, stride))
     fc = feature_config if feature_config is not None else feature_config_for(model)
     log.info("scenes of %s: %d frames (every %d), %d samples", getattr(model, "name", "model"), len(groups), stride,
@@ -280,5 +286,5 @@ def evaluate_scenes(model: PredictingModule, dataset, split: str = "test", *, st
     kept = [collect(_float(pred), batch) for _, batch, pred in
             predictions(model, BatchAssembler(dataset, fc), groups.index, batch_size=batch_size, device=device,
                         amp=amp, progress=f"scenes of {getattr(model, 'name', 'model')}")]
-    errors = scene_errors(dataset, groups, join_batches(kept), JOINT_K)
+    errors = scene_errors(dataset, groups, join_batches(kept), JOINT_K, joint, JOINT_MODES[joint])
     return scene_summary(errors, bootstrap, ci_seed), errors

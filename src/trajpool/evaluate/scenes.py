@@ -38,7 +38,7 @@ import heapq
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence, Union
+from typing import Any, Callable, Sequence, Union
 
 import numpy as np
 
@@ -57,6 +57,12 @@ MIN_STEP_M = 0.1  # m per 0.2 s step (0.5 m/s, the causal heading's standing spe
 TOUCH_M = 1e-6  # boxes closer than this to merely touching are not called overlapping (rounding)
 DEFAULT_LENGTH_M = DEFAULT_LENGTH_FT * FT  # where a row has no usable length / width (Deo's defaults)
 DEFAULT_WIDTH_M = DEFAULT_WIDTH_FT * FT
+# the scene distributions whose joint modes are scored: name → what it is (evaluate/consistency.py)
+JOINTS = {"product": "product of each vehicle's marginal mode probabilities",
+          "collision_free": "product of the marginals conditioned on no two vehicles' futures overlapping "
+                            "(evaluate/consistency.py)"}
+# (kept, origin, length, width, k) → (K', N) the K most probable joint modes of one scene
+JointModes = Callable[[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, int], np.ndarray]
 SCENE_STREAM = len(SUBSETS)  # the scene resamples' random stream, after the five subsets' (0–4)
 SEED_GROUP = 3  # the seed level's stream (1, 2: the RMSE's paired comparisons)
 RATES = ("scenes", "pairs", "recorded_scenes", "recorded_pairs")
@@ -165,10 +171,13 @@ def k_best_joint_modes(log_probs: np.ndarray, k: int) -> tuple[np.ndarray, np.nd
 
 
 def min_scene_displacements(log_probs: np.ndarray, ade: np.ndarray, fde: np.ndarray,
-                            ks: Sequence[int] = JOINT_K) -> tuple[np.ndarray, np.ndarray]:
-    """(len(ks),) minSADE_K and minSFDE_K of one scene: over its K most probable joint modes, the lowest
-    mean over vehicles of ADE (N, M) and, separately, of FDE (N, M) of each vehicle's mode in it."""
-    modes, _ = k_best_joint_modes(log_probs, max(ks))
+                            ks: Sequence[int] = JOINT_K,
+                            modes: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(len(ks),) minSADE_K and minSFDE_K of one scene: over its K most probable joint modes (``modes``
+    (K', N), most probable first, or the product's), the lowest mean over vehicles of ADE (N, M) and,
+    separately, of FDE (N, M) of each vehicle's mode in it."""
+    if modes is None:
+        modes, _ = k_best_joint_modes(log_probs, max(ks))
     rows = np.arange(modes.shape[1])
     sade = np.asarray(ade, dtype=np.float64)[rows, modes].mean(1)  # (K',) per joint mode
     sfde = np.asarray(fde, dtype=np.float64)[rows, modes].mean(1)
@@ -246,12 +255,12 @@ def pair_overlaps(front: np.ndarray, heading_t: np.ndarray, length: np.ndarray,
 
 def collect(pred, batch) -> dict[str, np.ndarray]:
     """What the scene pass keeps of one batch (a ``Prediction`` and its ``Batch``), as numpy: each sample's
-    mode log-probabilities (B, M), ADE and FDE of each mode (B, M), most probable mode (B, 25, 2),
-    recorded future (B, 25, 2), both relative to O, and heading at t (B,)."""
+    mode log-probabilities (B, M), ADE and FDE of each mode (B, M), most probable mode (B, 25, 2), every
+    mode (B, M, 25, 2), recorded future (B, 25, 2), all relative to O, and heading at t (B,)."""
     modes_xy, fut_xy = pred.mean_xy.float(), batch.fut_xy.float()
     ade, fde, _ = ade_fde(displacement(modes_xy, fut_xy.unsqueeze(1)), batch.fut_mask)
     out = {"log_weights": pred.log_weights.float(), "ade": ade, "fde": fde, "point": pred.point_xy.float(),
-           "fut": fut_xy, "heading": batch.ego_heading.float()}
+           "modes": modes_xy, "fut": fut_xy, "heading": batch.ego_heading.float()}
     return {k: v.detach().cpu().numpy().astype(np.float64) for k, v in out.items()}
 
 
@@ -271,7 +280,8 @@ class SceneErrors:
     the distance neighbourhood at t; ``overlap`` whether any pair's most probable futures overlap at a
     step, ``overlap_pairs`` how many neighbouring pairs do; ``recorded_overlap`` and
     ``recorded_overlap_pairs`` the same of the recorded futures. ``modes`` the model's modes per vehicle,
-    ``d_lat`` / ``d_lon`` the neighbourhood (m).
+    ``d_lat`` / ``d_lon`` the neighbourhood (m); ``joint`` the scene distribution the joint modes are
+    of (``JOINTS``).
     """
 
     recording: np.ndarray
@@ -291,6 +301,7 @@ class SceneErrors:
     modes: int = 1
     d_lat: float = math.nan
     d_lon: float = math.nan
+    joint: str = "product"
 
     INT_FIELDS = ("recording", "frame", "vehicles", "ks", "pairs", "neighbour_pairs", "overlap_pairs",
                   "recorded_overlap_pairs")
@@ -337,7 +348,7 @@ class SceneErrors:
                                                                           "recorded_overlap")}
         arrays.update(format=np.array(FORMAT), format_version=np.array(FORMAT_VERSION), stride=np.array(self.stride),
                       split=np.array(self.split), modes=np.array(self.modes), d_lat=np.array(self.d_lat),
-                      d_lon=np.array(self.d_lon))
+                      d_lon=np.array(self.d_lon), joint=np.array(self.joint))
         with atomic_path(path) as tmp, open(tmp, "wb") as f:
             np.savez_compressed(f, **arrays)
         return path
@@ -358,7 +369,8 @@ class SceneErrors:
                              "trajpool understands")
         scalars: dict[str, Any] = {"stride": int(arrays["stride"]), "split": str(arrays["split"]),
                                    "modes": int(arrays["modes"]), "d_lat": float(arrays["d_lat"]),
-                                   "d_lon": float(arrays["d_lon"])}
+                                   "d_lon": float(arrays["d_lon"]),
+                                   "joint": str(arrays["joint"]) if "joint" in arrays else "product"}
         try:
             return cls(**{k: arrays[k] for k in (*cls.INT_FIELDS, "sade", "sfde", "overlap", "recorded_overlap")},
                        **scalars)
@@ -371,12 +383,18 @@ PER_SCENE = ("sade", "sfde", "pairs", "neighbour_pairs", "overlap", "overlap_pai
 
 
 def scene_numbers(kept: dict[str, np.ndarray], origin: np.ndarray, length: np.ndarray, width: np.ndarray,
-                  d_lat: float, d_lon: float, ks: Sequence[int] = JOINT_K) -> dict[str, Any]:
+                  d_lat: float, d_lon: float, ks: Sequence[int] = JOINT_K,
+                  joint_modes: JointModes | None = None) -> dict[str, Any]:
     """One scene's entries of ``SceneErrors`` (``PER_SCENE``) from its N vehicles' ``collect`` arrays
     ``kept``, their positions at t ``origin`` (N, 2) and sizes (N,): everything is relative to the
     vehicles' own positions or to each other's, so the numbers do not change when the scene is moved or its
-    vehicles are listed in another order."""
-    sade, sfde = min_scene_displacements(kept["log_weights"], kept["ade"], kept["fde"], ks)
+    vehicles are listed in another order. ``joint_modes(kept, origin, length, width, k)`` gives the K most
+    probable joint modes (K', N) of another scene distribution than the product of the marginals; the
+    overlap rate is then that of its most probable one."""
+    modes = joint_modes(kept, origin, length, width, max(ks)) if joint_modes is not None else None
+    sade, sfde = min_scene_displacements(kept["log_weights"], kept["ade"], kept["fde"], ks, modes)
+    if modes is not None:
+        kept = {**kept, "point": kept["modes"][np.arange(len(origin)), modes[0]]}
     first, second = np.triu_indices(len(origin), 1)
     gap = np.abs(origin[first] - origin[second])
     neighbours = (gap[:, 0] <= d_lat) & (gap[:, 1] <= d_lon)
@@ -388,24 +406,25 @@ def scene_numbers(kept: dict[str, np.ndarray], origin: np.ndarray, length: np.nd
     return out
 
 
-def scene_errors(dataset, groups: SceneGroups, kept: dict[str, np.ndarray],
-                 ks: Sequence[int] = JOINT_K) -> SceneErrors:
+def scene_errors(dataset, groups: SceneGroups, kept: dict[str, np.ndarray], ks: Sequence[int] = JOINT_K,
+                 joint: str = "product", joint_modes: JointModes | None = None) -> SceneErrors:
     """The ``SceneErrors`` of ``groups`` from ``kept``, the ``collect`` arrays of its samples in
-    ``groups.index`` order (concatenated over batches)."""
+    ``groups.index`` order (concatenated over batches); ``joint`` names the scene distribution whose
+    joint modes ``joint_modes`` gives (``scene_numbers``; None: the product of the marginals)."""
     rows = np.asarray(dataset.samples["row"])[groups.index]
     tracks = dataset.tracks
     origin = np.stack((np.asarray(tracks["x"])[rows], np.asarray(tracks["y"])[rows]), axis=-1).astype(np.float64)
     length, width = vehicle_sizes(np.asarray(tracks["length"])[rows], np.asarray(tracks["width"])[rows])
     d_lat, d_lon = float(dataset.config.d_lat), float(dataset.config.d_lon)
     scenes = [scene_numbers({key: v[a:b] for key, v in kept.items()}, origin[a:b], length[a:b], width[a:b],
-                            d_lat, d_lon, ks) for a, b in zip(groups.start[:-1], groups.start[1:])]
+                            d_lat, d_lon, ks, joint_modes) for a, b in zip(groups.start[:-1], groups.start[1:])]
     columns: dict[str, Any] = {key: [scene[key] for scene in scenes] for key in PER_SCENE}
     shape = (len(groups), len(ks))
     return SceneErrors(groups.recording, groups.frame, groups.sizes, np.asarray(ks),
                        **{**columns, "sade": np.asarray(columns["sade"]).reshape(shape),
                           "sfde": np.asarray(columns["sfde"]).reshape(shape)},
                        stride=groups.stride, split=groups.split, modes=int(kept["log_weights"].shape[1]),
-                       d_lat=d_lat, d_lon=d_lon)
+                       d_lat=d_lat, d_lon=d_lon, joint=joint)
 
 
 # --- intervals and the result object -----------------------------------------------------------------
@@ -480,7 +499,7 @@ def scene_summary(errors: Members, n_boot: int = N_BOOT, seed: int = 0, level: f
     out: dict[str, Any] = {
         "stride": first.stride, "split": first.split, "n_scenes": len(first),
         "vehicles_per_scene": {"mean": float(first.vehicles.mean()), "max": int(first.vehicles.max())},
-        "K": ks, "modes": first.modes, "joint": "product of each vehicle's marginal mode probabilities",
+        "K": ks, "modes": first.modes, "joint": JOINTS.get(first.joint, first.joint), "joint_name": first.joint,
         "minSADE": {str(k): values[i] for i, k in enumerate(ks)},
         "minSADE_ci": {str(k): spans[i] for i, k in enumerate(ks)},
         "minSFDE": {str(k): values[nk + i] for i, k in enumerate(ks)},
@@ -508,6 +527,7 @@ def join_batches(kept: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     """The ``collect`` arrays of consecutive batches joined (empty arrays when there were none)."""
     if not kept:
         return {"log_weights": np.zeros((0, 1)), "ade": np.zeros((0, 1)), "fde": np.zeros((0, 1)),
-                "point": np.zeros((0, FUT_LEN, 2)), "fut": np.zeros((0, FUT_LEN, 2)), "heading": np.zeros(0)}
+                "point": np.zeros((0, FUT_LEN, 2)), "modes": np.zeros((0, 1, FUT_LEN, 2)),
+                "fut": np.zeros((0, FUT_LEN, 2)), "heading": np.zeros(0)}
     return {key: np.concatenate([part[key] for part in kept]) for key in kept[0]}
 
