@@ -74,6 +74,30 @@ def test_same_seed_same_metrics_other_seed_differs(dataset: Path, tmp_path: Path
     assert a[0]["val_loss"] != c[0]["val_loss"]
 
 
+def test_a_busy_machine_does_not_change_a_run(dataset: Path, tmp_path: Path) -> None:
+    """Default threads, maneuver heads, both phases: the same run trained again while another process keeps
+    a core busy has bit-identical weights (its thread count is fixed when it starts and recorded, not
+    lowered to the cores the load leaves free: on 2 cores 1 and 2 threads round the NLL phase's
+    gradients differently)."""
+    import subprocess
+    import sys
+
+    cfg = tiny(dataset, tmp_path / "quiet", model="csp", threads=None)
+    quiet = train(cfg)
+    burner = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        busy = train(replace(cfg, out=str(tmp_path / "busy")))
+    finally:
+        burner.kill()
+        burner.wait()
+    for name in ("last.pt", "best.pt"):
+        assert torch.load(busy / name, weights_only=True)["threads"] == \
+            torch.load(quiet / name, weights_only=True)["threads"]
+        for k, v in weights(quiet / name).items():
+            assert torch.equal(v, weights(busy / name)[k]), (name, k)
+    assert [strip_times(r) for r in epochs(busy)] == [strip_times(r) for r in epochs(quiet)]
+
+
 def test_checkpoint_contents_are_weights_only(dataset: Path, tmp_path: Path) -> None:
     run = train(tiny(dataset, tmp_path / "run", mse_epochs=1, nll_epochs=0))
     for name in ("best.pt", "last.pt"):
