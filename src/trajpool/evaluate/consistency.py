@@ -53,9 +53,9 @@ def mode_overlaps(front: np.ndarray, heading_t: np.ndarray, length: np.ndarray, 
     reach = radius.max((1, 2))[:, None]
     lo, hi = centre.min((1, 2)) - reach, centre.max((1, 2)) + reach  # (N, 2) the region each vehicle can touch
     out: Overlaps = {}
-    for i, j in zip(*np.triu_indices(n, 1)):
-        if (lo[i] > hi[j]).any() or (lo[j] > hi[i]).any():
-            continue
+    first, second = np.triu_indices(n, 1)
+    meet = ~((lo[first] > hi[second]).any(1) | (lo[second] > hi[first]).any(1))
+    for i, j in zip(first[meet], second[meet]):
         close = (np.linalg.norm(centre[i][:, None] - centre[j][None], axis=-1)
                  < radius[i][:, None] + radius[j][None])  # (M, M, T)
         if not close.any():
@@ -99,14 +99,17 @@ def resolve(assign: np.ndarray, log_probs: np.ndarray, overlaps: Overlaps,
     docstring's conflict resolution under per-vehicle mode log-probabilities ``log_probs`` (N, M)."""
     a = np.array(assign, dtype=np.int64)
     m = log_probs.shape[1]
+    pairs_of: dict[int, list[tuple[int, int]]] = {}  # each vehicle's pairs that can overlap
+    for pair in overlaps:
+        pairs_of.setdefault(pair[0], []).append(pair)
+        pairs_of.setdefault(pair[1], []).append(pair)
     for _ in range(MAX_ROUNDS):
         bad = conflicts(a, overlaps)
         if not bad:
             return a, True
         changed = False
         for comp in _components(bad):
-            members = set(comp)
-            touching = [(i, j) for (i, j) in overlaps if i in members or j in members]
+            touching = list(dict.fromkeys(p for v in comp for p in pairs_of[v]))
             combos, _ = k_best_joint_modes(log_probs[comp], min(max_combinations, m ** len(comp)))
             for combo in combos:
                 trial = a.copy()
