@@ -94,7 +94,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     mode = parser.add_mutually_exclusive_group()
     mode.add_argument("--quick", action="store_true",
                       help=f"a few minutes: {QUICK.minutes:g} simulated min per scene, {QUICK.epochs} short epochs "
-                           f"per model (default: {FULL.minutes:g} min per scene, {FULL.epochs} epochs, ~17 min on 2 "
+                           f"per model (default: {FULL.minutes:g} min per scene, {FULL.epochs} epochs, ~20 min on 2 "
                            "cores)")
     mode.add_argument("--benchmark", action="store_true",
                       help=f"the built-in benchmark: {len(BENCHMARK.scenes)} scenes of {BENCHMARK.minutes:g} min, "
