@@ -37,7 +37,6 @@ from trajpool.evaluate.scenes import (
     resampled_statistics,
     scene_errors,
     scene_groups,
-    vehicle_sizes,
 )
 from trajpool.formatting import fmt
 from trajpool.train.run import open_run
@@ -45,21 +44,17 @@ from trajpool.train.run import open_run
 NAMES = [f"minSADE_{k}" for k in JOINT_K] + [f"minSFDE_{k}" for k in JOINT_K] + [f"overlap_{r}" for r in RATES]
 
 
-def fde_at_5s(dataset, groups, kept: dict[str, np.ndarray], joint_modes) -> np.ndarray:
-    """(n,) each scene vehicle's displacement at 5 s under the most probable joint mode."""
-    rows = np.asarray(dataset.samples["row"])[groups.index]
-    origin = np.stack((np.asarray(dataset.tracks["x"])[rows], np.asarray(dataset.tracks["y"])[rows]), -1)
-    out = []
-    for a, b in zip(groups.start[:-1], groups.start[1:]):
-        part = {k: v[a:b] for k, v in kept.items()}
-        if joint_modes is None:
-            choice = part["log_weights"].argmax(1)
-        else:
-            length, width = vehicle_sizes(np.asarray(dataset.tracks["length"])[rows[a:b]],
-                                          np.asarray(dataset.tracks["width"])[rows[a:b]])
-            choice = joint_modes(part, origin[a:b], length, width, 1)[0]
-        out.append(part["fde"][np.arange(b - a), choice])
-    return np.concatenate(out)
+def first_modes(joint_modes):
+    """``joint_modes`` that also keeps, scene after scene, the most probable joint mode it returned, so the
+    RMSE column scores exactly the joint mode whose overlaps the scene numbers count."""
+    kept: list[np.ndarray] = []
+
+    def wrapped(part, origin, length, width, k):
+        modes = joint_modes(part, origin, length, width, k)
+        kept.append(modes[0])
+        return modes
+
+    return wrapped, kept
 
 
 def main() -> None:
@@ -79,13 +74,15 @@ def main() -> None:
         run = open_run(run_dir)
         with torch.no_grad():
             batches = predictions(run.model, BatchAssembler(ds, run.features), groups.index, batch_size=512)
-            kept = join_batches([collect(pred, batch) for _, batch, pred in batches])
+            kept = join_batches([collect(pred, batch, modes=True) for _, batch, pred in batches])
         product.append(scene_errors(ds, groups, kept, JOINT_K))
+        joint_modes, chosen = first_modes(collision_free)
         start = time.perf_counter()
-        free.append(scene_errors(ds, groups, kept, JOINT_K, "collision_free", collision_free))
+        free.append(scene_errors(ds, groups, kept, JOINT_K, "collision_free", joint_modes))
         seconds += time.perf_counter() - start
-        rmse["product"].append(math.sqrt(float(np.mean(fde_at_5s(ds, groups, kept, None) ** 2))))
-        rmse["collision_free"].append(math.sqrt(float(np.mean(fde_at_5s(ds, groups, kept, collision_free) ** 2))))
+        rows = np.arange(len(kept["fde"]))
+        for key, choice in (("product", kept["log_weights"].argmax(1)), ("collision_free", np.concatenate(chosen))):
+            rmse[key].append(math.sqrt(float(np.mean(kept["fde"][rows, choice] ** 2))))
     p_point, p_boot = resampled_statistics(product, args.bootstrap)
     f_point, f_boot = resampled_statistics(free, args.bootstrap)
     diff_ci = percentile_interval(f_boot - p_boot, 0.95)

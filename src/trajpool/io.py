@@ -61,6 +61,37 @@ def write_json_atomic(path: str | Path, obj: Any) -> None:
     write_text_atomic(path, json.dumps(obj, indent=2, sort_keys=False) + "\n")
 
 
+def write_format_npz(path: str | Path, arrays: dict[str, Any], fmt: str, version: int) -> Path:
+    """A compressed ``.npz`` of plain arrays (no pickles) tagged with its ``format`` and ``format_version``,
+    written atomically; returns the path. ``read_format_npz`` reads it back."""
+    import numpy as np  # here, not at the top: the CLI imports this module and `trajpool --help` stays light
+
+    path = Path(path)
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.savez_compressed(f, format=np.array(fmt), format_version=np.array(version), **arrays)
+    return path
+
+
+def read_format_npz(path: str | Path, fmt: str, version: int, what: str) -> dict[str, Any]:
+    """The arrays of a ``write_format_npz`` file of format ``fmt`` (``allow_pickle=False``); ``ValueError``
+    naming the file and ``what`` it should be when it is unreadable, of another format or newer than
+    ``version``."""
+    import numpy as np  # here, not at the top: the CLI imports this module and `trajpool --help` stays light
+
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is the user's to fix
+        raise ValueError(f"{path}: unreadable {what} file ({type(exc).__name__}: {exc})") from None
+    if str(arrays.get("format", "")) != fmt:
+        raise ValueError(f"{path}: not a trajpool {what} file")
+    if int(arrays["format_version"]) > version:
+        raise ValueError(f"{path}: {what} format {int(arrays['format_version'])} is newer than this trajpool "
+                         "understands")
+    return arrays
+
+
 @contextmanager
 def atomic_dir(path: str | Path, overwrite: bool = True) -> Iterator[Path]:
     """Yield a temporary folder beside ``path``; on success it replaces ``path`` (old one removed last)."""

@@ -283,7 +283,7 @@ def evaluate_scenes(model: PredictingModule, dataset, split: str = "test", *, st
     log.info("scenes of %s: %d frames (every %d), %d samples", getattr(model, "name", "model"), len(groups), stride,
              len(groups.index))
     model = model.to(device)
-    kept = [collect(_float(pred), batch) for _, batch, pred in
+    kept = [collect(_float(pred), batch, modes=JOINT_MODES[joint] is not None) for _, batch, pred in
             predictions(model, BatchAssembler(dataset, fc), groups.index, batch_size=batch_size, device=device,
                         amp=amp, progress=f"scenes of {getattr(model, 'name', 'model')}")]
     errors = scene_errors(dataset, groups, join_batches(kept), JOINT_K, joint, JOINT_MODES[joint])

@@ -27,7 +27,7 @@ import numpy as np
 
 from trajpool.constants import CLASS_NAMES, FUT_LEN, LAT_NAMES, LON_NAMES
 from trajpool.data.dataset import vehicle_keys
-from trajpool.io import atomic_path
+from trajpool.io import read_format_npz, write_format_npz
 
 KEEP = CLASS_NAMES.index("keep")
 SUBSETS = ("overall",) + CLASS_NAMES  # the order of the result's "subsets"
@@ -207,29 +207,16 @@ class SampleErrors:
 
     def save(self, path: str | Path) -> Path:
         """Write a compressed ``.npz`` (plain arrays, no pickles), atomically; returns the path."""
-        path = Path(path)
-        arrays: dict[str, Any] = {"format": np.array(FORMAT), "format_version": np.array(FORMAT_VERSION),
-                                  "index": self.index, "cls": self.cls, "group": self.group, "sq_err": self.sq_err,
+        arrays: dict[str, Any] = {"index": self.index, "cls": self.cls, "group": self.group, "sq_err": self.sq_err,
                                   "keep_weight": np.array(self.keep_weight), "n_split": self.n_split,
                                   **self._maneuver_arrays()}
-        with atomic_path(path) as tmp, open(tmp, "wb") as f:
-            np.savez_compressed(f, **arrays)
-        return path
+        return write_format_npz(path, arrays, FORMAT, FORMAT_VERSION)
 
     @classmethod
     def load(cls, path: str | Path) -> "SampleErrors":
         """Read what ``save`` wrote (``allow_pickle=False``); a clear error for any other file."""
         path = Path(path)
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                arrays = {k: z[k] for k in z.files}
-        except Exception as exc:  # noqa: BLE001 - any unreadable file is the user's to fix
-            raise ValueError(f"{path}: unreadable sample-errors file ({type(exc).__name__}: {exc})") from None
-        if "format" not in arrays or str(arrays["format"]) != FORMAT:
-            raise ValueError(f"{path}: not a trajpool sample-errors file")
-        if int(arrays["format_version"]) > FORMAT_VERSION:
-            raise ValueError(f"{path}: sample-errors format {int(arrays['format_version'])} is newer than "
-                             f"this trajpool understands")
+        arrays = read_format_npz(path, FORMAT, FORMAT_VERSION, "sample-errors")
         optional: dict[str, Any] = {k: arrays[k] for k in MANEUVER_FIELDS + PHASE_FIELDS if k in arrays}
         try:
             return cls(arrays["index"], arrays["cls"], arrays["group"], arrays["sq_err"],

@@ -49,7 +49,7 @@ from trajpool.errors import TrajpoolError
 from trajpool.evaluate.metrics import ade_fde, displacement, finite_or_none
 from trajpool.evaluate.resampling import LEVEL, N_BOOT, percentile_interval, resample_counts, seed_draws, seed_mean
 from trajpool.evaluate.samples import SUBSETS
-from trajpool.io import atomic_path
+from trajpool.io import read_format_npz, write_format_npz
 
 SCENE_STRIDE = 50  # frames between scenes: every 5 s, so that a scene's futures do not overlap the next one's
 JOINT_K = (1, 9)  # joint modes: the most probable one, and as many as a vehicle has modes
@@ -253,14 +253,17 @@ def pair_overlaps(front: np.ndarray, heading_t: np.ndarray, length: np.ndarray,
 
 # --- per-scene numbers -------------------------------------------------------------------------------
 
-def collect(pred, batch) -> dict[str, np.ndarray]:
+def collect(pred, batch, modes: bool = False) -> dict[str, np.ndarray]:
     """What the scene pass keeps of one batch (a ``Prediction`` and its ``Batch``), as numpy: each sample's
-    mode log-probabilities (B, M), ADE and FDE of each mode (B, M), most probable mode (B, 25, 2), every
-    mode (B, M, 25, 2), recorded future (B, 25, 2), all relative to O, and heading at t (B,)."""
+    mode log-probabilities (B, M), ADE and FDE of each mode (B, M), most probable mode (B, 25, 2),
+    recorded future (B, 25, 2), both relative to O, and heading at t (B,); with ``modes`` also every mode
+    (B, M, 25, 2), which joint modes other than the product's need (``JointModes``)."""
     modes_xy, fut_xy = pred.mean_xy.float(), batch.fut_xy.float()
     ade, fde, _ = ade_fde(displacement(modes_xy, fut_xy.unsqueeze(1)), batch.fut_mask)
     out = {"log_weights": pred.log_weights.float(), "ade": ade, "fde": fde, "point": pred.point_xy.float(),
-           "modes": modes_xy, "fut": fut_xy, "heading": batch.ego_heading.float()}
+           "fut": fut_xy, "heading": batch.ego_heading.float()}
+    if modes:
+        out["modes"] = modes_xy
     return {k: v.detach().cpu().numpy().astype(np.float64) for k, v in out.items()}
 
 
@@ -343,30 +346,17 @@ class SceneErrors:
 
     def save(self, path: str | Path) -> Path:
         """Write a compressed ``.npz`` (plain arrays, no pickles), atomically; returns the path."""
-        path = Path(path)
         arrays: dict[str, Any] = {name: getattr(self, name) for name in (*self.INT_FIELDS, "sade", "sfde", "overlap",
                                                                           "recorded_overlap")}
-        arrays.update(format=np.array(FORMAT), format_version=np.array(FORMAT_VERSION), stride=np.array(self.stride),
-                      split=np.array(self.split), modes=np.array(self.modes), d_lat=np.array(self.d_lat),
-                      d_lon=np.array(self.d_lon), joint=np.array(self.joint))
-        with atomic_path(path) as tmp, open(tmp, "wb") as f:
-            np.savez_compressed(f, **arrays)
-        return path
+        arrays.update(stride=np.array(self.stride), split=np.array(self.split), modes=np.array(self.modes),
+                      d_lat=np.array(self.d_lat), d_lon=np.array(self.d_lon), joint=np.array(self.joint))
+        return write_format_npz(path, arrays, FORMAT, FORMAT_VERSION)
 
     @classmethod
     def load(cls, path: str | Path) -> "SceneErrors":
         """Read what ``save`` wrote (``allow_pickle=False``); a clear error for any other file."""
         path = Path(path)
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                arrays = {k: z[k] for k in z.files}
-        except Exception as exc:  # noqa: BLE001 - any unreadable file is the user's to fix
-            raise ValueError(f"{path}: unreadable scene-errors file ({type(exc).__name__}: {exc})") from None
-        if str(arrays.get("format", "")) != FORMAT:
-            raise ValueError(f"{path}: not a trajpool scene-errors file")
-        if int(arrays["format_version"]) > FORMAT_VERSION:
-            raise ValueError(f"{path}: scene-errors format {int(arrays['format_version'])} is newer than this "
-                             "trajpool understands")
+        arrays = read_format_npz(path, FORMAT, FORMAT_VERSION, "scene-errors")
         scalars: dict[str, Any] = {"stride": int(arrays["stride"]), "split": str(arrays["split"]),
                                    "modes": int(arrays["modes"]), "d_lat": float(arrays["d_lat"]),
                                    "d_lon": float(arrays["d_lon"]),
@@ -527,7 +517,6 @@ def join_batches(kept: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     """The ``collect`` arrays of consecutive batches joined (empty arrays when there were none)."""
     if not kept:
         return {"log_weights": np.zeros((0, 1)), "ade": np.zeros((0, 1)), "fde": np.zeros((0, 1)),
-                "point": np.zeros((0, FUT_LEN, 2)), "modes": np.zeros((0, 1, FUT_LEN, 2)),
-                "fut": np.zeros((0, FUT_LEN, 2)), "heading": np.zeros(0)}
+                "point": np.zeros((0, FUT_LEN, 2)), "fut": np.zeros((0, FUT_LEN, 2)), "heading": np.zeros(0)}
     return {key: np.concatenate([part[key] for part in kept]) for key in kept[0]}
 
